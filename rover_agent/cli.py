@@ -1,0 +1,57 @@
+"""The ``rover-agent`` command: one subcommand per way of running the product.
+
+Each subcommand lives in its own module, which offers ``add_arguments(parser)`` and
+``main(args) -> int``; it is imported only when chosen, so one command never pays for
+another's dependencies.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    "demo": ("rover_agent.demo", "run a short simulated coverage mission and write its plots"),
+    "bench": ("rover_agent.bench", "micro-benchmarks of the control core (--json for one JSON object)"),
+    "run": ("rover_agent.daemon", "run one rover daemon"),
+    "vehicle-sim": ("rover_agent.vehicle_sim", "a simulated rover speaking MAVLink"),
+    "log": ("rover_agent.missionlog", "mission log tools (export)"),
+}
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="rover-agent", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (module, help_text) in SUBCOMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        if only is None or only == name:
+            try:
+                mod = importlib.import_module(module)
+            except ModuleNotFoundError as exc:
+                if exc.name != module:
+                    raise
+                p.set_defaults(_missing=module)
+                continue
+            mod.add_arguments(p)
+            p.set_defaults(_main=mod.main)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args_list = list(sys.argv[1:] if argv is None else argv)
+    chosen = next((a for a in args_list if a in SUBCOMMANDS), None)
+    parser = build_parser(chosen)
+    args = parser.parse_args(args_list)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    if getattr(args, "_missing", None):
+        print(f"rover-agent {args.command}: not available in this build", file=sys.stderr)
+        return 2
+    return int(args._main(args) or 0)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
