@@ -23,6 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 FloatArray = NDArray[np.float64]
 
 DEFAULT_K = 10
+_SIGNS = np.array([1.0, -1.0])[:, None, None]
 
 
 @dataclass(frozen=True, eq=False)
@@ -106,19 +107,12 @@ class Basis:
         """
         aa = np.asarray(a, dtype=np.float64)
         ba = np.asarray(b, dtype=np.float64)
-        al1 = aa[..., 0, None] * self.omega[0]
-        al2 = aa[..., 1, None] * self.omega[1]
-        be1 = (ba[..., 0, None] - aa[..., 0, None]) * self.omega[0]
-        be2 = (ba[..., 1, None] - aa[..., 1, None]) * self.omega[1]
-        p1 = al1 + 0.5 * be1
-        p2 = al2 + 0.5 * be2
-        h1 = 0.5 * be1
-        h2 = 0.5 * be2
-        psum = p1[..., :, None] + p2[..., None, :]
-        pdif = p1[..., :, None] - p2[..., None, :]
-        hsum = h1[..., :, None] + h2[..., None, :]
-        hdif = h1[..., :, None] - h2[..., None, :]
-        # np.sinc(z) = sin(pi z) / (pi z), hence the division by pi.
-        mean = 0.5 * (np.cos(psum) * np.sinc(hsum / np.pi) + np.cos(pdif) * np.sinc(hdif / np.pi))
+        half = 0.5 * (ba - aa)[..., None] * self.omega  # (..., axis, K): beta / 2
+        mid = aa[..., None] * self.omega + half  # alpha + beta / 2
+        # (..., 2, K, K): the sum (row 0) and difference (row 1) of the two axes' phases.
+        p = mid[..., 0, None, :, None] + _SIGNS * mid[..., 1, None, None, :]
+        q = half[..., 0, None, :, None] + _SIGNS * half[..., 1, None, None, :]
+        sinc = np.divide(np.sin(q), q, out=np.ones_like(q), where=q != 0.0)
+        mean = 0.5 * (np.cos(p) * sinc).sum(axis=-3)
         dur = np.asarray(duration, dtype=np.float64)[..., None, None]
         return mean * dur * self.inv_h

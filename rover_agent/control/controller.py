@@ -102,6 +102,7 @@ class ErgodicController:
         L = np.asarray(basis.lengths)
         self._lengths = L
         self._margin = self.config.barrier_margin * float(L.min())
+        self._far_wall = L - self._margin
 
     def initial_plan(self, n_agents: int) -> FloatArray:
         """A zero plan (N, H, 2): the first tick's rollout stands still and plans from there."""
@@ -110,9 +111,9 @@ class ErgodicController:
     def barrier_gradient(self, p: FloatArray) -> FloatArray:
         """Gradient of the wall barrier at points (..., 2), pointing out of the box (unit scale)."""
         m = self._margin
-        inner = np.maximum(m - p, 0.0)
-        outer = np.maximum(p - (self._lengths - m), 0.0)
-        return self.config.barrier_weight * (outer - inner) / m
+        inner = np.minimum(p - m, 0.0)
+        outer = np.maximum(p - self._far_wall, 0.0)
+        return (inner + outer) * (self.config.barrier_weight / m)
 
     def plan(
         self,
@@ -123,52 +124,62 @@ class ErgodicController:
         team_ck: ArrayLike,
         team_size: ArrayLike,
         phik: ArrayLike,
+        own_ck: ArrayLike | None = None,
     ) -> FloatArray:
         """One tick for N agents -> the new plan (N, H, 2); apply ``new_plan[:, 0]``.
 
         state (N, 2|3); plan (N, H, 2); own_integral (N, K, K) and own_duration (N,) are the
         agent's running sums (``CoverageStats``); team_ck (N, K, K) each agent's fused team
         statistics; team_size (N,) how many agents that fusion averaged; phik (K, K) or
-        (N, K, K) the target each agent steers by.
+        (N, K, K) the target each agent steers by; own_ck (N, K, K), if the caller already
+        has the agent's own c_k, saves recomputing it.
         """
         cfg, basis = self.config, self.basis
         x0 = np.asarray(state, dtype=np.float64)
         u = np.asarray(plan, dtype=np.float64)
         S = np.asarray(own_integral, dtype=np.float64)
         D = np.asarray(own_duration, dtype=np.float64)
-        n_team = np.asarray(team_size, dtype=np.float64)
         dt, H = cfg.dt, cfg.horizon
 
         p, theta = _positions_along(x0, u, cfg)
         p = np.clip(p, 0.0, self._lengths)
 
-        # Predicted statistics at the end of the horizon.
-        F = basis.values(p)  # (N, H, K, K)
-        total = D + H * dt
-        own_now = S / np.where(D > 0, D, 1.0)[:, None, None]
-        own_now = np.where((D > 0)[:, None, None], own_now, F[:, 0])
-        own_pred = (S + dt * F.sum(axis=1)) / total[:, None, None]
-        c_pred = np.asarray(team_ck) + (own_pred - own_now) / n_team[:, None, None]
+        # cos / sin of omega_i x_i at every rollout point: (N, H, axis, K).
+        phase = p[..., None] * basis.omega
+        cos, sin = np.cos(phase), np.sin(phase)
+        cx, cy = cos[:, :, 0], cos[:, :, 1]
 
-        # Ergodic gradient along the rollout, scaled to unit size; then the barrier.
-        weights = 2.0 * basis.lam * (c_pred - phik)  # (N, K, K)
-        g = basis.weighted_gradient(p, weights[:, None])  # (N, H, 2)
-        scale = np.sqrt(np.max(np.sum(g * g, axis=-1), axis=1))  # (N,)
-        g = g / np.where(scale > 0, scale, 1.0)[:, None, None]
-        g = g + self.barrier_gradient(p)
+        # Predicted statistics at the end of the horizon: sum_h F(x_h) = cx^T cy / h_k.
+        visited = np.matmul(cx.transpose(0, 2, 1), cy) * basis.inv_h  # (N, K, K)
+        if own_ck is None:
+            here = cx[:, 0, :, None] * cy[:, 0, None, :] * basis.inv_h
+            own_ck = np.where((D > 0)[:, None, None], S / np.maximum(D, 1e-300)[:, None, None], here)
+        own_pred = (S + dt * visited) / (D + H * dt)[:, None, None]
+        scale_own = 1.0 / np.asarray(team_size, dtype=np.float64)[:, None, None]
+        c_pred = team_ck + (own_pred - own_ck) * scale_own
+
+        # Ergodic gradient along the rollout (constant factors dropped: it is scaled to unit
+        # size next): d/dx_i sum_k W_k F_k with W = Lambda (c_pred - phi) / h_k.
+        w = basis.lam * basis.inv_h * (c_pred - phik)  # (N, K1, K2)
+        along = np.empty_like(sin)  # (N, H, 2, K)
+        np.matmul(cy, w.transpose(0, 2, 1), out=along[:, :, 0])
+        np.matmul(cx, w, out=along[:, :, 1])
+        along *= sin
+        along *= basis.omega
+        g = -along.sum(axis=-1)  # (N, H, 2)
+        top = np.sqrt((g * g).sum(axis=-1).max(axis=1))  # (N,)
+        g = g / np.maximum(top, 1e-300)[:, None, None] + self.barrier_gradient(p)
 
         # Backward pass: rho_h sums the running-cost gradient at x_{h+1} .. x_H.
-        rho_p = _reverse_cumsum(g)  # (N, H, 2), rho_p[:, h] = sum_{h' >= h} g at x_{h'+1}
+        rho_p = np.cumsum(g[:, ::-1], axis=1)[:, ::-1]  # (N, H, 2)
         if cfg.dynamics == "single_integrator":
             return self._saturate_velocity(-rho_p)
         return self._unicycle_controls(u, theta, rho_p)
 
     def _saturate_velocity(self, direction: FloatArray) -> FloatArray:
         """-R^-1 rho with R chosen so the largest |u| over the horizon is the top speed."""
-        norm = np.sqrt(np.sum(direction * direction, axis=-1))  # (N, H)
-        top = np.max(norm, axis=1)
-        scale = self.config.max_speed / np.where(top > 0, top, 1.0)
-        return direction * scale[:, None, None]
+        top = np.sqrt((direction * direction).sum(axis=-1).max(axis=1))  # (N,)
+        return direction * (self.config.max_speed / np.maximum(top, 1e-300))[:, None, None]
 
     def _unicycle_controls(self, u: FloatArray, theta: FloatArray, rho_p: FloatArray) -> FloatArray:
         """u = -R^-1 h^T rho for (speed, turn rate) with the heading co-state from the adjoint.
@@ -206,8 +217,8 @@ def integrate(
     L = np.asarray(lengths, dtype=np.float64)
     dt = config.dt
     if config.dynamics == "single_integrator":
-        speed = np.sqrt(np.sum(u * u, axis=-1, keepdims=True))
-        u = u * np.minimum(1.0, config.max_speed / np.where(speed > 0, speed, 1.0))
+        speed = np.sqrt((u * u).sum(axis=-1, keepdims=True))
+        u = u * np.minimum(1.0, config.max_speed / np.maximum(speed, 1e-300))
         return np.clip(x + u * dt, 0.0, L)
     v = np.clip(u[:, 0], -config.max_speed, config.max_speed)
     w = np.clip(u[:, 1], -config.max_turn_rate, config.max_turn_rate)

@@ -55,12 +55,12 @@ def advance_stats(
     """Add the straight move from ``stats.last`` to ``positions`` lasting ``dt`` seconds."""
     p = np.asarray(positions, dtype=np.float64)
     seg = basis.segment_integrals(stats.last, p, dt)
-    dur = np.broadcast_to(np.asarray(dt, dtype=np.float64), stats.duration.shape)
+    dur = np.asarray(dt, dtype=np.float64)
     if memory_s is None:
         return CoverageStats(stats.integral + seg, stats.duration + dur, p)
     decay = np.exp(-dur / memory_s)
     return CoverageStats(
-        stats.integral * decay[:, None, None] + seg, stats.duration * decay + dur, p
+        stats.integral * decay[..., None, None] + seg, stats.duration * decay + dur, p
     )
 
 

@@ -1,0 +1,103 @@
+"""Field geometry and the cosine basis: orthonormality, gradients, exact segment integrals."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rover_agent.control import Basis, Field
+
+GL_NODES, GL_WEIGHTS = np.polynomial.legendre.leggauss(64)
+
+
+def box_quadrature(lengths: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
+    """Tensor Gauss-Legendre nodes (n, 2) and weights (n,) over the box; exact for our modes."""
+    xs = 0.5 * lengths[0] * (GL_NODES + 1)
+    ys = 0.5 * lengths[1] * (GL_NODES + 1)
+    wx = 0.5 * lengths[0] * GL_WEIGHTS
+    wy = 0.5 * lengths[1] * GL_WEIGHTS
+    X, Y = np.meshgrid(xs, ys, indexing="ij")
+    return np.stack([X.ravel(), Y.ravel()], -1), np.outer(wx, wy).ravel()
+
+
+def test_field_keeps_real_aspect_ratio_and_round_trips() -> None:
+    # ~0.002 deg of longitude at 42 N is ~165 m; 0.001 deg of latitude is ~111 m.
+    f = Field(42.0, -87.7, 42.001, -87.698)
+    L1, L2 = f.lengths
+    assert L1 == pytest.approx(165.6, abs=0.5)
+    assert L2 == pytest.approx(111.1, abs=0.3)
+    pts = np.array([[0.0, 0.0], [L1, L2], [12.5, 80.25]])
+    back = f.to_local(*f.to_geodetic(pts).T)
+    np.testing.assert_allclose(back, pts, atol=1e-6)
+    np.testing.assert_allclose(f.to_geodetic([0.0, 0.0]), [42.0, -87.7], atol=1e-12)
+    assert f.contains(pts).all()
+    assert not f.contains([[-0.1, 5.0], [5.0, L2 + 0.1]]).any()
+
+
+@pytest.mark.parametrize(
+    "corners, needle",
+    [
+        ((42.0, -87.7, 41.9, -87.6), "north"),
+        ((42.0, -87.7, 42.1, -87.8), "east"),
+        ((95.0, 0.0, 96.0, 1.0), "latitude"),
+        ((float("nan"), 0.0, 1.0, 1.0), "finite"),
+        ((0.0, 0.0, 1.0, 1.0), "exceeds"),
+    ],
+)
+def test_field_rejects_bad_corners(corners: tuple[float, ...], needle: str) -> None:
+    with pytest.raises(ValueError, match=needle):
+        Field(*corners)
+
+
+def test_basis_is_orthonormal_over_a_non_square_box() -> None:
+    basis = Basis((120.0, 45.0), K=10)
+    pts, w = box_quadrature(basis.lengths)
+    F = basis.values(pts).reshape(len(pts), -1)  # (n, K*K)
+    gram = F.T @ (F * w[:, None])
+    np.testing.assert_allclose(gram, np.eye(100), atol=1e-10)
+
+
+def test_lambda_is_taken_on_the_wavenumber() -> None:
+    square = Basis((50.0, 50.0), K=4)
+    k1, k2 = np.meshgrid(np.arange(4), np.arange(4), indexing="ij")
+    np.testing.assert_allclose(square.lam, (1 + k1**2 + k2**2) ** -1.5)
+    # North side half as long: its k-th mode oscillates twice as fast, so it weighs as 2k.
+    wide = Basis((200.0, 100.0), K=4)
+    assert wide.lam[0, 1] == pytest.approx(5.0**-1.5)
+    assert wide.lam[2, 1] == pytest.approx((1 + 4 + 4) ** -1.5)
+
+
+def test_gradients_match_finite_differences_with_the_1_over_L_factor() -> None:
+    basis = Basis((80.0, 30.0), K=6)
+    x = np.array([[13.7, 21.2], [79.0, 0.5], [40.0, 15.0]])
+    eps = 1e-6
+    fd = np.stack(
+        [
+            (basis.values(x + [eps, 0]) - basis.values(x - [eps, 0])) / (2 * eps),
+            (basis.values(x + [0, eps]) - basis.values(x - [0, eps])) / (2 * eps),
+        ],
+        axis=-1,
+    )
+    np.testing.assert_allclose(basis.gradients(x), fd, rtol=1e-6, atol=1e-9)
+    w = np.random.default_rng(0).normal(size=basis.shape)
+    np.testing.assert_allclose(
+        basis.weighted_gradient(x, w), np.einsum("ij,nijd->nd", w, basis.gradients(x)), atol=1e-12
+    )
+
+
+def test_segment_integral_is_exact() -> None:
+    basis = Basis((100.0, 60.0), K=10)
+    a = np.array([[10.0, 5.0], [50.0, 30.0], [3.0, 3.0]])
+    b = np.array([[12.0, 4.0], [50.0, 30.0], [90.0, 55.0]])  # includes a standing agent and a long move
+    dt = np.array([0.1, 0.1, 80.0])
+    s = 0.5 * (GL_NODES + 1)
+    ws = 0.5 * GL_WEIGHTS
+    path = a[:, None, :] + s[None, :, None] * (b - a)[:, None, :]  # (N, n, 2)
+    expected = np.einsum("n,mnij->mij", ws, basis.values(path)) * dt[:, None, None]
+    np.testing.assert_allclose(basis.segment_integrals(a, b, dt), expected, rtol=1e-9, atol=1e-14)
+
+
+@pytest.mark.parametrize("lengths, K", [((0.0, 1.0), 10), ((1.0, -2.0), 10), ((1.0, 1.0), 0), ((1.0, 1.0), 2.5)])
+def test_basis_rejects_bad_parameters(lengths: tuple[float, float], K: int) -> None:
+    with pytest.raises(ValueError, match="basis"):
+        Basis(lengths, K=K)
