@@ -5,9 +5,10 @@ changes. Every timing is the median (and p95 where a distribution matters) of re
 in this process, so quote ratios measured in one run rather than absolute values across runs.
 
 Keys of ``--json``: ``controller_tick_us`` {median, p95} (one agent, K = 10, horizon 15, the
-full tick: plan, move, c_k update), ``phik_ms`` {"450x225", "64x64"} (grid -> phi_k),
+full tick: fuse, plan, move, c_k update), ``phik_ms`` {"450x225", "64x64"} (grid -> phi_k),
 ``new_target_ms`` (a 450x225 grid -> the phi_k the controller steers by),
-``batched_step_ms_1000`` (one full tick for 1,000 agents), and unless ``--skip-coverage``,
+``batched_step_ms_1000`` (one full tick for 1,000 agents sharing c_k and forecasting each
+other), and unless ``--skip-coverage``,
 ``coverage``: the bimodal coverage run of the test suite for 1 and 5 agents, its E at 2,000 s
 beside the mean E of as many i.i.d. draws from the target as the run has seconds x agents.
 """
@@ -27,14 +28,12 @@ from .control import (
     Basis,
     ControllerConfig,
     ErgodicController,
-    advance_stats,
     compose,
-    coverage_coefficients,
     ergodic_metric,
     grid_coefficients,
-    integrate,
     run_coverage,
-    start_stats,
+    start_team,
+    step_team,
 )
 
 FloatArray = NDArray[np.float64]
@@ -100,23 +99,14 @@ def bimodal_case(K: int = 10, resolution: int = 200) -> BimodalCase:
 
 
 def _tick_fn(basis: Basis, n_agents: int, seed: int = 0) -> Callable[[], None]:
-    """One full control tick for n agents sharing c_k, with its state carried between calls."""
-    cfg = ControllerConfig(dt=0.1, horizon=15, max_speed=1.0)
-    ctrl = ErgodicController(basis, cfg)
-    rng = np.random.default_rng(seed)
+    """One full control tick for n agents sharing c_k (the simulator's step), state carried."""
+    ctrl = ErgodicController(basis, ControllerConfig(dt=0.1, horizon=15, max_speed=1.0))
     phik = bimodal_case(basis.K).phik
-    x = rng.uniform(0.0, basis.lengths[0], size=(n_agents, 2))
-    box = {"x": x, "stats": start_stats(basis, x), "plan": ctrl.initial_plan(n_agents)}
-    team_size = np.full(n_agents, float(n_agents))
+    start = np.random.default_rng(seed).uniform(0.0, basis.lengths[0], size=(n_agents, 2))
+    box = {"team": start_team(ctrl, start)}
 
     def tick() -> None:
-        stats = box["stats"]
-        ck = coverage_coefficients(basis, stats)
-        team = np.broadcast_to(ck.mean(axis=0), ck.shape)
-        plan = ctrl.plan(box["x"], box["plan"], stats.integral, stats.duration, team, team_size, phik)
-        box["x"] = integrate(box["x"], plan[:, 0], cfg, basis.lengths)
-        box["stats"] = advance_stats(basis, stats, box["x"], cfg.dt)
-        box["plan"] = ctrl.shift(plan)
+        box["team"] = step_team(ctrl, box["team"], phik)
 
     return tick
 

@@ -19,7 +19,7 @@ from .ergodic import (
     team_coefficients,
 )
 from .field import Field
-from .simulate import CoverageRun, run_coverage
+from .simulate import CoverageRun, TeamState, run_coverage, start_team, step_team
 from .targets import (
     Marker,
     compose,
@@ -38,6 +38,7 @@ __all__ = [
     "ControllerConfig",
     "CoverageRun",
     "CoverageStats",
+    "TeamState",
     "ErgodicController",
     "Field",
     "Marker",
@@ -54,6 +55,8 @@ __all__ = [
     "role_view",
     "run_coverage",
     "start_stats",
+    "start_team",
+    "step_team",
     "team_coefficients",
     "uniform_coefficients",
     "validate_density",

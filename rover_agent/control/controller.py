@@ -1,25 +1,32 @@
 """Receding-horizon ergodic control, batched over a leading agent axis.
 
-Each tick, for every agent j (independently: the law needs only the team's c_k):
+Each tick, for every agent j (independently: the law needs only what the team shares):
 
-1. Rollout. Drive the warm-start plan u_h (h = 0..H-1, last tick's plan shifted by one)
-   forward from the agent's state: x_{h+1} = x_h + f(x_h, u_h) dt. The rollout really moves.
-2. Predicted statistics at the horizon's end, own part replaced by its forecast:
-       c_own^pred = (S + dt sum_h F(x_{h+1})) / (D + H dt)
-       c^pred     = c_team + (c_own^pred - c_own) / N_team
+1. Rollout. Drive the warm-start plan u_h (h = 0..H-1, each held for a rollout step of
+   ``horizon_dt`` seconds) forward from the agent's state: x_{h+1} = x_h + f(x_h, u_h) dt_h.
+   The rollout really moves, and it looks ``H * horizon_dt`` seconds ahead (15 s by default)
+   while the loop replans every control period ``dt``.
+2. Predicted team statistics at the horizon's end: the agent's own part from its rollout,
+   teammates' parts either held at their current c_k or, when their positions and
+   velocities are known, forecast along a straight line (``peer_forecast``):
+       c_own^pred = (S + dt_h sum_h F(x_{h+1})) / (D + H dt_h)
+       c^pred     = c_team + (c_own^pred - c_own) / N_team + forecast of the others
+   Forecasting teammates is what keeps agents that share c_k from herding: without it,
+   every agent sees the same deficit and all of them chase it together.
 3. Running cost along the rollout: the ergodic term's gradient
-       l_x(x_h) = (2 / N_team) (dt / (D + H dt)) sum_k Lambda_k (c_k^pred - phi_k) dF_k/dx(x_h)
+       l_x(x_h) ~ sum_k Lambda_k (c_k^pred - phi_k) dF_k/dx(x_h)
    scaled to unit size over the horizon, plus a boundary barrier Phi that grows from 0 to
    ``barrier_weight`` across a margin inside each wall. The cosine basis has dF_k/dx_i = 0 on
    the walls (x_i = 0 or L_i), so the ergodic term alone cannot pull an agent off a wall it
    slides along; the barrier can.
 4. Co-state, integrated backwards from rho_H = 0 (the discrete adjoint of the rollout):
-       rho_h = rho_{h+1} + l_x(x_{h+1}) + (df/dx)^T rho_{h+1} dt
+       rho_h = rho_{h+1} + l_x(x_{h+1}) + (df/dx)^T rho_{h+1} dt_h
 5. Control: u_h = -R^-1 h(x_h)^T rho_h, saturated to the vehicle's limits. R is set per tick
    so the strongest control over the horizon is exactly the top speed: the law is then the
    same whatever the field size, the elapsed time or the metric's scale.
 
-The first control is applied; the whole sequence warm-starts the next tick.
+The first control is applied for one control period; the sequence, advanced by that period,
+warm-starts the next tick.
 
 Single integrator: x = (east, north), u = (v_east, v_north), h = I, df/dx = 0.
 Unicycle (differential drive): x = (east, north, heading), u = (speed, turn rate),
@@ -44,8 +51,9 @@ Dynamics = Literal["single_integrator", "unicycle"]
 class ControllerConfig:
     """Tuning of the ergodic controller; speeds in metres (or box units) per second."""
 
-    dt: float = 0.1
-    horizon: int = 15
+    dt: float = 0.1  # control period, seconds
+    horizon: int = 15  # rollout steps
+    horizon_dt: float = 1.0  # seconds per rollout step
     max_speed: float = 1.0
     max_turn_rate: float = 1.5  # rad/s, unicycle only
     dynamics: Dynamics = "single_integrator"
@@ -55,6 +63,8 @@ class ControllerConfig:
     def __post_init__(self) -> None:
         if not (self.dt > 0 and np.isfinite(self.dt)):
             raise ValueError(f"dt must be positive, got {self.dt}")
+        if not (self.horizon_dt > 0 and np.isfinite(self.horizon_dt)):
+            raise ValueError(f"horizon_dt must be positive, got {self.horizon_dt}")
         if not (isinstance(self.horizon, int) and 1 <= self.horizon <= 1000):
             raise ValueError(f"horizon must be an integer in [1, 1000], got {self.horizon!r}")
         if not (self.max_speed > 0 and np.isfinite(self.max_speed)):
@@ -69,13 +79,17 @@ class ControllerConfig:
             raise ValueError(f"barrier_weight must be >= 0, got {self.barrier_weight}")
 
     @property
+    def horizon_s(self) -> float:
+        return self.horizon * self.horizon_dt
+
+    @property
     def state_dim(self) -> int:
         return 2 if self.dynamics == "single_integrator" else 3
 
 
 def _positions_along(x0: FloatArray, plan: FloatArray, cfg: ControllerConfig) -> tuple[FloatArray, FloatArray | None]:
     """Rollout: positions x_1..x_H (N, H, 2) and, for the unicycle, headings th_0..th_{H-1}."""
-    dt = cfg.dt
+    dt = cfg.horizon_dt
     if cfg.dynamics == "single_integrator":
         return x0[:, None, :2] + np.cumsum(plan, axis=1) * dt, None
     theta0 = x0[:, 2:3]
@@ -125,6 +139,7 @@ class ErgodicController:
         team_size: ArrayLike,
         phik: ArrayLike,
         own_ck: ArrayLike | None = None,
+        peers_forecast: ArrayLike | None = None,
     ) -> FloatArray:
         """One tick for N agents -> the new plan (N, H, 2); apply ``new_plan[:, 0]``.
 
@@ -132,14 +147,15 @@ class ErgodicController:
         agent's running sums (``CoverageStats``); team_ck (N, K, K) each agent's fused team
         statistics; team_size (N,) how many agents that fusion averaged; phik (K, K) or
         (N, K, K) the target each agent steers by; own_ck (N, K, K), if the caller already
-        has the agent's own c_k, saves recomputing it.
+        has the agent's own c_k, saves recomputing it; peers_forecast (N, K, K), the change
+        the agent's teammates will make to the team c_k over the horizon (``peer_forecast``).
         """
         cfg, basis = self.config, self.basis
         x0 = np.asarray(state, dtype=np.float64)
         u = np.asarray(plan, dtype=np.float64)
         S = np.asarray(own_integral, dtype=np.float64)
         D = np.asarray(own_duration, dtype=np.float64)
-        dt, H = cfg.dt, cfg.horizon
+        dt, H = cfg.horizon_dt, cfg.horizon
 
         p, theta = _positions_along(x0, u, cfg)
         p = np.clip(p, 0.0, self._lengths)
@@ -157,6 +173,8 @@ class ErgodicController:
         own_pred = (S + dt * visited) / (D + H * dt)[:, None, None]
         scale_own = 1.0 / np.asarray(team_size, dtype=np.float64)[:, None, None]
         c_pred = team_ck + (own_pred - own_ck) * scale_own
+        if peers_forecast is not None:
+            c_pred = c_pred + peers_forecast
 
         # Ergodic gradient along the rollout (constant factors dropped: it is scaled to unit
         # size next): d/dx_i sum_k W_k F_k with W = Lambda (c_pred - phi) / h_k.
@@ -193,7 +211,7 @@ class ErgodicController:
         normal = np.stack([-np.sin(theta), np.cos(theta)], axis=-1)
         gv = np.sum(heading * rho_p, axis=-1)  # h^T rho, speed channel (N, H)
         # theta_h moves x_{h+1}, whose co-state is rho_p[:, h]; omega_h moves theta_{h+1..}.
-        lever = u[:, :, 0] * cfg.dt * np.sum(normal * rho_p, axis=-1)  # (N, H)
+        lever = u[:, :, 0] * cfg.horizon_dt * np.sum(normal * rho_p, axis=-1)  # (N, H)
         rho_th = np.concatenate([_reverse_cumsum(lever[:, 1:]), np.zeros_like(lever[:, :1])], axis=1)
         top = np.max(np.abs(gv), axis=1)
         inv_r = cfg.max_speed / np.where(top > 0, top, 1.0)  # R_v^-1 (N,)
@@ -202,10 +220,42 @@ class ErgodicController:
         w = np.clip(-inv_r[:, None] * rho_th / radius**2, -cfg.max_turn_rate, cfg.max_turn_rate)
         return np.stack([v, w], axis=-1)
 
-    @staticmethod
-    def shift(plan: FloatArray) -> FloatArray:
-        """The warm start for the next tick: drop the applied control, repeat the last one."""
-        return np.concatenate([plan[:, 1:], plan[:, -1:]], axis=1)
+    def shift(self, plan: FloatArray) -> FloatArray:
+        """The warm start for the next tick: the plan advanced by one control period.
+
+        Rollout steps last ``horizon_dt``; a control period moves the plan along by the
+        fraction dt / horizon_dt of a step (linear interpolation, last control held).
+        """
+        nxt = np.concatenate([plan[:, 1:], plan[:, -1:]], axis=1)
+        f = min(1.0, self.config.dt / self.config.horizon_dt)
+        return plan + f * (nxt - plan)
+
+    def peer_forecast(
+        self,
+        positions: ArrayLike,
+        velocities: ArrayLike,
+        ck: ArrayLike,
+        durations: ArrayLike,
+    ) -> FloatArray:
+        """How much each of M agents will move its own c_k over the horizon -> (M, K, K).
+
+        A teammate is assumed to keep its velocity (straight line, kept in the box):
+            delta_j = (dt_h sum_h F(x_j + v_j t_h) - H dt_h c_j) / (D_j + H dt_h)
+        Divide the sum over an agent's teammates by the team size to get that agent's
+        ``peers_forecast``. Only what gossip carries is needed: position, velocity, c_k, D.
+        """
+        cfg, basis = self.config, self.basis
+        x = np.asarray(positions, dtype=np.float64)
+        v = np.asarray(velocities, dtype=np.float64)
+        c = np.asarray(ck, dtype=np.float64)
+        D = np.asarray(durations, dtype=np.float64)
+        hdt, H = cfg.horizon_dt, cfg.horizon
+        t = np.arange(1, H + 1) * hdt
+        path = np.clip(x[:, None, :] + v[:, None, :] * t[None, :, None], 0.0, self._lengths)
+        phase = path[..., None] * basis.omega  # (M, H, 2, K)
+        cos = np.cos(phase)
+        visited = np.matmul(cos[:, :, 0].transpose(0, 2, 1), cos[:, :, 1]) * basis.inv_h
+        return (hdt * visited - H * hdt * c) / (D + H * hdt)[:, None, None]
 
 
 def integrate(

@@ -19,6 +19,60 @@ FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True)
+class TeamState:
+    """Everything a team of N agents carries from one tick to the next."""
+
+    x: FloatArray  # (N, 2|3) kinematic state
+    plan: FloatArray  # (N, H, 2) warm-start controls
+    stats: CoverageStats
+    velocity: FloatArray  # (N, 2) east/north velocity over the last tick
+
+
+def start_team(ctrl: ErgodicController, initial_state: ArrayLike) -> TeamState:
+    x = np.array(initial_state, dtype=np.float64, ndmin=2)
+    n = x.shape[0]
+    return TeamState(x, ctrl.initial_plan(n), start_stats(ctrl.basis, x[:, :2]), np.zeros((n, 2)))
+
+
+def step_team(
+    ctrl: ErgodicController,
+    team: TeamState,
+    phik: ArrayLike,
+    *,
+    share: bool = True,
+    forecast_peers: bool = True,
+    memory_s: float | None = None,
+) -> TeamState:
+    """One control tick for every agent: fuse c_k, plan, move, integrate the statistics.
+
+    With ``share`` the agents fuse their c_k as one team; without it every agent is a team
+    of one (a rover cut off from its peers). With ``forecast_peers`` each agent also
+    extrapolates its teammates' last velocities over the horizon, as a rover does from its
+    peers' gossiped state.
+    """
+    basis, config = ctrl.basis, ctrl.config
+    x, stats = team.x, team.stats
+    n = x.shape[0]
+    ck = coverage_coefficients(basis, stats)
+    others = None
+    if share:
+        fused = np.broadcast_to(ck.mean(axis=0), ck.shape)
+        if forecast_peers and n > 1:
+            delta = ctrl.peer_forecast(x[:, :2], team.velocity, ck, stats.duration)
+            others = (delta.sum(axis=0) - delta) / n
+    else:
+        fused = ck
+    team_size = np.full(n, float(n if share else 1))
+    plan = ctrl.plan(
+        x, team.plan, stats.integral, stats.duration, fused, team_size, phik, own_ck=ck, peers_forecast=others
+    )
+    moved = integrate(x, plan[:, 0], config, basis.lengths)
+    velocity = (moved[:, :2] - x[:, :2]) / config.dt
+    stats = advance_stats(basis, stats, moved[:, :2], config.dt, memory_s)
+    return TeamState(moved, ctrl.shift(plan), stats, velocity)
+
+
+@dataclass(frozen=True)
 class CoverageRun:
     """What a run produced: times (T,), states (T, N, 2|3), team metric (T,), final stats."""
 
@@ -36,32 +90,21 @@ def run_coverage(
     duration_s: float,
     *,
     share: bool = True,
+    forecast_peers: bool = True,
     memory_s: float | None = None,
     record_every: int = 1,
 ) -> CoverageRun:
-    """Drive N agents for ``duration_s`` seconds; with ``share`` they fuse their c_k as one team.
-
-    Without ``share`` every agent is a team of one (a rover cut off from its peers).
-    """
+    """Drive N agents for ``duration_s`` seconds with ``step_team``, recording every few ticks."""
     ctrl = ErgodicController(basis, config)
-    x = np.array(initial_state, dtype=np.float64, ndmin=2)
-    n = x.shape[0]
     phi = np.asarray(phik, dtype=np.float64)
-    stats = start_stats(basis, x[:, :2])
-    plan = ctrl.initial_plan(n)
+    team = start_team(ctrl, initial_state)
     steps = int(round(duration_s / config.dt))
-    team_size = np.full(n, float(n if share else 1))
     ts, xs, es = [], [], []
     for step in range(steps):
-        ck = coverage_coefficients(basis, stats)
-        team = np.broadcast_to(ck.mean(axis=0), ck.shape) if share else ck
-        plan = ctrl.plan(x, plan, stats.integral, stats.duration, team, team_size, phi)
-        x = integrate(x, plan[:, 0], config, basis.lengths)
-        stats = advance_stats(basis, stats, x[:, :2], config.dt, memory_s)
-        plan = ctrl.shift(plan)
+        team = step_team(ctrl, team, phi, share=share, forecast_peers=forecast_peers, memory_s=memory_s)
         if (step + 1) % record_every == 0:
             ts.append((step + 1) * config.dt)
-            xs.append(x.copy())
-            c_team = coverage_coefficients(basis, stats).mean(axis=0)
+            xs.append(team.x.copy())
+            c_team = coverage_coefficients(basis, team.stats).mean(axis=0)
             es.append(float(ergodic_metric(c_team, phi, basis.lam)))
-    return CoverageRun(np.array(ts), np.array(xs), np.array(es), stats)
+    return CoverageRun(np.array(ts), np.array(xs), np.array(es), team.stats)

@@ -33,6 +33,10 @@ def test_bimodal_coverage_matches_mode_masses(n_agents: int, tolerance: float) -
     fractions = CASE.time_fractions(run.states[..., :2])
     np.testing.assert_allclose(fractions, CASE.mode_mass, atol=tolerance)
     assert run.metric[0] / run.metric[-1] >= 20.0
+    if n_agents > 1:
+        # Agents that forecast each other split between the modes instead of herding from one
+        # to the other, which puts the team below i.i.d. sampling (measured: 0.26-0.38 of it).
+        assert run.metric[-1] < CASE.iid_metric(2000 * n_agents)
 
 
 def test_unicycle_covers_too() -> None:
