@@ -8,7 +8,7 @@ Keys of ``--json``: ``controller_tick_us`` {median, p95} (one agent, K = 10, hor
 full tick: fuse, plan, move, c_k update), ``phik_ms`` {"450x225", "64x64"} (grid -> phi_k),
 ``new_target_ms`` (a 450x225 grid -> the phi_k the controller steers by),
 ``batched_step_ms_1000`` (one full tick for 1,000 agents sharing c_k and forecasting each
-other), and unless ``--skip-coverage``,
+other; ``batched_step_ms_1000_f32_stats`` the same with single-precision statistics), and unless ``--skip-coverage``,
 ``coverage``: the bimodal coverage run of the test suite for 1 and 5 agents, its E at 2,000 s
 beside the mean E of as many i.i.d. draws from the target as the run has seconds x agents.
 """
@@ -98,7 +98,7 @@ def bimodal_case(K: int = 10, resolution: int = 200) -> BimodalCase:
     return BimodalCase(basis, grid, grid_coefficients(grid, basis), modes, np.array([m0, 1.0 - m0]))
 
 
-def _tick_fn(basis: Basis, n_agents: int, seed: int = 0) -> Callable[[], None]:
+def _tick_fn(basis: Basis, n_agents: int, seed: int = 0, stats_dtype: type = np.float64) -> Callable[[], None]:
     """One full control tick for n agents sharing c_k (the simulator's step), state carried."""
     ctrl = ErgodicController(basis, ControllerConfig(dt=0.1, horizon=15, max_speed=1.0))
     phik = bimodal_case(basis.K).phik
@@ -106,7 +106,7 @@ def _tick_fn(basis: Basis, n_agents: int, seed: int = 0) -> Callable[[], None]:
     box = {"team": start_team(ctrl, start)}
 
     def tick() -> None:
-        box["team"] = step_team(ctrl, box["team"], phik)
+        box["team"] = step_team(ctrl, box["team"], phik, stats_dtype=stats_dtype)
 
     return tick
 
@@ -115,6 +115,7 @@ def measure(skip_coverage: bool = False) -> dict[str, object]:
     basis = Basis((100.0, 100.0), K=10)
     tick = _timings(_tick_fn(basis, 1), repeats=3000, warmup=50) * 1e6
     batched = _timings(_tick_fn(basis, 1000), repeats=30) * 1e3
+    batched32 = _timings(_tick_fn(basis, 1000, stats_dtype=np.float32), repeats=30) * 1e3
     rng = np.random.default_rng(0)
     wide = Basis((450.0, 225.0), K=10)
     big = rng.random((225, 450))
@@ -127,6 +128,7 @@ def measure(skip_coverage: bool = False) -> dict[str, object]:
         "phik_ms": {"450x225": float(np.median(phik_big)), "64x64": float(np.median(phik_small))},
         "new_target_ms": float(np.median(new_target)),
         "batched_step_ms_1000": float(np.median(batched)),
+        "batched_step_ms_1000_f32_stats": float(np.median(batched32)),
     }
     if not skip_coverage:
         out["coverage"] = coverage_figures()
@@ -172,7 +174,8 @@ def main(args: argparse.Namespace) -> int:
     print(f"controller tick (1 agent, K=10, H=15): median {tick['median']:.1f} us, p95 {tick['p95']:.1f} us")  # type: ignore[index]
     print(f"phi_k 450x225: {phik['450x225']:.3f} ms   64x64: {phik['64x64']:.3f} ms")  # type: ignore[index]
     print(f"new target (450x225 grid -> active phi_k): {result['new_target_ms']:.3f} ms")
-    print(f"batched step, 1000 agents: {result['batched_step_ms_1000']:.2f} ms")
+    print(f"batched step, 1000 agents: {result['batched_step_ms_1000']:.2f} ms "
+          f"({result['batched_step_ms_1000_f32_stats']:.2f} ms with single-precision statistics)")
     for name, fig in dict(result.get("coverage", {})).items():  # type: ignore[arg-type]
         print(
             f"coverage {name}: E(2000 s) {fig['E_end']:.3e} vs i.i.d. {fig['E_iid']:.3e} "

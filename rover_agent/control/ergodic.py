@@ -51,10 +51,14 @@ def advance_stats(
     positions: ArrayLike,
     dt: float | ArrayLike,
     memory_s: float | None = None,
+    dtype: type = np.float64,
 ) -> CoverageStats:
-    """Add the straight move from ``stats.last`` to ``positions`` lasting ``dt`` seconds."""
+    """Add the straight move from ``stats.last`` to ``positions`` lasting ``dt`` seconds.
+
+    ``dtype`` is the precision of the segment's trigonometry (see ``Basis.segment_integrals``).
+    """
     p = np.asarray(positions, dtype=np.float64)
-    seg = basis.segment_integrals(stats.last, p, dt)
+    seg = basis.segment_integrals(stats.last, p, dt, dtype)
     dur = np.asarray(dt, dtype=np.float64)
     if memory_s is None:
         return CoverageStats(stats.integral + seg, stats.duration + dur, p)

@@ -42,13 +42,15 @@ def step_team(
     share: bool = True,
     forecast_peers: bool = True,
     memory_s: float | None = None,
+    stats_dtype: type = np.float64,
 ) -> TeamState:
     """One control tick for every agent: fuse c_k, plan, move, integrate the statistics.
 
     With ``share`` the agents fuse their c_k as one team; without it every agent is a team
     of one (a rover cut off from its peers). With ``forecast_peers`` each agent also
     extrapolates its teammates' last velocities over the horizon, as a rover does from its
-    peers' gossiped state.
+    peers' gossiped state. ``stats_dtype=np.float32`` trades the statistics' last digits
+    for speed in simulations of thousands of agents.
     """
     basis, config = ctrl.basis, ctrl.config
     x, stats = team.x, team.stats
@@ -68,7 +70,7 @@ def step_team(
     )
     moved = integrate(x, plan[:, 0], config, basis.lengths)
     velocity = (moved[:, :2] - x[:, :2]) / config.dt
-    stats = advance_stats(basis, stats, moved[:, :2], config.dt, memory_s)
+    stats = advance_stats(basis, stats, moved[:, :2], config.dt, memory_s, stats_dtype)
     return TeamState(moved, ctrl.shift(plan), stats, velocity)
 
 

@@ -101,3 +101,14 @@ def test_segment_integral_is_exact() -> None:
 def test_basis_rejects_bad_parameters(lengths: tuple[float, float], K: int) -> None:
     with pytest.raises(ValueError, match="basis"):
         Basis(lengths, K=K)
+
+
+def test_single_precision_segments_stay_close_to_exact() -> None:
+    basis = Basis((100.0, 60.0), K=10)
+    rng = np.random.default_rng(5)
+    a = rng.uniform(0, 60, (500, 2))
+    b = a + rng.normal(scale=0.2, size=(500, 2))
+    exact = basis.segment_integrals(a, b, 0.1)
+    fast = basis.segment_integrals(a, b, 0.1, np.float32)
+    assert fast.dtype == np.float64
+    assert np.max(np.abs(fast - exact)) <= 1e-6 * np.max(np.abs(exact))
