@@ -104,7 +104,7 @@ class Basis:
 
         a, b: (..., 2) points; duration: (...) seconds (or broadcastable) -> (..., K, K).
         ``dtype=np.float32`` does the trigonometry in single precision (about ten times
-        faster, relative error ~1e-7) for simulations of thousands of agents; the result and
+        faster, error ~1e-6 of the largest coefficient) for simulations of thousands of agents; the result and
         the sums it feeds stay float64.
         With alpha_i = omega_i a_i and beta_i = omega_i (b_i - a_i), the product of cosines is
         a sum of two cosines whose phase is linear in time, each integrating in closed form:

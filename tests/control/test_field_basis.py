@@ -111,4 +111,4 @@ def test_single_precision_segments_stay_close_to_exact() -> None:
     exact = basis.segment_integrals(a, b, 0.1)
     fast = basis.segment_integrals(a, b, 0.1, np.float32)
     assert fast.dtype == np.float64
-    assert np.max(np.abs(fast - exact)) <= 1e-6 * np.max(np.abs(exact))
+    assert np.max(np.abs(fast - exact)) <= 5e-6 * np.max(np.abs(exact))  # phases up to ~30 rad in float32
