@@ -14,6 +14,7 @@ from collections.abc import Sequence
 
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("rover_agent.demo", "run a short simulated coverage mission and write its plots"),
+    "sim": ("rover_agent.sim", "batched simulation of a scenario file (scenarios/)"),
     "bench": ("rover_agent.bench", "micro-benchmarks of the control core (--json for one JSON object)"),
     "run": ("rover_agent.daemon", "run one rover daemon"),
     "vehicle-sim": ("rover_agent.vehicle_sim", "a simulated rover speaking MAVLink"),

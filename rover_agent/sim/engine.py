@@ -1,0 +1,372 @@
+"""The batched scenario simulator: N agents in one process, the daemon's control code.
+
+Each tick every live agent fuses the c_k it has *heard* (not the truth): agents publish
+their state at the gossip rate with a per-agent phase, each publication arrives after the
+gossip delay or is lost, and a peer silent for longer than the dropout time leaves the
+fusion. Disabled agents stop moving and publishing; their last words age out like a lost
+rover's. Events (target changes, markers, disabling a region's agents) happen at their
+times; a simple range sensor detects tags and markers that must be found.
+
+Simplification, stated: a lost publication is lost for every receiver at once (one radio
+burst), so all live agents hear the same table. That keeps fusion O(N K^2) per tick instead
+of O(N^2 K^2) and still exercises delay, loss and dropout.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ..control import (
+    Basis,
+    ControllerConfig,
+    CoverageStats,
+    ErgodicController,
+    Marker,
+    advance_stats,
+    compose,
+    coverage_coefficients,
+    drawing_density,
+    ergodic_metric,
+    grid_coefficients,
+    integrate,
+    normalize_metric,
+    start_stats,
+    validate_density,
+)
+from ..control.targets import MARKER_VARIANCE_UNIT
+from .scenario import MarkerSpec, Scenario, TargetSpec
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass
+class SimResult:
+    """What one run of a scenario at one swarm size produced (sampled once per second)."""
+
+    scenario: str
+    n_agents: int
+    t: FloatArray  # (T,)
+    positions: FloatArray  # (T, N, 2), NaN while disabled
+    metric: FloatArray  # (T,) team ergodic metric against the explorers' target
+    normalized: FloatArray  # (T,)
+    region_fractions: dict[str, FloatArray]  # name -> (T,) share of live agents inside
+    time_fractions: dict[str, float]  # name -> share of live agent-time inside over the run
+    region_mass: dict[str, float]  # name -> target mass inside (final target)
+    detections: FloatArray  # (T,) distinct tags detected so far
+    target_grid: FloatArray  # (H, W) final explorers' target density, row 0 north
+    phik_start: FloatArray
+    phik_end: FloatArray
+    coverage_start: FloatArray  # team c_k at the first sample
+    coverage_end: FloatArray
+    field_m: tuple[float, float]
+    roles: list[str]
+    events: list[dict[str, object]] = field(default_factory=list)
+    wall_s: float = 0.0
+
+
+def _drawing_grid(scn: Scenario, spec: TargetSpec) -> FloatArray:
+    if spec.grid is not None:
+        g = validate_density(spec.grid, name="target grid")
+        return g / g.sum()
+    if not spec.attract and not spec.repel:
+        W, H = scn.grid
+        return np.full((H, W), 1.0 / (W * H))
+    return drawing_density(scn.mask(spec.attract), scn.mask(spec.repel), seed=scn.seed, smooth_cells=spec.smooth_cells)
+
+
+def _inverted(spec: TargetSpec, grid: FloatArray) -> TargetSpec:
+    if spec.grid is None and (spec.attract or spec.repel):
+        return TargetSpec(attract=spec.repel, repel=spec.attract, smooth_cells=spec.smooth_cells)
+    flipped = grid.max() - grid
+    if not np.any(flipped > 0):  # a uniform target inverts to itself
+        flipped = np.ones_like(grid)
+    return TargetSpec(grid=flipped, smooth_cells=spec.smooth_cells)
+
+
+def _marker_density(scn: Scenario, markers: list[Marker]) -> FloatArray:
+    """The sum-of-Gaussians marker density on the target raster, summing to 1."""
+    centres = scn.cell_centres()
+    sigma2 = MARKER_VARIANCE_UNIT * max(scn.field_m) ** 2
+    out = np.zeros(centres.shape[:2])
+    for kind in ("ee", "dd"):
+        group = [m for m in markers if m.kind == kind]
+        if not group:
+            continue
+        w = np.array([m.weight for m in group])
+        w = w / w.sum()
+        for wi, m in zip(w, group):
+            g = np.exp(-((centres[..., 0] - m.x) ** 2 + (centres[..., 1] - m.y) ** 2) / (2 * sigma2))
+            out += wi * (g if kind == "ee" else 1.0 - g)
+    return out / out.sum()
+
+
+class _Gossip:
+    """The heard table every live agent shares: the last arrived state of each agent."""
+
+    def __init__(self, n: int, K: int, scn: Scenario, rng: np.random.Generator) -> None:
+        self.rate = scn.gossip_rate_hz
+        self.delay = scn.gossip_delay_s
+        self.loss = scn.gossip_loss
+        self.dropout = scn.dropout_s
+        self.phase = rng.uniform(0.0, 1.0, n)  # fraction of a period
+        self.rng = rng
+        self.ck = np.zeros((n, K, K))
+        self.duration = np.zeros(n)
+        self.pos = np.zeros((n, 2))
+        self.vel = np.zeros((n, 2))
+        self.sent = np.full(n, -np.inf)
+        self.heard = np.full(n, -np.inf)
+        self.pending: list[tuple[float, NDArray[np.int64], FloatArray, FloatArray, FloatArray, FloatArray, float]] = []
+
+    def forget(self) -> None:
+        """After a target change the old statistics describe another target."""
+        self.heard[:] = -np.inf
+        self.pending.clear()
+
+    def publish(self, t: float, dt: float, alive: NDArray[np.bool_], ck: FloatArray, duration: FloatArray,
+                pos: FloatArray, vel: FloatArray) -> None:
+        ticks_before = np.floor((t - dt) * self.rate + self.phase)
+        ticks_now = np.floor(t * self.rate + self.phase)
+        who = np.flatnonzero(alive & (ticks_now > ticks_before))
+        if who.size and self.loss > 0:
+            who = who[self.rng.random(who.size) >= self.loss]
+        if who.size:
+            self.pending.append((t + self.delay, who, ck[who].copy(), duration[who].copy(), pos[who].copy(), vel[who].copy(), t))
+
+    def deliver(self, t: float) -> None:
+        keep = []
+        for item in self.pending:
+            due, who, ck, dur, pos, vel, sent = item
+            if due <= t + 1e-9:
+                self.ck[who], self.duration[who], self.pos[who], self.vel[who] = ck, dur, pos, vel
+                self.sent[who] = sent
+                self.heard[who] = t
+            else:
+                keep.append(item)
+        self.pending = keep
+
+    def fresh(self, t: float) -> NDArray[np.bool_]:
+        return (t - self.heard) <= self.dropout
+
+
+def run_scenario(
+    scn: Scenario,
+    n_agents: int,
+    *,
+    duration_s: float | None = None,
+    progress: Callable[[float], None] | None = None,
+    stats_dtype: type | None = None,
+) -> SimResult:
+    """Run ``scn`` with ``n_agents`` for ``duration_s`` (default: the scenario's)."""
+    import time
+
+    wall0 = time.perf_counter()
+    duration = scn.duration_s if duration_s is None else duration_s
+    rng = np.random.default_rng(scn.seed)
+    basis = Basis(scn.field_m, K=scn.K)
+    cfg = ControllerConfig(
+        dt=scn.dt, horizon=scn.horizon, horizon_dt=scn.horizon_dt, max_speed=scn.max_speed, dynamics=scn.dynamics
+    )
+    ctrl = ErgodicController(basis, cfg)
+    dtype = stats_dtype or (np.float32 if n_agents >= 200 else np.float64)
+    n = n_agents
+    roles = ["dd_blocker" if i < min(scn.dd_blockers, n) else "explorer" for i in range(n)]
+    blocker = np.array([r == "dd_blocker" for r in roles])
+
+    pos = np.column_stack([rng.uniform(*scn.start_x, n), rng.uniform(*scn.start_y, n)])
+    pos = np.clip(pos, 0.0, scn.field_m)
+    x = pos if scn.dynamics == "single_integrator" else np.column_stack([pos, rng.uniform(-np.pi, np.pi, n)])
+    alive = np.ones(n, dtype=bool)
+    velocity = np.zeros((n, 2))
+    plan = ctrl.initial_plan(n)
+    gossip = _Gossip(n, scn.K, scn, rng)
+
+    tags = np.zeros((0, 2))
+    if scn.tags_count:
+        L = np.asarray(scn.field_m)
+        inside_n = int(round(scn.tags_inside * scn.tags_count)) if scn.tags_region else 0
+        pts = [rng.uniform(0, 1, (scn.tags_count - inside_n, 2)) * L]
+        if inside_n:
+            reg = scn.regions[scn.tags_region]  # type: ignore[index]
+            found: list[FloatArray] = []
+            while sum(len(f) for f in found) < inside_n:
+                cand = rng.uniform(0, 1, (4 * inside_n, 2)) * L
+                found.append(cand[reg.contains(cand)])
+            pts.append(np.concatenate(found)[:inside_n])
+        tags = np.concatenate(pts)
+    tag_seen = np.zeros(len(tags), dtype=bool)
+
+    spec = scn.target
+    pending_markers = sorted(scn.markers, key=lambda m: m.at_s)
+    known: list[Marker] = []
+    hidden: list[MarkerSpec] = []
+    events = list(scn.events)
+    log: list[dict[str, object]] = []
+
+    state: dict[str, object] = {}
+
+    def apply_target() -> None:
+        grid = _drawing_grid(scn, spec)
+        drawing = grid_coefficients(grid, basis)
+        phi_explorer = compose(basis, drawing, known, role="explorer")
+        phi_blocker = compose(basis, drawing, known, role="dd_blocker")
+        state["grid"] = grid
+        state["phi"] = phi_explorer
+        state["phi_agents"] = np.where(blocker[:, None, None], phi_blocker, phi_explorer)
+        state["stats"] = start_stats(basis, x[:, :2])
+        state["top"] = None
+        gossip.forget()
+
+    def reveal(m: MarkerSpec, t: float, how: str) -> None:
+        known.append(Marker(m.kind, m.x, m.y, m.weight))
+        log.append({"t": round(t, 3), "event": f"marker {m.kind} at ({m.x:.0f}, {m.y:.0f}) {how}"})
+
+    while pending_markers and pending_markers[0].at_s <= 0.0:
+        m = pending_markers.pop(0)
+        (hidden.append(m) if m.found_by_sensor else reveal(m, 0.0, "known"))
+    apply_target()
+    phi_start = np.array(state["phi"])
+
+    steps = int(round(duration / cfg.dt))
+    sample_every = max(1, int(round(1.0 / cfg.dt)))
+    L = np.asarray(scn.field_m)
+    names = list(scn.regions)
+    ts, xs, es, ns, dets = [], [], [], [], []
+    fractions: dict[str, list[float]] = {k: [] for k in names}
+    inside_time = dict.fromkeys(names, 0.0)
+    alive_time = 0.0
+    coverage_start = None
+    range2 = scn.sensor_range_m**2
+
+    for step in range(steps):
+        t = step * cfg.dt
+        changed = False
+        while events and events[0].at_s <= t + 1e-9:
+            ev = events.pop(0)
+            if ev.action == "set_target" and ev.target is not None:
+                spec = ev.target
+                changed = True
+            elif ev.action == "invert_target":
+                spec = _inverted(spec, np.asarray(state["grid"]))
+                changed = True
+            elif ev.action == "disable_agents" and ev.region is not None:
+                hit = alive & scn.regions[ev.region].contains(x[:, :2])
+                alive &= ~hit
+                log.append({"t": round(t, 3), "event": f"disabled {int(hit.sum())} agents in {ev.region}"})
+            elif ev.action == "add_marker" and ev.marker is not None:
+                if ev.marker.found_by_sensor:
+                    hidden.append(ev.marker)
+                else:
+                    reveal(ev.marker, t, "added")
+                    changed = True
+            if ev.action in ("set_target", "invert_target"):
+                log.append({"t": round(t, 3), "event": ev.action})
+        while pending_markers and pending_markers[0].at_s <= t + 1e-9:
+            m = pending_markers.pop(0)
+            if m.found_by_sensor:
+                hidden.append(m)
+            else:
+                reveal(m, t, "known")
+                changed = True
+        if hidden and step % sample_every == 0:
+            for m in list(hidden):
+                d2 = np.sum((x[alive, :2] - [m.x, m.y]) ** 2, axis=1)
+                if d2.size and d2.min() <= range2:
+                    hidden.remove(m)
+                    reveal(m, t, "found")
+                    changed = True
+        if changed:
+            apply_target()
+
+        stats: CoverageStats = state["stats"]  # type: ignore[assignment]
+        ck = coverage_coefficients(basis, stats)
+        gossip.deliver(t)
+        fresh = gossip.fresh(t) & (gossip.sent > -np.inf)
+        heard_sum = gossip.ck[fresh].sum(axis=0)
+        n_fresh = int(fresh.sum())
+        self_heard = fresh.astype(np.float64)
+        team_size = 1.0 + n_fresh - self_heard
+        team = (ck + heard_sum - self_heard[:, None, None] * gossip.ck) / team_size[:, None, None]
+        others = None
+        if n_fresh:
+            since = np.where(fresh, t - gossip.sent, 0.0)
+            ahead = np.clip(gossip.pos + gossip.vel * since[:, None], 0.0, L)
+            delta = ctrl.peer_forecast(ahead, np.where(fresh[:, None], gossip.vel, 0.0), gossip.ck, gossip.duration)
+            delta[~fresh] = 0.0
+            others = (delta.sum(axis=0) - self_heard[:, None, None] * delta) / team_size[:, None, None]
+
+        plan = ctrl.plan(x, plan, stats.integral, stats.duration, team, team_size, state["phi_agents"],
+                         own_ck=ck, peers_forecast=others)
+        moved = integrate(x, plan[:, 0], cfg, L)
+        moved[~alive] = x[~alive]
+        velocity = (moved[:, :2] - x[:, :2]) / cfg.dt
+        x = moved
+        new_stats = advance_stats(basis, stats, x[:, :2], cfg.dt, None, dtype)
+        # A disabled agent's statistics stop where it stopped.
+        stats = CoverageStats(
+            np.where(alive[:, None, None], new_stats.integral, stats.integral),
+            np.where(alive, new_stats.duration, stats.duration),
+            new_stats.last,
+        )
+        state["stats"] = stats
+        plan = ctrl.shift(plan)
+        gossip.publish(t + cfg.dt, cfg.dt, alive, coverage_coefficients(basis, stats), stats.duration, x[:, :2], velocity)
+
+        live_pos = x[alive, :2]
+        alive_time += live_pos.shape[0] * cfg.dt
+        for k in names:
+            inside_time[k] += float(scn.regions[k].contains(live_pos).sum()) * cfg.dt
+        if (step + 1) % sample_every == 0:
+            if len(tags) and live_pos.size:
+                open_tags = np.flatnonzero(~tag_seen)
+                if open_tags.size:
+                    d2 = np.sum((tags[open_tags, None, :] - live_pos[None, :, :]) ** 2, axis=-1)
+                    tag_seen[open_tags[d2.min(axis=1) <= range2]] = True
+            c_team = coverage_coefficients(basis, stats)[alive].mean(axis=0) if alive.any() else np.zeros(basis.shape)
+            if coverage_start is None:
+                coverage_start = c_team
+            e = float(ergodic_metric(c_team, state["phi"], basis.lam))
+            v, state["top"] = normalize_metric(e, state["top"])  # type: ignore[arg-type]
+            ts.append(t + cfg.dt)
+            xs.append(np.where(alive[:, None], x[:, :2], np.nan))
+            es.append(e)
+            ns.append(v)
+            dets.append(float(tag_seen.sum()))
+            for k in names:
+                fractions[k].append(float(scn.regions[k].contains(live_pos).mean()) if live_pos.size else 0.0)
+            if progress is not None:
+                progress((step + 1) / steps)
+
+    grid = np.asarray(state["grid"])
+    if known:
+        share = 0.5
+        grid = (1 - share) * grid / grid.sum() + share * _marker_density(scn, known)
+    centres = scn.cell_centres()
+    region_mass = {k: float(grid[scn.regions[k].contains(centres)].sum() / grid.sum()) for k in names}
+    final: CoverageStats = state["stats"]  # type: ignore[assignment]
+    c_end = coverage_coefficients(basis, final)[alive].mean(axis=0) if alive.any() else np.zeros(basis.shape)
+    return SimResult(
+        scenario=scn.name,
+        n_agents=n,
+        t=np.array(ts),
+        positions=np.array(xs),
+        metric=np.array(es),
+        normalized=np.array(ns),
+        region_fractions={k: np.array(v) for k, v in fractions.items()},
+        time_fractions={k: (inside_time[k] / alive_time if alive_time else 0.0) for k in names},
+        region_mass=region_mass,
+        detections=np.array(dets),
+        target_grid=grid,
+        phik_start=phi_start,
+        phik_end=np.array(state["phi"]),
+        coverage_start=coverage_start if coverage_start is not None else np.zeros(basis.shape),
+        coverage_end=c_end,
+        field_m=scn.field_m,
+        roles=roles,
+        events=log,
+        wall_s=time.perf_counter() - wall0,
+    )
