@@ -1,0 +1,321 @@
+"""One rover's configuration, validated before anything starts.
+
+Every field can come from four places. When a field is given in more than one, the first of
+these wins:
+
+1. a command-line flag of ``rover-agent run`` (``--http-port 8081``; ``_`` becomes ``-``),
+2. an environment variable ``ROVER_AGENT_<FIELD>`` (``ROVER_AGENT_HTTP_PORT=8081``; the
+   name is not case-sensitive),
+3. the config file named by ``--config FILE`` (or ``ROVER_AGENT_CONFIG``): TOML when the
+   name ends in ``.toml``, YAML when it ends in ``.yaml`` or ``.yml``; keys are the field
+   names, all at the top level,
+4. the defaults below (an embedded 200 m x 120 m field, the simulated driver).
+
+So a file describes the mission, the environment adapts it to one machine (a container's
+id, its port), and a flag overrides both for one run. ``examples/rover.toml`` lists every
+field with its meaning.
+
+An invalid value stops the start with one line naming the field, where it came from and
+what is wrong; unknown keys in a config file are errors too, since a misspelt safety limit
+silently falling back to its default is worse than refusing to start.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import os
+import re
+import tomllib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import Field as PydanticField
+from pydantic import SecretStr, ValidationError, field_validator, model_validator
+from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
+
+from .control import Field
+
+ENV_PREFIX = "ROVER_AGENT_"
+_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
+_HEX64 = re.compile(r"^[0-9a-fA-F]{64}$")
+
+# The embedded demonstration field: 200 m east by 120 m north of farmland in central Illinois.
+DEFAULT_FIELD = {"sw_lat": 40.0800, "sw_lon": -88.2200, "ne_lat": 40.0810807, "ne_lon": -88.2176551}
+
+
+class ConfigError(ValueError):
+    """A configuration a rover must not start with; ``str()`` is the one line to show."""
+
+
+def _default_state_dir(rover_id: str) -> Path:
+    base = os.environ.get("XDG_STATE_HOME") or os.path.join(os.path.expanduser("~"), ".local", "state")
+    return Path(base) / "rover-agent" / rover_id
+
+
+class RoverConfig(BaseSettings):
+    """Everything one rover needs to know before it starts; immutable once loaded."""
+
+    model_config = SettingsConfigDict(
+        env_prefix=ENV_PREFIX, case_sensitive=False, extra="forbid", frozen=True
+    )
+
+    # Identity.
+    id: str = "rover-1"
+    team: str = "default"
+    role: Literal["explorer", "dd_blocker"] = "explorer"
+
+    # The field (exploration space and geofence) and the rally point.
+    sw_lat: float = DEFAULT_FIELD["sw_lat"]
+    sw_lon: float = DEFAULT_FIELD["sw_lon"]
+    ne_lat: float = DEFAULT_FIELD["ne_lat"]
+    ne_lon: float = DEFAULT_FIELD["ne_lon"]
+    home_lat: float | None = None
+    home_lon: float | None = None
+
+    # Control.
+    control_rate_hz: float = PydanticField(10.0, gt=0, le=200)
+    K: int = PydanticField(10, ge=2, le=64)
+    horizon: int = PydanticField(15, ge=1, le=1000)
+    max_speed: float = PydanticField(2.0, gt=0, le=20)
+    dropout_s: float = PydanticField(60.0, gt=0)
+    telemetry_timeout_s: float = PydanticField(1.0, gt=0, le=60)
+    target_ttl_s: float | None = PydanticField(None, gt=0)
+    fence_lookahead_s: float = PydanticField(2.0, gt=0, le=30)
+    home_tolerance_m: float = PydanticField(1.5, gt=0)
+
+    # The vehicle.
+    driver: Literal["sim", "mavsdk"] = "sim"
+    mavlink_url: str = "udpin://0.0.0.0:14540"
+    sim_time_scale: float = PydanticField(1.0, gt=0, le=50)
+
+    # Operator API and swarm communication.
+    http_host: str = "127.0.0.1"
+    http_port: int = PydanticField(8080, ge=1, le=65535)
+    gossip_group: str = "239.255.42.99"
+    gossip_port: int = PydanticField(47474, ge=1, le=65535)
+    swarm_key: SecretStr | None = None
+    token: SecretStr | None = None
+    insecure: bool = False
+
+    # Files and logs.
+    state_dir: Path | None = None
+    log_format: Literal["text", "json"] = "text"
+    log_level: Literal["debug", "info", "warning", "error"] = "info"
+    trajectory_hz: float = PydanticField(1.0, gt=0, le=50)
+
+    @field_validator("id", "team")
+    @classmethod
+    def _simple_name(cls, value: str) -> str:
+        if not _NAME.match(value):
+            raise ValueError("must be 1-64 letters, digits, '.', '_' or '-', starting with a letter or digit")
+        return value
+
+    @field_validator("swarm_key")
+    @classmethod
+    def _hex_key(cls, value: SecretStr | None) -> SecretStr | None:
+        if value is not None and not _HEX64.match(value.get_secret_value()):
+            raise ValueError("must be 64 hex digits (32 bytes)")
+        return value
+
+    @field_validator("token")
+    @classmethod
+    def _token(cls, value: SecretStr | None) -> SecretStr | None:
+        if value is not None and len(value.get_secret_value()) < 16:
+            raise ValueError("must be at least 16 characters")
+        return value
+
+    @field_validator("gossip_group")
+    @classmethod
+    def _multicast(cls, value: str) -> str:
+        try:
+            address = ipaddress.IPv4Address(value)
+        except ValueError:
+            raise ValueError("must be an IPv4 address") from None
+        if not address.is_multicast:
+            raise ValueError("must be an IPv4 multicast address (224.0.0.0/4)")
+        return value
+
+    @field_validator("mavlink_url")
+    @classmethod
+    def _mavlink_url(cls, value: str) -> str:
+        if not re.match(r"^(udpin|udpout|udp|tcpin|tcpout|tcp|serial)://\S+$", value):
+            raise ValueError("must look like udpin://HOST:PORT, udpout://HOST:PORT, tcpout://HOST:PORT or serial:///dev/X:BAUD")
+        return value
+
+    @model_validator(mode="after")
+    def _geometry(self) -> RoverConfig:
+        try:
+            field = Field(self.sw_lat, self.sw_lon, self.ne_lat, self.ne_lon)
+        except ValueError as exc:
+            raise ValueError(f"field corners: {exc}") from None
+        if (self.home_lat is None) != (self.home_lon is None):
+            raise ValueError("home_lat and home_lon: give both or neither")
+        if (
+            self.home_lat is not None
+            and self.home_lon is not None
+            and not bool(field.contains(field.to_local(self.home_lat, self.home_lon)))
+        ):
+            raise ValueError("home_lat/home_lon: the home point must lie inside the field")
+        return self
+
+    # ------------------------------------------------------------------ derived values
+
+    @property
+    def field(self) -> Field:
+        return Field(self.sw_lat, self.sw_lon, self.ne_lat, self.ne_lon)
+
+    @property
+    def home(self) -> tuple[float, float]:
+        """(lat, lon) of the rally point; the field's centre unless configured."""
+        if self.home_lat is not None and self.home_lon is not None:
+            return self.home_lat, self.home_lon
+        f = self.field
+        lat, lon = f.to_geodetic([f.lengths[0] / 2.0, f.lengths[1] / 2.0])
+        return float(lat), float(lon)
+
+    @property
+    def resolved_state_dir(self) -> Path:
+        return self.state_dir if self.state_dir is not None else _default_state_dir(self.id)
+
+    @property
+    def swarm_key_bytes(self) -> bytes | None:
+        return bytes.fromhex(self.swarm_key.get_secret_value()) if self.swarm_key else None
+
+    # ------------------------------------------------------------------ sources
+
+    @classmethod
+    def settings_customise_sources(
+        cls,
+        settings_cls: type[BaseSettings],
+        init_settings: PydanticBaseSettingsSource,
+        env_settings: PydanticBaseSettingsSource,
+        dotenv_settings: PydanticBaseSettingsSource,
+        file_secret_settings: PydanticBaseSettingsSource,
+    ) -> tuple[PydanticBaseSettingsSource, ...]:
+        return (init_settings, env_settings, _FileSource(settings_cls))
+
+
+class _FileSource(PydanticBaseSettingsSource):
+    """The values of the config file being loaded (set by ``load_config``), lowest but defaults."""
+
+    values: Mapping[str, Any] = {}
+
+    def get_field_value(self, field: Any, field_name: str) -> tuple[Any, str, bool]:
+        return self.values.get(field_name), field_name, False
+
+    def __call__(self) -> dict[str, Any]:
+        return dict(self.values)
+
+
+FIELD_NAMES: tuple[str, ...] = tuple(RoverConfig.model_fields)
+
+
+def read_config_file(path: Path) -> dict[str, Any]:
+    """Parse a TOML or YAML config file into field values; ConfigError naming the problem."""
+    suffix = path.suffix.lower()
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise ConfigError(f"config: cannot read {path}: {exc.strerror or exc}") from None
+    try:
+        if suffix == ".toml":
+            data: Any = tomllib.loads(raw.decode("utf-8"))
+        elif suffix in (".yaml", ".yml"):
+            data = yaml.safe_load(raw) or {}
+        else:
+            raise ConfigError(f"config: {path}: expected a .toml, .yaml or .yml file")
+    except (tomllib.TOMLDecodeError, yaml.YAMLError, UnicodeDecodeError) as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ConfigError(f"config: {path} is not valid {suffix[1:].upper()}: {first}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"config: {path}: expected a table of key = value at the top level")
+    by_lower = {name.lower(): name for name in FIELD_NAMES}
+    values: dict[str, Any] = {}
+    for key, value in data.items():
+        name = by_lower.get(str(key).lower())
+        if name is None:
+            raise ConfigError(f"config: {path}: unknown key {key!r}")
+        values[name] = value
+    return values
+
+
+def load_config(
+    config_file: Path | str | None = None, overrides: Mapping[str, Any] | None = None
+) -> RoverConfig:
+    """Merge flags (``overrides``), environment, file and defaults; ConfigError on bad input."""
+    if config_file is None:
+        config_file = os.environ.get(ENV_PREFIX + "CONFIG") or None
+    file_values = read_config_file(Path(config_file)) if config_file else {}
+    flags = {k: v for k, v in (overrides or {}).items() if v is not None}
+    _FileSource.values = file_values
+    try:
+        return RoverConfig(**flags)
+    except ValidationError as exc:
+        raise ConfigError(_one_line(exc, flags, os.environ, config_file)) from None
+    finally:
+        _FileSource.values = {}
+
+
+def _one_line(
+    exc: ValidationError, flags: Mapping[str, Any], env: Mapping[str, str], config_file: Path | str | None
+) -> str:
+    """The first validation error as ``invalid config: FIELD (from SOURCE): REASON``."""
+    lowered_env = {k.lower() for k in env}
+    parts = []
+    for err in exc.errors()[:3]:
+        loc = ".".join(str(p) for p in err.get("loc", ())) or "config"
+        msg = str(err.get("msg", "invalid")).removeprefix("Value error, ")
+        if err.get("type") == "extra_forbidden":
+            msg = "unknown setting"
+        source = ""
+        if loc in flags:
+            source = f" (from --{loc.replace('_', '-')})"
+        elif (ENV_PREFIX + loc).lower() in lowered_env:
+            source = f" (from {ENV_PREFIX}{loc.upper()})"
+        elif config_file and loc in _FileSource.values:
+            source = f" (from {config_file})"
+        if loc == "config":
+            parts.append(msg)
+        else:
+            parts.append(f"{loc}{source}: {msg}")
+    more = len(exc.errors()) - 3
+    tail = f"; and {more} more" if more > 0 else ""
+    return "invalid config: " + "; ".join(parts) + tail
+
+
+FIELD_HELP: dict[str, str] = {
+    "id": "this rover's name, unique in the swarm",
+    "team": "sub-team; coverage is shared within a team only",
+    "role": "explorer, or dd_blocker (drawn to disabling devices that repel everyone else)",
+    "sw_lat": "field south-west corner latitude (degrees)",
+    "sw_lon": "field south-west corner longitude (degrees)",
+    "ne_lat": "field north-east corner latitude (degrees)",
+    "ne_lon": "field north-east corner longitude (degrees)",
+    "home_lat": "home/rally point latitude (default: field centre)",
+    "home_lon": "home/rally point longitude (default: field centre)",
+    "control_rate_hz": "control loop rate (Hz)",
+    "K": "basis modes per axis",
+    "horizon": "controller look-ahead in ticks",
+    "max_speed": "top ground speed (m/s)",
+    "dropout_s": "a peer silent this long drops out of the team's coverage",
+    "telemetry_timeout_s": "hold when vehicle telemetry is older than this (s)",
+    "target_ttl_s": "hold when the target is older than this (s); unset: targets persist",
+    "fence_lookahead_s": "geofence look-ahead: motion that would cross a wall within this time is clipped (s)",
+    "home_tolerance_m": "a recalled rover within this distance of home holds (m)",
+    "driver": "vehicle driver: sim (embedded simulated rover) or mavsdk",
+    "mavlink_url": "MAVLink connection for the mavsdk driver",
+    "sim_time_scale": "simulated seconds per wall second (sim driver only)",
+    "http_host": "operator API address",
+    "http_port": "operator API port",
+    "gossip_group": "UDP multicast group of the swarm",
+    "gossip_port": "UDP port of the swarm",
+    "swarm_key": "64 hex digits (32 bytes) authenticating swarm messages",
+    "token": "bearer token of the operator API (16+ characters)",
+    "insecure": "allow running gossip and API without key/token (bench use only)",
+    "state_dir": "where state, mission log and status live (default: $XDG_STATE_HOME/rover-agent/ID)",
+    "log_format": "text (human-readable) or json (one object per line)",
+    "log_level": "debug, info, warning or error",
+    "trajectory_hz": "mission-log trajectory sample rate (Hz)",
+}

@@ -1,0 +1,139 @@
+"""Gossip figures on this host: ``python -m tests.comms.measure_figures`` prints one JSON object.
+
+- target propagation to N local rovers (median, max over repeated targets),
+- bytes/s sent per rover at the default rates,
+- CPU of one rover receiving the STATE of 50 peers (simulated from one sender process).
+
+Not collected by pytest (no ``test_`` prefix): it takes about a minute and its numbers are
+for people, not assertions.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+from typing import Any
+
+from .conftest import KEY_HEX, Child, free_port, selftest_argv, unique_group
+
+
+def _start(n: int, *extra: str) -> list[Child]:
+    group, port = unique_group(), free_port()
+    args = ("--key", KEY_HEX, "--group", group, "--port", str(port), "--interface", "127.0.0.1", *extra)
+    kids = [Child(f"r{i}", selftest_argv(f"r{i}", *args)) for i in range(n)]
+    for k in kids:
+        assert k.wait_for(lambda e: e["ev"] == "ready", 60) is not None
+    for k in kids:
+        assert k.wait_for(lambda e: e["ev"] == "peers" and len(e["peers"]) >= n - 1, 20) is not None
+    return kids
+
+
+def propagation(n: int, repeats: int = 10) -> dict[str, Any]:
+    kids = _start(n)
+    try:
+        delays: list[float] = []
+        for rep in range(repeats):
+            origin = kids[rep % n]
+            m = len(origin.events)
+            origin.send(op="target")
+            ev = origin.wait_for(lambda e, o=origin, m=m: e["ev"] == "originated" and o.events.index(e) >= m, 5)
+            assert ev is not None
+            version, t0 = ev["version"], ev["t"]
+            for k in kids:
+                if k is not origin:
+                    got = k.wait_for(lambda e, v=version: e["ev"] == "target" and e["version"] == v, 5)
+                    assert got is not None, f"{k.name} missed {version}"
+                    delays.append(got["t"] - t0)
+            time.sleep(0.3)
+        return {"rovers": n, "samples": len(delays), "median_ms": round(statistics.median(delays) * 1e3, 2),
+                "max_ms": round(max(delays) * 1e3, 2)}
+    finally:
+        for k in kids:
+            k.stop()
+
+
+def bytes_per_second(n: int = 5, seconds: float = 20.0) -> dict[str, Any]:
+    kids = _start(n)
+    try:
+        s0 = [k.stats()["stats"]["bytes_out"] for k in kids]
+        t0 = time.monotonic()
+        time.sleep(seconds)
+        s1 = [k.stats()["stats"]["bytes_out"] for k in kids]
+        dt = time.monotonic() - t0
+        rates = [(b - a) / dt for a, b in zip(s0, s1, strict=True)]
+        return {"rovers": n, "udp_payload_bytes_per_s": round(statistics.mean(rates), 1),
+                "with_ip_udp_headers": round(statistics.mean(rates) * (1 + 28 / 542), 1)}
+    finally:
+        for k in kids:
+            k.stop()
+
+
+_SENDERS = r"""
+import socket, sys, time, random
+from rover_agent.comms.wire import Codec, StateMsg, new_boot_id
+group, port, n, seconds = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), float(sys.argv[4])
+codec = Codec(bytes.fromhex(sys.argv[5]))
+s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+s.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton("127.0.0.1"))
+boots = [new_boot_id() for _ in range(n)]
+ck = tuple(random.random() for _ in range(100))
+seq = 0
+t_end = time.monotonic() + seconds
+next_t = time.monotonic()
+while time.monotonic() < t_end:
+    seq += 1
+    for i in range(n):
+        m = StateMsg(sender=f"sim{i:02d}", team="a", boot_id=boots[i], seq=seq, K=10, ck=ck, x=float(i), y=1.0)
+        s.sendto(codec.encode(m), (group, port))
+    next_t += 0.5
+    time.sleep(max(0.0, next_t - time.monotonic()))
+"""
+
+
+def _cpu_seconds(pid: int) -> float:
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def cpu_receiving(peers: int = 50, seconds: float = 20.0) -> dict[str, Any]:
+    group, port = unique_group(), free_port()
+    rx = Child("rx", selftest_argv("rx", "--key", KEY_HEX, "--group", group, "--port", str(port),
+                                   "--interface", "127.0.0.1"))
+    assert rx.wait_for(lambda e: e["ev"] == "ready", 30) is not None
+    try:
+        idle0, t0 = _cpu_seconds(rx.proc.pid), time.monotonic()
+        time.sleep(5)
+        idle = (_cpu_seconds(rx.proc.pid) - idle0) / (time.monotonic() - t0)
+        tx = subprocess.Popen([sys.executable, "-c", _SENDERS, group, str(port), str(peers), str(seconds + 2), KEY_HEX])
+        time.sleep(2)
+        c0, t0 = _cpu_seconds(rx.proc.pid), time.monotonic()
+        n0 = rx.stats()["stats"]["packets_in"]
+        time.sleep(seconds)
+        c1, t1 = _cpu_seconds(rx.proc.pid), time.monotonic()
+        st = rx.stats()
+        tx.wait(timeout=30)
+        rate = (st["stats"]["packets_in"] - n0) / (t1 - t0)
+        return {"peers": peers, "packets_in_per_s": round(rate, 1), "cpu_percent_of_one_core": round(100 * (c1 - c0) / (t1 - t0), 2),
+                "idle_cpu_percent": round(100 * idle, 2), "peers_listed": len(st["peers"]),
+                "rejected": st["stats"]["rejected"]}
+    finally:
+        rx.stop()
+
+
+def main() -> None:
+    out = {
+        "propagation_5": propagation(5),
+        "propagation_20": propagation(20),
+        "bytes_per_rover": bytes_per_second(),
+        "cpu_50_peers": cpu_receiving(),
+    }
+    print(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,280 @@
+"""Wire format: round trips, size limits, every rejection reason, the replay guard."""
+
+from __future__ import annotations
+
+import math
+import struct
+
+import pytest
+
+from rover_agent.comms.wire import (
+    MAX_DATAGRAM,
+    Codec,
+    CommandAction,
+    CommandMsg,
+    DetectionMsg,
+    MarkerAction,
+    MarkerInfo,
+    MarkerMsg,
+    Reason,
+    Rejected,
+    ReplayGuard,
+    StateMsg,
+    TargetMsg,
+    Version,
+    WireError,
+    decode,
+    encode,
+    parse_key,
+)
+
+KEY = bytes(range(32))
+OTHER_KEY = bytes(range(1, 33))
+LONG_ID = "rover-" + "x" * 58  # 64 characters, the longest id the daemon allows
+
+
+def realistic_markers(n: int = 10) -> tuple[MarkerInfo, ...]:
+    return tuple(
+        MarkerInfo(id=f"rover-{i % 7:02d}-{100 + i}", kind="ee" if i % 3 else "dd", x=12.5 * i, y=7.25 * i, weight=1.0 + i)
+        for i in range(n)
+    )
+
+
+def samples(sender: str = "r1", team: str = "alpha", K: int = 10) -> list:
+    v = Version(7, "r9")
+    return [
+        StateMsg(sender=sender, team=team, boot_id=2**64 - 1, seq=1, role="dd-blocker", send_time=1234.5, x=1.5, y=-2.25,
+                 lat=40.4406, lon=-79.9959, vx=0.5, vy=-0.25, battery=0.75, mode="stop", target_version=v,
+                 command_version=Version(3, "r2"), markers_digest=2**32 - 1, detections_digest=7, coverage_s=60.0, K=K,
+                 ck=tuple(float(i) / 8 for i in range(K * K))),
+        StateMsg(sender=sender, team=team, boot_id=1, seq=2),  # a rover that has nothing yet
+        TargetMsg(sender=sender, team=team, boot_id=3, seq=3, version=v, K=K, lengths=(450.0, 225.0),
+                  phik=tuple(1.0 / (1 + i) for i in range(K * K)), markers=realistic_markers()),
+        TargetMsg(sender=sender, team=team, boot_id=3, seq=4, version=Version(8, "r1"), K=K, lengths=(10.0, 10.0),
+                  cleared=True),
+        MarkerMsg(sender=sender, team=team, boot_id=3, seq=5, version=v, action=MarkerAction.ADD, id="egg-1", kind="ee",
+                  x=3.0, y=4.0, weight=2.0),
+        MarkerMsg(sender=sender, team=team, boot_id=3, seq=6, version=v, action=MarkerAction.REMOVE, id="egg-1", kind="dd"),
+        DetectionMsg(sender=sender, team=team, boot_id=3, seq=7, version=v, tag_id=2**32 - 1, kind="dd", x=1.0, y=2.0,
+                     lat=-33.9, lon=151.2, detector="r5"),
+        CommandMsg(sender=sender, team=team, boot_id=3, seq=8, version=v, action=CommandAction.STOP),
+        CommandMsg(sender=sender, team=team, boot_id=3, seq=9, version=v, action=CommandAction.RESUME),
+        CommandMsg(sender=sender, team=team, boot_id=3, seq=10, version=v, action=CommandAction.RECALL),
+    ]
+
+
+def approx_equal(a: object, b: object) -> bool:
+    """Equality with float32 rounding of the fields that travel as float32."""
+    if type(a) is not type(b):
+        return False
+    for name in a.__dataclass_fields__:  # type: ignore[attr-defined]
+        x, y = getattr(a, name), getattr(b, name)
+        if isinstance(x, float):
+            if not math.isclose(x, y, rel_tol=1e-6, abs_tol=1e-6):
+                return False
+        elif isinstance(x, tuple) and x and isinstance(x[0], float):
+            if len(x) != len(y) or not all(math.isclose(p, q, rel_tol=1e-6, abs_tol=1e-6) for p, q in zip(x, y, strict=True)):
+                return False
+        elif isinstance(x, tuple) and x and isinstance(x[0], MarkerInfo):
+            if len(x) != len(y) or not all(approx_equal(p, q) for p, q in zip(x, y, strict=True)):
+                return False
+        elif x != y:
+            return False
+    return True
+
+
+@pytest.mark.parametrize("key", [KEY, None], ids=["sealed", "plain"])
+@pytest.mark.parametrize("index", range(len(samples())))
+def test_round_trip_every_kind(key: bytes | None, index: int) -> None:
+    msg = samples()[index]
+    data = encode(msg, key)
+    assert len(data) <= MAX_DATAGRAM
+    back = decode(data, key)
+    assert approx_equal(back, msg), (back, msg)
+
+
+def test_sizes_at_k10_with_long_ids_and_realistic_markers() -> None:
+    sizes = {}
+    for msg in samples(sender=LONG_ID, team="t" * 64):
+        data = Codec(KEY).encode(msg)
+        sizes[type(msg).__name__] = max(sizes.get(type(msg).__name__, 0), len(data))
+        assert len(data) <= MAX_DATAGRAM
+    assert sizes["StateMsg"] < 900  # c_k is 400 bytes of it
+    assert sizes["TargetMsg"] <= MAX_DATAGRAM
+
+
+def test_target_too_big_fails_clearly_at_encode() -> None:
+    msg = TargetMsg(sender="r1", team="a", version=Version(1, "r1"), K=10, lengths=(1.0, 1.0),
+                    phik=(0.0,) * 100, markers=realistic_markers(40))
+    with pytest.raises(WireError, match=r"needs \d+ bytes > 1200 .*40 markers"):
+        encode(msg, KEY)
+    # How many realistic markers still fit beside K = 10 coefficients: well above a field's worth.
+    fits = max(n for n in range(0, 60) if _fits(n))
+    assert fits >= 20
+
+
+def _fits(n: int) -> bool:
+    msg = TargetMsg(sender="r1", team="alpha", version=Version(1, "r1"), K=10, lengths=(1.0, 1.0),
+                    phik=(0.0,) * 100, markers=realistic_markers(n))
+    try:
+        encode(msg, KEY)
+    except WireError:
+        return False
+    return True
+
+
+@pytest.mark.parametrize("bad", [
+    StateMsg(sender="bad id", team="a"),
+    StateMsg(sender="r1", team=""),
+    StateMsg(sender="r1", team="a", x=math.nan),
+    StateMsg(sender="r1", team="a", x=1e39),  # not a float32
+    StateMsg(sender="r1", team="a", K=3, ck=(1.0,)),
+    StateMsg(sender="r1", team="a", K=17, ck=(1.0,) * 289),
+    StateMsg(sender="r1", team="a", role="r" * 17),
+    StateMsg(sender="r1", team="a", seq=2**64),
+    DetectionMsg(sender="r1", team="a", version=Version(1, "r1"), tag_id=2**32, kind="ee", x=0, y=0),
+    MarkerMsg(sender="r1", team="a", version=Version(1, "r1"), action=MarkerAction.ADD, id="m", kind="xx"),  # type: ignore[arg-type]
+])
+def test_encode_refuses_invalid_messages(bad: object) -> None:
+    with pytest.raises(WireError):
+        encode(bad, KEY)  # type: ignore[arg-type]
+
+
+def _reason(data: bytes, key: bytes | None = KEY, **kw: object) -> str:
+    with pytest.raises(Rejected) as info:
+        decode(data, key, **kw)  # type: ignore[arg-type]
+    return info.value.reason.value
+
+
+def test_each_rejection_reason() -> None:
+    state = samples()[0]
+    good = encode(state, KEY)
+    plain = encode(state, None)
+    assert _reason(b"") == "truncated"
+    assert _reason(b"X") == "bad_magic"
+    assert _reason(b"XX" + good[2:]) == "bad_magic"
+    assert _reason(good[:10]) == "truncated"
+    assert _reason(good[:2] + b"\x09" + good[3:]) == "bad_version"
+    assert _reason(good[:4] + b"\x05" + good[5:]) == "auth_failed"  # kind is authenticated
+    assert _reason(good[:4] + b"\x63" + good[5:]) == "bad_kind"
+    assert _reason(good[:6] + bytes([good[6] ^ 1]) + good[7:]) == "auth_failed"  # boot id too
+    assert good[21:27] == b"\x05alpha"
+    assert _reason(good[:22] + b"b" + good[23:]) == "auth_failed"  # and the team
+    assert _reason(good[:3] + b"\x80" + good[4:]) == "bad_field"  # unknown flag bit
+    assert _reason(good + b"\x00" * (MAX_DATAGRAM + 1 - len(good))) == "oversize"
+    assert _reason(good[:-1] + bytes([good[-1] ^ 1])) == "auth_failed"
+    assert _reason(good, OTHER_KEY) == "auth_failed"
+    assert _reason(plain, KEY) == "unsealed"
+    assert _reason(good, None) == "no_key"
+    assert _reason(plain[:-1] + bytes([plain[-1] ^ 1]), None) == "bad_checksum"
+    assert _reason(good, KEY, team="beta") == "wrong_team"
+    # A header length byte pointing past the end.
+    cut = bytearray(plain)
+    cut[21] = 200
+    assert _reason(bytes(cut), None) in {"truncated", "bad_field"}
+
+
+def test_decoder_validates_fields_even_under_a_valid_seal() -> None:
+    """An authentic but buggy (or key-holding but hostile) sender cannot push garbage through."""
+    codec = Codec(KEY)
+    from rover_agent.comms import wire
+
+    def sealed(kind: wire.Kind, body: bytes) -> bytes:
+        msg = StateMsg(sender="r1", team="a", boot_id=1, seq=1)
+        head = bytearray(wire._header(msg, wire.FLAG_SEALED))
+        head[4] = int(kind)
+        nonce = b"\x01" * 12
+        return bytes(head) + nonce + codec._cipher.encrypt(nonce, body, bytes(head))  # type: ignore[union-attr]
+
+    valid_cmd = wire._encode_body(samples()[7])
+    assert isinstance(codec.decode(sealed(wire.Kind.COMMAND, valid_cmd)), CommandMsg)
+    assert _codec_reason(codec, sealed(wire.Kind.COMMAND, valid_cmd + b"\x00")) == "trailing_bytes"
+    assert _codec_reason(codec, sealed(wire.Kind.COMMAND, valid_cmd[:-1] + b"\x09")) == "bad_field"
+    assert _codec_reason(codec, sealed(wire.Kind.COMMAND, b"\x00" * 8 + b"\x00" + b"\x03")) == "bad_field"  # version 0
+    nan_state = bytearray(wire._encode_body(samples()[0]))
+    role_len = nan_state[0]
+    struct.pack_into(">d", nan_state, 1 + role_len, math.inf)  # send_time
+    assert _codec_reason(codec, sealed(wire.Kind.STATE, bytes(nan_state))) == "bad_field"
+    bad_name = bytearray(valid_cmd)
+    bad_name[9] = 0xFF  # first byte of the origin id: not in the charset
+    assert _codec_reason(codec, sealed(wire.Kind.COMMAND, bytes(bad_name))) == "bad_field"
+
+
+def _codec_reason(codec: Codec, data: bytes) -> str:
+    with pytest.raises(Rejected) as info:
+        codec.decode(data)
+    return info.value.reason.value
+
+
+def test_nonces_differ_and_ciphertext_hides_the_body() -> None:
+    msg = samples()[7]
+    a, b = encode(msg, KEY), encode(msg, KEY)
+    assert a != b  # fresh random nonce each time
+    assert wire_body_visible(encode(msg, None), msg) and not wire_body_visible(a, msg)
+
+
+def wire_body_visible(data: bytes, msg: CommandMsg) -> bool:
+    return msg.version.origin.encode() in data
+
+
+def test_parse_key() -> None:
+    assert parse_key("00" * 32) == bytes(32)
+    assert parse_key(None) is None
+    for bad in ("00" * 31, "zz" * 32, "00" * 33):
+        with pytest.raises(WireError):
+            parse_key(bad)
+
+
+def test_version_and_command_order() -> None:
+    assert Version(2, "a") > Version(1, "z") > Version(1, "b")
+    stop = CommandMsg(sender="a", team="t", version=Version(5, "a"), action=CommandAction.STOP)
+    resume_same = CommandMsg(sender="z", team="t", version=Version(5, "z"), action=CommandAction.RESUME)
+    resume_after = CommandMsg(sender="a", team="t", version=Version(6, "a"), action=CommandAction.RESUME)
+    assert stop.order > resume_same.order  # concurrent: STOP wins whatever the ids
+    assert resume_after.order > stop.order  # a RESUME that saw the STOP wins
+
+
+# ----------------------------------------------------------------------------- replay guard
+
+
+def test_replay_guard_window_reordering_and_duplicates() -> None:
+    g = ReplayGuard(window=64)
+    for s in (5, 3, 4, 1, 2, 10, 7):
+        g.accept("r1", 1, s, now=0.0)
+    for s in (5, 3, 10, 7, 1):
+        with pytest.raises(Rejected) as info:
+            g.accept("r1", 1, s, now=0.0)
+        assert info.value.reason is Reason.REPLAY
+    g.accept("r1", 1, 6, now=0.0)  # reordered, inside the window: passes once
+    g.accept("r1", 1, 200, now=0.0)
+    with pytest.raises(Rejected):
+        g.accept("r1", 1, 200 - 64, now=0.0)  # fell out of the window
+    g.accept("r1", 1, 200 - 63, now=0.0)
+    g.accept("r2", 1, 5, now=0.0)  # senders are independent
+
+
+def test_replay_guard_boot_ids() -> None:
+    g = ReplayGuard(reboot_quiet_s=2.0)
+    g.accept("r1", 111, 500, now=0.0)
+    with pytest.raises(Rejected) as info:
+        g.accept("r1", 222, 1, now=1.0)  # second boot while the first still talks
+    assert info.value.reason is Reason.BOOT_CONFLICT
+    g.accept("r1", 222, 1, now=3.0)  # after a silence: a restart, sequence starts again
+    g.accept("r1", 222, 2, now=3.1)
+    with pytest.raises(Rejected) as info:
+        g.accept("r1", 111, 501, now=100.0)  # the old run, replayed later: never again
+    assert info.value.reason is Reason.STALE_BOOT
+    assert g.current_boot("r1") == 222
+
+
+def test_replay_guard_memory_is_bounded() -> None:
+    g = ReplayGuard(max_senders=100)
+    for i in range(1000):
+        g.accept(f"r{i}", 1, 1, now=float(i))
+    assert len(g._senders) <= 100
+
+
+def test_encode_refuses_non_ascii_and_wrong_types_with_wire_error() -> None:
+    for bad in (StateMsg(sender="rövér", team="a"), StateMsg(sender="r1", team="a", K=1, ck=(None,))):  # type: ignore[arg-type]
+        with pytest.raises(WireError):
+            encode(bad, KEY)
