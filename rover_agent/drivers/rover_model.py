@@ -12,7 +12,8 @@ from dataclasses import dataclass, field
 @dataclass
 class RoverParams:
     max_speed: float = 2.0  # m/s
-    max_accel: float = 1.0  # m/s^2
+    max_accel: float = 1.0  # m/s^2, speeding up
+    max_brake: float = 4.0  # m/s^2, slowing down: a failsafe stop from 2 m/s takes 0.5 s
     max_turn_rate: float = 1.5  # rad/s
     battery_m: float = 20_000.0  # distance a full battery lasts, metres
     heading_gain: float = 2.5  # 1/s: turn rate per radian of heading error
@@ -43,7 +44,7 @@ class RoverModel:
             want *= max(0.0, math.cos(err))
         if self.battery <= 0.0:
             want = 0.0
-        dv = max(-p.max_accel * dt, min(p.max_accel * dt, want - self.speed))
+        dv = max(-p.max_brake * dt, min(p.max_accel * dt, want - self.speed))
         self.speed = max(0.0, self.speed + dv)
         dist = self.speed * dt
         self.east += dist * math.cos(self.heading)

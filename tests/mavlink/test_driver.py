@@ -1,0 +1,213 @@
+"""MavsdkDriver against a `rover-agent vehicle-sim` child over UDP on loopback.
+
+The driver runs on this process's event loop; the vehicle is watched twice, through the
+driver's telemetry and through the simulator's own status lines.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from collections.abc import Awaitable, Callable
+from typing import Any
+
+import pymap3d
+
+from rover_agent.drivers.base import Telemetry
+from rover_agent.drivers.mavsdk_driver import MavsdkDriver
+from rover_agent.vehicle_sim import DEFAULT_HOME_LAT, DEFAULT_HOME_LON
+
+from .conftest import VehicleProc, free_udp_port, median, record
+
+
+def local(t: Telemetry) -> tuple[float, float]:
+    east, north, _ = pymap3d.geodetic2enu(t.lat, t.lon, 0.0, DEFAULT_HOME_LAT, DEFAULT_HOME_LON, 0.0)
+    return float(east), float(north)
+
+
+async def drive(driver: MavsdkDriver, v_east: float, v_north: float, seconds: float, hz: float = 10.0) -> None:
+    """Command a velocity the way the daemon's control loop does: renewed every tick."""
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        await driver.set_velocity(v_east, v_north)
+        await asyncio.sleep(1.0 / hz)
+
+
+async def until(cond: Callable[[], bool], timeout: float, step: float = 0.01) -> float:
+    """Wait (without blocking the loop) until cond() holds; returns the monotonic time it did."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return time.monotonic()
+        await asyncio.sleep(step)
+    raise AssertionError("condition not met in time")
+
+
+async def vehicle_state(sim: VehicleProc, pred: Callable[[dict[str, Any]], bool], timeout: float) -> dict[str, Any]:
+    """Like VehicleProc.wait_for, but yielding to the loop: a blocking wait would freeze the
+    driver's setpoint stream and trip the vehicle's failsafe."""
+    try:
+        await until(lambda: (last := sim.latest()) is not None and pred(last), timeout)
+    except AssertionError:
+        raise AssertionError(f"vehicle never reached the state; last {sim.latest()}\n{sim.log_tail()}") from None
+    return sim.latest()  # type: ignore[return-value]
+
+
+class LoopLag:
+    """Largest delay of a 20 ms ticker: proves the event loop stays responsive."""
+
+    def __init__(self) -> None:
+        self.worst = 0.0
+        self._task: asyncio.Task[None] | None = None
+
+    async def _run(self) -> None:
+        while True:
+            t = time.monotonic()
+            await asyncio.sleep(0.02)
+            self.worst = max(self.worst, time.monotonic() - t - 0.02)
+
+    def __enter__(self) -> LoopLag:
+        self._task = asyncio.create_task(self._run())
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        assert self._task is not None
+        self._task.cancel()
+
+
+def run(coro: Awaitable[None]) -> None:
+    asyncio.run(asyncio.wait_for(coro, 90))  # type: ignore[arg-type]
+
+
+def test_connect_arm_offboard_and_move(vehicle_sims: Callable[..., VehicleProc]) -> None:
+    port = free_udp_port()
+    sim = vehicle_sims(port)
+
+    async def scenario() -> None:
+        driver = MavsdkDriver(f"udpin://0.0.0.0:{port}", connect_timeout_s=20)
+        try:
+            await driver.connect()
+            first = driver.telemetry()
+            assert first is not None and first.link == "up"
+            await vehicle_state(sim, lambda s: s["armed"] and s["mode"] == "offboard", 3)
+            e0, n0 = local(first)
+
+            await drive(driver, 0.0, 1.0, 3.0)  # north
+            t = driver.telemetry()
+            assert t is not None and t.armed and t.mode == "offboard"
+            e1, n1 = local(t)
+            assert n1 - n0 > 1.2, (n0, n1)
+            assert abs(e1 - e0) < 0.5 * (n1 - n0)
+            assert t.v_north > 0.5
+            assert 0.0 < t.battery <= 1.0
+            # The simulator agrees about where the vehicle is (it is 20 Hz fresh; allow 0.3 m).
+            s = sim.latest()
+            assert s is not None
+            assert abs(s["north"] - n1) < 0.3 + 2.0 * 0.1 and abs(s["east"] - e1) < 0.3
+
+            await drive(driver, 1.0, 0.0, 2.5)  # east
+            e2, n2 = local(driver.telemetry())  # type: ignore[arg-type]
+            assert e2 - e1 > 0.8, (e1, e2)
+
+            # The caller stops renewing the command while the loop is fine: the driver itself
+            # streams zero after command_timeout_s, the vehicle stays in offboard and stops.
+            stopped_at = time.monotonic()
+            await vehicle_state(sim, lambda s: s["speed"] < 0.02, 3)
+            assert time.monotonic() - stopped_at < 0.5 + 1.0 + 0.5  # timeout + braking + slack
+            assert sim.latest()["mode"] == "offboard", sim.log_tail()  # type: ignore[index]
+
+            # Return home by driving to the point.
+            await driver.return_home(DEFAULT_HOME_LAT, DEFAULT_HOME_LON)
+            await until(lambda: math.hypot(*local(driver.telemetry())) < 1.5, 15)  # type: ignore[arg-type]
+        finally:
+            await driver.close()
+        assert driver.telemetry() is not None and driver.telemetry().link == "down"  # type: ignore[union-attr]
+        await vehicle_state(sim, lambda s: s["mode"] == "hold", 2)
+
+    run(scenario())
+    assert sim.stop() == 0
+
+
+def test_link_loss_and_reconnect(vehicle_sims: Callable[..., VehicleProc]) -> None:
+    port = free_udp_port()
+    sim = vehicle_sims(port)
+    downs: list[float] = []
+    reconnects: list[float] = []
+    rebuild_reconnect: list[float] = []
+    process_start: list[float] = []
+
+    async def scenario() -> None:
+        driver = MavsdkDriver(f"udpin://0.0.0.0:{port}", connect_timeout_s=20, rebuild_after_s=3.0)
+        current = sim
+        try:
+            await driver.connect()
+            with LoopLag() as lag:
+                for cycle in range(4):
+                    await drive(driver, 0.5, 0.0, 0.6)
+                    killed = current.kill()
+                    async def keep_commanding() -> None:
+                        while True:
+                            await driver.set_velocity(0.5, 0.0)
+                            await asyncio.sleep(0.1)
+                    cmd = asyncio.create_task(keep_commanding())
+                    try:
+                        down = await until(lambda: driver.telemetry().link == "down", 2.5)  # type: ignore[union-attr]
+                        downs.append(down - killed)
+                        assert down - killed < 2.0
+                        # The last cycle stays away past rebuild_after_s: a fresh MAVSDK instance.
+                        long_outage = cycle == 3
+                        sessions = driver.sessions_opened
+                        await asyncio.sleep(3.5 if long_outage else 0.3)
+                        current = vehicle_sims(port)
+                        started = time.monotonic()
+                        await until(lambda: driver.telemetry().link == "up", 15)  # type: ignore[union-attr]
+                        await until(lambda: (current.latest() or {}).get("mode") == "offboard", 15)
+                        now = time.monotonic()
+                        first_status = current.snapshot()[0]["t"]
+                        (rebuild_reconnect if long_outage else reconnects).append(now - first_status)
+                        process_start.append(now - started)
+                        if long_outage:
+                            assert driver.sessions_opened > sessions
+                        # It resumes: the command still being renewed moves the new vehicle east.
+                        await vehicle_state(current, lambda s: s["east"] > 0.2, 5)
+                    finally:
+                        cmd.cancel()
+            assert lag.worst < 0.25, f"event loop stalled {lag.worst:.3f} s"
+        finally:
+            await driver.close()
+
+    run(scenario())
+    record("kill -> link down, s (median of %d)" % len(downs), round(median(downs), 3))
+    record("vehicle up again -> driver up and vehicle in offboard, s (median of %d)" % len(reconnects), round(median(reconnects), 3))
+    record("same after a rebuild of the MAVSDK instance, s", [round(x, 3) for x in rebuild_reconnect])
+    record("vehicle-sim process start -> offboard, s", [round(x, 3) for x in process_start])
+
+
+def test_return_through_the_autopilot_then_back_to_offboard(vehicle_sims: Callable[..., VehicleProc]) -> None:
+    port = free_udp_port()
+    sim = vehicle_sims(port)
+
+    async def scenario() -> None:
+        driver = MavsdkDriver(f"udpin://0.0.0.0:{port}", connect_timeout_s=20, return_mode="rtl")
+        try:
+            await driver.connect()
+            await drive(driver, 1.0, 0.0, 2.5)
+            away = sim.latest()
+            assert away is not None and away["east"] > 1.0
+            await driver.return_home(DEFAULT_HOME_LAT, DEFAULT_HOME_LON)
+            await vehicle_state(sim, lambda s: s["mode"] == "return", 2)
+            back = await vehicle_state(sim, lambda s: s["mode"] == "hold", 15)
+            assert math.hypot(back["east"], back["north"]) < 1.0
+            # While the autopilot returns the driver sent nothing and did not take it back.
+            assert driver.telemetry().mode in ("return", "hold")  # type: ignore[union-attr]
+            # A new velocity command takes the vehicle back into offboard at once.
+            started = time.monotonic()
+            moving = asyncio.create_task(drive(driver, 0.0, 1.0, 3.0))
+            await vehicle_state(sim, lambda s: s["mode"] == "offboard" and s["speed"] > 0.3, 3)
+            assert time.monotonic() - started < 3.0
+            await moving
+        finally:
+            await driver.close()
+
+    run(scenario())

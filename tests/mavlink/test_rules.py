@@ -1,0 +1,123 @@
+"""The decisions of the vehicle simulator and of MavsdkDriver, without any link: what each one
+drives at, given its state."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import math
+import time
+
+import pymap3d
+import pytest
+
+from rover_agent.drivers.base import DriverError
+from rover_agent.drivers.mavsdk_driver import VELOCITY_ONLY_TYPE_MASK, MavsdkDriver
+from rover_agent.vehicle_sim import VehicleSim, add_arguments
+
+
+def sim(*argv: str) -> VehicleSim:
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    return VehicleSim(parser.parse_args(list(argv)))
+
+
+def setpoint(**kw: object) -> dict[str, object]:
+    base: dict[str, object] = {"target_system": 1, "coordinate_frame": 1, "type_mask": VELOCITY_ONLY_TYPE_MASK, "vx": 1.0, "vy": -0.5}
+    base.update(kw)
+    return base
+
+
+def test_sim_takes_only_velocity_setpoints_in_local_ned_for_itself() -> None:
+    v = sim()
+    v.on_setpoint(setpoint(target_system=7), 1.0)
+    v.on_setpoint(setpoint(coordinate_frame=8), 1.0)
+    v.on_setpoint(setpoint(type_mask=0b111 << 3), 1.0)
+    v.on_setpoint(setpoint(vx=float("nan")), 1.0)
+    assert v.setpoint is None
+    v.on_setpoint(setpoint(), 2.0)
+    assert v.setpoint is not None and (v.setpoint.v_north, v.setpoint.v_east) == (1.0, -0.5)
+
+
+def test_sim_offboard_follows_fresh_setpoints_and_fails_safe_after_timeout() -> None:
+    v = sim("--failsafe-s", "0.5")
+    v.armed, v.mode = True, "offboard"
+    v.on_setpoint(setpoint(), 10.0)
+    assert v.commanded_velocity(10.4) == (-0.5, 1.0)  # (east, north)
+    assert v.commanded_velocity(10.51) == (0.0, 0.0)
+    assert v.mode == "hold" and v.failsafes == 1
+    # Hold is sticky: a late setpoint does not start it again; only a mode change does.
+    v.on_setpoint(setpoint(), 11.0)
+    assert v.commanded_velocity(11.1) == (0.0, 0.0)
+
+
+def test_sim_disarmed_never_moves_and_return_drives_home_then_holds() -> None:
+    v = sim()
+    v.mode = "offboard"
+    v.on_setpoint(setpoint(), 1.0)
+    assert v.commanded_velocity(1.1) == (0.0, 0.0)
+    v.armed, v.mode = True, "return"
+    v.model.east, v.model.north = 30.0, 40.0
+    ve, vn = v.commanded_velocity(2.0)
+    assert ve < 0 and vn < 0 and math.isclose(math.atan2(vn, ve), math.atan2(-40, -30))
+    v.model.east, v.model.north = 0.2, 0.1
+    assert v.commanded_velocity(3.0) == (0.0, 0.0) and v.mode == "hold"
+
+
+def test_sim_status_position_is_home_plus_local_offset() -> None:
+    v = sim("--home-lat", "47.0", "--home-lon", "8.0")
+    v.model.east, v.model.north = 100.0, -50.0
+    s = v.status(5.0)
+    e, n, _ = pymap3d.geodetic2enu(s["lat"], s["lon"], 0.0, 47.0, 8.0, 0.0)
+    assert abs(e - 100.0) < 0.01 and abs(n + 50.0) < 0.01
+
+
+def fresh_driver(**options: object) -> MavsdkDriver:
+    d = MavsdkDriver("udpin://0.0.0.0:1", **options)  # never connected
+    d._latest.lat, d._latest.lon = 40.0, -88.0
+    d._latest.position_stamp = time.monotonic()
+    return d
+
+
+def test_driver_streams_a_command_only_while_it_is_renewed() -> None:
+    d = fresh_driver(command_timeout_s=0.5)
+    asyncio.run(d.set_velocity(0.7, -0.2))
+    now = time.monotonic()
+    assert d._desired_velocity(now) == (0.7, -0.2)
+    assert d._desired_velocity(now + 0.6) == (0.0, 0.0)
+
+
+def test_driver_holds_while_the_link_is_down() -> None:
+    d = fresh_driver(link_timeout_s=1.0)
+    asyncio.run(d.set_velocity(1.0, 0.0))
+    d._latest.position_stamp = time.monotonic() - 1.5
+    assert d._desired_velocity(time.monotonic()) == (0.0, 0.0)
+    t = d.telemetry()
+    assert t is not None and t.link == "down"
+
+
+def test_driver_goto_points_at_the_home_and_stops_there() -> None:
+    d = fresh_driver(return_speed=1.5, arrive_radius_m=1.0)
+    home_lat, home_lon, _ = pymap3d.enu2geodetic(-30.0, 40.0, 0.0, 40.0, -88.0, 0.0)
+    asyncio.run(d.return_home(float(home_lat), float(home_lon)))
+    ve, vn = d._desired_velocity(time.monotonic())  # type: ignore[misc]
+    assert math.isclose(math.hypot(ve, vn), 1.5, rel_tol=1e-6)
+    assert math.isclose(math.atan2(vn, ve), math.atan2(40.0, -30.0), abs_tol=1e-3)
+    d._latest.lat, d._latest.lon = float(home_lat), float(home_lon)
+    assert d._desired_velocity(time.monotonic()) == (0.0, 0.0)
+
+
+def test_driver_rejects_bad_input_and_options() -> None:
+    d = fresh_driver()
+    with pytest.raises(DriverError):
+        asyncio.run(d.set_velocity(float("nan"), 0.0))
+    with pytest.raises(DriverError):
+        asyncio.run(d.return_home(float("inf"), 0.0))
+    with pytest.raises(ValueError):
+        MavsdkDriver("udpin://0.0.0.0:1", stream_hz=2.0)
+    with pytest.raises(DriverError):
+        asyncio.run(fresh_driver(return_mode="rtl").return_home(40.0, -88.0))  # no link to ask
+
+
+def test_driver_telemetry_is_none_before_the_first_fix() -> None:
+    assert MavsdkDriver("udpin://0.0.0.0:1").telemetry() is None
