@@ -259,24 +259,16 @@ def role_view(markers: Sequence[Marker], role: Role) -> list[Marker]:
     raise ValueError(f"unknown role {role!r}")
 
 
-def marker_coefficients(markers: Sequence[Marker], basis: Basis) -> FloatArray:
-    """The paper's sum of Gaussians, normalised to mass 1.
+def _ee_mixture(markers: Sequence[Marker], basis: Basis) -> FloatArray:
+    """sum_i a_i G_i with sum a_i = 1, normalised to mass 1 (the paper's EE term)."""
+    w = np.array([m.weight for m in markers])
+    g = gaussian_coefficients([[m.x, m.y] for m in markers], basis)
+    return normalized(np.einsum("m,mij->ij", w / w.sum(), g), basis)
 
-    phi = (1/eta) [ sum_i a_i G_i  +  sum_j b_j (1 - G_j) ],  sum a_i = 1, sum b_j = 1,
-    with a_i, b_j the EE and DD weights rescaled within their kind.
-    """
-    if not markers:
-        raise ValueError("markers: the list is empty")
-    f = np.zeros(basis.shape)
-    for kind in ("ee", "dd"):
-        group = [m for m in markers if m.kind == kind]
-        if not group:
-            continue
-        w = np.array([m.weight for m in group])
-        w = w / w.sum()
-        g = np.einsum("m,mij->ij", w, gaussian_coefficients([[m.x, m.y] for m in group], basis))
-        f += g if kind == "ee" else uniform_coefficients(basis) * basis.area - g
-    return normalized(f, basis)
+
+def point_values(coefficients: ArrayLike, basis: Basis, points: ArrayLike) -> FloatArray:
+    """sum_k c_k F_k at points (M, 2) -> (M,)."""
+    return np.einsum("ij,mij->m", np.asarray(coefficients, dtype=np.float64), basis.values(points))
 
 
 def compose(
@@ -287,23 +279,38 @@ def compose(
     role: Role = "explorer",
     marker_share: float = 0.5,
 ) -> FloatArray:
-    """The active phi_k a rover of ``role`` steers by: drawing and markers mixed by mass.
+    """The active phi_k a rover of ``role`` steers by, from a drawing and markers.
 
-    phi = (1 - s) phi_drawing + s phi_markers with s = ``marker_share`` when both exist;
-    either alone is used as is; neither means uniform exploration.
+    - base: the drawing (mass 1), or uniform exploration when there is none;
+    - easter eggs: the paper's sum of Gaussians sum_i a_i G_i (weights rescaled to sum 1),
+      mixed in with mass share ``marker_share`` -- or the whole target when nothing is drawn;
+    - disabling devices carve a Gaussian hole into whatever the rest is:
+          phi <- phi - sum_j b_j phi(x_j) G_j,   b_j = min(weight_j, 1),
+      so the target vanishes at a DD (b = 1) and is unchanged far from it. With no drawing and
+      no EE this is exactly the paper's DD term (1 - G_j) / eta; unlike that term a DD also
+      empties an attract stroke it falls into. Where the rest falls off faster than the hole,
+      phi dips below zero: agents then avoid the spot all the more.
+
+    Every step is linear in the coefficients, so nothing leaves coefficient space.
     """
     if not 0.0 < marker_share < 1.0:
         raise ValueError(f"marker_share must lie in (0, 1), got {marker_share}")
-    parts: list[tuple[float, FloatArray]] = []
+    base: FloatArray | None = None
     if drawing is not None:
         d = np.asarray(drawing, dtype=np.float64)
         if d.shape != basis.shape or not np.all(np.isfinite(d)):
             raise ValueError(f"drawing coefficients must be finite with shape {basis.shape}")
-        parts.append((1.0 - marker_share, normalized(d, basis)))
-    if markers:
-        parts.append((marker_share, marker_coefficients(role_view(markers, role), basis)))
-    if not parts:
-        return uniform_coefficients(basis)
-    if len(parts) == 1:
-        return parts[0][1]
-    return sum(w * p for w, p in parts)  # type: ignore[return-value]
+        base = normalized(d, basis)
+    view = role_view(markers, role)
+    ees = [m for m in view if m.kind == "ee"]
+    dds = [m for m in view if m.kind == "dd"]
+    if ees:
+        ee = _ee_mixture(ees, basis)
+        base = ee if base is None else (1.0 - marker_share) * base + marker_share * ee
+    if base is None:
+        base = uniform_coefficients(basis)
+    if dds:
+        centres = np.array([[m.x, m.y] for m in dds])
+        depth = np.minimum([m.weight for m in dds], 1.0) * np.maximum(point_values(base, basis, centres), 0.0)
+        base = base - np.einsum("m,mij->ij", depth, gaussian_coefficients(centres, basis))
+    return normalized(base, basis)

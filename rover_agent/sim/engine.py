@@ -34,10 +34,10 @@ from ..control import (
     grid_coefficients,
     integrate,
     normalize_metric,
+    reconstruct,
     start_stats,
     validate_density,
 )
-from ..control.targets import MARKER_VARIANCE_UNIT
 from .scenario import MarkerSpec, Scenario, TargetSpec
 
 FloatArray = NDArray[np.float64]
@@ -85,23 +85,6 @@ def _inverted(spec: TargetSpec, grid: FloatArray) -> TargetSpec:
     if not np.any(flipped > 0):  # a uniform target inverts to itself
         flipped = np.ones_like(grid)
     return TargetSpec(grid=flipped, smooth_cells=spec.smooth_cells)
-
-
-def _marker_density(scn: Scenario, markers: list[Marker]) -> FloatArray:
-    """The sum-of-Gaussians marker density on the target raster, summing to 1."""
-    centres = scn.cell_centres()
-    sigma2 = MARKER_VARIANCE_UNIT * max(scn.field_m) ** 2
-    out = np.zeros(centres.shape[:2])
-    for kind in ("ee", "dd"):
-        group = [m for m in markers if m.kind == kind]
-        if not group:
-            continue
-        w = np.array([m.weight for m in group])
-        w = w / w.sum()
-        for wi, m in zip(w, group):
-            g = np.exp(-((centres[..., 0] - m.x) ** 2 + (centres[..., 1] - m.y) ** 2) / (2 * sigma2))
-            out += wi * (g if kind == "ee" else 1.0 - g)
-    return out / out.sum()
 
 
 class _Gossip:
@@ -343,8 +326,10 @@ def run_scenario(
 
     grid = np.asarray(state["grid"])
     if known:
-        share = 0.5
-        grid = (1 - share) * grid / grid.sum() + share * _marker_density(scn, known)
+        # Markers live in coefficient space; show what the explorers steer by.
+        W, H = scn.grid
+        grid = np.maximum(reconstruct(np.asarray(state["phi"]), basis, W, H), 0.0)
+        grid /= grid.sum()
     centres = scn.cell_centres()
     region_mass = {k: float(grid[scn.regions[k].contains(centres)].sum() / grid.sum()) for k in names}
     final: CoverageStats = state["stats"]  # type: ignore[assignment]

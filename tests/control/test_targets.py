@@ -11,7 +11,6 @@ from rover_agent.control import (
     compose,
     drawing_density,
     grid_coefficients,
-    marker_coefficients,
     reconstruct,
     role_view,
     uniform_coefficients,
@@ -141,36 +140,46 @@ def test_gaussian_marker_coefficients_match_a_fine_grid() -> None:
 
 def test_ee_attracts_and_dd_repels() -> None:
     basis = Basis((100.0, 100.0), K=10)
-    ee = reconstruct(marker_coefficients([Marker("ee", 27.5, 72.5)], basis), basis, 20, 20)
+    ee = reconstruct(compose(basis, None, [Marker("ee", 27.5, 72.5)]), basis, 20, 20)
     assert np.unravel_index(np.argmax(ee), ee.shape) == (5, 5)
-    dd = reconstruct(marker_coefficients([Marker("dd", 50.0, 50.0)], basis), basis, 20, 20)
+    dd = reconstruct(compose(basis, None, [Marker("dd", 50.0, 50.0)]), basis, 20, 20)
     assert dd[10, 10] < 0.2 * dd.max()
-    mixed = marker_coefficients([Marker("ee", 20.0, 20.0, 2.0), Marker("ee", 80.0, 80.0, 1.0), Marker("dd", 50.0, 50.0)], basis)
-    assert mass(mixed, basis) == pytest.approx(1.0)
 
 
-def test_composition_is_linear_in_coefficients_and_normalised() -> None:
+def test_a_lone_dd_is_the_papers_formula() -> None:
+    """No drawing, one DD: phi = (1 - G) / eta, as in the paper's sum of Gaussians."""
+    basis = Basis((120.0, 80.0), K=10)
+    got = compose(basis, None, [Marker("dd", 40.0, 30.0)])
+    g = gaussian_coefficients([[40.0, 30.0]], basis)[0]
+    paper = uniform_coefficients(basis) * basis.area - g
+    np.testing.assert_allclose(got, paper / mass(paper, basis), atol=1e-12)
+
+
+def test_a_dd_empties_an_attract_stroke_it_falls_into() -> None:
+    basis = Basis((100.0, 100.0), K=10)
+    attract = np.zeros((20, 20), dtype=bool)
+    attract[4:16, 4:16] = True  # a big central square
+    drawing = grid_coefficients(drawing_density(attract, None), basis)
+    with_dd = compose(basis, drawing, [Marker("dd", 50.0, 50.0)])
+    before = reconstruct(drawing, basis, 20, 20)
+    after = reconstruct(with_dd, basis, 20, 20)
+    assert after[10, 10] < 0.1 * before[10, 10]
+    assert after[5, 5] > 0.7 * before[5, 5]  # far corner of the stroke keeps its weight
+    assert mass(with_dd, basis) == pytest.approx(1.0)
+
+
+def test_ees_mix_in_by_mass_and_composition_is_normalised() -> None:
     basis = Basis((100.0, 50.0), K=10)
     a, _ = masks((25, 50))
     drawing = grid_coefficients(drawing_density(a, None), basis)
-    marks = [Marker("ee", 80.0, 10.0), Marker("dd", 20.0, 40.0)]
-    both = compose(basis, drawing, marks, marker_share=0.3)
-    np.testing.assert_allclose(both, 0.7 * drawing + 0.3 * marker_coefficients(marks, basis))
-    assert mass(both, basis) == pytest.approx(1.0)
+    ees = [Marker("ee", 80.0, 10.0, 2.0), Marker("ee", 60.0, 40.0, 1.0)]
+    both = compose(basis, drawing, ees, marker_share=0.3)
+    g = gaussian_coefficients([[80.0, 10.0], [60.0, 40.0]], basis)
+    mixture = (2 * g[0] + g[1]) / 3
+    np.testing.assert_allclose(both, 0.7 * drawing + 0.3 * mixture / mass(mixture, basis), atol=1e-12)
+    assert mass(compose(basis, drawing, ees + [Marker("dd", 20.0, 40.0)]), basis) == pytest.approx(1.0)
     np.testing.assert_allclose(compose(basis), uniform_coefficients(basis))
     np.testing.assert_allclose(compose(basis, drawing), drawing)
-
-
-def test_dd_blocker_sees_every_dd_as_attraction() -> None:
-    basis = Basis((100.0, 100.0), K=10)
-    marks = [Marker("dd", 75.0, 25.0)]
-    assert role_view(marks, "dd_blocker") == [Marker("ee", 75.0, 25.0)]
-    assert role_view(marks, "explorer") == marks
-    blocker = reconstruct(compose(basis, None, marks, role="dd_blocker"), basis, 10, 10)
-    explorer = reconstruct(compose(basis, None, marks, role="explorer"), basis, 10, 10)
-    # Cell (row 7, col 7) is centred on the DD at (75, 25).
-    assert np.unravel_index(np.argmax(blocker), blocker.shape) == (7, 7)
-    assert explorer[7, 7] < 0.3 * explorer.max()
 
 
 # ----------------------------------------------------------------------------- bad input
