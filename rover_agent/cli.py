@@ -17,6 +17,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("rover_agent.sim", "batched simulation of a scenario file (scenarios/)"),
     "bench": ("rover_agent.bench", "micro-benchmarks of the control core (--json for one JSON object)"),
     "run": ("rover_agent.daemon", "run one rover daemon"),
+    "swarm": ("rover_agent.swarm", "a local swarm of N rover daemons (and vehicle simulators)"),
     "vehicle-sim": ("rover_agent.vehicle_sim", "a simulated rover speaking MAVLink"),
     "log": ("rover_agent.missionlog", "mission log tools (export)"),
 }

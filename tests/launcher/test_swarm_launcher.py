@@ -1,0 +1,79 @@
+"""``rover-agent swarm``: N real daemons that find each other, and a clean Ctrl-C."""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def read_status(path: Path) -> dict | None:  # type: ignore[type-arg]
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def wait_for(predicate, timeout: float, what: str) -> None:  # type: ignore[no-untyped-def]
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return
+        time.sleep(0.2)
+    raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
+
+
+def launch(tmp_path: Path, n: int, *extra: str) -> subprocess.Popen[str]:
+    port = random.randint(20000, 40000)
+    gport = random.randint(40001, 49000)
+    return subprocess.Popen(
+        [sys.executable, "-m", "rover_agent.cli", "swarm", "-n", str(n), "--state-root", str(tmp_path),
+         "--base-port", str(port), "--gossip-port", str(gport), "--gossip-group", f"239.255.{random.randint(1, 254)}.{random.randint(1, 254)}", *extra],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONUNBUFFERED="1"),
+    )
+
+
+@pytest.mark.parametrize("driver, n", [("sim", 3), ("mavsdk", 2)])
+def test_swarm_rovers_list_each_other_and_ctrl_c_stops_all(tmp_path: Path, driver: str, n: int) -> None:
+    mav_port = random.randint(50000, 60000)
+    proc = launch(tmp_path, n, "--driver", driver, "--mavlink-base-port", str(mav_port))
+    try:
+        ids = [f"rover-{i + 1}" for i in range(n)]
+
+        def all_see_all() -> bool:
+            for rid in ids:
+                st = read_status(tmp_path / rid / "status.json")
+                if st is None or st.get("link") != "up":
+                    return False
+                if {p["id"] for p in st.get("peers", []) if not p.get("lost")} != set(ids) - {rid}:
+                    return False
+            return True
+
+        wait_for(all_see_all, 45, f"{n} rovers with the {driver} driver to be up and list each other")
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=20)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 0, err
+    assert "operator UI: http://127.0.0.1:" in out and "swarm stopped" in out
+    for pattern in (str(tmp_path), f"udpout://127.0.0.1:{mav_port}"):
+        leftover = subprocess.run(["pgrep", "-f", pattern], capture_output=True, text=True).stdout.split()
+        assert leftover == [], f"processes left running: {leftover}"
+
+
+def test_swarm_rejects_bad_arguments(tmp_path: Path) -> None:
+    for args in (["-n", "0"], ["--swarm-key", "abc"], ["--base-port", "65535", "-n", "5"]):
+        proc = subprocess.run([sys.executable, "-m", "rover_agent.cli", "swarm", "--state-root", str(tmp_path), *args],
+                              cwd=REPO, capture_output=True, text=True, timeout=30)
+        assert proc.returncode == 2 and "rover-agent swarm:" in proc.stderr, args
