@@ -19,6 +19,7 @@ import argparse
 import json
 import time
 from collections.abc import Callable
+from typing import Any
 from dataclasses import dataclass
 
 import numpy as np
@@ -176,7 +177,8 @@ def main(args: argparse.Namespace) -> int:
     print(f"new target (450x225 grid -> active phi_k): {result['new_target_ms']:.3f} ms")
     print(f"batched step, 1000 agents: {result['batched_step_ms_1000']:.2f} ms "
           f"({result['batched_step_ms_1000_f32_stats']:.2f} ms with single-precision statistics)")
-    for name, fig in dict(result.get("coverage", {})).items():  # type: ignore[arg-type]
+    coverage: dict[str, dict[str, Any]] = result.get("coverage", {})  # type: ignore[assignment]
+    for name, fig in coverage.items():
         print(
             f"coverage {name}: E(2000 s) {fig['E_end']:.3e} vs i.i.d. {fig['E_iid']:.3e} "
             f"(x{fig['E_end_over_iid']:.2f}); E fell x{fig['E_first_over_end']:.0f}; "

@@ -115,8 +115,8 @@ class Basis:
         half = 0.5 * (ba - aa)[..., None] * self.omega  # (..., axis, K): beta / 2
         mid = aa[..., None] * self.omega + half  # alpha + beta / 2
         # (..., 2, K, K): the sum (row 0) and difference (row 1) of the two axes' phases.
-        p = (mid[..., 0, None, :, None] + _SIGNS * mid[..., 1, None, None, :]).astype(dtype, copy=False)
-        q = (half[..., 0, None, :, None] + _SIGNS * half[..., 1, None, None, :]).astype(dtype, copy=False)
+        p: FloatArray = (mid[..., 0, None, :, None] + _SIGNS * mid[..., 1, None, None, :]).astype(dtype, copy=False)
+        q: FloatArray = (half[..., 0, None, :, None] + _SIGNS * half[..., 1, None, None, :]).astype(dtype, copy=False)
         sinc = np.divide(np.sin(q), q, out=np.ones_like(q), where=q != 0.0)
         mean = 0.5 * (np.cos(p) * sinc).sum(axis=-3, dtype=np.float64)
         dur = np.asarray(duration, dtype=np.float64)[..., None, None]

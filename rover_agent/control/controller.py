@@ -194,6 +194,7 @@ class ErgodicController:
         rho_p = np.cumsum(g[:, ::-1], axis=1)[:, ::-1]  # (N, H, 2)
         if cfg.dynamics == "single_integrator":
             return self._saturate_velocity(-rho_p)
+        assert theta is not None  # the unicycle rollout always has headings
         return self._unicycle_controls(u, theta, rho_p)
 
     def _saturate_velocity(self, direction: FloatArray) -> FloatArray:

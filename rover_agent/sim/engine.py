@@ -38,6 +38,15 @@ from ..control import (
     start_stats,
     validate_density,
 )
+from ..control.planner import (
+    ObstacleMap,
+    PlannerConfig,
+    free_mask,
+    nearest_neighbours,
+    obstacle_map,
+    plan_velocity,
+)
+from ..control.planner import inside as inside_obstacle
 from .scenario import MarkerSpec, Scenario, TargetSpec
 
 FloatArray = NDArray[np.float64]
@@ -66,6 +75,8 @@ class SimResult:
     roles: list[str]
     events: list[dict[str, object]] = field(default_factory=list)
     wall_s: float = 0.0
+    min_separation: float = float("inf")  # closest two rover centres ever came (planner runs only)
+    obstacle_entries: int = 0  # agent-ticks that ended inside a building (planner runs only)
 
 
 def _drawing_grid(scn: Scenario, spec: TargetSpec) -> FloatArray:
@@ -76,6 +87,24 @@ def _drawing_grid(scn: Scenario, spec: TargetSpec) -> FloatArray:
         W, H = scn.grid
         return np.full((H, W), 1.0 / (W * H))
     return drawing_density(scn.mask(spec.attract), scn.mask(spec.repel), seed=scn.seed, smooth_cells=spec.smooth_cells)
+
+
+def _reachable(grid: FloatArray, free: NDArray[np.bool_]) -> FloatArray:
+    """The target renormalised over free space: nobody can sense inside a building."""
+    masked = np.where(free, grid, 0.0)
+    total = masked.sum()
+    return masked / total if total > 0 else np.where(free, 1.0, 0.0) / max(int(free.sum()), 1)
+
+
+def _free_start(scn: Scenario, omap: ObstacleMap, pos: FloatArray, rng: np.random.Generator) -> FloatArray:
+    """Start positions redrawn (in the start area) until none is inside a building."""
+    for _ in range(1000):
+        bad = inside_obstacle(omap, pos)
+        if not bad.any():
+            return pos
+        k = int(bad.sum())
+        pos[bad] = np.column_stack([rng.uniform(*scn.start_x, k), rng.uniform(*scn.start_y, k)])
+    raise ValueError("agents.start: the start area lies inside the obstacles")
 
 
 def _inverted(spec: TargetSpec, grid: FloatArray) -> TargetSpec:
@@ -136,6 +165,17 @@ class _Gossip:
         return (t - self.heard) <= self.dropout
 
 
+@dataclass
+class _Active:
+    """The target in force and the statistics gathered since it came into force."""
+
+    grid: FloatArray = field(default_factory=lambda: np.zeros((1, 1)))
+    phi: FloatArray = field(default_factory=lambda: np.zeros((1, 1)))
+    phi_agents: FloatArray = field(default_factory=lambda: np.zeros((1, 1, 1)))
+    stats: CoverageStats = field(default_factory=lambda: CoverageStats(np.zeros((0, 1, 1)), np.zeros(0), np.zeros((0, 2))))
+    top: float | None = None
+
+
 def run_scenario(
     scn: Scenario,
     n_agents: int,
@@ -162,6 +202,12 @@ def run_scenario(
 
     pos = np.column_stack([rng.uniform(*scn.start_x, n), rng.uniform(*scn.start_y, n)])
     pos = np.clip(pos, 0.0, scn.field_m)
+    omap: ObstacleMap | None = None
+    pcfg = PlannerConfig()
+    if scn.planner:
+        omap = obstacle_map([o.polygon() for o in scn.obstacles], scn.field_m, scn.clearance_m)
+        pcfg = PlannerConfig(safety_radius=scn.safety_radius_m, clearance=scn.clearance_m)
+        pos = _free_start(scn, omap, pos, rng)
     x = pos if scn.dynamics == "single_integrator" else np.column_stack([pos, rng.uniform(-np.pi, np.pi, n)])
     alive = np.ones(n, dtype=bool)
     velocity = np.zeros((n, 2))
@@ -190,18 +236,20 @@ def run_scenario(
     events = list(scn.events)
     log: list[dict[str, object]] = []
 
-    state: dict[str, object] = {}
+    state = _Active()
 
     def apply_target() -> None:
         grid = _drawing_grid(scn, spec)
+        if omap is not None and not omap.empty:
+            grid = _reachable(grid, free_mask(omap, scn.cell_centres()))
         drawing = grid_coefficients(grid, basis)
         phi_explorer = compose(basis, drawing, known, role="explorer")
         phi_blocker = compose(basis, drawing, known, role="dd_blocker")
-        state["grid"] = grid
-        state["phi"] = phi_explorer
-        state["phi_agents"] = np.where(blocker[:, None, None], phi_blocker, phi_explorer)
-        state["stats"] = start_stats(basis, x[:, :2])
-        state["top"] = None
+        state.grid = grid
+        state.phi = phi_explorer
+        state.phi_agents = np.where(blocker[:, None, None], phi_blocker, phi_explorer)
+        state.stats = start_stats(basis, x[:, :2])
+        state.top = None
         gossip.forget()
 
     def reveal(m: MarkerSpec, t: float, how: str) -> None:
@@ -212,7 +260,7 @@ def run_scenario(
         m = pending_markers.pop(0)
         (hidden.append(m) if m.found_by_sensor else reveal(m, 0.0, "known"))
     apply_target()
-    phi_start = np.array(state["phi"])
+    phi_start = state.phi.copy()
 
     steps = int(round(duration / cfg.dt))
     sample_every = max(1, int(round(1.0 / cfg.dt)))
@@ -224,6 +272,7 @@ def run_scenario(
     alive_time = 0.0
     coverage_start = None
     range2 = scn.sensor_range_m**2
+    min_gap, entries = float("inf"), 0
 
     for step in range(steps):
         t = step * cfg.dt
@@ -234,7 +283,7 @@ def run_scenario(
                 spec = ev.target
                 changed = True
             elif ev.action == "invert_target":
-                spec = _inverted(spec, np.asarray(state["grid"]))
+                spec = _inverted(spec, state.grid)
                 changed = True
             elif ev.action == "disable_agents" and ev.region is not None:
                 hit = alive & scn.regions[ev.region].contains(x[:, :2])
@@ -265,7 +314,7 @@ def run_scenario(
         if changed:
             apply_target()
 
-        stats: CoverageStats = state["stats"]  # type: ignore[assignment]
+        stats = state.stats
         ck = coverage_coefficients(basis, stats)
         gossip.deliver(t)
         fresh = gossip.fresh(t) & (gossip.sent > -np.inf)
@@ -282,12 +331,23 @@ def run_scenario(
             delta[~fresh] = 0.0
             others = (delta.sum(axis=0) - self_heard[:, None, None] * delta) / team_size[:, None, None]
 
-        plan = ctrl.plan(x, plan, stats.integral, stats.duration, team, team_size, state["phi_agents"],
+        plan = ctrl.plan(x, plan, stats.integral, stats.duration, team, team_size, state.phi_agents,
                          own_ck=ck, peers_forecast=others)
-        moved = integrate(x, plan[:, 0], cfg, L)
+        command = plan[:, 0]
+        if omap is not None:
+            near_pos, near_vel = nearest_neighbours(x[:, :2], velocity, pcfg.neighbours)
+            command = plan_velocity(omap, x, plan, near_pos, near_vel, dt=cfg.dt, horizon_dt=cfg.horizon_dt,
+                                    max_speed=cfg.max_speed, cfg=pcfg)
+        moved = integrate(x, command, cfg, L)
         moved[~alive] = x[~alive]
         velocity = (moved[:, :2] - x[:, :2]) / cfg.dt
         x = moved
+        if omap is not None:
+            if n > 1:
+                gap = np.linalg.norm(x[:, None, :2] - x[None, :, :2], axis=-1)
+                gap[np.arange(n), np.arange(n)] = np.inf
+                min_gap = min(min_gap, float(gap.min()))
+            entries += int(inside_obstacle(omap, x[alive, :2]).sum())
         new_stats = advance_stats(basis, stats, x[:, :2], cfg.dt, None, dtype)
         # A disabled agent's statistics stop where it stopped.
         stats = CoverageStats(
@@ -295,7 +355,7 @@ def run_scenario(
             np.where(alive, new_stats.duration, stats.duration),
             new_stats.last,
         )
-        state["stats"] = stats
+        state.stats = stats
         plan = ctrl.shift(plan)
         gossip.publish(t + cfg.dt, cfg.dt, alive, coverage_coefficients(basis, stats), stats.duration, x[:, :2], velocity)
 
@@ -312,8 +372,8 @@ def run_scenario(
             c_team = coverage_coefficients(basis, stats)[alive].mean(axis=0) if alive.any() else np.zeros(basis.shape)
             if coverage_start is None:
                 coverage_start = c_team
-            e = float(ergodic_metric(c_team, state["phi"], basis.lam))
-            v, state["top"] = normalize_metric(e, state["top"])  # type: ignore[arg-type]
+            e = float(ergodic_metric(c_team, state.phi, basis.lam))
+            v, state.top = normalize_metric(e, state.top)
             ts.append(t + cfg.dt)
             xs.append(np.where(alive[:, None], x[:, :2], np.nan))
             es.append(e)
@@ -324,16 +384,15 @@ def run_scenario(
             if progress is not None:
                 progress((step + 1) / steps)
 
-    grid = np.asarray(state["grid"])
+    grid = state.grid
     if known:
         # Markers live in coefficient space; show what the explorers steer by.
         W, H = scn.grid
-        grid = np.maximum(reconstruct(np.asarray(state["phi"]), basis, W, H), 0.0)
+        grid = np.maximum(reconstruct(state.phi, basis, W, H), 0.0)
         grid /= grid.sum()
     centres = scn.cell_centres()
     region_mass = {k: float(grid[scn.regions[k].contains(centres)].sum() / grid.sum()) for k in names}
-    final: CoverageStats = state["stats"]  # type: ignore[assignment]
-    c_end = coverage_coefficients(basis, final)[alive].mean(axis=0) if alive.any() else np.zeros(basis.shape)
+    c_end = coverage_coefficients(basis, state.stats)[alive].mean(axis=0) if alive.any() else np.zeros(basis.shape)
     return SimResult(
         scenario=scn.name,
         n_agents=n,
@@ -347,11 +406,13 @@ def run_scenario(
         detections=np.array(dets),
         target_grid=grid,
         phik_start=phi_start,
-        phik_end=np.array(state["phi"]),
+        phik_end=state.phi.copy(),
         coverage_start=coverage_start if coverage_start is not None else np.zeros(basis.shape),
         coverage_end=c_end,
         field_m=scn.field_m,
         roles=roles,
         events=log,
         wall_s=time.perf_counter() - wall0,
+        min_separation=min_gap,
+        obstacle_entries=entries,
     )

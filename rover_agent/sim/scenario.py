@@ -55,6 +55,24 @@ class Region:
             out[ok] = PolygonPath(np.asarray(self.params["points"])).contains_points(flat[ok])
         return out.reshape(p.shape[:-1])
 
+    def polygon(self, sides: int = 24) -> FloatArray:
+        """The shape's outline as (P, 2) corners; a disc becomes a regular polygon around it.
+
+        The disc's polygon has the disc's area (circumradius r sqrt(2 pi / (P sin(2 pi / P))))
+        so an obstacle drawn as a disc blocks as much ground as it says.
+        """
+        if self.shape == "rect":
+            (x0, x1), (y0, y1) = self.params["x"], self.params["y"]
+            return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], dtype=np.float64)
+        if self.shape == "disc":
+            (cx, cy), r = self.params["center"], self.params["radius"]
+            a = 2.0 * np.pi * np.arange(sides) / sides
+            R = r * np.sqrt(2.0 * np.pi / (sides * np.sin(2.0 * np.pi / sides)))
+            return np.stack([cx + R * np.cos(a), cy + R * np.sin(a)], axis=-1)
+        if self.shape == "polygon":
+            return np.asarray(self.params["points"], dtype=np.float64)
+        raise ValueError(f"{self.name}: a {self.shape} has no single outline")
+
 
 @dataclass(frozen=True)
 class TargetSpec:
@@ -116,6 +134,10 @@ class Scenario:
     tags_inside: float
     seed: int
     extra: dict[str, Any] = field(default_factory=dict)
+    obstacles: tuple[Region, ...] = ()  # buildings: rect, disc or polygon shapes
+    planner: bool = False  # run the local planner (always on when obstacles exist)
+    safety_radius_m: float = 1.0  # rover centres keep at least this apart
+    clearance_m: float = 1.0  # how far out from a building's corners paths turn
 
     def cell_centres(self) -> FloatArray:
         """(H, W, 2) east/north centres of the target raster, row 0 north."""
@@ -163,10 +185,11 @@ def _positive(value: float, where: str, allow_zero: bool = False) -> float:
     return value
 
 
-def _region(raw: dict[str, Any], index: int) -> Region:
-    where = f"regions[{index}]"
+def _region(raw: dict[str, Any], index: int, section: str = "regions") -> Region:
+    where = f"{section}[{index}]"
     name = _get(raw, "name", str, where)
     shape = _get(raw, "shape", str, where)
+    params: dict[str, Any]
     if shape == "rect":
         params = {"x": _pair(raw.get("x"), f"{where}.x"), "y": _pair(raw.get("y"), f"{where}.y")}
     elif shape == "disc":
@@ -186,6 +209,24 @@ def _region(raw: dict[str, Any], index: int) -> Region:
     else:
         raise ScenarioError(f"{where}.shape: expected rect, disc, ring or polygon, got {shape!r}")
     return Region(name, shape, params)  # type: ignore[arg-type]
+
+
+def _obstacle(raw: dict[str, Any], index: int, field_m: tuple[float, float]) -> Region:
+    """A building: a region-like shape (rect, disc or polygon), named or not."""
+    where = f"obstacles[{index}]"
+    if not isinstance(raw, dict):
+        raise ScenarioError(f"{where}: expected a table")
+    reg = _region({"name": f"obstacle_{index}", **raw}, index, "obstacles")
+    if reg.shape == "ring":
+        raise ScenarioError(f"{where}.shape: an obstacle is a rect, disc or polygon, got 'ring'")
+    pts = reg.polygon()
+    nxt = np.roll(pts, -1, axis=0)
+    area2 = float(np.sum(pts[:, 0] * nxt[:, 1] - pts[:, 1] * nxt[:, 0]))
+    if abs(area2) < 1e-9 or not np.all(np.any(nxt != pts, axis=1)):
+        raise ScenarioError(f"{where}: the shape has no area or repeats a corner")
+    if np.any(pts.max(axis=0) <= 0) or np.any(pts.min(axis=0) >= np.asarray(field_m)):
+        raise ScenarioError(f"{where}: the shape lies outside the field")
+    return Region(reg.name, reg.shape, reg.params)
 
 
 def _target(raw: dict[str, Any], where: str, regions: dict[str, Region], base: Path, grid: tuple[int, int]) -> TargetSpec:
@@ -259,6 +300,14 @@ def parse_scenario(text: str, *, name: str = "scenario", base: Path = Path("."))
         regions[reg.name] = reg
 
     target = _target(raw.get("target", {}), "target", regions, base, grid)
+    obstacles = tuple(_obstacle(o, i, field_m) for i, o in enumerate(raw.get("obstacles", [])))
+    pl = raw.get("planner", {})
+    unknown = set(pl) - {"enabled", "safety_radius_m", "clearance_m"}
+    if unknown:
+        raise ScenarioError(f"planner: unknown keys {sorted(unknown)}")
+    planner = bool(obstacles) or _get(pl, "enabled", bool, "planner", False)
+    if planner and dynamics != "single_integrator":
+        raise ScenarioError("planner: obstacles and the local planner need agents.dynamics = 'single_integrator'")
     markers = tuple(_marker(m, f"markers[{i}]") for i, m in enumerate(raw.get("markers", [])))
 
     events = []
@@ -324,6 +373,10 @@ def parse_scenario(text: str, *, name: str = "scenario", base: Path = Path("."))
         tags_region=tags_region,
         tags_inside=inside,
         seed=int(_get(raw, "seed", int, name, 0)),
+        obstacles=obstacles,
+        planner=planner,
+        safety_radius_m=_positive(_get(pl, "safety_radius_m", float, "planner", 1.0), "planner.safety_radius_m", allow_zero=True),
+        clearance_m=_positive(_get(pl, "clearance_m", float, "planner", 1.0), "planner.clearance_m"),
     )
 
 
