@@ -118,6 +118,7 @@ class ErgodicController:
         self._margin = self.config.barrier_margin * float(L.min())
         self._far_wall = L - self._margin
         self._omega32 = basis.omega.astype(np.float32)
+        self._lam_over_h = basis.lam * basis.inv_h
 
     def initial_plan(self, n_agents: int) -> FloatArray:
         """A zero plan (N, H, 2): the first tick's rollout stands still and plans from there."""
@@ -180,7 +181,7 @@ class ErgodicController:
 
         # Ergodic gradient along the rollout (constant factors dropped: it is scaled to unit
         # size next): d/dx_i sum_k W_k F_k with W = Lambda (c_pred - phi) / h_k.
-        w = (basis.lam * basis.inv_h * (c_pred - phik)).astype(np.float32)  # (N, K1, K2)
+        w = (self._lam_over_h * (c_pred - phik)).astype(np.float32)  # (N, K1, K2)
         along = np.empty_like(sin)  # (N, H, 2, K)
         np.matmul(cy, w.transpose(0, 2, 1), out=along[:, :, 0])
         np.matmul(cx, w, out=along[:, :, 1])

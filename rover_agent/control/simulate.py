@@ -16,6 +16,8 @@ from .controller import ControllerConfig, ErgodicController, integrate
 from .ergodic import CoverageStats, advance_stats, coverage_coefficients, ergodic_metric, start_stats
 
 FloatArray = NDArray[np.float64]
+_ONES = np.ones(64)
+_ONES.setflags(write=False)
 
 
 @dataclass(frozen=True)
@@ -57,14 +59,15 @@ def step_team(
     n = x.shape[0]
     ck = coverage_coefficients(basis, stats)
     others = None
-    if share:
+    if share and n > 1:
         fused = np.broadcast_to(ck.mean(axis=0), ck.shape)
-        if forecast_peers and n > 1:
+        if forecast_peers:
             delta = ctrl.peer_forecast(x[:, :2], team.velocity, ck, stats.duration)
             others = (delta.sum(axis=0) - delta) / n
-    else:
+        team_size = np.full(n, float(n))
+    else:  # a team of one each: the agent's own statistics are the team's
         fused = ck
-    team_size = np.full(n, float(n if share else 1))
+        team_size = _ONES[:n] if n <= _ONES.size else np.ones(n)
     plan = ctrl.plan(
         x, team.plan, stats.integral, stats.duration, fused, team_size, phik, own_ck=ck, peers_forecast=others
     )
