@@ -8,9 +8,14 @@ Keys of ``--json``: ``controller_tick_us`` {median, p95} (one agent, K = 10, hor
 full tick: fuse, plan, move, c_k update), ``phik_ms`` {"450x225", "64x64"} (grid -> phi_k),
 ``new_target_ms`` (a 450x225 grid -> the phi_k the controller steers by),
 ``batched_step_ms_1000`` (one full tick for 1,000 agents sharing c_k and forecasting each
-other; ``batched_step_ms_1000_f32_stats`` the same with single-precision statistics), and unless ``--skip-coverage``,
+other; ``batched_step_ms_1000_f32_stats`` the same with single-precision statistics),
+``planner_tick_ms`` {median, p95} (one agent's local-planner tick: six buildings, eight
+neighbours, a rollout through a building), and unless ``--skip-coverage``,
 ``coverage``: the bimodal coverage run of the test suite for 1 and 5 agents, its E at 2,000 s
 beside the mean E of as many i.i.d. draws from the target as the run has seconds x agents.
+
+``--swarm N [--minutes M]`` instead runs N real daemons on this machine (``swarm_bench``):
+missed ticks, memory per daemon, CPU, and target propagation to every rover.
 """
 
 from __future__ import annotations
@@ -36,6 +41,7 @@ from .control import (
     start_team,
     step_team,
 )
+from .control.planner import benchmark_case, plan_velocity
 
 FloatArray = NDArray[np.float64]
 
@@ -124,12 +130,15 @@ def measure(skip_coverage: bool = False) -> dict[str, object]:
     phik_big = _timings(lambda: grid_coefficients(big, wide), repeats=200) * 1e3
     phik_small = _timings(lambda: grid_coefficients(small, basis), repeats=500) * 1e3
     new_target = _timings(lambda: compose(wide, grid_coefficients(big, wide)), repeats=200) * 1e3
+    case = benchmark_case()
+    planner = _timings(lambda: plan_velocity(**case), repeats=1000, warmup=20) * 1e3  # type: ignore[arg-type]
     out: dict[str, object] = {
         "controller_tick_us": {"median": float(np.median(tick)), "p95": float(np.percentile(tick, 95))},
         "phik_ms": {"450x225": float(np.median(phik_big)), "64x64": float(np.median(phik_small))},
         "new_target_ms": float(np.median(new_target)),
         "batched_step_ms_1000": float(np.median(batched)),
         "batched_step_ms_1000_f32_stats": float(np.median(batched32)),
+        "planner_tick_ms": {"median": float(np.median(planner)), "p95": float(np.percentile(planner, 95))},
     }
     if not skip_coverage:
         out["coverage"] = coverage_figures()
@@ -163,9 +172,16 @@ def coverage_figures(duration_s: float = 2000.0) -> dict[str, object]:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     parser.add_argument("--skip-coverage", action="store_true", help="timings only (skips ~20 s of coverage runs)")
+    parser.add_argument("--swarm", type=int, metavar="N", help="instead: run N real daemons and measure the swarm")
+    parser.add_argument("--minutes", type=float, default=10.0, help="how long the --swarm run lasts (default 10)")
 
 
 def main(args: argparse.Namespace) -> int:
+    if args.swarm:
+        from .swarm_bench import swarm_figures
+
+        print(json.dumps(swarm_figures(args.swarm, args.minutes), indent=None if args.json else 2))
+        return 0
     result = measure(skip_coverage=args.skip_coverage)
     if args.json:
         print(json.dumps(result))

@@ -19,6 +19,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "run": ("rover_agent.daemon", "run one rover daemon"),
     "swarm": ("rover_agent.swarm", "a local swarm of N rover daemons (and vehicle simulators)"),
     "vehicle-sim": ("rover_agent.vehicle_sim", "a simulated rover speaking MAVLink"),
+    "ctl": ("rover_agent.api.ctl", "talk to a rover's operator API (status, target, marker, stop/recall/resume)"),
     "log": ("rover_agent.missionlog", "mission log tools (export)"),
 }
 
