@@ -42,6 +42,7 @@ _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
 _HEX64 = re.compile(r"^[0-9a-fA-F]{64}$")
 
 # The embedded demonstration field: 200 m east by 120 m north of farmland in central Illinois.
+MAX_GOSSIP_K = 16  # comms.wire.MAX_K: K * K float32 coefficients must fit one datagram
 DEFAULT_FIELD = {"sw_lat": 40.0800, "sw_lon": -88.2200, "ne_lat": 40.0810807, "ne_lon": -88.2176551}
 
 
@@ -93,8 +94,14 @@ class RoverConfig(BaseSettings):
     # Operator API and swarm communication.
     http_host: str = "127.0.0.1"
     http_port: int = PydanticField(8080, ge=1, le=65535)
+    gossip: Literal["auto", "on", "off"] = "auto"
     gossip_group: str = "239.255.42.99"
     gossip_port: int = PydanticField(47474, ge=1, le=65535)
+    # 0.0.0.0: the interface the routing table picks for the group (the radio on a rover).
+    gossip_interface: str = "0.0.0.0"
+    gossip_ttl: int = PydanticField(1, ge=0, le=255)
+    gossip_peers: str = ""  # "HOST:PORT,HOST:PORT": unicast instead of multicast
+    gossip_rate_hz: float = PydanticField(2.0, gt=0, le=50)
     swarm_key: SecretStr | None = None
     token: SecretStr | None = None
     insecure: bool = False
@@ -137,6 +144,34 @@ class RoverConfig(BaseSettings):
             raise ValueError("must be an IPv4 multicast address (224.0.0.0/4)")
         return value
 
+    @field_validator("gossip_interface")
+    @classmethod
+    def _interface(cls, value: str) -> str:
+        try:
+            ipaddress.IPv4Address(value)
+        except ValueError:
+            if not re.match(r"^[A-Za-z0-9][A-Za-z0-9._@-]{0,14}$", value):
+                raise ValueError("must be an IPv4 address of an interface or an interface name (eth0, wlan0)") from None
+        return value
+
+    @field_validator("gossip_peers", mode="before")
+    @classmethod
+    def _peers(cls, value: Any) -> Any:
+        if isinstance(value, (list, tuple)):
+            value = ",".join(str(v) for v in value)
+        if not isinstance(value, str):
+            return value
+        items = [v.strip() for v in value.split(",") if v.strip()]
+        for item in items:
+            host, sep, port = item.rpartition(":")
+            if not sep or not port.isdigit() or not 1 <= int(port) <= 65535:
+                raise ValueError(f"{item!r}: expected HOST:PORT")
+            try:
+                ipaddress.IPv4Address(host)
+            except ValueError:
+                raise ValueError(f"{item!r}: HOST must be an IPv4 address") from None
+        return ",".join(items)
+
     @field_validator("mavlink_url")
     @classmethod
     def _mavlink_url(cls, value: str) -> str:
@@ -158,6 +193,15 @@ class RoverConfig(BaseSettings):
             and not bool(field.contains(field.to_local(self.home_lat, self.home_lon)))
         ):
             raise ValueError("home_lat/home_lon: the home point must lie inside the field")
+        if self.gossip_enabled:
+            if self.K > MAX_GOSSIP_K:
+                raise ValueError(f"K: the swarm's messages carry at most K = {MAX_GOSSIP_K} (or set gossip = off)")
+            if self.swarm_key is None and not self.insecure and not self.gossip_loopback_only:
+                where = f"peers {self.gossip_peers}" if self.gossip_peers else f"interface {self.gossip_interface}"
+                raise ValueError(
+                    f"swarm_key: required for gossip on a non-loopback network ({where}); "
+                    "give one, or --insecure on a bench, or --gossip off"
+                )
         return self
 
     # ------------------------------------------------------------------ derived values
@@ -178,6 +222,39 @@ class RoverConfig(BaseSettings):
     @property
     def resolved_state_dir(self) -> Path:
         return self.state_dir if self.state_dir is not None else _default_state_dir(self.id)
+
+    @property
+    def gossip_enabled(self) -> bool:
+        """Whether this rover joins the swarm.
+
+        ``on``/``off`` say so. ``auto`` (the default) joins when a swarm is configured: a
+        swarm key, ``insecure``, or a ``gossip_interface`` or ``gossip_peers`` given. A rover
+        started with none of them (a bench, a single vehicle) runs alone rather than
+        refusing to start; one that names a network but no key is refused instead, since it
+        would otherwise trust anyone on that network.
+        """
+        if self.gossip != "auto":
+            return self.gossip == "on"
+        asked = {"gossip_interface", "gossip_peers"} & self.model_fields_set
+        return self.swarm_key is not None or self.insecure or bool(asked)
+
+    @property
+    def gossip_peer_addresses(self) -> tuple[tuple[str, int], ...]:
+        out = []
+        for item in filter(None, self.gossip_peers.split(",")):
+            host, _, port = item.rpartition(":")
+            out.append((host, int(port)))
+        return tuple(out)
+
+    @property
+    def gossip_loopback_only(self) -> bool:
+        """True when every gossip datagram stays on this host (no key needed there)."""
+        try:
+            here = ipaddress.IPv4Address(self.gossip_interface).is_loopback
+        except ValueError:
+            here = self.gossip_interface == "lo"
+        # In unicast mode the interface address is also what the socket binds.
+        return here and all(ipaddress.IPv4Address(h).is_loopback for h, _ in self.gossip_peer_addresses)
 
     @property
     def swarm_key_bytes(self) -> bytes | None:
@@ -309,8 +386,13 @@ FIELD_HELP: dict[str, str] = {
     "sim_time_scale": "simulated seconds per wall second (sim driver only)",
     "http_host": "operator API address",
     "http_port": "operator API port",
+    "gossip": "join the swarm: on, off, or auto (when a key, insecure or a gossip network is configured)",
     "gossip_group": "UDP multicast group of the swarm",
     "gossip_port": "UDP port of the swarm",
+    "gossip_interface": "IPv4 address or name of the interface the swarm is on (0.0.0.0: the routed one; 127.0.0.1 for a local swarm)",
+    "gossip_ttl": "multicast TTL (1: the local network only)",
+    "gossip_peers": "HOST:PORT,HOST:PORT: unicast to these peers instead of multicast (networks without multicast)",
+    "gossip_rate_hz": "rate of this rover's state heartbeat to the swarm (Hz)",
     "swarm_key": "64 hex digits (32 bytes) authenticating swarm messages",
     "token": "bearer token of the operator API (16+ characters)",
     "insecure": "allow running gossip and API without key/token (bench use only)",

@@ -13,13 +13,23 @@ failing makes the rover hold until it is back):
 - ``status``: writes ``STATE_DIR/status.json`` once a second, the ``/api/status`` document,
   as a debugging aid for people and tests,
 - ``inbox``: applies JSON files dropped into ``STATE_DIR/inbox/`` (a ``PUT /api/target``
-  body, or ``{"command": "stop" | "recall" | "resume"}``) and deletes each one only after
-  the change is durably saved; a debugging aid until the operator API is there,
-- whatever the comms and API layers register with ``Rover.add_task``.
+  body, ``{"command": "stop" | "recall" | "resume"}``, ``{"clear_target": true}``,
+  ``{"marker": {"kind", "x", "y", ["id", "weight"]}}`` or ``{"remove_marker": ID}``) and
+  deletes each one only after the change is durably saved; a debugging aid until the
+  operator API is there,
+- ``gossip`` (when the rover is in a swarm, see ``RoverConfig.gossip_enabled``): the
+  ``comms.Gossip`` endpoint, with this ``Rover`` as its ``GossipHost``. It sends the
+  rover's heartbeat (position, health, versions, own c_k) and offers what teammates send:
+  their c_k and motion feed team fusion and the teammate forecast of every control tick;
+  targets, commands, markers and detections newer than the ones in force are adopted,
+  saved and re-broadcast, so an operator who reaches one rover reaches its whole team,
+- whatever the API layer registers with ``Rover.add_task``.
 
 They reach the rover only through ``Rover``'s methods: ``apply_target``, ``clear_target``,
-``command``, ``add_marker``/``remove_marker``, ``peer_update``, ``own_coverage`` and
-``status``. SIGINT/SIGTERM: hold, close the driver, save, flush the log, exit 0.
+``command``, ``add_marker``/``remove_marker``, ``add_detection``, the ``GossipHost`` methods
+(``local_state``, ``current_*``, ``on_*``) and ``status``. A change made on this rover takes
+the next Lamport version, is saved, then announced to the swarm. SIGINT/SIGTERM: hold,
+close the driver, leave the swarm, save, flush the log, exit 0.
 """
 
 from __future__ import annotations
@@ -30,13 +40,15 @@ import contextlib
 import fcntl
 import json
 import logging
+import ipaddress
 import math
 import os
+import re
 import signal
 import sys
 import time
 from collections import Counter, deque
-from collections.abc import Awaitable, Callable, Mapping
+from collections.abc import Awaitable, Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, TextIO
@@ -44,6 +56,21 @@ from typing import Any, TextIO
 import numpy as np
 from numpy.typing import NDArray
 
+from .comms import Gossip, GossipConfig, next_version
+from .comms.wire import (
+    MAX_MARKER_ID,
+    Codec,
+    CommandAction,
+    CommandMsg,
+    DetectionMsg,
+    MarkerAction,
+    MarkerInfo,
+    MarkerMsg,
+    StateMsg,
+    TargetMsg,
+    Version,
+    WireError,
+)
 from .config import FIELD_HELP, FIELD_NAMES, ConfigError, RoverConfig, load_config
 from .control import (
     Basis,
@@ -62,8 +89,16 @@ from .control import (
 )
 from .drivers.base import Driver, DriverError, Telemetry
 from .missionlog import MissionLog
-from .safety import Decision, Inputs, Limits, apply_command, decide, is_outside
-from .state import MarkerRecord, RoverState, StateStore, TargetRecord, atomic_write, parse_target
+from .safety import CommandState, Decision, Inputs, Limits, apply_command, decide, is_outside
+from .state import (
+    DetectionRecord,
+    MarkerRecord,
+    RoverState,
+    StateStore,
+    TargetRecord,
+    atomic_write,
+    parse_target,
+)
 
 logger = logging.getLogger("rover_agent.daemon")
 FloatArray = NDArray[np.float64]
@@ -74,6 +109,14 @@ LOCK_FILE = "lock"
 # A loop gap longer than this is not integrated as one straight segment of coverage.
 MAX_SEGMENT_S = 1.0
 SHUTDOWN_STEP_S = 0.5  # each shutdown step (hold, close, flush) gets at most this long
+NO_FIX = "no-fix"  # the heartbeat's mode while this rover has no position to tell
+_MARKER_ID = re.compile(rf"^[A-Za-z0-9][A-Za-z0-9._-]{{0,{MAX_MARKER_ID - 1}}}$")
+_ACTION_OF: dict[str, CommandAction] = {"run": CommandAction.RESUME, "recall": CommandAction.RECALL,
+                                        "stop": CommandAction.STOP}
+_KIND_OF: dict[CommandAction, str] = {CommandAction.RESUME: "resume", CommandAction.RECALL: "recall",
+                                      CommandAction.STOP: "stop"}
+# Encodes (sealed, the larger form) to check a TARGET fits one datagram; never sends.
+_SIZE_PROBE = Codec(bytes(32))
 
 TaskFactory = Callable[[], Awaitable[None]]
 
@@ -122,23 +165,67 @@ class LoopStats:
 
 @dataclass
 class Peer:
-    """What the gossip layer last heard from a teammate; ``stamp`` is time.monotonic()."""
+    """What this rover last heard from another one; ``stamp`` is this rover's time.monotonic().
+
+    ``ck`` is None while the peer has no coverage yet or uses another basis; ``position`` is
+    None while it has no fix. ``velocity`` (m/s east/north) and ``duration_s`` (the time its
+    c_k averages over) let the controller forecast the peer's coverage over the horizon.
+    """
 
     id: str
     team: str
-    ck: FloatArray
+    ck: FloatArray | None
     stamp: float
-    target_version: int | None = None
+    target_version: Version | None = None
     position: tuple[float, float] | None = None
+    velocity: tuple[float, float] = (0.0, 0.0)
+    command_version: Version | None = None
+    duration_s: float = 0.0
+    role: str = ""
+    battery: float | None = None
+    mode: str = ""
+    geo: tuple[float, float] | None = None  # (lat, lon) as the peer reported it
+    lost: bool = False
 
 
 @dataclass(frozen=True)
 class ChangeResult:
-    """The answer to an operator change: applied or not, why, and the version now in force."""
+    """The answer to an operator change: applied or not, why, and the version now in force
+    (``version`` the Lamport counter, ``origin`` the rover that issued it)."""
 
     applied: bool
     version: int
+    origin: str = ""
     reason: str = ""
+
+
+def _heard_target(p: Peer) -> Version | None:
+    return p.target_version
+
+
+def _fmt(v: Version) -> str:
+    return f"v{v.counter}@{v.origin or '-'}"
+
+
+def _pair(v: Version) -> tuple[int, str]:
+    return v.counter, v.origin
+
+
+def _lamport(cmd: CommandState) -> Version:
+    return Version(cmd.version, cmd.origin)
+
+
+def _same_lengths(a: Sequence[float], b: Sequence[float]) -> bool:
+    """Field sizes agree to float32 precision and a centimetre: coefficients are per field."""
+    return all(abs(float(x) - float(y)) <= 1e-4 * max(abs(float(y)), 1.0) + 0.01 for x, y in zip(a, b))
+
+
+def _is_ipv4(text: str) -> bool:
+    try:
+        ipaddress.IPv4Address(text)
+    except ValueError:
+        return False
+    return True
 
 
 # ----------------------------------------------------------------------------- the rover
@@ -177,6 +264,10 @@ class Rover:
         self.log = log if log is not None else MissionLog(self.state_dir)
         self.state: RoverState = self.store.load()
         self.peers: dict[str, Peer] = {}
+        self.swarm_counts: Counter[str] = Counter()  # swarm messages refused by this rover (not by gossip)
+        self._gossip: Gossip | None = None
+        self._gossip_stats: dict[str, Any] | None = None  # the last endpoint's counters, once closed
+        self._target_msg: TargetMsg | None = None
         self.loop_stats = LoopStats(window=max(100, int(60 * config.control_rate_hz)))
         self.faults: Counter[str] = Counter()
         self._down: set[str] = set()
@@ -210,19 +301,36 @@ class Rover:
             try:
                 self._target_phik = self._target_coefficients(self.state.target)
             except ValueError as exc:
-                logger.error("restored target %d unusable (%s); holding without a target", self.state.target.version, exc)
+                logger.error("restored target %s unusable (%s); holding without a target",
+                             _fmt(self.state.target.lamport), exc)
                 self.state = replace(self.state, target=None)
         self._recompose()
         if self.state.target is not None:
             logger.info(
-                "restored target version %d from %s (%s); command %s",
-                self.state.target.version, self.state.target.origin, self.state.target.digest, self.state.command.kind,
+                "restored target %s (%s, %s); command %s",
+                _fmt(self.state.target.lamport), self.state.target.source, self.state.target.digest,
+                self.state.command.kind,
             )
 
     # ------------------------------------------------------------------ target and markers
+    #
+    # Every change has a Lamport version. One an operator makes on this rover takes the next
+    # version after the newest this rover knows (``next_version``), is applied, saved, and
+    # only then announced to the swarm. One that arrives from a peer (the ``on_*`` methods
+    # of the swarm section below) is adopted only if it is newer than the one in force,
+    # saved the same way, and gossip re-broadcasts it.
 
     def _target_coefficients(self, rec: TargetRecord) -> FloatArray:
-        """phi_k of a received target; ValueError when its densities make no usable target."""
+        """phi_k of a target; ValueError when it makes no usable target for this field."""
+        if rec.kind == "coefficients":
+            assert rec.phik is not None and rec.lengths is not None
+            if rec.phik.shape != self.basis.shape:
+                raise ValueError(f"coefficients have shape {rec.phik.shape}, this rover uses K = {self.config.K}")
+            if not _same_lengths(rec.lengths, self.field.lengths):
+                raise ValueError(f"coefficients are for a {rec.lengths[0]:.1f} x {rec.lengths[1]:.1f} m field")
+            if not np.all(np.isfinite(rec.phik)):
+                raise ValueError("coefficients are not finite")
+            return np.array(rec.phik, dtype=np.float64)
         if rec.kind == "grid":
             assert rec.data is not None
             grid = rec.data
@@ -231,12 +339,14 @@ class Rover:
         return grid_coefficients(grid, self.basis)
 
     def _recompose(self) -> None:
-        markers = [Marker(m.kind, m.x, m.y, m.weight) for m in self.state.markers]
+        """The phi_k this rover steers by: the drawing's, with the live markers, for its role."""
+        markers = [Marker(m.kind, m.x, m.y, m.weight) for m in self.state.live_markers]
         if self._target_phik is None and not markers:
             self.phik = None
         else:
             self.phik = compose(self.basis, self._target_phik, markers, role=self.config.role)
         self._metric_max = None
+        self._target_msg = self._make_target_msg()
 
     def _reset_coverage(self) -> None:
         self._stats = None
@@ -256,35 +366,61 @@ class Rover:
             self.faults["missionlog"] += 1
             logger.error("mission log write failed: %s", exc)
 
+    def _version(self, given: Version | int | None, current: Version, origin: str | None = None,
+                 heard: Callable[[Peer], Version | None] | None = None) -> Version:
+        """The version of a change made here: the next after the newest known, unless given.
+
+        "Known" includes what teammates' heartbeats say they hold (``heard``): an operator
+        acting here while a newer change is still on its way must not be overruled by it.
+        """
+        if given is None:
+            newest = current
+            if heard is not None:
+                for p in self.peers.values():
+                    v = heard(p) if p.team == self.config.team else None
+                    if v is not None and v > newest:
+                        newest = v
+            return next_version(newest, self.config.id)
+        if isinstance(given, Version):
+            return given
+        return Version(int(given), origin or self.config.id)
+
     async def apply_target(
-        self, spec: Mapping[str, Any], *, version: int | None = None, origin: str | None = None
+        self, spec: Mapping[str, Any], *, version: Version | int | None = None, source: str = "api"
     ) -> ChangeResult:
         """Make a ``PUT /api/target`` body the active target; ValueError for a malformed one.
 
-        ``version`` (from gossip) must be newer than the one in force, else it is ignored;
-        without it the next version is taken. The change is on disk before this returns.
+        The version is the next one after the newest known (a given ``version`` must be newer,
+        else the body is ignored). The change is on disk before this returns, then announced.
         """
-        origin = origin or self.config.id
         async with self._lock:
-            v = self.state.target_version + 1 if version is None else int(version)
-            rec = parse_target(spec, version=v, origin=origin)
+            v = self._version(version, self.state.target_version, heard=_heard_target)
+            rec = parse_target(spec, version=v.counter, origin=v.origin, source=source)
             reason = ""
             if v <= self.state.target_version:
-                reason = f"version {v} is not newer than {self.state.target_version}"
+                reason = f"version {_fmt(v)} is not newer than {_fmt(self.state.target_version)}"
             elif rec.team is not None and rec.team != self.config.team:
                 reason = f"target is for team {rec.team!r}, this rover is in {self.config.team!r}"
             if reason:
                 await self._logged(self._log_target(rec, applied=False))
-                logger.info("target version %d from %s ignored: %s", v, origin, reason)
-                return ChangeResult(False, self.state.target_version, reason)
+                logger.info("target %s from %s ignored: %s", _fmt(v), source, reason)
+                return ChangeResult(False, *_pair(self.state.target_version), reason)
             target_phik = await asyncio.to_thread(self._target_coefficients, rec)
-            await self._save(replace(self.state, target=rec, target_version=v))
-            self._target_phik = target_phik
-            self._recompose()
-            self._reset_coverage()
+            await self._install_target(rec, target_phik)
         await self._logged(self._log_target(rec, applied=True))
-        logger.info("target version %d from %s active (%s %dx%d, %s)", v, origin, rec.kind, rec.width, rec.height, rec.digest)
-        return ChangeResult(True, v)
+        logger.info("target %s from %s active (%s %dx%d, %s)", _fmt(v), source, rec.kind, rec.width, rec.height, rec.digest)
+        self._announce_target()
+        return ChangeResult(True, *_pair(v))
+
+    async def _install_target(self, rec: TargetRecord | None, target_phik: FloatArray | None,
+                              cleared_at: Version | None = None) -> None:
+        """Save and switch to a new target (None: cleared); coverage restarts with it."""
+        version = rec.lamport if rec is not None else cleared_at
+        assert version is not None
+        await self._save(replace(self.state, target=rec, target_version=version))
+        self._target_phik = target_phik
+        self._recompose()
+        self._reset_coverage()
 
     def _log_target(self, rec: TargetRecord, *, applied: bool) -> Any:
         return self.log.record_target(
@@ -292,87 +428,346 @@ class Rover:
             height=rec.height, digest=rec.digest, applied=applied, body=rec.to_json(),
         )
 
-    async def clear_target(self, *, version: int | None = None, origin: str | None = None) -> ChangeResult:
+    async def clear_target(self, *, version: Version | int | None = None, source: str = "api") -> ChangeResult:
         """Drop the active target (the rover then holds); versioned like ``apply_target``."""
-        origin = origin or self.config.id
         async with self._lock:
-            v = self.state.target_version + 1 if version is None else int(version)
+            v = self._version(version, self.state.target_version, heard=_heard_target)
             if v <= self.state.target_version:
-                return ChangeResult(False, self.state.target_version, "not newer")
-            await self._save(replace(self.state, target=None, target_version=v))
-            self._target_phik = None
-            self._recompose()
-            self._reset_coverage()
-        await self._logged(self.log.record_event("info", "target", f"target cleared at version {v} by {origin}"))
-        logger.info("target cleared (version %d, by %s)", v, origin)
-        return ChangeResult(True, v)
+                return ChangeResult(False, *_pair(self.state.target_version), "not newer")
+            await self._install_target(None, None, cleared_at=v)
+        await self._logged(self.log.record_event("info", "target", f"target cleared at {_fmt(v)} ({source})"))
+        logger.info("target cleared (%s, %s)", _fmt(v), source)
+        self._announce_target()
+        return ChangeResult(True, *_pair(v))
 
-    async def command(self, kind: str, *, version: int | None = None, origin: str | None = None) -> ChangeResult:
-        """STOP, RECALL or RESUME; a version not newer than the one in force is ignored."""
-        origin = origin or self.config.id
+    async def command(self, kind: str, *, version: Version | int | None = None, origin: str | None = None) -> ChangeResult:
+        """STOP, RECALL or RESUME; one that does not order after the command in force is ignored.
+
+        See ``safety.CommandState.order``: a STOP beats a concurrent RESUME of the same counter.
+        """
+        v = self._version(version, _lamport(self.state.command), origin, heard=lambda p: p.command_version)
+        new, current, v = await self._set_command(kind, v)
+        if new is None:
+            logger.info("command %s %s ignored (in force: %s %s)", kind, _fmt(v), current.kind, _fmt(_lamport(current)))
+            return ChangeResult(False, current.version, current.origin, "not newer")
+        self._announce_command()
+        return ChangeResult(True, *_pair(v))
+
+    async def _set_command(self, kind: str, v: Version) -> tuple[CommandState | None, CommandState, Version]:
         async with self._lock:
             current = self.state.command
-            v = current.version + 1 if version is None else int(version)
-            new = apply_command(current, kind, v, origin)
+            new = apply_command(current, kind, v.counter, v.origin)
             if new is not None:
                 await self._save(replace(self.state, command=new))
-        await self._logged(self.log.record_command(kind=kind, version=v, origin=origin, applied=new is not None))
-        if new is None:
-            logger.info("command %s version %d from %s ignored (in force: version %d)", kind, v, origin, current.version)
-            return ChangeResult(False, current.version, "not newer")
-        logger.info("command %s (version %d, by %s): now %s", kind, v, origin, new.kind)
-        return ChangeResult(True, v)
+        await self._logged(self.log.record_command(kind=kind, version=v.counter, origin=v.origin, applied=new is not None))
+        if new is not None:
+            logger.info("command %s (%s): now %s", kind, _fmt(v), new.kind)
+        return new, current, v
 
     async def add_marker(
         self, kind: str, x: float, y: float, *, weight: float = 1.0, marker_id: str | None = None,
-        version: int | None = None, origin: str | None = None,
+        version: Version | int | None = None, source: str = "api",
     ) -> ChangeResult:
         """Add (or move) an easter egg ``ee`` or disabling device ``dd`` at field metres (x, y)."""
-        origin = origin or self.config.id
         Marker(kind, x, y, weight)  # type: ignore[arg-type]  # validates kind, finiteness, weight
         if is_outside((x, y), self.field.lengths, tol=0.0):
             raise ValueError(f"marker ({x:.1f}, {y:.1f}) m lies outside the field")
+        if marker_id is not None and not _MARKER_ID.match(marker_id):
+            raise ValueError(f"marker id {marker_id!r}: 1-{MAX_MARKER_ID} letters, digits, '.', '_' or '-'")
         async with self._lock:
-            v = self.state.markers_version + 1 if version is None else int(version)
-            if v <= self.state.markers_version:
-                return ChangeResult(False, self.state.markers_version, "not newer")
-            mid = marker_id or f"{self.config.id}-{v}"
-            rec = MarkerRecord(mid, kind, float(x), float(y), float(weight), origin)  # type: ignore[arg-type]
-            others = [m for m in self.state.markers if m.id != mid]
-            await self._save(self.state.with_markers([*others, rec], v))
+            v = self._version(version, self.state.markers_version)
+            mid = marker_id or f"{self.config.id[:20]}-{v.counter}"
+            old = self.state.marker(mid)
+            if old is not None and v <= old.lamport:
+                return ChangeResult(False, old.version, old.origin, "not newer")
+            rec = MarkerRecord(mid, kind, float(x), float(y), float(weight), v.origin, v.counter)  # type: ignore[arg-type]
+            await self._save(self.state.with_marker(rec))
             self._recompose()
-        lat, lon = (float(c) for c in self.field.to_geodetic([x, y]))
-        await self._logged(self.log.record_detection(
-            action="add", marker_id=mid, kind=kind, x=x, y=y, lat=lat, lon=lon, weight=weight, origin=origin))
-        return ChangeResult(True, v, mid)
+        await self._log_marker(rec, source)
+        self._announce_marker(rec)
+        return ChangeResult(True, v.counter, v.origin, mid)
 
-    async def remove_marker(self, marker_id: str, *, version: int | None = None, origin: str | None = None) -> ChangeResult:
-        origin = origin or self.config.id
+    async def remove_marker(self, marker_id: str, *, version: Version | int | None = None, source: str = "api") -> ChangeResult:
+        """Remove a marker: it stays as a tombstone, so an older add cannot bring it back."""
         async with self._lock:
-            v = self.state.markers_version + 1 if version is None else int(version)
-            if v <= self.state.markers_version:
-                return ChangeResult(False, self.state.markers_version, "not newer")
-            if not any(m.id == marker_id for m in self.state.markers):
-                return ChangeResult(False, self.state.markers_version, f"no marker {marker_id!r}")
-            await self._save(self.state.with_markers([m for m in self.state.markers if m.id != marker_id], v))
+            v = self._version(version, self.state.markers_version)
+            old = self.state.marker(marker_id)
+            if old is None or old.removed:
+                return ChangeResult(False, *_pair(self.state.markers_version), f"no marker {marker_id!r}")
+            if v <= old.lamport:
+                return ChangeResult(False, old.version, old.origin, "not newer")
+            rec = replace(old, origin=v.origin, version=v.counter, removed=True)
+            await self._save(self.state.with_marker(rec))
             self._recompose()
+        await self._log_marker(rec, source)
+        self._announce_marker(rec)
+        return ChangeResult(True, v.counter, v.origin)
+
+    async def _log_marker(self, rec: MarkerRecord, source: str) -> None:
+        if rec.removed:
+            await self._logged(self.log.record_detection(
+                action="remove", marker_id=rec.id, kind=None, x=None, y=None, lat=None, lon=None, weight=None,
+                origin=rec.origin))
+        else:
+            lat, lon = (float(c) for c in self.field.to_geodetic([rec.x, rec.y]))
+            await self._logged(self.log.record_detection(
+                action="add", marker_id=rec.id, kind=rec.kind, x=rec.x, y=rec.y, lat=lat, lon=lon, weight=rec.weight,
+                origin=rec.origin))
+        logger.info("marker %s %s (%s, %s)", rec.id, "removed" if rec.removed else f"{rec.kind} at ({rec.x:.1f}, {rec.y:.1f})",
+                    _fmt(rec.lamport), source)
+
+    async def add_detection(self, tag_id: int, kind: str, x: float, y: float) -> ChangeResult:
+        """This rover saw tag ``tag_id`` (an ``ee`` or ``dd``) at field metres (x, y)."""
+        Marker(kind, x, y)  # type: ignore[arg-type]  # validates kind and finiteness
+        async with self._lock:
+            old = next((d for d in self.state.detections if (d.detector, d.tag_id) == (self.config.id, tag_id)), None)
+            v = next_version(old.lamport if old else None, self.config.id)
+            lat, lon = (float(c) for c in self.field.to_geodetic([x, y]))
+            rec = DetectionRecord(self.config.id, int(tag_id), kind, float(x), float(y), lat, lon,  # type: ignore[arg-type]
+                                  v.counter, v.origin)
+            await self._save(self.state.with_detection(rec))
+        await self._log_detection(rec)
+        if self._gossip is not None:
+            self._gossip.announce_detection(self._detection_msg(rec))
+        return ChangeResult(True, v.counter, v.origin)
+
+    async def _log_detection(self, rec: DetectionRecord) -> None:
         await self._logged(self.log.record_detection(
-            action="remove", marker_id=marker_id, kind=None, x=None, y=None, lat=None, lon=None, weight=None, origin=origin))
-        return ChangeResult(True, v)
+            action="detect", marker_id=f"{rec.detector}/{rec.tag_id}", kind=rec.kind, x=rec.x, y=rec.y, lat=rec.lat,
+            lon=rec.lon, weight=None, origin=rec.detector))
+
+    # ------------------------------------------------------------------ the swarm (GossipHost)
+    #
+    # ``comms.Gossip`` owns the socket and asks this rover, through these methods, what to
+    # send and whether to adopt what arrived. Messages of other teams reach only
+    # ``on_peer_state`` (they are listed, never fused); the ``on_*`` adopters re-check the
+    # version under the state lock, since two offers may be in flight at once.
+
+    def gossip_config(self) -> GossipConfig:
+        c = self.config
+        peers = c.gossip_peer_addresses
+        return GossipConfig(
+            id=c.id, team=c.team, key=c.swarm_key_bytes, group=c.gossip_group, port=c.gossip_port,
+            interface=c.gossip_interface, ttl=c.gossip_ttl, peers=peers,
+            bind_host=c.gossip_interface if peers and _is_ipv4(c.gossip_interface) else "0.0.0.0",
+            insecure=c.insecure, state_rate_hz=c.gossip_rate_hz, dropout_s=c.dropout_s,
+        )
+
+    def local_state(self) -> StateMsg:
+        """This rover's heartbeat: position, velocity, health, versions in force, own c_k."""
+        tel, pos = self._telemetry, self._position
+        ck: tuple[float, ...] = ()
+        duration = 0.0
+        if self._stats is not None:
+            ck = tuple(float(c) for c in coverage_coefficients(self.basis, self._stats)[0].ravel())
+            duration = float(self._stats.duration[0])
+        located = tel is not None and pos is not None and all(map(math.isfinite, pos))
+        cmd = self.state.command
+        mode = cmd.kind if cmd.kind != "run" else self._decision.action
+        return StateMsg(
+            sender=self.config.id, team=self.config.team, role=self.config.role, send_time=time.monotonic(),
+            x=pos[0] if located else 0.0, y=pos[1] if located else 0.0,  # type: ignore[index]
+            lat=tel.lat if located else 0.0, lon=tel.lon if located else 0.0,  # type: ignore[union-attr]
+            vx=tel.v_east if tel else 0.0, vy=tel.v_north if tel else 0.0,
+            battery=min(max(tel.battery, 0.0), 1.0) if tel and math.isfinite(tel.battery) else -1.0,
+            mode=mode if located else NO_FIX,
+            target_version=self.state.target_version, command_version=_lamport(cmd),
+            coverage_s=duration, K=self.config.K if ck else 0, ck=ck,
+        )
+
+    def current_target(self) -> TargetMsg | None:
+        return self._target_msg
+
+    def _make_target_msg(self) -> TargetMsg | None:
+        """The target in force as the swarm carries it: the drawing's phi_k (markers travel
+        on their own, with their own versions; the ones that fit ride along for information)."""
+        v = self.state.target_version
+        if v.counter == 0:
+            return None
+        base = dict(sender=self.config.id, team=self.config.team, version=v, K=self.config.K,
+                    lengths=self.field.lengths)
+        if self.state.target is None or self._target_phik is None:
+            return TargetMsg(**base, cleared=True)  # type: ignore[arg-type]
+        phik = tuple(float(c) for c in self._target_phik.ravel())
+        markers = [MarkerInfo(id=m.id, kind=m.kind, x=m.x, y=m.y, weight=m.weight) for m in self.state.live_markers]
+        while True:
+            msg = TargetMsg(**base, phik=phik, markers=tuple(markers))  # type: ignore[arg-type]
+            try:
+                _SIZE_PROBE.encode(msg)
+                return msg
+            except WireError:
+                if not markers:
+                    raise
+                markers.pop()
+
+    def current_command(self) -> CommandMsg | None:
+        cmd = self.state.command
+        if cmd.version == 0:
+            return None
+        return CommandMsg(sender=self.config.id, team=self.config.team, version=_lamport(cmd),
+                          action=_ACTION_OF[cmd.kind])
+
+    def current_markers(self) -> Sequence[MarkerMsg]:
+        return [self._marker_msg(m) for m in self.state.markers]
+
+    def _marker_msg(self, m: MarkerRecord) -> MarkerMsg:
+        return MarkerMsg(sender=self.config.id, team=self.config.team, version=m.lamport,
+                         action=MarkerAction.REMOVE if m.removed else MarkerAction.ADD,
+                         id=m.id, kind=m.kind, x=m.x, y=m.y, weight=m.weight)
+
+    def current_detections(self) -> Sequence[DetectionMsg]:
+        return [self._detection_msg(d) for d in self.state.detections]
+
+    def _detection_msg(self, d: DetectionRecord) -> DetectionMsg:
+        return DetectionMsg(sender=self.config.id, team=self.config.team, version=d.lamport, tag_id=d.tag_id,
+                            kind=d.kind, x=d.x, y=d.y, lat=d.lat, lon=d.lon, detector=d.detector)
+
+    def on_peer_state(self, msg: StateMsg, arrived: float) -> None:
+        """List every rover heard; keep what team fusion and the teammate forecast need."""
+        ck: Any = None
+        if msg.K == self.config.K and len(msg.ck) == self.config.K ** 2:
+            ck = np.asarray(msg.ck, dtype=np.float64).reshape(self.basis.shape)
+        elif msg.K and msg.team == self.config.team:
+            self.swarm_counts["peer_k_mismatch"] += 1  # listed, never fused: another basis
+        located = msg.mode != NO_FIX
+        was = self.peers.get(msg.sender)
+        self.peer_update(
+            msg.sender, team=msg.team, ck=ck, target_version=msg.target_version,
+            position=(msg.x, msg.y) if located else None, velocity=(msg.vx, msg.vy), duration_s=msg.coverage_s,
+            stamp=arrived, role=msg.role, battery=None if msg.battery < 0 else msg.battery, mode=msg.mode,
+            geo=(msg.lat, msg.lon) if located else None, command_version=msg.command_version,
+        )
+        if was is None or was.lost:
+            logger.info("peer %s (team %s) %s", msg.sender, msg.team, "back" if was is not None else "heard")
+
+    def on_peer_lost(self, peer_id: str) -> None:
+        p = self.peers.get(peer_id)
+        if p is not None and not p.lost:
+            p.lost = True
+            logger.warning("peer %s lost (silent > %g s); it leaves team fusion", peer_id, self.config.dropout_s)
+            self.log.record_event("warning", "peer", f"peer {peer_id} lost")
+
+    async def on_target(self, msg: TargetMsg) -> bool:
+        """Adopt a peer's target (or clear) if it is for this team, this basis and newer.
+
+        Only phi_k is taken: the message's marker list has no per-marker versions, so
+        markers are adopted from MARKER messages alone (tombstones included).
+        """
+        if msg.team != self.config.team:
+            return False
+        if msg.K != self.config.K or not _same_lengths(msg.lengths, self.field.lengths):
+            self.swarm_counts["target_mismatch"] += 1
+            logger.warning("target %s from %s refused: K = %d on %.1f x %.1f m, this rover: K = %d on %.1f x %.1f m",
+                           _fmt(msg.version), msg.sender, msg.K, *msg.lengths, self.config.K, *self.field.lengths)
+            return False
+        rec: TargetRecord | None = None
+        phik: FloatArray | None = None
+        if not msg.cleared:
+            arr = np.asarray(msg.phik, dtype=np.float64).reshape(self.basis.shape)
+            rec = TargetRecord(msg.version.counter, msg.version.origin, "coefficients", phik=arr,
+                               lengths=(float(msg.lengths[0]), float(msg.lengths[1])), team=self.config.team,
+                               received_at=time.time(), source=f"gossip:{msg.sender}")
+            phik = self._target_coefficients(rec)
+        async with self._lock:
+            if msg.version <= self.state.target_version:
+                return False
+            await self._install_target(rec, phik, cleared_at=msg.version)
+        if rec is not None:
+            await self._logged(self._log_target(rec, applied=True))
+        logger.info("target %s from %s (via %s) %s", _fmt(msg.version), msg.version.origin, msg.sender,
+                    "cleared" if msg.cleared else "active")
+        return True
+
+    async def on_command(self, msg: CommandMsg) -> bool:
+        if msg.team != self.config.team:
+            return False
+        new, _, _ = await self._set_command(_KIND_OF[msg.action], msg.version)
+        return new is not None
+
+    async def on_marker(self, msg: MarkerMsg) -> bool:
+        """Adopt a marker change newer than this rover's record of that marker (tombstones too)."""
+        if msg.team != self.config.team:
+            return False
+        removed = msg.action == MarkerAction.REMOVE
+        if not removed and is_outside((msg.x, msg.y), self.field.lengths):
+            self.swarm_counts["marker_outside"] += 1
+            return False
+        async with self._lock:
+            old = self.state.marker(msg.id)
+            if old is not None and msg.version <= old.lamport:
+                return False
+            rec = MarkerRecord(msg.id, msg.kind, float(msg.x), float(msg.y), float(msg.weight), msg.version.origin,
+                               msg.version.counter, removed)
+            await self._save(self.state.with_marker(rec))
+            self._recompose()
+        await self._log_marker(rec, f"gossip:{msg.sender}")
+        return True
+
+    async def on_detection(self, msg: DetectionMsg) -> bool:
+        if msg.team != self.config.team:
+            return False
+        detector = msg.detector or msg.sender
+        async with self._lock:
+            old = next((d for d in self.state.detections if (d.detector, d.tag_id) == (detector, msg.tag_id)), None)
+            if old is not None and msg.version <= old.lamport:
+                return False
+            rec = DetectionRecord(detector, msg.tag_id, msg.kind, msg.x, msg.y, msg.lat, msg.lon,
+                                  msg.version.counter, msg.version.origin)
+            await self._save(self.state.with_detection(rec))
+        await self._log_detection(rec)
+        return True
+
+    def _announce_target(self) -> None:
+        if self._gossip is not None:
+            self._gossip.announce_target()
+
+    def _announce_command(self) -> None:
+        if self._gossip is not None:
+            self._gossip.announce_command()
+
+    def _announce_marker(self, rec: MarkerRecord) -> None:
+        if self._gossip is not None:
+            self._gossip.announce_marker(self._marker_msg(rec))
+
+    async def _gossip_task(self) -> None:
+        """Join the swarm for as long as the rover runs; a failure (no network yet) retries."""
+        gossip = Gossip(self.gossip_config(), self)
+        await gossip.start()
+        self._gossip = gossip
+        c = self.config
+        where = f"unicast to {c.gossip_peers}" if c.gossip_peers else f"{c.gossip_group}:{c.gossip_port} on {c.gossip_interface}"
+        logger.info("gossip %s (%s)", where, "sealed" if gossip.codec.sealed else "UNAUTHENTICATED")
+        try:
+            await asyncio.Event().wait()
+        finally:
+            self._gossip = None
+            self._gossip_stats = gossip.stats.snapshot()
+            await gossip.close()
 
     # ------------------------------------------------------------------ peers
 
     def peer_update(
-        self, peer_id: str, *, team: str, ck: Any, target_version: int | None = None,
-        position: tuple[float, float] | None = None, stamp: float | None = None,
+        self, peer_id: str, *, team: str, ck: Any, target_version: Version | int | None = None,
+        position: tuple[float, float] | None = None, velocity: tuple[float, float] = (0.0, 0.0),
+        duration_s: float = 0.0, stamp: float | None = None, role: str = "", battery: float | None = None,
+        mode: str = "", geo: tuple[float, float] | None = None, command_version: Version | None = None,
     ) -> None:
-        """Record a teammate's coverage c_k (K, K) as heard by gossip; ``stamp`` is monotonic."""
+        """Record what a peer last told the swarm; ``stamp`` is this rover's time.monotonic().
+
+        ``ck`` (K, K) or None (no coverage yet, or another basis: listed, not fused).
+        """
         if peer_id == self.config.id:
             return
-        c = np.asarray(ck, dtype=np.float64)
-        if c.shape != self.basis.shape or not np.all(np.isfinite(c)):
-            raise ValueError(f"peer {peer_id}: c_k must be finite with shape {self.basis.shape}, got {c.shape}")
-        self.peers[peer_id] = Peer(peer_id, team, c, time.monotonic() if stamp is None else stamp, target_version, position)
+        c = None
+        if ck is not None:
+            c = np.asarray(ck, dtype=np.float64)
+            if c.shape != self.basis.shape or not np.all(np.isfinite(c)):
+                raise ValueError(f"peer {peer_id}: c_k must be finite with shape {self.basis.shape}, got {c.shape}")
+        tv = Version(target_version, "") if isinstance(target_version, int) else target_version
+        self.peers[peer_id] = Peer(
+            peer_id, team, c, time.monotonic() if stamp is None else stamp, tv, position, velocity, command_version,
+            duration_s, role, battery, mode, geo,
+        )
 
     def own_coverage(self) -> dict[str, Any]:
         """What gossip sends about this rover: c_k, the target version it refers to, position."""
@@ -386,16 +781,45 @@ class Rover:
             "position": self._position,
         }
 
-    def _team_coefficients(self, own: FloatArray, now: float) -> tuple[FloatArray, int]:
-        """Mean c_k of this rover and its fresh teammates on the same target version."""
-        members = [own]
+    def _teammates(self, now: float) -> list[Peer]:
+        """The peers whose c_k join this rover's: same team, heard within the dropout time,
+        same basis, and steering by the same target (a c_k restarts with each target)."""
+        out = []
         for p in self.peers.values():
-            if p.team != self.config.team or now - p.stamp > self.config.dropout_s:
+            if p.team != self.config.team or p.ck is None or p.lost or now - p.stamp > self.config.dropout_s:
                 continue
-            if p.target_version is not None and p.target_version != self.state.target_version:
+            tv = p.target_version
+            if tv is not None and tv.origin and tv != self.state.target_version:
                 continue
-            members.append(p.ck)
-        return np.mean(members, axis=0), len(members)
+            if tv is not None and not tv.origin and tv.counter != self.state.target_version.counter:
+                continue
+            out.append(p)
+        return out
+
+    def _team_view(self, own: FloatArray, now: float) -> tuple[FloatArray, int, FloatArray | None]:
+        """Team c_k (the mean over this rover and its fresh teammates), the team size, and
+        how the teammates will move it over the horizon.
+
+        The forecast is ``rover_agent.sim.engine``'s: each teammate's last position, carried
+        on at its velocity for the time since it was heard, then straight on over the
+        horizon (``ErgodicController.peer_forecast``). Without it every rover of a team sees
+        the same deficit and all of them chase it together.
+        """
+        mates = self._teammates(now)
+        n = 1 + len(mates)
+        if not mates:
+            return own, 1, None
+        team = (own + np.sum([p.ck for p in mates], axis=0)) / n
+        placed = [p for p in mates if p.position is not None]
+        if not placed:
+            return team, n, None
+        since = np.array([(now - p.stamp) * self.time_scale for p in placed])
+        vel = np.array([p.velocity for p in placed], dtype=np.float64)
+        pos = np.clip(np.array([p.position for p in placed], dtype=np.float64) + vel * since[:, None],
+                      0.0, self.field.lengths)
+        delta = self.controller.peer_forecast(pos, vel, np.array([p.ck for p in placed]),
+                                              np.array([p.duration_s for p in placed]))
+        return team, n, delta.sum(axis=0) / n
 
     # ------------------------------------------------------------------ the control loop
 
@@ -452,8 +876,11 @@ class Rover:
         self._segment_t = now
         stats = self._stats
         own = coverage_coefficients(basis, stats)[0]
-        team, n = self._team_coefficients(own, now)
-        plan = self.controller.plan(here, self._plan, stats.integral, stats.duration, team[None], np.array([float(n)]), self.phik)
+        team, n, forecast = self._team_view(own, now)
+        plan = self.controller.plan(
+            here, self._plan, stats.integral, stats.duration, team[None], np.array([float(n)]), self.phik,
+            own_ck=own[None], peers_forecast=None if forecast is None else forecast[None],
+        )
         self._proposal = (float(plan[0, 0, 0]), float(plan[0, 0, 1]))
         self._proposal_t = now
         self._plan = self.controller.shift(plan)
@@ -465,14 +892,19 @@ class Rover:
     async def _actuate(self, decision: Decision, now: float) -> None:
         if self._telemetry is None:
             return  # nothing connected yet: there is no vehicle to command
+        # asyncio.timeout, not wait_for: before Python 3.12, wait_for can swallow the task
+        # group's cancellation when the command completes at that instant, and a control
+        # loop that outlives its cancellation keeps the daemon from ever stopping.
         timeout = max(self.period, 0.1)
         if decision.action == "drive":
-            await asyncio.wait_for(self.driver.set_velocity(decision.v_east, decision.v_north), timeout)
+            async with asyncio.timeout(timeout):
+                await self.driver.set_velocity(decision.v_east, decision.v_north)
             self._held = False
         elif not self._held or (now - self._last_hold_t > 1.0 and self._telemetry.mode != "hold"):
             # Hold on entry, and again only if the vehicle has not settled into it: for a
             # MAVLink vehicle a hold is a mode change, not a setpoint to stream.
-            await asyncio.wait_for(self.driver.hold(), timeout)
+            async with asyncio.timeout(timeout):
+                await self.driver.hold()
             self._held, self._last_hold_t = True, now
 
     async def _control_task(self) -> None:
@@ -554,7 +986,7 @@ class Rover:
             if now >= next_metric:
                 loop = self.loop_stats.summary()
                 self.log.add_metric((
-                    wall, self.state.target_version, self._metric_value, self._metric_norm, self._team_size,
+                    wall, self.state.target_version.counter, self._metric_value, self._metric_norm, self._team_size,
                     loop["duration_ms"]["p99"], loop["jitter_ms"]["p99"],
                 ))
                 next_metric = now + 1.0
@@ -580,11 +1012,19 @@ class Rover:
             body = json.loads(path.read_text())
             if isinstance(body, dict) and "command" in body:
                 result = await self.command(str(body["command"]), version=body.get("version"), origin=body.get("origin"))
+            elif isinstance(body, dict) and body.get("clear_target") is True:
+                result = await self.clear_target(source="inbox")
+            elif isinstance(body, dict) and isinstance(body.get("marker"), dict):
+                m = body["marker"]
+                result = await self.add_marker(str(m.get("kind")), float(m["x"]), float(m["y"]),
+                                               weight=float(m.get("weight", 1.0)), marker_id=m.get("id"), source="inbox")
+            elif isinstance(body, dict) and "remove_marker" in body:
+                result = await self.remove_marker(str(body["remove_marker"]), source="inbox")
             else:
-                result = await self.apply_target(body, version=None, origin="inbox")
+                result = await self.apply_target(body, source="inbox")
             logger.info("inbox %s: %s", path.name, "applied" if result.applied else f"ignored ({result.reason})")
             path.unlink()
-        except (ValueError, TypeError, OSError) as exc:
+        except (ValueError, TypeError, KeyError, OSError) as exc:
             logger.error("inbox %s rejected: %s", path.name, exc)
             with contextlib.suppress(OSError):
                 os.replace(path, path.with_suffix(".rejected"))
@@ -630,19 +1070,20 @@ class Rover:
             position = {"lat": tel.lat, "lon": tel.lon, "x": pos[0], "y": pos[1]}
         link_up = tel is not None and tel.link == "up" and now - tel.stamp <= self.config.telemetry_timeout_s
         target = self.state.target
+        tv = self.state.target_version
         peers = []
-        known = sorted(self.peers.values(), key=lambda p: p.id)
-        placed = [p for p in known if p.position is not None]
-        # One geodetic conversion for the whole table: a swarm can have hundreds of peers.
-        geo = self.field.to_geodetic(np.array([p.position for p in placed])) if placed else np.zeros((0, 2))
-        geo_of = {p.id: (float(g[0]), float(g[1])) for p, g in zip(placed, geo)}
-        for p in known:
+        for p in sorted(self.peers.values(), key=lambda q: q.id):
             age = now - p.stamp
             ppos = None
             if p.position is not None:
-                lat, lon = geo_of[p.id]
+                lat, lon = p.geo if p.geo is not None else (None, None)
                 ppos = {"lat": lat, "lon": lon, "x": p.position[0], "y": p.position[1]}
-            peers.append({"id": p.id, "team": p.team, "position": ppos, "age_s": round(age, 3), "lost": age > self.config.dropout_s})
+            peers.append({
+                "id": p.id, "team": p.team, "role": p.role, "position": ppos, "age_s": round(age, 3),
+                "lost": p.lost or age > self.config.dropout_s, "battery": p.battery, "mode": p.mode,
+                "target": None if p.target_version is None else {"version": p.target_version.counter,
+                                                                 "origin": p.target_version.origin},
+            })
         return {
             "id": self.config.id,
             "team": self.config.team,
@@ -654,8 +1095,9 @@ class Rover:
             "mode": tel.mode if tel else None,
             "link": "up" if link_up else "down",
             "target": {
-                "version": self.state.target_version,
-                "origin": target.origin if target else None,
+                "version": tv.counter,
+                "origin": tv.origin or None,
+                "source": target.source if target else None,
                 "kind": target.kind if target else None,
                 "digest": target.digest if target else None,
                 "active": self.has_target,
@@ -663,14 +1105,40 @@ class Rover:
             "metric": {"value": self._metric_value, "normalized": self._metric_norm},
             "command": self.state.command.kind,
             "command_version": self.state.command.version,
-            "markers": [{"id": m.id, "kind": m.kind, "x": m.x, "y": m.y, "weight": m.weight} for m in self.state.markers],
+            "command_origin": self.state.command.origin or None,
+            "markers": [{"id": m.id, "kind": m.kind, "x": m.x, "y": m.y, "weight": m.weight,
+                         "version": m.version, "origin": m.origin} for m in self.state.live_markers],
+            "detections": [{"detector": d.detector, "tag_id": d.tag_id, "kind": d.kind, "x": d.x, "y": d.y}
+                           for d in self.state.detections],
             "safety": {"action": self._decision.action, "reason": self._decision.reason},
             "team_size": self._team_size,
             "peers": peers,
+            "gossip": self._gossip_status(),
             "loop": {"rate_hz": self.config.control_rate_hz, **self.loop_stats.summary()},
             "faults": dict(self.faults),
             "uptime_s": round(now - self._started, 3),
         }
+
+    def _gossip_status(self) -> dict[str, Any]:
+        """The swarm endpoint's counters: packets, bytes, and rejections by reason (a wrong
+        key shows as ``auth_failed``, a replayed packet as ``replay``)."""
+        c = self.config
+        doc: dict[str, Any] = {"enabled": c.gossip_enabled}
+        if not c.gossip_enabled:
+            return doc
+        g = self._gossip
+        doc.update({
+            "running": g is not None,
+            "group": None if c.gossip_peers else f"{c.gossip_group}:{c.gossip_port}",
+            "peers": c.gossip_peers or None,
+            "interface": c.gossip_interface,
+            "sealed": c.swarm_key is not None,
+            "refused": dict(self.swarm_counts),
+        })
+        stats = g.stats.snapshot() if g is not None else self._gossip_stats
+        if stats is not None:
+            doc.update(stats)
+        return doc
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -689,7 +1157,7 @@ class Rover:
                 loop.add_signal_handler(sig, self.request_stop)
         if initial_target is not None:
             try:
-                await self.apply_target(initial_target, origin="target-file")
+                await self.apply_target(initial_target, source="target-file")
             except ValueError:
                 self.log.close(timeout=SHUTDOWN_STEP_S)
                 raise
@@ -700,6 +1168,8 @@ class Rover:
             ("status", self._status_task, False),
             ("inbox", self._inbox_task, False),
         ]
+        if self.config.gossip_enabled:
+            builtin.append(("gossip", self._gossip_task, False))
         logger.info(
             "rover %s (team %s, %s) running at %g Hz; field %.0f x %.0f m; state in %s",
             self.config.id, self.config.team, self.config.role, self.config.control_rate_hz,
@@ -849,6 +1319,13 @@ def main(args: argparse.Namespace) -> int:
     except (DriverError, ImportError, ValueError) as exc:
         return _fail(f"driver: {exc}")
     rover = Rover(config, driver, state_dir)
+    from .api import attach
+
+    try:
+        attach(rover)  # the operator API: one more task of the rover's task group
+    except ValueError as exc:
+        os.close(lock_fd)
+        return _fail(str(exc))
     try:
         return asyncio.run(rover.run(initial_target))
     except ValueError as exc:

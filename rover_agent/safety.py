@@ -12,8 +12,12 @@ The controller proposes; this layer decides. Its rules, in the order they win:
 7. otherwise the proposal, with any component that would carry the rover over a wall
    within the look-ahead clipped away, then limited to the top speed.
 
-Commands carry integer versions. A command older than the one in force is ignored, so a
-stale message replayed by the swarm's gossip can never undo a newer operator decision.
+Commands carry Lamport versions: a counter and the id of the rover that issued them. A
+command that does not order after the one in force is ignored, so a stale message replayed
+by the swarm's gossip can never undo a newer operator decision. Two commands issued with the
+same counter were concurrent (neither operator had seen the other's); then the safer one
+wins -- STOP over RECALL over RESUME -- whatever the rover ids, so a STOP is never lost to a
+RESUME that did not know about it. This is the order of ``comms.wire.CommandMsg.order``.
 """
 
 from __future__ import annotations
@@ -29,29 +33,44 @@ Action = Literal["drive", "hold"]
 OUTSIDE_TOLERANCE_M = 0.25
 
 
+# Priority between concurrent commands; the values are those of ``comms.wire.CommandAction``.
+COMMAND_PRIORITY: dict[str, int] = {"run": 1, "resume": 1, "recall": 2, "stop": 3}
+
+
 @dataclass(frozen=True)
 class CommandState:
-    """The operator command in force and the version that set it (0 = never commanded)."""
+    """The operator command in force and the Lamport version that set it.
+
+    ``version`` is the counter (0 = never commanded) and ``origin`` the id of the rover that
+    issued the command; together they order commands the same way on every rover.
+    """
 
     kind: CommandKind = "run"
     version: int = 0
     origin: str = ""
 
+    @property
+    def order(self) -> tuple[int, int, str]:
+        """Sort key: counter, then the safer command, then the issuing rover's id."""
+        return (self.version, COMMAND_PRIORITY[self.kind], self.origin)
+
 
 def apply_command(current: CommandState, kind: str, version: int, origin: str = "") -> CommandState | None:
     """The command state after an operator command, or None when it must be ignored.
 
-    ``kind`` is ``stop``, ``recall`` or ``resume`` (which returns to ``run``). A version not
-    newer than the current one is ignored: it is either a replay or already superseded.
+    ``kind`` is ``stop``, ``recall`` or ``resume`` (which returns to ``run``). A command that
+    does not order after the current one (see ``CommandState.order``) is ignored: it is a
+    replay, already superseded, or a RESUME that lost a tie to a concurrent STOP.
     """
     if kind not in ("stop", "recall", "resume"):
         raise ValueError(f"unknown command {kind!r}; expected stop, recall or resume")
     if not isinstance(version, int) or isinstance(version, bool) or version < 1:
         raise ValueError(f"command version must be a positive integer, got {version!r}")
-    if version <= current.version:
-        return None
     new_kind: CommandKind = "run" if kind == "resume" else kind  # type: ignore[assignment]
-    return CommandState(new_kind, version, origin)
+    new = CommandState(new_kind, version, origin)
+    if new.order <= current.order:
+        return None
+    return new
 
 
 @dataclass(frozen=True)

@@ -1,5 +1,11 @@
 """The state a rover must get back after a crash: active target, markers, operator command.
 
+Every item carries a Lamport version (a counter and the id of the rover that issued it), so
+the copy each rover of a swarm holds converges on the same newest one whatever order the
+gossip delivered them in: the target and the command have one version each, markers and
+detections one per item. A removed marker stays as a tombstone with its version, or an older
+"add" still travelling through the swarm would bring it back.
+
 It is small and changes only when an operator (or a peer relaying one) acts, so it lives in
 one JSON file that is replaced atomically: written to a temporary file in the same
 directory, fsynced, renamed over the old one, and the directory fsynced. A reader therefore
@@ -25,13 +31,15 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from .comms.wire import Version
 from .safety import CommandState
 
 log = logging.getLogger(__name__)
 
-SCHEMA = 1
+SCHEMA = 2  # 2: Lamport versions (counter, origin), marker tombstones, detections
 MAX_GRID_SIDE = 1024
-TargetKind = Literal["grid", "drawing"]
+# "coefficients": a target adopted from a peer, which gossips phi_k rather than the grid.
+TargetKind = Literal["grid", "drawing", "coefficients"]
 BoolArray = NDArray[np.bool_]
 FloatArray = NDArray[np.float64]
 
@@ -53,10 +61,17 @@ def _decode(text: str, shape: tuple[int, int], mask: bool) -> NDArray[Any]:
 
 @dataclass(frozen=True, eq=False)
 class TargetRecord:
-    """One operator target as received: a density grid or a drawing, (H, W) row 0 north.
+    """One operator target: a density grid, a drawing, or (from a peer) its coefficients.
 
-    Grids are kept as arrays (``data`` for a grid, ``attract``/``repel`` masks for a drawing)
-    because a full-size grid as Python lists costs the control loop tens of milliseconds.
+    Grids are kept as arrays (``data`` for a grid, ``attract``/``repel`` masks for a drawing,
+    (H, W) row 0 north) because a full-size grid as Python lists costs the control loop tens
+    of milliseconds. The rover an operator gave the target to keeps the grid as drawn; the
+    swarm only ever carries phi_k (a grid does not fit a datagram), so a rover that adopted it
+    from a peer keeps ``phik`` (K, K) and the field ``lengths`` it was computed for, from
+    which a grid can be reconstructed.
+
+    ``version``/``origin`` are the Lamport version (origin = the rover that issued it);
+    ``source`` says how this rover got it ("inbox", "target-file", "api", "gossip:<peer>").
     """
 
     version: int
@@ -67,14 +82,19 @@ class TargetRecord:
     repel: BoolArray | None = None
     team: str | None = None
     received_at: float = 0.0  # wall-clock seconds (time.time())
+    phik: FloatArray | None = None
+    lengths: tuple[float, float] | None = None
+    source: str = ""
     digest: str = field(init=False)
 
     def __post_init__(self) -> None:
-        arrays = [a for a in (self.data, self.attract, self.repel) if a is not None]
+        arrays = [a for a in (self.data, self.attract, self.repel, self.phik) if a is not None]
         if not arrays:
             raise ValueError("target has no grid")
+        if self.kind == "coefficients" and (self.phik is None or self.lengths is None):
+            raise ValueError("a coefficient target needs phik and lengths")
         h = hashlib.sha256(f"{self.kind}:{arrays[0].shape}".encode())
-        for name, a in (("data", self.data), ("attract", self.attract), ("repel", self.repel)):
+        for name, a in (("data", self.data), ("attract", self.attract), ("repel", self.repel), ("phik", self.phik)):
             h.update(name.encode())
             if a is not None:
                 a.setflags(write=False)
@@ -82,8 +102,13 @@ class TargetRecord:
         object.__setattr__(self, "digest", h.hexdigest()[:16])
 
     @property
+    def lamport(self) -> Version:
+        return Version(self.version, self.origin)
+
+    @property
     def shape(self) -> tuple[int, int]:
-        a = next(a for a in (self.data, self.attract, self.repel) if a is not None)
+        """(H, W) of the grid; (K, K) for a coefficient target."""
+        a = next(a for a in (self.data, self.attract, self.repel, self.phik) if a is not None)
         return int(a.shape[0]), int(a.shape[1])
 
     @property
@@ -97,22 +122,30 @@ class TargetRecord:
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, TargetRecord):
             return NotImplemented
-        return (self.version, self.origin, self.kind, self.team, self.received_at, self.digest) == (
-            other.version, other.origin, other.kind, other.team, other.received_at, other.digest)
+        return (self.version, self.origin, self.kind, self.team, self.received_at, self.digest, self.source) == (
+            other.version, other.origin, other.kind, other.team, other.received_at, other.digest, other.source)
 
     def __hash__(self) -> int:
         return hash((self.version, self.digest))
 
     def body(self) -> dict[str, Any]:
-        """The target in the ``PUT /api/target`` shape it arrived in (lists, row 0 north)."""
-        inner: dict[str, Any] = {"width": self.width, "height": self.height}
-        if self.kind == "grid":
-            assert self.data is not None
-            inner["data"] = self.data.ravel().tolist()
-        for name, mask in (("attract", self.attract), ("repel", self.repel)):
-            if mask is not None:
-                inner[name] = mask.ravel().astype(np.int8).tolist()
-        out: dict[str, Any] = {self.kind: inner}
+        """The target in the ``PUT /api/target`` shape it arrived in (lists, row 0 north).
+
+        A coefficient target has no grid; it answers ``{"coefficients": {K, lengths, phik}}``.
+        """
+        out: dict[str, Any]
+        if self.kind == "coefficients":
+            assert self.phik is not None and self.lengths is not None
+            out = {"coefficients": {"K": self.width, "lengths": list(self.lengths), "phik": self.phik.ravel().tolist()}}
+        else:
+            inner: dict[str, Any] = {"width": self.width, "height": self.height}
+            if self.kind == "grid":
+                assert self.data is not None
+                inner["data"] = self.data.ravel().tolist()
+            for name, mask in (("attract", self.attract), ("repel", self.repel)):
+                if mask is not None:
+                    inner[name] = mask.ravel().astype(np.int8).tolist()
+            out = {self.kind: inner}
         if self.team is not None:
             out["team"] = self.team
         return out
@@ -122,8 +155,9 @@ class TargetRecord:
         doc: dict[str, Any] = {
             "version": self.version, "origin": self.origin, "kind": self.kind, "team": self.team,
             "received_at": self.received_at, "width": self.width, "height": self.height, "digest": self.digest,
+            "source": self.source, "lengths": list(self.lengths) if self.lengths is not None else None,
         }
-        for name in ("data", "attract", "repel"):
+        for name in ("data", "attract", "repel", "phik"):
             a = getattr(self, name)
             doc[name] = None if a is None else _encode(a)
         return doc
@@ -132,11 +166,13 @@ class TargetRecord:
     def from_json(cls, doc: Mapping[str, Any]) -> TargetRecord:
         shape = (int(doc["height"]), int(doc["width"]))
         arrays = {
-            name: None if doc.get(name) is None else _decode(doc[name], shape, mask=name != "data")
-            for name in ("data", "attract", "repel")
+            name: None if doc.get(name) is None else _decode(doc[name], shape, mask=name in ("attract", "repel"))
+            for name in ("data", "attract", "repel", "phik")
         }
+        lengths = doc.get("lengths")
         rec = cls(int(doc["version"]), str(doc["origin"]), doc["kind"], team=doc.get("team"),
-                  received_at=float(doc["received_at"]), **arrays)
+                  received_at=float(doc["received_at"]), source=str(doc.get("source", "")),
+                  lengths=(float(lengths[0]), float(lengths[1])) if lengths is not None else None, **arrays)
         if doc.get("digest") not in (None, rec.digest):
             raise ValueError("target digest does not match its data")
         return rec
@@ -163,7 +199,9 @@ def _grid(name: str, values: Any, shape: tuple[int, int]) -> FloatArray:
     return arr.astype(np.float64).reshape(shape)
 
 
-def parse_target(spec: Mapping[str, Any], *, version: int, origin: str, received_at: float | None = None) -> TargetRecord:
+def parse_target(
+    spec: Mapping[str, Any], *, version: int, origin: str, received_at: float | None = None, source: str = ""
+) -> TargetRecord:
     """Check a ``PUT /api/target`` body and make it a record; ValueError says what is wrong.
 
     Only the shape is checked here; whether the densities make a usable target (finite,
@@ -187,7 +225,7 @@ def parse_target(spec: Mapping[str, Any], *, version: int, origin: str, received
     stamp = time.time() if received_at is None else received_at
     if kind == "grid":
         data = _grid("grid.data", inner.get("data"), shape)
-        return TargetRecord(version, origin, kind, data=data, team=team, received_at=stamp)
+        return TargetRecord(version, origin, kind, data=data, team=team, received_at=stamp, source=source)
     masks: dict[str, BoolArray | None] = {}
     for name in ("attract", "repel"):
         raw = inner.get(name)
@@ -200,12 +238,17 @@ def parse_target(spec: Mapping[str, Any], *, version: int, origin: str, received
         masks[name] = vals.astype(np.bool_)
     if masks["attract"] is None and masks["repel"] is None:
         raise ValueError("drawing needs an 'attract' or a 'repel' mask")
-    return TargetRecord(version, origin, kind, attract=masks["attract"], repel=masks["repel"], team=team, received_at=stamp)
+    return TargetRecord(version, origin, kind, attract=masks["attract"], repel=masks["repel"], team=team,
+                        received_at=stamp, source=source)
 
 
 @dataclass(frozen=True)
 class MarkerRecord:
-    """An easter egg (``ee``, attracts) or disabling device (``dd``, repels) in field metres."""
+    """An easter egg (``ee``, attracts) or disabling device (``dd``, repels) in field metres.
+
+    ``version``/``origin`` are the marker's own Lamport version; ``removed`` makes it a
+    tombstone that outranks every older add or move of the same id.
+    """
 
     id: str
     kind: Literal["ee", "dd"]
@@ -213,6 +256,31 @@ class MarkerRecord:
     y: float
     weight: float = 1.0
     origin: str = ""
+    version: int = 0
+    removed: bool = False
+
+    @property
+    def lamport(self) -> Version:
+        return Version(self.version, self.origin)
+
+
+@dataclass(frozen=True)
+class DetectionRecord:
+    """A tag a rover saw: keyed by (detector, tag id), newest version wins."""
+
+    detector: str
+    tag_id: int
+    kind: Literal["ee", "dd"]
+    x: float
+    y: float
+    lat: float = 0.0
+    lon: float = 0.0
+    version: int = 0
+    origin: str = ""
+
+    @property
+    def lamport(self) -> Version:
+        return Version(self.version, self.origin)
 
 
 @dataclass(frozen=True)
@@ -220,36 +288,67 @@ class RoverState:
     """Everything restored at start. Versions only grow, even across restarts."""
 
     target: TargetRecord | None = None
-    target_version: int = 0  # highest target version seen (a cleared target keeps its number)
-    markers: tuple[MarkerRecord, ...] = ()
-    markers_version: int = 0
+    # The newest target version seen; a cleared target keeps its version (target None).
+    target_version: Version = field(default_factory=Version)
+    markers: tuple[MarkerRecord, ...] = ()  # tombstones included
+    markers_version: Version = field(default_factory=Version)  # the newest marker version seen
     command: CommandState = field(default_factory=CommandState)
+    detections: tuple[DetectionRecord, ...] = ()
 
-    def with_markers(self, markers: Sequence[MarkerRecord], version: int) -> RoverState:
+    @property
+    def live_markers(self) -> tuple[MarkerRecord, ...]:
+        return tuple(m for m in self.markers if not m.removed)
+
+    def marker(self, marker_id: str) -> MarkerRecord | None:
+        return next((m for m in self.markers if m.id == marker_id), None)
+
+    def with_marker(self, rec: MarkerRecord) -> RoverState:
+        """Replace (or add) one marker record and advance the marker clock."""
+        others = [m for m in self.markers if m.id != rec.id]
+        return replace(self, markers=(*others, rec), markers_version=max(self.markers_version, rec.lamport))
+
+    def with_markers(self, markers: Sequence[MarkerRecord], version: Version) -> RoverState:
         return replace(self, markers=tuple(markers), markers_version=version)
+
+    def with_detection(self, rec: DetectionRecord) -> RoverState:
+        others = [d for d in self.detections if (d.detector, d.tag_id) != (rec.detector, rec.tag_id)]
+        return replace(self, detections=(*others, rec))
+
+
+def _version_json(v: Version) -> dict[str, Any]:
+    return {"counter": v.counter, "origin": v.origin}
+
+
+def _version_from(doc: Any) -> Version:
+    if isinstance(doc, int):  # schema 1: a bare counter
+        return Version(doc, "")
+    return Version(int(doc["counter"]), str(doc["origin"]))
 
 
 def _to_json(state: RoverState) -> dict[str, Any]:
     return {
         "schema": SCHEMA,
         "target": state.target.to_json() if state.target else None,
-        "target_version": state.target_version,
+        "target_version": _version_json(state.target_version),
         "markers": [asdict(m) for m in state.markers],
-        "markers_version": state.markers_version,
+        "markers_version": _version_json(state.markers_version),
         "command": asdict(state.command),
+        "detections": [asdict(d) for d in state.detections],
     }
 
 
 def _from_json(doc: Mapping[str, Any]) -> RoverState:
-    if doc.get("schema") != SCHEMA:
+    """Read schema 2, or migrate schema 1 (integer versions, no tombstones)."""
+    if doc.get("schema") not in (1, SCHEMA):
         raise ValueError(f"unsupported state schema {doc.get('schema')!r}")
     t = doc.get("target")
     return RoverState(
         target=TargetRecord.from_json(t) if t is not None else None,
-        target_version=int(doc["target_version"]),
+        target_version=_version_from(doc["target_version"]),
         markers=tuple(MarkerRecord(**m) for m in doc["markers"]),
-        markers_version=int(doc["markers_version"]),
+        markers_version=_version_from(doc["markers_version"]),
         command=CommandState(**doc["command"]),
+        detections=tuple(DetectionRecord(**d) for d in doc.get("detections", ())),
     )
 
 

@@ -276,7 +276,23 @@ class RoverView:
                 doc[key] = counter(doc[key])
         doc.setdefault("ip", self.ip)
         doc["peers"] = [dict(p) for p in doc.get("peers") or []]
+        doc["field"] = self.field_info()
         return jsonsafe(doc)  # type: ignore[no-any-return]
+
+    def field_info(self) -> dict[str, Any]:
+        """The field an operator draws on: size in metres, GPS corners, the deploy grid."""
+        f = self.rover.field
+        L1, L2 = (float(v) for v in f.lengths)
+        w, h = self.grid_size(100)
+        return {
+            "width_m": L1,
+            "height_m": L2,
+            "sw_lat": f.sw_lat,
+            "sw_lon": f.sw_lon,
+            "ne_lat": f.ne_lat,
+            "ne_lon": f.ne_lon,
+            "grid": {"width": w, "height": h},
+        }
 
     def snapshot(self) -> dict[str, Any]:
         """The websocket's 5 Hz push: every known rover's place and state, metric, versions."""

@@ -1,47 +1,50 @@
-"""The local planner under the ergodic controller: obstacles and other rovers, every tick.
+"""The local planner under the ergodic controller: buildings and other rovers, every tick.
 
-The controller stays obstacle-agnostic. Each tick it hands over the rollout of its plan (where
-it would drive over the next ``H * horizon_dt`` seconds); this module turns that into one
+The controller stays obstacle-agnostic. Each tick it hands over its plan, whose rollout says
+where it would drive over the next ``H * horizon_dt`` seconds; this module turns that into one
 velocity that enters no building and keeps every other rover outside a safety radius. What
 the controller could not reach at once it asks for again later, because its statistics keep
-the deficit; so coverage of the free space recovers without the controller knowing why.
+the deficit; so coverage of the free ground recovers without the controller knowing why.
 
-Method, in two layers (both batched over a leading agent axis):
+Method, in two layers, both batched over a leading agent axis:
 
-1. Guidance on a visibility graph (Lozano-Perez and Wesley, 1979). The graph's nodes are the
-   buildings' convex corners pushed out by a clearance; its edges are the straight segments
+1. Guidance on a visibility graph (Lozano-Perez and Wesley, 1979). The nodes are the
+   buildings' convex corners pushed out by a clearance; the edges are the straight segments
    between nodes that cross no building. Shortest node-to-node distances D (V, V) are solved
    once per map (Floyd-Warshall). Per tick only the agent's and the goal's sight lines are
-   new, so the shortest path's first waypoint is a closed-form minimum over node pairs:
-       cost(a, b) = |x - c_a| + D_ab + |c_b - g|,  a visible from x, b visible from g
-   (or |x - g| when g is in sight). The goal g is the controller's own rollout: its first
-   point past the first blocked rollout segment, or, if the rollout ends inside a building,
+   new, so the first waypoint of the shortest path is a closed-form minimum over node pairs:
+       cost(a, b) = |x - c_a| + D_ab + |c_b - g|,  c_a seen from x, c_b seen from g
+   (or |x - g| when g is in sight). The goal g comes from the controller's rollout: its first
+   free point past the first blocked segment or, when the rollout ends inside a building,
    the first free point further along its last direction. While the rollout is clear the
-   preferred velocity is the controller's first control, unchanged: the planner is
-   transparent in free space.
+   preferred velocity is the controller's first control, unchanged: in free space the
+   planner is transparent.
+   One piece of state, passed in and returned like the controller's plan: a detour goal an
+   agent has committed to (``preferred_velocity`` says when and why). It breaks the local
+   minimum of a concave building, where a memoryless planner dithers in the pocket.
 
 2. A sampled velocity-space check for the tick itself, in the spirit of the dynamic window
-   (Fox, Burgard and Thrun, 1997) with velocity obstacles for the moving discs (Fiorini and
-   Shiller, 1998). Candidates u_c are the preferred velocity, a ring of headings at a few
-   speeds, and standing still. A candidate is admissible when its step x -> x + u_c dt stays
-   in the field and crosses no building edge (exact segment tests), and when, for every
-   neighbour j moving at its known velocity v_j, the closest approach over the tick
-       min_{t in [0, dt]} |d_j + (v_j - u_c) t|,   d_j = p_j - x
-   is at least the safety radius. Among admissible candidates the one nearest the preferred
-   velocity wins, with a velocity-obstacle penalty on time to collision within ``time_horizon``
-   so that agents start to give way before the hard check bites. Three tiers: admissible with
-   a planning radius (the safety radius plus one tick of travel, a margin for neighbours that
-   change velocity), then with the safety radius itself, then (a neighbour driving into an
-   agent pinned against a wall) the candidate with the largest closest approach. Buildings
-   are never relaxed: standing still never enters one.
+   (Fox, Burgard and Thrun, 1997), with velocity obstacles (Fiorini and Shiller, 1998) for
+   the moving discs. Candidates u_c are the preferred velocity, a ring of headings at a few
+   speeds, and standing still. A candidate's step x -> x + u_c dt must stay in the field and
+   cross no building edge (exact segment tests; never relaxed, and standing still is always
+   allowed). Against each neighbour j, at d_j = p_j - x with known velocity v_j:
+       approach_c = min_j min_{t in [0, dt]} |d_j + (v_j - u_c) t|      (it keeps its velocity)
+       worst_c    = min_j |d_j - u_c dt| - v_max dt                     (it does anything)
+   Tier 0: both at least the safety radius r; tier 1: approach_c >= r only; tier 2 (a
+   neighbour driving at an agent pinned against a wall): the largest min(approach, worst).
+   Within a tier the candidate nearest the preferred velocity wins, plus a velocity-obstacle
+   penalty that grows as the time to reach r + 2 v_max dt of a neighbour falls below
+   ``time_horizon`` (closing speed ranks candidates once inside that radius), so rovers give
+   way before the hard check bites. If every agent of a team finds a tier-0 step, no two
+   come closer than r whatever the others (no faster than v_max) do in the same tick: the
+   triangle inequality on worst_c.
 
-The paper's rovers ran RT-RRT* (Naderi, Rajamaki and Hamalainen, 2015) here. A tree that is
-grown and rewired around every rover is state carried between ticks and costs per agent what
-the simulator must pay for thousands; for polygonal buildings in a plane the visibility graph
-gives the same shortest paths the rewired tree converges to, exactly and with no sampling,
-and the velocity sampling handles the moving discs that the tree would treat as
-re-planning triggers. Nothing persists between ticks: every call is a pure function of the
-map, the agents' states, the controller's plans and the neighbours' states.
+The paper's rovers ran RT-RRT* (Naderi, Rajamaki and Hamalainen, 2015) here. A tree grown
+and rewired around every rover is state carried between ticks and costs per agent what the
+simulator must pay for thousands. For polygonal buildings in a plane the visibility graph
+gives the shortest paths the rewired tree converges to, exactly and without sampling, and
+the velocity sampling handles the moving discs that the tree treats as re-planning triggers.
 
 Coordinates are field metres (east, north) from the south-west corner; polygons are lists of
 corners in either winding order.
@@ -338,14 +341,17 @@ def preferred_velocity(
 
     The controller's first control while its rollout is clear, else top speed towards the
     first waypoint round the buildings to the local goal. ``detour`` holds each agent's
-    committed goal (NaN: none), passed back in next tick like the controller's plan. A goal
-    is committed to only when the way round starts by moving away from it, and is then kept
-    (also over fresh goals) until the agent is within ``reach`` of it, sees it with its
-    rollout clear, or its controller points away from it. Without that commitment a rollout
-    that ends just short of a wall inside a concave building flips between "clear, go on"
-    and "blocked, go round" every other tick and the agent dithers in the pocket (the local
-    minimum every reactive planner has to break); with it everywhere, agents covering
-    ground beside a building would be sent round it whenever a rollout grazed a corner.
+    committed goal (NaN: none), passed back in next tick like the controller's plan.
+
+    A goal is committed to only when the way round starts by moving away from it, as out of
+    the pocket of a concave building: there a rollout that ends just short of the wall
+    alternates "clear, go on" and "blocked, go round" and a memoryless agent dithers in the
+    pocket. A committed goal is held, also over fresh ones, until the agent is within
+    ``reach`` of it, sees it with its rollout clear, or its controller points away from it.
+    Everywhere else the goal is fresh each tick, so the agent follows the controller as it
+    changes its mind; holding every detour goal sends agents round and round a building
+    whose far side always has the larger deficit (measured: the coverage test's total
+    variation doubles).
     """
     xa = np.asarray(x, dtype=np.float64)[:, :2]
     u0 = np.asarray(plan, dtype=np.float64)[:, 0].copy()
@@ -373,8 +379,8 @@ def preferred_velocity(
     toward = d * (max_speed / np.maximum(dist, _EPS))
     use = found & (dist[:, 0] > _EPS)
     u0[active] = np.where(use[:, None], toward, u0[active])
-    # Commit only where the way round starts by moving away from the goal: a short detour
-    # round a corner follows the controller's goal as it sweeps, and needs no memory.
+    # Commit only where the way round starts by moving away from the goal (the pocket of a
+    # concave building); a detour round a corner follows the controller's goal as it sweeps.
     away = np.sum(d * (goal[active] - xa[active]), axis=-1) < 0.0
     keep = found & (held[active] | away)
     goal[active] = np.where(keep[:, None], goal[active], np.nan)

@@ -7,6 +7,11 @@ fusion. Disabled agents stop moving and publishing; their last words age out lik
 rover's. Events (target changes, markers, disabling a region's agents) happen at their
 times; a simple range sensor detects tags and markers that must be found.
 
+With obstacles (or ``[planner] enabled``) the local planner (``control.planner``) sits
+between controller and integrator: each agent's plan becomes a velocity that enters no
+building and keeps the other rovers (true positions and last velocities, the k nearest)
+outside the safety radius; the target is cut to the free ground and renormalised.
+
 Simplification, stated: a lost publication is lost for every receiver at once (one radio
 burst), so all live agents hear the same table. That keeps fusion O(N K^2) per tick instead
 of O(N^2 K^2) and still exercises delay, loss and dropout.
@@ -43,6 +48,7 @@ from ..control.planner import (
     PlannerConfig,
     free_mask,
     nearest_neighbours,
+    no_detour,
     obstacle_map,
     plan_velocity,
 )
@@ -273,6 +279,7 @@ def run_scenario(
     coverage_start = None
     range2 = scn.sensor_range_m**2
     min_gap, entries = float("inf"), 0
+    detour = no_detour(n)
 
     for step in range(steps):
         t = step * cfg.dt
@@ -336,8 +343,8 @@ def run_scenario(
         command = plan[:, 0]
         if omap is not None:
             near_pos, near_vel = nearest_neighbours(x[:, :2], velocity, pcfg.neighbours)
-            command = plan_velocity(omap, x, plan, near_pos, near_vel, dt=cfg.dt, horizon_dt=cfg.horizon_dt,
-                                    max_speed=cfg.max_speed, cfg=pcfg)
+            command, detour = plan_velocity(omap, x, plan, near_pos, near_vel, dt=cfg.dt, horizon_dt=cfg.horizon_dt,
+                                            max_speed=cfg.max_speed, detour=detour, cfg=pcfg)
         moved = integrate(x, command, cfg, L)
         moved[~alive] = x[~alive]
         velocity = (moved[:, :2] - x[:, :2]) / cfg.dt

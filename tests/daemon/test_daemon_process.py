@@ -74,7 +74,8 @@ def test_kill_9_right_after_a_target_change_keeps_target_and_version(daemons: Da
     restarted = daemons.start("--state-dir", str(st))
     status = wait_for(lambda: (s := read_status(st)) and s["uptime_s"] < 5 and s["target"]["version"] == 2 and s, 15,
                       "restarted rover reporting")
-    assert status["target"]["kind"] == "grid" and status["target"]["origin"] == "inbox"
+    assert status["target"]["kind"] == "grid" and status["target"]["source"] == "inbox"
+    assert status["target"]["origin"] == "rover-1"  # the Lamport origin: the rover that issued it
     saved = StateStore(st).load().target
     assert saved is not None and saved.version == 2 and saved.digest == status["target"]["digest"]
     assert saved.body()["grid"]["data"] == [0, 0, 5, 0, 0, 1]

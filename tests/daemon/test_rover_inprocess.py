@@ -170,7 +170,8 @@ def test_markers_persist_and_change_the_target(tmp_path: Path) -> None:
 
     with_rover(tmp_path, body)
     again = make_rover(tmp_path)
-    assert [m.id for m in again.state.markers] == ["ee1"] and again.state.markers_version == 3
+    assert [m.id for m in again.state.live_markers] == ["ee1"] and again.state.markers_version.counter == 3
+    assert [m.id for m in again.state.markers if m.removed] == ["dd1"]  # the removal is kept as a tombstone
     again.log.close()
 
 
