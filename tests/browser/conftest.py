@@ -129,7 +129,7 @@ class Live:
         return self.http.get("/api/target").json()  # type: ignore[no-any-return]
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def browser() -> Iterator[Browser]:
     assert sync_playwright is not None
     with sync_playwright() as pw:
