@@ -42,8 +42,32 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     return parser
 
 
+# Script shortcuts onto ``ctl``: ``rover-agent status --url URL`` is ``rover-agent ctl --url URL
+# status``; ``rover-agent command stop`` is ``ctl stop``. ctl's own options may come anywhere.
+SHORTCUTS = ("status", "target", "marker", "command")
+_CTL_VALUED = ("--url", "--token", "--timeout")
+
+
+def _expand_shortcut(args: list[str]) -> list[str]:
+    options: list[str] = []
+    rest: list[str] = []
+    it = iter(args[1:])
+    for a in it:
+        name = a.split("=", 1)[0]
+        if name in _CTL_VALUED:
+            options += [a] if "=" in a else [a, next(it, "")]
+        elif a == "--json":
+            options.append(a)
+        else:
+            rest.append(a)
+    action = [] if args[0] == "command" else [args[0]]
+    return ["ctl", *options, *action, *rest]
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args_list = list(sys.argv[1:] if argv is None else argv)
+    if args_list and args_list[0] in SHORTCUTS:
+        args_list = _expand_shortcut(args_list)
     chosen = next((a for a in args_list if a in SUBCOMMANDS), None)
     parser = build_parser(chosen)
     args = parser.parse_args(args_list)

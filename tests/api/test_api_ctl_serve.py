@@ -183,3 +183,16 @@ def test_gossip_counters_reach_metrics(live: Live) -> None:
     assert fams["rover_gossip_packets_out"].samples[0].value == 7
     rejected = {s.labels["reason"]: s.value for s in fams["rover_gossip_packets_rejected"].samples}
     assert rejected == {"auth_failed": 2, "replay": 1}
+
+
+def test_script_shortcuts_reach_ctl(live: Live, capsys: pytest.CaptureFixture[str]) -> None:
+    """``rover-agent status|target|marker|command ... --url`` as the operator's scripts write it."""
+    from rover_agent.cli import main as cli_main
+
+    assert cli_main(["status", "--url", live.url, "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["id"] == "r1"
+    assert cli_main(["command", "stop", f"--url={live.url}", "--token", TOKEN]) == 0
+    live.wait(lambda: live.rover.status()["command"] == "stop", 5, "stop")
+    assert cli_main(["command", "resume", "--url", live.url, "--token", TOKEN]) == 0
+    live.wait(lambda: live.rover.status()["command"] == "run", 5, "resume")
+    assert cli_main(["marker", "list", "--url", live.url]) == 0
