@@ -136,6 +136,7 @@ class _Gossip:
         self.duration = np.zeros(n)
         self.pos = np.zeros((n, 2))
         self.vel = np.zeros((n, 2))
+        self.delta = np.zeros((n, K, K))  # each sender's forecast, made on arrival
         self.sent = np.full(n, -np.inf)
         self.heard = np.full(n, -np.inf)
         self.pending: list[tuple[float, NDArray[np.int64], FloatArray, FloatArray, FloatArray, FloatArray, float]] = []
@@ -145,17 +146,26 @@ class _Gossip:
         self.heard[:] = -np.inf
         self.pending.clear()
 
-    def publish(self, t: float, dt: float, alive: NDArray[np.bool_], ck: FloatArray, duration: FloatArray,
+    def publish(self, t: float, dt: float, alive: NDArray[np.bool_], stats: CoverageStats,
                 pos: FloatArray, vel: FloatArray) -> None:
+        """The live agents whose publication falls in this tick send their state."""
         ticks_before = np.floor((t - dt) * self.rate + self.phase)
         ticks_now = np.floor(t * self.rate + self.phase)
-        who = np.flatnonzero(alive & (ticks_now > ticks_before))
+        who = np.flatnonzero(alive & (ticks_now > ticks_before) & (stats.duration > 0))
         if who.size and self.loss > 0:
             who = who[self.rng.random(who.size) >= self.loss]
         if who.size:
-            self.pending.append((t + self.delay, who, ck[who].copy(), duration[who].copy(), pos[who].copy(), vel[who].copy(), t))
+            dur = stats.duration[who]
+            ck = stats.integral[who] / dur[:, None, None]
+            self.pending.append((t + self.delay, who, ck, dur.copy(), pos[who].copy(), vel[who].copy(), t))
 
-    def deliver(self, t: float) -> None:
+    def deliver(self, t: float, ctrl: ErgodicController) -> None:
+        """Arrivals due by ``t`` replace what was heard of their senders.
+
+        A sender's forecast (how it will move its c_k over the horizon) is worked out once, on
+        arrival, from where it said it was and how fast it said it moved, as a rover does when
+        a teammate's state comes in -- not again at every control tick.
+        """
         keep = []
         for item in self.pending:
             due, who, ck, dur, pos, vel, sent = item
@@ -163,6 +173,7 @@ class _Gossip:
                 self.ck[who], self.duration[who], self.pos[who], self.vel[who] = ck, dur, pos, vel
                 self.sent[who] = sent
                 self.heard[who] = t
+                self.delta[who] = ctrl.peer_forecast(pos, vel, ck, dur)
             else:
                 keep.append(item)
         self.pending = keep
@@ -323,7 +334,7 @@ def run_scenario(
 
         stats = state.stats
         ck = coverage_coefficients(basis, stats)
-        gossip.deliver(t)
+        gossip.deliver(t, ctrl)
         fresh = gossip.fresh(t) & (gossip.sent > -np.inf)
         heard_sum = gossip.ck[fresh].sum(axis=0)
         n_fresh = int(fresh.sum())
@@ -332,11 +343,9 @@ def run_scenario(
         team = (ck + heard_sum - self_heard[:, None, None] * gossip.ck) / team_size[:, None, None]
         others = None
         if n_fresh:
-            since = np.where(fresh, t - gossip.sent, 0.0)
-            ahead = np.clip(gossip.pos + gossip.vel * since[:, None], 0.0, L)
-            delta = ctrl.peer_forecast(ahead, np.where(fresh[:, None], gossip.vel, 0.0), gossip.ck, gossip.duration)
-            delta[~fresh] = 0.0
-            others = (delta.sum(axis=0) - self_heard[:, None, None] * delta) / team_size[:, None, None]
+            delta = gossip.delta
+            heard_delta = delta[fresh].sum(axis=0)
+            others = (heard_delta - self_heard[:, None, None] * delta) / team_size[:, None, None]
 
         plan = ctrl.plan(x, plan, stats.integral, stats.duration, team, team_size, state.phi_agents,
                          own_ck=ck, peers_forecast=others)
@@ -364,7 +373,7 @@ def run_scenario(
         )
         state.stats = stats
         plan = ctrl.shift(plan)
-        gossip.publish(t + cfg.dt, cfg.dt, alive, coverage_coefficients(basis, stats), stats.duration, x[:, :2], velocity)
+        gossip.publish(t + cfg.dt, cfg.dt, alive, stats, x[:, :2], velocity)
 
         live_pos = x[alive, :2]
         alive_time += live_pos.shape[0] * cfg.dt
