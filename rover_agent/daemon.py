@@ -1101,6 +1101,7 @@ class Rover:
                 "kind": target.kind if target else None,
                 "digest": target.digest if target else None,
                 "active": self.has_target,
+                "adopted_at": target.received_at if target else None,  # wall clock, s
             },
             "metric": {"value": self._metric_value, "normalized": self._metric_norm},
             "command": self.state.command.kind,
