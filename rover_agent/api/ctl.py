@@ -46,7 +46,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     put = target.add_parser("put", help="set the target from a file")
     put.add_argument("file", type=Path, help=".csv/.txt grid, .npy array, .json PUT body, or .png image")
     put.add_argument("--team", help="the team it is for")
-    target.add_parser("clear", help="drop the active target")
+    target.add_parser("clear", help="back to uniform exploration (a new, flat target)")
     marker = sub.add_parser("marker", help="list, add or remove markers").add_subparsers(dest="op", required=True)
     marker.add_parser("list")
     add = marker.add_parser("add", help="KIND (ee|dd) X Y in field metres, or LAT LON with --latlon")

@@ -27,6 +27,9 @@ from .settings import ApiSettings
 # A body this small is validated inline; a thread hop costs more than the work.
 INLINE_BYTES = 64 * 1024
 
+# One cell of constant density: the uniform target over the whole field.
+UNIFORM_TARGET: dict[str, Any] = {"grid": {"width": 1, "height": 1, "data": [1.0]}}
+
 
 class ApiError(Exception):
     """A refused request: HTTP status, one-line ``detail`` naming the problem, per-field errors."""
@@ -117,7 +120,12 @@ class Operations:
         return self._checked(result)
 
     async def clear(self) -> Change:
-        return self._checked(await self.view.rover.clear_target())
+        """Back to uniform exploration: a new target version whose density is flat.
+
+        Clearing never leaves the team without a target (which would hold every rover): the
+        operator's "clear" means "stop favouring anywhere", as it did in the paper's app.
+        """
+        return await self.deploy_json(UNIFORM_TARGET)
 
     def _checked(self, result: Any) -> Change:
         change = change_of(result, self.view.id)

@@ -61,7 +61,7 @@ def test_ctl_status_target_markers_commands(live: Live, tmp_path: Path, capsys: 
     for kind, state in (("stop", "stop"), ("resume", "run")):
         assert run_ctl(live, kind) == 0
         assert live.rover.state.command.kind == state
-    assert run_ctl(live, "target", "clear") == 0 and live.rover.state.target is None
+    assert run_ctl(live, "target", "clear") == 0 and live.rover.state.target.shape == (1, 1)  # uniform
     assert run_ctl(live, "target", "put", str(body)) == 0
 
 

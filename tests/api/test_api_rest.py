@@ -113,14 +113,16 @@ def test_png_is_the_target_over_the_field(http: httpx.Client) -> None:
     assert (width, height) == (300, 200)  # the 60 m x 40 m field's aspect
 
 
-def test_delete_target_clears_it(live: Live, http: httpx.Client) -> None:
+def test_delete_target_returns_to_uniform_exploration(live: Live, http: httpx.Client) -> None:
     assert put_target(http, quarter_drawing()).status_code == 200
     v = live.rover.state.target_version.counter
     r = http.delete("/api/target", headers=AUTH)
     assert r.status_code == 200 and r.json()["applied"] and r.json()["version"] == v + 1
     doc = http.get("/api/target").json()
-    assert doc["active"] is False and doc["grid"] is None and doc["version"] == v + 1
-    assert http.get("/api/target", params={"format": "csv"}).status_code == 404
+    assert doc["active"] is True and doc["version"] == v + 1
+    data = doc["grid"]["data"]
+    assert max(data) == min(data)  # flat: no place favoured
+    assert live.rover.status()["safety"]["reason"] != "no target"
     assert put_target(http, quarter_drawing()).status_code == 200
 
 

@@ -96,7 +96,8 @@ def test_commands_markers_and_clear(live: Live, ws: ClientConnection) -> None:
     assert "outside" in recv_until(ws, "error", id="m3")["reason"]
     ws.send(json.dumps({"type": "clear", "id": "c"}))
     ack = recv_until(ws, "ack", id="c")
-    assert ack["applied"] and live.rover.state.target is None
+    assert ack["applied"] and live.rover.state.target is not None
+    assert live.rover.state.target.shape == (1, 1)  # uniform exploration
     live.call(live.rover.apply_target(quarter_drawing()))
 
 
