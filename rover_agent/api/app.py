@@ -446,7 +446,7 @@ def _routes(app: FastAPI) -> None:
     @app.delete("/api/target", response_model=ChangeOut, tags=["target"], dependencies=Authorized,
                 responses=ERRORS)
     async def delete_target(ops: OpsDep) -> dict[str, Any]:
-        """Drop the active target (versioned like a new one, so it spreads and persists)."""
+        """Back to uniform exploration: a new, flat target (versioned, so it spreads and persists)."""
         return (await ops.clear()).as_dict()
 
     # ------------------------------------------------------------------ markers
