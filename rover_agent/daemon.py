@@ -935,6 +935,9 @@ class Rover:
             if decision.reason != self._decision.reason:
                 logger.info("%s: %s", decision.action, decision.reason)
             self._decision = decision
+            # The tick's own work ends here; sending the command awaits the driver, and what
+            # the event loop runs meanwhile (API, gossip) is not the controller's time.
+            computed = time.monotonic()
             try:
                 await self._actuate(decision, woke)
             except (DriverError, asyncio.TimeoutError, OSError) as exc:
@@ -943,7 +946,7 @@ class Rover:
                 if woke - last_errors_logged > 5.0:
                     logger.warning("vehicle command failed (%d so far): %s", self.faults["driver_command"], exc or type(exc).__name__)
                     last_errors_logged = woke
-            self.loop_stats.add(time.monotonic() - woke, late)
+            self.loop_stats.add(computed - woke, late)
 
     # ------------------------------------------------------------------ other tasks
 
