@@ -374,7 +374,7 @@ FIELD_HELP: dict[str, str] = {
     "home_lon": "home/rally point longitude (default: field centre)",
     "control_rate_hz": "control loop rate (Hz)",
     "K": "basis modes per axis",
-    "horizon": "controller look-ahead in ticks",
+    "horizon": "controller look-ahead in rollout steps of 1 s (replanned every tick)",
     "max_speed": "top ground speed (m/s)",
     "dropout_s": "a peer silent this long drops out of the team's coverage",
     "telemetry_timeout_s": "hold when vehicle telemetry is older than this (s)",
