@@ -8,17 +8,14 @@ the ones a person should look at are copied to ``SHOTS`` as well.
 
 from __future__ import annotations
 
-import asyncio
 import os
 import secrets
 import shutil
-import socket
-import threading
 import time
-from collections.abc import Coroutine, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any
 
 import httpx
 import pymap3d
@@ -29,7 +26,6 @@ CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--no-first-run"
 SHOTS = Path(os.environ.get("BROWSER_SHOTS", "/tmp/browser-shots"))
 TOKEN = "browser-token-0123456789"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
-T = TypeVar("T")
 
 try:
     from playwright.sync_api import Browser, BrowserContext, Page, sync_playwright
@@ -42,15 +38,8 @@ if not CHROMIUM.exists():
     pytest.skip(f"browser tests need Debian's Chromium at {CHROMIUM} (apt-get install chromium)",
                 allow_module_level=True)
 
-from rover_agent.api import create_app, serve  # noqa: E402
-from rover_agent.config import DEFAULT_FIELD, RoverConfig  # noqa: E402
-from rover_agent.daemon import Rover, make_driver  # noqa: E402
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+from rover_agent.config import DEFAULT_FIELD  # noqa: E402
+from tests.live_rover import LiveRover, free_port  # noqa: E402
 
 
 def home_at(x: float, y: float) -> dict[str, float]:
@@ -70,57 +59,18 @@ def wait_for(predicate: Any, timeout: float, what: str) -> Any:
         time.sleep(0.05)
 
 
-class Live:
-    """One rover with its API on a free loopback port, in its own thread and event loop."""
+class Live(LiveRover):
+    """The browser tests' rover: the daemon's default field, its sim in real time."""
+
+    defaults = dict(control_rate_hz=10, sim_time_scale=1.0)
 
     def __init__(self, state_dir: Path, *, port: int | None = None, **overrides: Any) -> None:
-        cfg: dict[str, Any] = dict(id="r1", team="blue", state_dir=state_dir, control_rate_hz=10,
-                                   sim_time_scale=1.0)
-        cfg.update(overrides)
-        config = RoverConfig(**cfg)
-        self.rover = Rover(config, make_driver(config), state_dir)
-        self.app = create_app(self.rover, token=TOKEN)
-        self.port = port or free_port()
-        self.url = f"http://127.0.0.1:{self.port}"
-        self.loop: asyncio.AbstractEventLoop | None = None
-        self._error: BaseException | None = None
-        self._thread = threading.Thread(target=self._run, name=f"live-{config.id}", daemon=True)
+        super().__init__(state_dir, token=TOKEN, port=port, **overrides)
         self.http = httpx.Client(base_url=self.url, timeout=10)
-
-    def _run(self) -> None:
-        try:
-            asyncio.run(self._main())
-        except BaseException as exc:  # noqa: BLE001 - reported to the test thread
-            self._error = exc
-
-    async def _main(self) -> None:
-        self.loop = asyncio.get_running_loop()
-        self.rover.add_task("api", lambda: serve(self.app, "127.0.0.1", self.port))
-        await self.rover.run()
-
-    def start(self) -> Live:
-        self._thread.start()
-
-        def up() -> bool:
-            if self._error is not None:
-                raise self._error
-            try:
-                return self.http.get("/healthz", timeout=1).status_code == 200
-            except httpx.TransportError:
-                return False
-
-        wait_for(up, 15, "the API to come up")
-        return self
 
     def stop(self) -> None:
         self.http.close()
-        if self.loop is not None and self._thread.is_alive():
-            self.loop.call_soon_threadsafe(self.rover.request_stop)
-        self._thread.join(10)
-
-    def call(self, coro: Coroutine[Any, Any, T], timeout: float = 10) -> T:
-        assert self.loop is not None
-        return asyncio.run_coroutine_threadsafe(coro, self.loop).result(timeout)
+        super().stop()
 
     def status(self) -> dict[str, Any]:
         return self.http.get("/api/status").json()  # type: ignore[no-any-return]
