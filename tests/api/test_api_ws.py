@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import socket
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -137,29 +138,59 @@ def test_foreign_origin_is_refused(live: Live) -> None:
         recv_until(conn, "hello")
 
 
+class TickGaps:
+    """Watches a rover's tick counter from a thread and keeps the longest pause between ticks.
+
+    A loop that waited on a slow client would pause for the send timeout; the longest gap
+    tells that apart from the scheduling noise of a loaded machine, which only delays a tick.
+    """
+
+    def __init__(self, loop_stats: Any) -> None:
+        self._stats, self.longest, self._stop = loop_stats, 0.0, threading.Event()
+        self._thread = threading.Thread(target=self._watch, daemon=True)
+
+    def _watch(self) -> None:
+        last_ticks, last_t = self._stats.ticks, time.monotonic()
+        while not self._stop.wait(0.01):
+            now, ticks = time.monotonic(), self._stats.ticks
+            if ticks != last_ticks:
+                last_ticks, last_t = ticks, now
+            self.longest = max(self.longest, now - last_t)
+
+    def __enter__(self) -> TickGaps:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join()
+
+
 def test_slow_client_is_dropped_and_the_loop_keeps_ticking(tmp_path: Path) -> None:
     """A client that never reads: its queue fills, it is dropped; ticks go on meanwhile."""
+    send_timeout = 1.0
     settings = ApiSettings(token=TOKEN, snapshot_interval_s=0.01, reconstruction_interval_s=0.05,
-                           reconstruction_resolution=160, ws_queue_size=8, ws_send_timeout_s=1.0)
+                           reconstruction_resolution=160, ws_queue_size=8, ws_send_timeout_s=send_timeout)
     live = Live(tmp_path, settings=settings).start()
     try:
         live.call(live.rover.apply_target(quarter_drawing()))
         loop = live.rover.loop_stats
-        ticks0, missed0 = loop.ticks, loop.missed
-        sock = socket.create_connection(("127.0.0.1", live.port))
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
-        slow = connect(f"{live.ws_url}?token={TOKEN}", sock=sock, open_timeout=5, max_queue=1)
-        with connect(f"{live.ws_url}?token={TOKEN}", open_timeout=5) as good:
-            hub = live.services.hub
-            live.wait(lambda: hub.dropped >= 1, 20, "the slow client dropped")
-            assert "too slow" in hub.last_drop
-            assert len(hub.clients) == 1  # the good client stays
-            good.send(json.dumps({"type": "ping", "id": "still-here"}))
-            assert recv_until(good, "ack", id="still-here", timeout=10)
-        slow.close_socket() if hasattr(slow, "close_socket") else sock.close()
-        ticks = loop.ticks - ticks0
-        assert ticks > 0
-        assert loop.missed - missed0 <= max(2, ticks // 10), (loop.missed - missed0, ticks)
+        ticks0 = loop.ticks
+        with TickGaps(loop) as gaps:
+            sock = socket.create_connection(("127.0.0.1", live.port))
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+            slow = connect(f"{live.ws_url}?token={TOKEN}", sock=sock, open_timeout=5, max_queue=1)
+            with connect(f"{live.ws_url}?token={TOKEN}", open_timeout=5) as good:
+                hub = live.services.hub
+                live.wait(lambda: hub.dropped >= 1, 20, "the slow client dropped")
+                assert "too slow" in hub.last_drop
+                assert len(hub.clients) == 1  # the good client stays
+                good.send(json.dumps({"type": "ping", "id": "still-here"}))
+                assert recv_until(good, "ack", id="still-here", timeout=10)
+            slow.close_socket() if hasattr(slow, "close_socket") else sock.close()
+            time.sleep(0.5)
+        assert loop.ticks - ticks0 > 0
+        assert gaps.longest < send_timeout / 2, f"the control loop paused {gaps.longest:.2f} s"
     finally:
         live.stop()
 
