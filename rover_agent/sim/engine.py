@@ -10,7 +10,9 @@ times; a simple range sensor detects tags and markers that must be found.
 With obstacles (or ``[planner] enabled``) the local planner (``control.planner``) sits
 between controller and integrator: each agent's plan becomes a velocity that enters no
 building and keeps the other rovers (true positions and last velocities, the k nearest)
-outside the safety radius; the target is cut to the free ground and renormalised.
+outside the safety radius; the target is cut to the ground the agents can reach from
+where they start (``planner.reachable_target``) and renormalised. Unicycle agents get
+(speed, turn rate) commands checked on the path they drive.
 
 Simplification, stated: a lost publication is lost for every receiver at once (one radio
 burst), so all live agents hear the same table. That keeps fusion O(N K^2) per tick instead
@@ -46,11 +48,12 @@ from ..control import (
 from ..control.planner import (
     ObstacleMap,
     PlannerConfig,
-    free_mask,
     nearest_neighbours,
     no_detour,
     obstacle_map,
     plan_velocity,
+    reachable_mask,
+    reachable_target,
 )
 from ..control.planner import inside as inside_obstacle
 from .scenario import MarkerSpec, Scenario, TargetSpec
@@ -83,6 +86,8 @@ class SimResult:
     wall_s: float = 0.0
     min_separation: float = float("inf")  # closest two rover centres ever came (planner runs only)
     obstacle_entries: int = 0  # agent-ticks that ended inside a building (planner runs only)
+    obstacles: list[FloatArray] = field(default_factory=list)  # building outlines (P_i, 2), field metres
+    unreachable: NDArray[np.bool_] | None = None  # (H, W) target cells no agent can reach (None: all can)
 
 
 def _drawing_grid(scn: Scenario, spec: TargetSpec) -> FloatArray:
@@ -93,13 +98,6 @@ def _drawing_grid(scn: Scenario, spec: TargetSpec) -> FloatArray:
         W, H = scn.grid
         return np.full((H, W), 1.0 / (W * H))
     return drawing_density(scn.mask(spec.attract), scn.mask(spec.repel), seed=scn.seed, smooth_cells=spec.smooth_cells)
-
-
-def _reachable(grid: FloatArray, free: NDArray[np.bool_]) -> FloatArray:
-    """The target renormalised over free space: nobody can sense inside a building."""
-    masked = np.where(free, grid, 0.0)
-    total = masked.sum()
-    return masked / total if total > 0 else np.where(free, 1.0, 0.0) / max(int(free.sum()), 1)
 
 
 def _free_start(scn: Scenario, omap: ObstacleMap, pos: FloatArray, rng: np.random.Generator) -> FloatArray:
@@ -220,11 +218,14 @@ def run_scenario(
     pos = np.column_stack([rng.uniform(*scn.start_x, n), rng.uniform(*scn.start_y, n)])
     pos = np.clip(pos, 0.0, scn.field_m)
     omap: ObstacleMap | None = None
+    reachable: NDArray[np.bool_] | None = None
     pcfg = PlannerConfig()
     if scn.planner:
         omap = obstacle_map([o.polygon() for o in scn.obstacles], scn.field_m, scn.clearance_m)
         pcfg = PlannerConfig(safety_radius=scn.safety_radius_m, clearance=scn.clearance_m)
         pos = _free_start(scn, omap, pos, rng)
+        if not omap.empty:
+            reachable = reachable_mask(omap, scn.cell_centres(), pos)
     x = pos if scn.dynamics == "single_integrator" else np.column_stack([pos, rng.uniform(-np.pi, np.pi, n)])
     alive = np.ones(n, dtype=bool)
     velocity = np.zeros((n, 2))
@@ -257,8 +258,8 @@ def run_scenario(
 
     def apply_target() -> None:
         grid = _drawing_grid(scn, spec)
-        if omap is not None and not omap.empty:
-            grid = _reachable(grid, free_mask(omap, scn.cell_centres()))
+        if reachable is not None:
+            grid = reachable_target(grid, reachable)
         drawing = grid_coefficients(grid, basis)
         phi_explorer = compose(basis, drawing, known, role="explorer")
         phi_blocker = compose(basis, drawing, known, role="dd_blocker")
@@ -353,7 +354,8 @@ def run_scenario(
         if omap is not None:
             near_pos, near_vel = nearest_neighbours(x[:, :2], velocity, pcfg.neighbours)
             command, detour = plan_velocity(omap, x, plan, near_pos, near_vel, dt=cfg.dt, horizon_dt=cfg.horizon_dt,
-                                            max_speed=cfg.max_speed, detour=detour, cfg=pcfg)
+                                            max_speed=cfg.max_speed, detour=detour, cfg=pcfg, dynamics=cfg.dynamics,
+                                            max_turn_rate=cfg.max_turn_rate)
         moved = integrate(x, command, cfg, L)
         moved[~alive] = x[~alive]
         velocity = (moved[:, :2] - x[:, :2]) / cfg.dt
@@ -431,4 +433,6 @@ def run_scenario(
         wall_s=time.perf_counter() - wall0,
         min_separation=min_gap,
         obstacle_entries=entries,
+        obstacles=[o.polygon() for o in scn.obstacles],
+        unreachable=None if reachable is None else ~reachable,
     )

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -26,6 +27,24 @@ def _run_json(r: SimResult) -> dict[str, object]:
         "detections": r.detections.tolist(),
         "events": r.events,
     }
+
+
+def _draw_buildings(ax: Any, r: SimResult, *, filled: bool) -> None:
+    """Buildings as polygons: filled on a map (under the trajectories, so an entry would
+    show), outlined and hatched over a reconstruction's colours."""
+    for k, poly in enumerate(r.obstacles):
+        P = np.asarray(poly)
+        ax.fill(P[:, 0], P[:, 1], facecolor="0.45" if filled else "none", edgecolor="black", lw=0.8,
+                hatch=None if filled else "////", zorder=1.5 if filled else 3, label="building" if k == 0 else None)
+
+
+def _mark_unreachable(ax: Any, r: SimResult, extent: tuple[float, float, float, float]) -> None:
+    """Grey out the target cells no agent can reach (inside buildings or sealed off by them)."""
+    if r.unreachable is None or not r.unreachable.any():
+        return
+    overlay = np.zeros((*r.unreachable.shape, 4))
+    overlay[r.unreachable] = (0.5, 0.5, 0.5, 0.75)
+    ax.imshow(overlay, extent=extent, origin="upper", interpolation="nearest", zorder=2)
 
 
 def write_outputs(results: Sequence[SimResult], out: Path) -> list[Path]:
@@ -54,6 +73,7 @@ def write_outputs(results: Sequence[SimResult], out: Path) -> list[Path]:
     extent = (0.0, L1, 0.0, L2)
     fig, ax = plt.subplots(figsize=(7, 7 * L2 / L1 + 0.5))
     ax.imshow(main.target_grid, extent=extent, origin="upper", cmap="Blues")
+    _draw_buildings(ax, main, filled=True)
     step = max(1, main.n_agents // 40)
     for j in range(0, main.n_agents, step):
         ax.plot(main.positions[:, j, 0], main.positions[:, j, 1], lw=0.5, color="tab:red" if main.roles[j] == "dd_blocker" else None)
@@ -69,7 +89,9 @@ def write_outputs(results: Sequence[SimResult], out: Path) -> list[Path]:
               (main.phik_end, "target at end"), (main.coverage_end, "coverage at end")]
     for ax, (coef, title) in zip(axes.ravel(), panels):
         ax.imshow(reconstruct(coef, basis, W, H), extent=extent, origin="upper")
-        ax.set_title(title)
+        _mark_unreachable(ax, main, extent)
+        _draw_buildings(ax, main, filled=False)
+        ax.set(title=title, xlim=(0, L1), ylim=(0, L2))
     fig.savefig(out / "reconstruction.png", dpi=80, bbox_inches="tight")
     plt.close(fig)
 

@@ -306,8 +306,6 @@ def parse_scenario(text: str, *, name: str = "scenario", base: Path = Path("."))
     if unknown:
         raise ScenarioError(f"planner: unknown keys {sorted(unknown)}")
     planner = bool(obstacles) or _get(pl, "enabled", bool, "planner", False)
-    if planner and dynamics != "single_integrator":
-        raise ScenarioError("planner: obstacles and the local planner need agents.dynamics = 'single_integrator'")
     markers = tuple(_marker(m, f"markers[{i}]") for i, m in enumerate(raw.get("markers", [])))
 
     events = []

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rover_agent.control.planner import inside, obstacle_map, segments_blocked
+from rover_agent.control.planner import edge_distance, inside, obstacle_map, segments_blocked
 from rover_agent.sim import ScenarioError, load_scenario, parse_scenario, run_scenario
 
 ONE_ROVER = """
@@ -87,7 +87,6 @@ def test_with_nothing_to_avoid_the_planner_is_transparent() -> None:
         ("[[obstacles]]\nshape = 'polygon'\npoints = [[1, 1], [2, 2], [3, 3]]\n", "obstacles[0]: the shape has no area"),
         ("[[obstacles]]\nshape = 'rect'\nx = [200, 210]\ny = [0, 10]\n", "outside the field"),
         ("[planner]\nradius = 3\n", "planner: unknown keys"),
-        ("[[obstacles]]\nshape = 'rect'\nx = [1, 2]\ny = [1, 2]\n[agents]\ndynamics = 'unicycle'\n", "single_integrator"),
     ],
 )
 def test_bad_obstacles_name_the_key(extra: str, needle: str) -> None:
@@ -96,3 +95,29 @@ def test_bad_obstacles_name_the_key(extra: str, needle: str) -> None:
         text += "[agents]\n"
     with pytest.raises(ScenarioError, match=needle.replace("[", r"\[").replace("]", r"\]")):
         parse_scenario(text)
+
+
+def test_unicycle_agents_get_the_planner_with_obstacles() -> None:
+    text = "[field]\nwidth_m = 50\nheight_m = 50\n[[obstacles]]\nshape = 'rect'\nx = [1, 2]\ny = [1, 2]\n[agents]\ndynamics = 'unicycle'\n"
+    scn = parse_scenario(text)
+    assert scn.planner and scn.dynamics == "unicycle"
+
+
+def test_the_report_draws_the_buildings_and_marks_their_cells(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    from rover_agent.sim.report import write_outputs
+
+    scn = load_scenario("obstacles")
+    r = run_scenario(scn, 3, duration_s=20)
+    omap = obstacle_map([o.polygon() for o in scn.obstacles], scn.field_m)
+    assert len(r.obstacles) == 3 and r.unreachable is not None
+    walls = inside(omap, scn.cell_centres())
+    assert np.all(r.unreachable[walls])
+    # All free ground is reachable here, but for cell centres that lie on a building's edge.
+    assert np.all(edge_distance(omap, scn.cell_centres()[r.unreachable & ~walls]) < 1e-6)
+    written = write_outputs([r], tmp_path)
+    assert {p.name for p in written} >= {"trajectories.png", "reconstruction.png"}
+    # The buildings are filled on the trajectory plot: its grey appears (it does not without buildings).
+    import matplotlib.image
+
+    grey = np.all(np.abs(matplotlib.image.imread(tmp_path / "trajectories.png")[..., :3] - 0.45) < 0.01, axis=-1)
+    assert grey.mean() > 0.02

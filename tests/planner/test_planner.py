@@ -190,3 +190,64 @@ def test_one_agent_tick_is_within_the_budget() -> None:
         plan_velocity(**case)  # type: ignore[arg-type]
         times.append(time.perf_counter() - t0)
     assert np.median(times) < 5e-3, f"median planner tick {np.median(times) * 1e3:.2f} ms"
+
+
+def test_reachable_ground_excludes_buildings_and_sealed_courtyards() -> None:
+    from rover_agent.control.planner import reachable_mask, reachable_target
+
+    ring = [np.array([[30, 30], [70, 30], [70, 35], [30, 35]]), np.array([[30, 65], [70, 65], [70, 70], [30, 70]]),
+            np.array([[30, 35], [35, 35], [35, 65], [30, 65]]), np.array([[65, 35], [70, 35], [70, 65], [65, 65]])]
+    omap = obstacle_map([np.asarray(r, dtype=float) for r in ring], L)
+    c = np.arange(100) + 0.5
+    X, Y = np.meshgrid(c, 100 - c)
+    centres = np.stack([X, Y], axis=-1)
+    outside = reachable_mask(omap, centres, np.array([[10.0, 10.0]]))
+    courtyard = (X > 35) & (X < 65) & (Y > 35) & (Y < 65)
+    walls = inside(omap, centres)
+    np.testing.assert_array_equal(outside, ~walls & ~courtyard)
+    # From inside the courtyard it is the other way round.
+    np.testing.assert_array_equal(reachable_mask(omap, centres, np.array([[50.0, 50.0]])), courtyard)
+    # The reachable target: the operator's target on the reachable cells, renormalised.
+    grid = np.where(courtyard, 3.0, 1.0)
+    phi = reachable_target(grid, outside)
+    assert phi.sum() == pytest.approx(1.0) and phi[~outside].sum() == 0.0
+    np.testing.assert_allclose(phi[outside], 1.0 / outside.sum())
+
+
+@pytest.mark.parametrize("dynamics", ["single_integrator", "unicycle"])
+def test_a_crowded_team_running_the_planner_never_closes_below_the_safety_radius(dynamics: str) -> None:
+    """Thirty rovers in a 30 m yard with a building, each wanting a random command every
+    tick (speeds and turns change at will, so last velocities mislead): every pair that
+    starts apart stays apart, all through 300 ticks."""
+    from rover_agent.control import ControllerConfig, integrate
+
+    rng = np.random.default_rng(11)
+    yard = np.array([30.0, 30.0])
+    omap = obstacle_map([np.array([[12.0, 12.0], [18.0, 12.0], [18.0, 18.0], [12.0, 18.0]])], yard)
+    cfg = PlannerConfig(safety_radius=1.5)
+    ctl = ControllerConfig(dt=DT, max_speed=SPEED, dynamics=dynamics)  # type: ignore[arg-type]
+    grid = np.stack(np.meshgrid(np.arange(6), np.arange(6)), axis=-1).reshape(-1, 2) * 1.8 + 2.0
+    grid = grid[~inside(omap, grid)][:30]
+    x = grid if dynamics == "single_integrator" else np.column_stack([grid, rng.uniform(-np.pi, np.pi, len(grid))])
+    vel = np.zeros((len(grid), 2))
+    closest = np.inf
+    for _ in range(300):
+        if dynamics == "single_integrator":
+            want = rng.normal(0.0, 1.0, (len(x), 15, 2)) * SPEED
+        else:
+            want = np.stack([rng.uniform(-1, 1, (len(x), 15)) * SPEED, rng.uniform(-1.5, 1.5, (len(x), 15))], axis=-1)
+        pos, nv = nearest_neighbours(x, vel, cfg.neighbours)
+        u, _ = plan_velocity(omap, x, want, pos, nv, dt=DT, horizon_dt=HORIZON_DT, max_speed=SPEED, cfg=cfg,
+                             dynamics=dynamics, max_turn_rate=ctl.max_turn_rate)
+        moved = integrate(x, u, ctl, yard)
+        # Straight moves within the tick: the closest approach of every pair over it.
+        a, b = x[:, None, :2] - x[None, :, :2], (moved[:, None, :2] - moved[None, :, :2]) - (x[:, None, :2] - x[None, :, :2])
+        t = np.clip(-np.sum(a * b, axis=-1) / np.maximum(np.sum(b * b, axis=-1), 1e-12), 0.0, 1.0)
+        gap = np.linalg.norm(a + t[..., None] * b, axis=-1)
+        np.fill_diagonal(gap, np.inf)
+        closest = min(closest, float(gap.min()))
+        assert not inside(omap, moved[:, :2]).any()
+        vel = (moved[:, :2] - x[:, :2]) / DT
+        x = moved
+    assert closest >= cfg.safety_radius - 1e-9, f"two rovers came within {closest:.3f} m"
+    assert closest < cfg.safety_radius + 0.5  # they really were crowded
