@@ -23,14 +23,17 @@ silently falling back to its default is worse than refusing to start.
 from __future__ import annotations
 
 import ipaddress
+import json
+import math
 import os
 import re
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, Literal
 
 import yaml
+from pydantic import BaseModel, ConfigDict, ValidationInfo
 from pydantic import Field as PydanticField
 from pydantic import SecretStr, ValidationError, field_validator, model_validator
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
@@ -46,8 +49,89 @@ MAX_GOSSIP_K = 16  # comms.wire.MAX_K: K * K float32 coefficients must fit one d
 DEFAULT_FIELD = {"sw_lat": 40.0800, "sw_lon": -88.2200, "ne_lat": 40.0810807, "ne_lon": -88.2176551}
 
 
+MAX_OBSTACLES = 64
+MAX_OBSTACLE_VERTICES = 64
+OBSTACLE_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,31}$")  # as a marker id: it travels in the same alphabet
+
+
 class ConfigError(ValueError):
     """A configuration a rover must not start with; ``str()`` is the one line to show."""
+
+
+def _segments_cross(a: tuple[float, float], b: tuple[float, float], c: tuple[float, float],
+                    d: tuple[float, float]) -> bool:
+    """Whether segments a-b and c-d share a point (touching and collinear overlap included)."""
+    def orient(p: tuple[float, float], q: tuple[float, float], r: tuple[float, float]) -> float:
+        return (q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0])
+
+    def on(p: tuple[float, float], q: tuple[float, float], r: tuple[float, float]) -> bool:
+        return min(p[0], q[0]) - 1e-9 <= r[0] <= max(p[0], q[0]) + 1e-9 and \
+            min(p[1], q[1]) - 1e-9 <= r[1] <= max(p[1], q[1]) + 1e-9
+
+    o1, o2, o3, o4 = orient(a, b, c), orient(a, b, d), orient(c, d, a), orient(c, d, b)
+    if ((o1 > 0 > o2) or (o1 < 0 < o2)) and ((o3 > 0 > o4) or (o3 < 0 < o4)):
+        return True
+    return any(abs(o) <= 1e-12 and on(p, q, r) for o, p, q, r in
+               ((o1, a, b, c), (o2, a, b, d), (o3, c, d, a), (o4, c, d, b)))
+
+
+def polygon_problem(points: Sequence[Sequence[float]], lengths: Sequence[float]) -> str | None:
+    """What makes a building outline unusable in a field of ``lengths`` metres, or None.
+
+    The local planner treats outlines as simple polygons inside the field: one that crosses
+    itself has no inside the planner and an operator would agree on, and corners outside
+    the field would put walls where the geofence already is.
+    """
+    if not isinstance(points, Sequence) or len(points) < 3:
+        return f"a polygon needs at least 3 vertices, got {len(points) if isinstance(points, Sequence) else 0}"
+    if len(points) > MAX_OBSTACLE_VERTICES:
+        return f"a polygon has at most {MAX_OBSTACLE_VERTICES} vertices, got {len(points)}"
+    pts: list[tuple[float, float]] = []
+    for i, p in enumerate(points):
+        if not isinstance(p, Sequence) or len(p) != 2:
+            return f"vertex {i} must be a pair of numbers"
+        try:
+            x, y = float(p[0]), float(p[1])
+        except (TypeError, ValueError):
+            return f"vertex {i} must be a pair of numbers"
+        if not (math.isfinite(x) and math.isfinite(y)):
+            return f"vertex {i} is not finite"
+        pts.append((x, y))
+    L1, L2 = float(lengths[0]), float(lengths[1])
+    tol = 1e-6
+    for i, (x, y) in enumerate(pts):
+        if not (-tol <= x <= L1 + tol and -tol <= y <= L2 + tol):
+            return f"vertex {i} at ({x:.1f}, {y:.1f}) m lies outside the {L1:.0f} x {L2:.0f} m field"
+    n = len(pts)
+    for i in range(n):
+        if math.dist(pts[i], pts[i - 1]) < 1e-6:
+            return f"vertex {i} repeats vertex {(i - 1) % n}"
+    for i in range(n):
+        for j in range(i + 1, n):
+            if j == i + 1 or (i == 0 and j == n - 1):
+                continue  # neighbouring edges share a vertex
+            if _segments_cross(pts[i], pts[(i + 1) % n], pts[j], pts[(j + 1) % n]):
+                return f"the polygon crosses itself (edges {i} and {j})"
+    area2 = sum(pts[i][0] * pts[(i + 1) % n][1] - pts[(i + 1) % n][0] * pts[i][1] for i in range(n))
+    if abs(area2) < 1e-6:
+        return "the polygon has zero area"
+    return None
+
+
+class ObstacleConfig(BaseModel):
+    """A building: an id and its outline as [lat, lon] vertices in degrees, in either order."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    id: str
+    polygon: tuple[tuple[float, float], ...]
+
+    @field_validator("id")
+    @classmethod
+    def _id(cls, value: str) -> str:
+        if not OBSTACLE_ID.match(value):
+            raise ValueError("obstacle id must be 1-32 letters, digits, '.', '_' or '-'")
+        return value
 
 
 def _default_state_dir(rover_id: str) -> Path:
@@ -86,6 +170,11 @@ class RoverConfig(BaseSettings):
     fence_lookahead_s: float = PydanticField(2.0, gt=0, le=30)
     home_tolerance_m: float = PydanticField(1.5, gt=0)
 
+    # Obstacles: buildings the local planner keeps the rover out of, and other rovers.
+    obstacles: tuple[ObstacleConfig, ...] = ()
+    safety_radius: float = PydanticField(2.0, ge=0, le=100)
+    obstacle_clearance: float = PydanticField(1.0, ge=0, le=50)
+
     # The vehicle.
     driver: Literal["sim", "mavsdk"] = "sim"
     mavlink_url: str = "udpin://0.0.0.0:14540"
@@ -117,6 +206,47 @@ class RoverConfig(BaseSettings):
     def _simple_name(cls, value: str) -> str:
         if not _NAME.match(value):
             raise ValueError("must be 1-64 letters, digits, '.', '_' or '-', starting with a letter or digit")
+        return value
+
+    @field_validator("obstacles", mode="before")
+    @classmethod
+    def _obstacles_json(cls, value: Any) -> Any:
+        # A flag or an environment variable gives a JSON string.
+        if isinstance(value, str):
+            try:
+                value = json.loads(value) if value.strip() else []
+            except json.JSONDecodeError:
+                raise ValueError('must be a JSON list like [{"id": "hangar", "polygon": [[lat, lon], ...]}]') from None
+        return value
+
+    @field_validator("obstacles")
+    @classmethod
+    def _obstacle_geometry(cls, value: tuple[ObstacleConfig, ...], info: ValidationInfo) -> tuple[ObstacleConfig, ...]:
+        if len(value) > MAX_OBSTACLES:
+            raise ValueError(f"at most {MAX_OBSTACLES} obstacles, got {len(value)}")
+        vertices = sum(len(ob.polygon) for ob in value)
+        if vertices > 4 * MAX_OBSTACLE_VERTICES:
+            raise ValueError(f"at most {4 * MAX_OBSTACLE_VERTICES} vertices in all, got {vertices}")
+        seen: set[str] = set()
+        for ob in value:
+            if ob.id in seen:
+                raise ValueError(f"{ob.id}: the id is used twice")
+            seen.add(ob.id)
+        corners = [info.data.get(k) for k in ("sw_lat", "sw_lon", "ne_lat", "ne_lon")]
+        if any(c is None for c in corners):
+            return value  # the corners' own error is the one to show
+        try:
+            field = Field(*corners)  # type: ignore[arg-type]
+        except ValueError:
+            return value
+        for ob in value:
+            for i, (lat, lon) in enumerate(ob.polygon):
+                if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+                    raise ValueError(f"{ob.id}: vertex {i} is not a [lat, lon] pair in degrees")
+            xy = field.to_local([p[0] for p in ob.polygon], [p[1] for p in ob.polygon]).tolist() if ob.polygon else []
+            problem = polygon_problem(xy, field.lengths)
+            if problem is not None:
+                raise ValueError(f"{ob.id}: {problem}")
         return value
 
     @field_validator("swarm_key")
@@ -193,6 +323,10 @@ class RoverConfig(BaseSettings):
             and not bool(field.contains(field.to_local(self.home_lat, self.home_lon)))
         ):
             raise ValueError("home_lat/home_lon: the home point must lie inside the field")
+        home_xy = field.to_local(*self.home)
+        for ob, poly in zip(self.obstacles, self.obstacle_polygons):
+            if _inside(home_xy, poly):
+                raise ValueError(f"obstacles: the home point lies inside {ob.id!r} (RECALL could never get there); move home_lat/home_lon")
         if self.gossip_enabled:
             if self.K > MAX_GOSSIP_K:
                 raise ValueError(f"K: the swarm's messages carry at most K = {MAX_GOSSIP_K} (or set gossip = off)")
@@ -218,6 +352,16 @@ class RoverConfig(BaseSettings):
         f = self.field
         lat, lon = f.to_geodetic([f.lengths[0] / 2.0, f.lengths[1] / 2.0])
         return float(lat), float(lon)
+
+    @property
+    def obstacle_polygons(self) -> list[list[tuple[float, float]]]:
+        """The configured buildings in field metres (east, north of the SW corner)."""
+        f = self.field
+        out = []
+        for ob in self.obstacles:
+            xy = f.to_local([p[0] for p in ob.polygon], [p[1] for p in ob.polygon])
+            out.append([(float(x), float(y)) for x, y in xy])
+        return out
 
     @property
     def resolved_state_dir(self) -> Path:
@@ -272,6 +416,18 @@ class RoverConfig(BaseSettings):
         file_secret_settings: PydanticBaseSettingsSource,
     ) -> tuple[PydanticBaseSettingsSource, ...]:
         return (init_settings, env_settings, _FileSource(settings_cls))
+
+
+def _inside(xy: Sequence[float], poly: Sequence[Sequence[float]]) -> bool:
+    """Crossing-number test of one point against one polygon."""
+    x, y = float(xy[0]), float(xy[1])
+    hit = False
+    n = len(poly)
+    for i in range(n):
+        (ax, ay), (bx, by) = poly[i], poly[(i + 1) % n]
+        if (ay > y) != (by > y) and x < ax + (y - ay) * (bx - ax) / (by - ay):
+            hit = not hit
+    return hit
 
 
 class _FileSource(PydanticBaseSettingsSource):
@@ -347,11 +503,12 @@ def _one_line(
         if err.get("type") == "extra_forbidden":
             msg = "unknown setting"
         source = ""
-        if loc in flags:
-            source = f" (from --{loc.replace('_', '-')})"
-        elif (ENV_PREFIX + loc).lower() in lowered_env:
-            source = f" (from {ENV_PREFIX}{loc.upper()})"
-        elif config_file and loc in _FileSource.values:
+        top = str(err.get("loc", ("",))[0]) if err.get("loc") else loc
+        if top in flags:
+            source = f" (from --{top.replace('_', '-')})"
+        elif (ENV_PREFIX + top).lower() in lowered_env:
+            source = f" (from {ENV_PREFIX}{top.upper()})"
+        elif config_file and top in _FileSource.values:
             source = f" (from {config_file})"
         if loc == "config":
             parts.append(msg)
@@ -381,6 +538,9 @@ FIELD_HELP: dict[str, str] = {
     "target_ttl_s": "hold when the target is older than this (s); unset: targets persist",
     "fence_lookahead_s": "geofence look-ahead: motion that would cross a wall within this time is clipped (s)",
     "home_tolerance_m": "a recalled rover within this distance of home holds (m)",
+    "obstacles": 'buildings as JSON [{"id": ID, "polygon": [[lat, lon], ...]}] (the team\'s initial set)',
+    "safety_radius": "rover centres never come closer than this to each other (m)",
+    "obstacle_clearance": "rover centres keep this far from a building's walls (m)",
     "driver": "vehicle driver: sim (embedded simulated rover) or mavsdk",
     "mavlink_url": "MAVLink connection for the mavsdk driver",
     "sim_time_scale": "simulated seconds per wall second (sim driver only)",

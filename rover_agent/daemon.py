@@ -7,7 +7,10 @@ controller, and make the driver. Then one asyncio task group runs, each task sup
 failing makes the rover hold until it is back):
 
 - ``control``: the control loop at ``control_rate_hz`` (tick duration and wake-up jitter
-  measured), ending every tick in the safety layer (``rover_agent.safety``),
+  measured): the ergodic controller plans, the local planner (``control.planner``) turns
+  its plan into a velocity that enters no building and keeps clear of the rovers gossip
+  tells of (skipped when there is nothing to avoid; its own time measured), and the
+  safety layer (``rover_agent.safety``) has the last word,
 - ``driver``: connects the vehicle, retrying with backoff, and watches its link,
 - ``missionlog``: commits the buffered trajectory and metric rows once a second,
 - ``status``: writes ``STATE_DIR/status.json`` once a second, the ``/api/status`` document,
@@ -26,7 +29,8 @@ failing makes the rover hold until it is back):
 - whatever the API layer registers with ``Rover.add_task``.
 
 They reach the rover only through ``Rover``'s methods: ``apply_target``, ``clear_target``,
-``command``, ``add_marker``/``remove_marker``, ``add_detection``, the ``GossipHost`` methods
+``command``, ``add_marker``/``remove_marker``, ``add_detection``,
+``add_obstacle``/``replace_obstacle``/``remove_obstacle``, the ``GossipHost`` methods
 (``local_state``, ``current_*``, ``on_*``) and ``status``. A change made on this rover takes
 the next Lamport version, is saved, then announced to the swarm. SIGINT/SIGTERM: hold,
 close the driver, leave the swarm, save, flush the log, exit 0.
@@ -66,12 +70,23 @@ from .comms.wire import (
     MarkerAction,
     MarkerInfo,
     MarkerMsg,
+    ObstaclePolygon,
+    ObstaclesMsg,
     StateMsg,
     TargetMsg,
     Version,
     WireError,
 )
-from .config import FIELD_HELP, FIELD_NAMES, ConfigError, RoverConfig, load_config
+from .config import (
+    FIELD_HELP,
+    FIELD_NAMES,
+    MAX_OBSTACLES,
+    OBSTACLE_ID,
+    ConfigError,
+    RoverConfig,
+    load_config,
+    polygon_problem,
+)
 from .control import (
     Basis,
     ControllerConfig,
@@ -87,12 +102,15 @@ from .control import (
     normalize_metric,
     start_stats,
 )
+from .control.planner import ObstacleMap, PlannerConfig, no_detour, obstacle_map, plan_velocity
+from .control.planner import inside as inside_obstacle
 from .drivers.base import Driver, DriverError, Telemetry
 from .missionlog import MissionLog
 from .safety import CommandState, Decision, Inputs, Limits, apply_command, decide, is_outside
 from .state import (
     DetectionRecord,
     MarkerRecord,
+    ObstacleRecord,
     RoverState,
     StateStore,
     TargetRecord,
@@ -117,6 +135,11 @@ _KIND_OF: dict[CommandAction, str] = {CommandAction.RESUME: "resume", CommandAct
                                       CommandAction.STOP: "stop"}
 # Encodes (sealed, the larger form) to check a TARGET fits one datagram; never sends.
 _SIZE_PROBE = Codec(bytes(32))
+# A peer's last velocity is carried on for at most this long (s); after that it is a disc
+# standing where it was last seen heading, as its heartbeat says nothing newer.
+PEER_MOTION_S = 2.0
+# The graph corners of the planner sit at least this far beyond a (grown) building.
+MIN_CORNER_CLEARANCE_M = 0.5
 
 TaskFactory = Callable[[], Awaitable[None]]
 
@@ -186,6 +209,7 @@ class Peer:
     mode: str = ""
     geo: tuple[float, float] | None = None  # (lat, lon) as the peer reported it
     lost: bool = False
+    obstacles_version: Version | None = None
 
 
 @dataclass(frozen=True)
@@ -218,6 +242,28 @@ def _lamport(cmd: CommandState) -> Version:
 def _same_lengths(a: Sequence[float], b: Sequence[float]) -> bool:
     """Field sizes agree to float32 precision and a centimetre: coefficients are per field."""
     return all(abs(float(x) - float(y)) <= 1e-4 * max(abs(float(y)), 1.0) + 0.01 for x, y in zip(a, b))
+
+
+def grow_polygon(points: Sequence[Sequence[float]], margin: float) -> list[tuple[float, float]]:
+    """The outline moved out by ``margin``: each vertex along its corner bisector (a mitre).
+
+    The planner's hard check is on the outline it is given and assumes the vehicle goes
+    where it is told within a tick; a real one turns and brakes at finite rates, so the
+    daemon hands it buildings grown by the configured clearance. Vertex p with the
+    outward normals n1, n2 of its edges moves to p + margin (n1 + n2) / (1 + n1 . n2).
+    """
+    P = np.asarray(points, dtype=np.float64)
+    if margin <= 0:
+        return [(float(x), float(y)) for x, y in P]
+    nxt = np.roll(P, -1, axis=0)
+    area2 = float(np.sum(P[:, 0] * nxt[:, 1] - nxt[:, 0] * P[:, 1]))
+    e = nxt - P
+    n = np.stack([e[:, 1], -e[:, 0]], axis=-1) / np.linalg.norm(e, axis=-1, keepdims=True)
+    if area2 < 0:  # clockwise: (e_y, -e_x) points inwards
+        n = -n
+    n_in = np.roll(n, 1, axis=0)
+    offset = (n_in + n) / np.maximum(1.0 + np.sum(n_in * n, axis=-1, keepdims=True), 0.25)
+    return [(float(x), float(y)) for x, y in P + margin * offset]
 
 
 def _is_ipv4(text: str) -> bool:
@@ -287,6 +333,20 @@ class Rover:
         self._metric_max: float | None = None
         self._team_size = 1
 
+        # The local planner under the controller: buildings (the team's set) and peers.
+        self.planner_config = PlannerConfig(
+            safety_radius=config.safety_radius, clearance=max(config.obstacle_clearance, MIN_CORNER_CLEARANCE_M))
+        self._config_obstacles = tuple(ObstacleRecord(ob.id, tuple(poly))
+                                       for ob, poly in zip(config.obstacles, config.obstacle_polygons))
+        empty = obstacle_map([], self.field.lengths)
+        self._omaps: tuple[ObstacleMap, ObstacleMap] = (empty, empty)  # (grown by the clearance, as drawn)
+        self._detour = no_detour(1)
+        # state: idle (the controller is not driving), clear (the controller's velocity goes
+        # out), detouring, blocked (standing still), inside (a building drawn over the rover).
+        self._planner: dict[str, Any] = {"state": "idle", "neighbours": 0, "detour_goal": None}
+        self.planner_stats = LoopStats(window=self.loop_stats.window)
+        self._rebuild_obstacles()
+
         # What the last tick saw and did.
         self._telemetry: Telemetry | None = None
         self._position: tuple[float, float] | None = None
@@ -311,6 +371,11 @@ class Rover:
                 _fmt(self.state.target.lamport), self.state.target.source, self.state.target.digest,
                 self.state.command.kind,
             )
+            # A kill between saving a change and logging it leaves the mission log without a
+            # target the rover runs: record it now, once.
+            rec = self.state.target
+            if not self.log.has_target(rec.version, rec.origin):
+                self._log_target(rec, applied=True)
 
     # ------------------------------------------------------------------ target and markers
     #
@@ -536,6 +601,152 @@ class Rover:
             action="detect", marker_id=f"{rec.detector}/{rec.tag_id}", kind=rec.kind, x=rec.x, y=rec.y, lat=rec.lat,
             lon=rec.lon, weight=None, origin=rec.detector))
 
+    # ------------------------------------------------------------------ obstacles
+    #
+    # The team's buildings are one versioned set, like the target: an edit here replaces the
+    # whole set at the next version, is saved, then announced; a newer set from a peer
+    # replaces it the same way. Until the first edit the configured buildings are in force
+    # (every rover of a team is expected to start from the same config).
+
+    @property
+    def obstacles(self) -> tuple[ObstacleRecord, ...]:
+        """The buildings in force, in field metres."""
+        return self.state.obstacles if self.state.obstacles is not None else self._config_obstacles
+
+    def _build_maps(self, records: Sequence[ObstacleRecord]) -> tuple[ObstacleMap, ObstacleMap]:
+        clearance = self.planner_config.clearance
+        grown = [grow_polygon(o.polygon, self.config.obstacle_clearance) for o in records]
+        raw = [list(o.polygon) for o in records]
+        return (obstacle_map(grown, self.field.lengths, clearance), obstacle_map(raw, self.field.lengths, clearance))
+
+    def _rebuild_obstacles(self) -> None:
+        self._omaps = self._build_maps(self.obstacles)
+        self._detour = no_detour(1)
+
+    def _check_obstacles(self, records: Sequence[ObstacleRecord], *, operator: bool) -> None:
+        """ValueError naming what makes a set unusable; an operator's edit must also fit the
+        swarm's one datagram and leave the home point reachable."""
+        if len(records) > MAX_OBSTACLES:
+            raise ValueError(f"at most {MAX_OBSTACLES} obstacles, got {len(records)}")
+        ids = [o.id for o in records]
+        for o in records:
+            if not OBSTACLE_ID.match(o.id):
+                raise ValueError(f"obstacle id {o.id!r}: 1-32 letters, digits, '.', '_' or '-'")
+            if ids.count(o.id) > 1:
+                raise ValueError(f"obstacle id {o.id!r} is used twice")
+            problem = polygon_problem(o.polygon, self.field.lengths)
+            if problem is not None:
+                raise ValueError(f"obstacle {o.id!r}: {problem}")
+        if not operator:
+            return
+        home = np.asarray(self.limits.home, dtype=np.float64)
+        raw = obstacle_map([list(o.polygon) for o in records], self.field.lengths) if records else None
+        if raw is not None and bool(inside_obstacle(raw, home)):
+            raise ValueError(f"the home point ({home[0]:.1f}, {home[1]:.1f}) m would lie inside a building")
+        msg = self._obstacles_msg(records, Version(2**63, "x" * 64))
+        try:
+            _SIZE_PROBE.encode(msg)
+        except WireError as exc:
+            raise ValueError(f"the obstacle set does not fit the swarm's messages: {exc}") from None
+
+    def _obstacles_msg(self, records: Sequence[ObstacleRecord], version: Version) -> ObstaclesMsg:
+        return ObstaclesMsg(
+            sender=self.config.id, team=self.config.team, version=version, lengths=self.field.lengths,
+            polygons=tuple(ObstaclePolygon(id=o.id, points=o.polygon) for o in records))
+
+    async def _edit_obstacles(self, edit: Callable[[list[ObstacleRecord]], list[ObstacleRecord]], what: str,
+                              source: str) -> ChangeResult:
+        async with self._lock:
+            records = edit(list(self.obstacles))
+            self._check_obstacles(records, operator=True)
+            v = self._version(None, self.state.obstacles_version, heard=lambda p: p.obstacles_version)
+            maps = await asyncio.to_thread(self._build_maps, records)
+            await self._save(replace(self.state, obstacles=tuple(records), obstacles_version=v))
+            self._omaps, self._detour = maps, no_detour(1)
+        await self._logged(self.log.record_event("info", "obstacles", f"{what} at {_fmt(v)} ({source}): "
+                                                 f"{len(records)} obstacles"))
+        logger.info("obstacles: %s at %s (%s); %d in force", what, _fmt(v), source, len(records))
+        if self._gossip is not None:
+            self._gossip.announce_obstacles()
+        return ChangeResult(True, *_pair(v))
+
+    @staticmethod
+    def _record(obstacle_id: str, points: Sequence[Sequence[float]]) -> ObstacleRecord:
+        try:
+            poly = tuple((float(p[0]), float(p[1])) for p in points)
+        except (TypeError, ValueError, IndexError):
+            raise ValueError("a polygon is a list of [x, y] pairs in field metres") from None
+        return ObstacleRecord(obstacle_id, poly)
+
+    async def add_obstacle(self, points: Sequence[Sequence[float]], *, obstacle_id: str | None = None,
+                           source: str = "api") -> ChangeResult:
+        """Add a building (outline in field metres); ValueError for an unusable one or a taken id."""
+        oid = obstacle_id or f"{self.config.id[:20]}-o{self.state.obstacles_version.counter + 1}"
+        rec = self._record(oid, points)
+
+        def edit(current: list[ObstacleRecord]) -> list[ObstacleRecord]:
+            if any(o.id == oid for o in current):
+                raise ValueError(f"obstacle {oid!r} exists already (replace it instead)")
+            return [*current, rec]
+
+        result = await self._edit_obstacles(edit, f"added {oid!r}", source)
+        return replace(result, reason=oid)
+
+    async def replace_obstacle(self, obstacle_id: str, points: Sequence[Sequence[float]], *,
+                               source: str = "api") -> ChangeResult:
+        """Give an existing building a new outline; KeyError when there is none of that id."""
+        rec = self._record(obstacle_id, points)
+
+        def edit(current: list[ObstacleRecord]) -> list[ObstacleRecord]:
+            if not any(o.id == obstacle_id for o in current):
+                raise KeyError(obstacle_id)
+            return [rec if o.id == obstacle_id else o for o in current]
+
+        return await self._edit_obstacles(edit, f"replaced {obstacle_id!r}", source)
+
+    async def remove_obstacle(self, obstacle_id: str, *, source: str = "api") -> ChangeResult:
+        """Remove a building; KeyError when there is none of that id."""
+        def edit(current: list[ObstacleRecord]) -> list[ObstacleRecord]:
+            if not any(o.id == obstacle_id for o in current):
+                raise KeyError(obstacle_id)
+            return [o for o in current if o.id != obstacle_id]
+
+        return await self._edit_obstacles(edit, f"removed {obstacle_id!r}", source)
+
+    def current_obstacles(self) -> ObstaclesMsg | None:
+        """The set in force as the swarm carries it; None while it is the configured one."""
+        v = self.state.obstacles_version
+        if v.counter == 0:
+            return None
+        return self._obstacles_msg(self.obstacles, v)
+
+    async def on_obstacles(self, msg: ObstaclesMsg) -> bool:
+        """Adopt a peer's obstacle set if it is for this team and field, valid, and newer."""
+        if msg.team != self.config.team:
+            return False
+        if not _same_lengths(msg.lengths, self.field.lengths):
+            self.swarm_counts["obstacles_mismatch"] += 1
+            logger.warning("obstacles %s from %s refused: for a %.1f x %.1f m field", _fmt(msg.version), msg.sender,
+                           *msg.lengths)
+            return False
+        records = [ObstacleRecord(p.id, tuple((float(x), float(y)) for x, y in p.points)) for p in msg.polygons]
+        try:
+            self._check_obstacles(records, operator=False)
+            maps = await asyncio.to_thread(self._build_maps, records)
+        except ValueError as exc:
+            self.swarm_counts["obstacles_invalid"] += 1
+            logger.warning("obstacles %s from %s refused: %s", _fmt(msg.version), msg.sender, exc)
+            return False
+        async with self._lock:
+            if msg.version <= self.state.obstacles_version:
+                return False
+            await self._save(replace(self.state, obstacles=tuple(records), obstacles_version=msg.version))
+            self._omaps, self._detour = maps, no_detour(1)
+        await self._logged(self.log.record_event("info", "obstacles", f"adopted {_fmt(msg.version)} from {msg.sender}: "
+                                                 f"{len(records)} obstacles"))
+        logger.info("obstacles %s (via %s): %d in force", _fmt(msg.version), msg.sender, len(records))
+        return True
+
     # ------------------------------------------------------------------ the swarm (GossipHost)
     #
     # ``comms.Gossip`` owns the socket and asks this rover, through these methods, what to
@@ -573,6 +784,7 @@ class Rover:
             mode=mode if located else NO_FIX,
             target_version=self.state.target_version, command_version=_lamport(cmd),
             coverage_s=duration, K=self.config.K if ck else 0, ck=ck,
+            obstacles_version=self.state.obstacles_version,
         )
 
     def current_target(self) -> TargetMsg | None:
@@ -636,6 +848,7 @@ class Rover:
             position=(msg.x, msg.y) if located else None, velocity=(msg.vx, msg.vy), duration_s=msg.coverage_s,
             stamp=arrived, role=msg.role, battery=None if msg.battery < 0 else msg.battery, mode=msg.mode,
             geo=(msg.lat, msg.lon) if located else None, command_version=msg.command_version,
+            obstacles_version=msg.obstacles_version,
         )
         if was is None or was.lost:
             logger.info("peer %s (team %s) %s", msg.sender, msg.team, "back" if was is not None else "heard")
@@ -751,6 +964,7 @@ class Rover:
         position: tuple[float, float] | None = None, velocity: tuple[float, float] = (0.0, 0.0),
         duration_s: float = 0.0, stamp: float | None = None, role: str = "", battery: float | None = None,
         mode: str = "", geo: tuple[float, float] | None = None, command_version: Version | None = None,
+        obstacles_version: Version | None = None,
     ) -> None:
         """Record what a peer last told the swarm; ``stamp`` is this rover's time.monotonic().
 
@@ -766,7 +980,7 @@ class Rover:
         tv = Version(target_version, "") if isinstance(target_version, int) else target_version
         self.peers[peer_id] = Peer(
             peer_id, team, c, time.monotonic() if stamp is None else stamp, tv, position, velocity, command_version,
-            duration_s, role, battery, mode, geo,
+            duration_s, role, battery, mode, geo, obstacles_version=obstacles_version,
         )
 
     def own_coverage(self) -> dict[str, Any]:
@@ -851,6 +1065,7 @@ class Rover:
             self._plan_from(np.clip(np.asarray(pos), 0.0, self.field.lengths), now)
         else:
             self._segment_t = None  # coverage counts only time the controller is driving
+            self._planner = {"state": "idle", "neighbours": 0, "detour_goal": None}
         return decide(self.limits, Inputs(
             position=pos,
             telemetry_age_s=tel_age,
@@ -881,13 +1096,81 @@ class Rover:
             here, self._plan, stats.integral, stats.duration, team[None], np.array([float(n)]), self.phik,
             own_ck=own[None], peers_forecast=None if forecast is None else forecast[None],
         )
-        self._proposal = (float(plan[0, 0, 0]), float(plan[0, 0, 1]))
+        vx, vy = self._local_plan(here, plan, now)
+        self._proposal = (vx, vy)
         self._proposal_t = now
         self._plan = self.controller.shift(plan)
         value = float(ergodic_metric(team, self.phik, basis.lam))
         self._metric_norm, self._metric_max = normalize_metric(value, self._metric_max)
         self._metric_value = value
         self._team_size = n
+
+    def _neighbours(self, here: FloatArray, now: float) -> tuple[FloatArray, FloatArray]:
+        """The other rovers the planner must keep clear of -> positions, velocities (1, M, 2).
+
+        Every rover heard, of any team (a disc is a disc), carried on at its last velocity
+        for the time since it was heard, but only as far as its velocity still means
+        something (``PEER_MOTION_S``). Only those that could come within the planner's
+        reach during its look-ahead, and at most its ``neighbours`` nearest, are kept.
+        """
+        cfg, c = self.planner_config, self.controller.config
+        lengths = np.asarray(self.field.lengths)
+        pos, vel = [], []
+        for p in self.peers.values():
+            age = now - p.stamp
+            if p.position is None or p.lost or age > self.config.dropout_s:
+                continue
+            v = np.asarray(p.velocity, dtype=np.float64) if age <= PEER_MOTION_S else np.zeros(2)
+            pos.append(np.clip(np.asarray(p.position, dtype=np.float64) + v * min(age, PEER_MOTION_S) * self.time_scale,
+                               0.0, lengths))
+            vel.append(v)
+        if not pos:
+            return np.zeros((1, 0, 2)), np.zeros((1, 0, 2))
+        P, V = np.array(pos), np.array(vel)
+        dist = np.linalg.norm(P - here[0], axis=-1)
+        reach = (cfg.safety_radius + 2.0 * c.max_speed * c.dt
+                 + (c.max_speed + np.linalg.norm(V, axis=-1)) * cfg.time_horizon)
+        near = np.flatnonzero(dist <= reach)
+        near = near[np.argsort(dist[near])][: cfg.neighbours]
+        return P[near][None], V[near][None]
+
+    def _local_plan(self, here: FloatArray, plan: FloatArray, now: float) -> tuple[float, float]:
+        """The velocity this tick commands: the controller's first control, or the planner's
+        collision-free one when a building or another rover is in play.
+
+        The controller's rollout is the goal. With no buildings and nobody within reach the
+        planner is not called at all, so a rover alone in an open field drives exactly as
+        the controller says.
+        """
+        grown, raw = self._omaps
+        want = (float(plan[0, 0, 0]), float(plan[0, 0, 1]))
+        npos, nvel = self._neighbours(here, now)
+        if grown.empty and npos.shape[1] == 0:
+            self._planner = {"state": "clear", "neighbours": 0, "detour_goal": None}
+            self._detour = no_detour(1)
+            return want
+        t0 = time.perf_counter()
+        # Inside the clearance band (a late tick, a GPS jump, a building drawn close by) the
+        # grown outline would forbid every way out; the outline as drawn still holds.
+        omap = raw if bool(inside_obstacle(grown, here)[0]) else grown
+        c = self.controller.config
+        v, self._detour = plan_velocity(omap, here, plan, npos, nvel, dt=c.dt, horizon_dt=c.horizon_dt,
+                                        max_speed=c.max_speed, detour=self._detour, cfg=self.planner_config)
+        self.planner_stats.add(time.perf_counter() - t0, 0.0)
+        vx, vy = float(v[0, 0]), float(v[0, 1])
+        moving = math.hypot(*want) > 1e-6
+        if bool(inside_obstacle(raw, here)[0]):
+            state = "inside"
+        elif moving and math.hypot(vx, vy) <= 1e-9:
+            state = "blocked"
+        elif math.hypot(vx - want[0], vy - want[1]) > 1e-6 * max(1.0, math.hypot(*want)):
+            state = "detouring"
+        else:
+            state = "clear"
+        goal = self._detour[0]
+        self._planner = {"state": state, "neighbours": int(npos.shape[1]),
+                         "detour_goal": [float(goal[0]), float(goal[1])] if np.all(np.isfinite(goal)) else None}
+        return vx, vy
 
     async def _actuate(self, decision: Decision, now: float) -> None:
         if self._telemetry is None:
@@ -976,7 +1259,9 @@ class Rover:
         next_traj = 0.0
         next_metric = 0.0
         while True:
-            await asyncio.sleep(min(1.0, 1.0 / self.config.trajectory_hz))
+            # Until the first trajectory row, look every control period: a restarted rover
+            # drives from its first tick, and its log must not start a second later.
+            await asyncio.sleep(min(1.0, 1.0 / self.config.trajectory_hz) if next_traj else self.period)
             now = time.monotonic()
             wall = time.time()
             tel, pos = self._telemetry, self._position
@@ -1115,6 +1400,21 @@ class Rover:
             "detections": [{"detector": d.detector, "tag_id": d.tag_id, "kind": d.kind, "x": d.x, "y": d.y}
                            for d in self.state.detections],
             "safety": {"action": self._decision.action, "reason": self._decision.reason},
+            # Polygons in field metres, as the app draws them; the ids and version beside.
+            "obstacles": [[list(p) for p in o.polygon] for o in self.obstacles],
+            "obstacle_set": {
+                "version": self.state.obstacles_version.counter,
+                "origin": self.state.obstacles_version.origin or None,
+                "source": "config" if self.state.obstacles is None else "edited",
+                "items": [{"id": o.id, "polygon": [list(p) for p in o.polygon]} for o in self.obstacles],
+            },
+            "planner": {
+                **self._planner,
+                "safety_radius_m": self.config.safety_radius,
+                "clearance_m": self.config.obstacle_clearance,
+                "ticks": self.planner_stats.ticks,
+                "duration_ms": LoopStats._pct(self.planner_stats.durations),
+            },
             "team_size": self._team_size,
             "peers": peers,
             "gossip": self._gossip_status(),

@@ -122,6 +122,17 @@ class MissionLog:
         vals = (time.time(), version, origin, team, kind, width, height, digest, int(applied), json.dumps(body))
         return self._now(_insert_sql("targets", cols), vals)
 
+    def has_target(self, version: int, origin: str) -> bool:
+        """Whether an applied target of this version is recorded. A rover asks at start about
+        the target it restored: killed between saving a change and logging it, it has none."""
+
+        def query() -> bool:
+            assert self._conn is not None
+            sql = "SELECT 1 FROM targets WHERE version = ? AND origin = ? AND applied = 1 LIMIT 1"
+            return self._conn.execute(sql, (version, origin)).fetchone() is not None
+
+        return self._pool.submit(query).result()
+
     def record_command(self, *, kind: str, version: int, origin: str, applied: bool) -> Future[int]:
         cols = ("t", "kind", "version", "origin", "applied")
         return self._now(_insert_sql("commands", cols), (time.time(), kind, version, origin, int(applied)))

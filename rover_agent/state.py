@@ -1,4 +1,4 @@
-"""The state a rover must get back after a crash: active target, markers, operator command.
+"""The state a rover must get back after a crash: target, markers, command, obstacles.
 
 Every item carries a Lamport version (a counter and the id of the rover that issued it), so
 the copy each rover of a swarm holds converges on the same newest one whatever order the
@@ -36,7 +36,7 @@ from .safety import CommandState
 
 log = logging.getLogger(__name__)
 
-SCHEMA = 2  # 2: Lamport versions (counter, origin), marker tombstones, detections
+SCHEMA = 2  # 2: Lamport versions (counter, origin), marker tombstones, detections, obstacles (optional keys)
 MAX_GRID_SIDE = 1024
 # "coefficients": a target adopted from a peer, which gossips phi_k rather than the grid.
 TargetKind = Literal["grid", "drawing", "coefficients"]
@@ -284,6 +284,14 @@ class DetectionRecord:
 
 
 @dataclass(frozen=True)
+class ObstacleRecord:
+    """A building the local planner keeps rovers out of: its outline in field metres."""
+
+    id: str
+    polygon: tuple[tuple[float, float], ...]
+
+
+@dataclass(frozen=True)
 class RoverState:
     """Everything restored at start. Versions only grow, even across restarts."""
 
@@ -294,6 +302,10 @@ class RoverState:
     markers_version: Version = field(default_factory=Version)  # the newest marker version seen
     command: CommandState = field(default_factory=CommandState)
     detections: tuple[DetectionRecord, ...] = ()
+    # The team's obstacle set, one version for the whole set (an edit replaces it, like a
+    # target). None: never edited, so the configured buildings are in force.
+    obstacles: tuple[ObstacleRecord, ...] | None = None
+    obstacles_version: Version = field(default_factory=Version)
 
     @property
     def live_markers(self) -> tuple[MarkerRecord, ...]:
@@ -334,6 +346,9 @@ def _to_json(state: RoverState) -> dict[str, Any]:
         "markers_version": _version_json(state.markers_version),
         "command": asdict(state.command),
         "detections": [asdict(d) for d in state.detections],
+        "obstacles": None if state.obstacles is None else [
+            {"id": o.id, "polygon": [list(p) for p in o.polygon]} for o in state.obstacles],
+        "obstacles_version": _version_json(state.obstacles_version),
     }
 
 
@@ -349,6 +364,9 @@ def _from_json(doc: Mapping[str, Any]) -> RoverState:
         markers_version=_version_from(doc["markers_version"]),
         command=CommandState(**doc["command"]),
         detections=tuple(DetectionRecord(**d) for d in doc.get("detections", ())),
+        obstacles=None if doc.get("obstacles") is None else tuple(
+            ObstacleRecord(str(o["id"]), tuple((float(x), float(y)) for x, y in o["polygon"])) for o in doc["obstacles"]),
+        obstacles_version=_version_from(doc.get("obstacles_version", 0)),
     )
 
 

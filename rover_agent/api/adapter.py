@@ -309,6 +309,9 @@ class RoverView:
             "target": s.get("target"),
             "command": s.get("command"),
             "markers": self.marker_docs(),
+            "obstacles": s.get("obstacles", []),
+            "obstacle_set": s.get("obstacle_set"),
+            "planner": s.get("planner"),
             "team_size": s.get("team_size"),
         }
 

@@ -47,6 +47,9 @@ from .models import (
     MarkerIn,
     MarkersOut,
     MetricHistoryOut,
+    ObstacleChangeOut,
+    ObstacleIn,
+    ObstaclesOut,
     Readiness,
     ReconstructionOut,
     StatusOut,
@@ -142,23 +145,29 @@ class Services:
             await asyncio.sleep(min(0.5, self.settings.metric_sample_s))
 
 
-def get_services(request: Request) -> Services:
+# The dependencies are ``async def`` although they never await: FastAPI runs a plain ``def``
+# dependency in a worker thread, a thread hop per dependency per request that cost the event
+# loop (shared with the control loop) more than the whole /api/status answer, and let worker
+# threads contend with the control tick for the GIL.
+
+
+async def get_services(request: Request) -> Services:
     return request.app.state.services  # type: ignore[no-any-return]
 
 
-def get_services_ws(websocket: WebSocket) -> Services:
+async def get_services_ws(websocket: WebSocket) -> Services:
     return websocket.app.state.services  # type: ignore[no-any-return]
 
 
-def get_view(services: Annotated[Services, Depends(get_services)]) -> RoverView:
+async def get_view(services: Annotated[Services, Depends(get_services)]) -> RoverView:
     return services.view
 
 
-def get_settings(services: Annotated[Services, Depends(get_services)]) -> ApiSettings:
+async def get_settings(services: Annotated[Services, Depends(get_services)]) -> ApiSettings:
     return services.settings
 
 
-def get_ops(services: Annotated[Services, Depends(get_services)]) -> Operations:
+async def get_ops(services: Annotated[Services, Depends(get_services)]) -> Operations:
     return services.ops
 
 
@@ -170,7 +179,7 @@ OpsDep = Annotated[Operations, Depends(get_ops)]
 bearer = HTTPBearer(auto_error=False, description="the rover's operator token")
 
 
-def require_token(
+async def require_token(
     settings: SettingsDep, credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)]
 ) -> None:
     """Refuse a state change without the configured bearer token (401 naming why)."""
@@ -245,6 +254,30 @@ class _TooLarge(Exception):
     pass
 
 
+class StatusFastPath:
+    """``GET /api/status`` answered with the shared body (``Services.status_json``) before
+    routing.
+
+    At a thousand polls a second, routing, dependency resolution and a response object per
+    request cost the event loop -- which the control loop shares -- more than the answer
+    itself, and a busier daemon is preempted more often mid-tick on a loaded machine. The
+    route stays for the OpenAPI document and answers the same bytes.
+    """
+
+    def __init__(self, app: ASGIApp, services: Services) -> None:
+        self.app = app
+        self.services = services
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http" or scope["path"] != "/api/status" or scope["method"] != "GET":
+            await self.app(scope, receive, send)
+            return
+        body = self.services.status_json()
+        await send({"type": "http.response.start", "status": 200,
+                    "headers": [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode())]})
+        await send({"type": "http.response.body", "body": body})
+
+
 # ----------------------------------------------------------------------------- the app
 
 
@@ -287,6 +320,7 @@ def create_app(
     )
     app.state.services = services
     app.add_middleware(BodyLimit, limit=settings.max_body_bytes)
+    app.add_middleware(StatusFastPath, services=services)
 
     @app.exception_handler(ApiError)
     async def _api_error(request: Request, exc: ApiError) -> JSONResponse:
@@ -480,6 +514,32 @@ def _routes(app: FastAPI) -> None:
             removed.append((await ops.remove_marker(mid)).as_dict() | {"marker_id": mid})
         v, o = view.markers_version()
         return {"version": v, "origin": o, "removed": removed}
+
+    # ------------------------------------------------------------------ obstacles
+
+    @app.get("/api/obstacles", response_model=ObstaclesOut, tags=["obstacles"])
+    async def get_obstacles(ops: OpsDep) -> dict[str, Any]:
+        """The team's buildings, which the rovers' local planner drives around."""
+        return ops.obstacles_doc()
+
+    @app.post("/api/obstacles", response_model=ObstacleChangeOut, status_code=201, tags=["obstacles"],
+              dependencies=Authorized, responses=ERRORS)
+    async def post_obstacle(obstacle: ObstacleIn, ops: OpsDep) -> dict[str, Any]:
+        """Add a building (outline in field metres or lat/lon); saved, then spread to the team."""
+        return await ops.add_obstacle(obstacle)
+
+    @app.put("/api/obstacles/{obstacle_id}", response_model=ObstacleChangeOut, tags=["obstacles"],
+             dependencies=Authorized, responses={**ERRORS, 404: {"model": ErrorOut}})
+    async def put_obstacle(obstacle_id: Annotated[str, PathParam(max_length=32)], obstacle: ObstacleIn,
+                           ops: OpsDep) -> dict[str, Any]:
+        """Give an existing building a new outline."""
+        return await ops.replace_obstacle(obstacle_id, obstacle)
+
+    @app.delete("/api/obstacles/{obstacle_id}", response_model=ObstacleChangeOut, tags=["obstacles"],
+                dependencies=Authorized, responses={**ERRORS, 404: {"model": ErrorOut}})
+    async def delete_obstacle(obstacle_id: Annotated[str, PathParam(max_length=32)], ops: OpsDep) -> dict[str, Any]:
+        """Remove a building."""
+        return await ops.remove_obstacle(obstacle_id)
 
     # ------------------------------------------------------------------ commands
 

@@ -23,7 +23,11 @@ from prometheus_client.registry import Collector
 from .adapter import RoverView, counter
 
 CONTENT_TYPE = "text/plain; version=0.0.4; charset=utf-8"
-TICK_BUCKETS = (0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.25, 1.0)
+# Ten buckets a decade (steps of about 1.26x) from 0.1 ms to 0.1 s, where a tick's work lies:
+# a p99 taken from the histogram (histogram_quantile over an interval) can then tell a tick
+# that got twice as slow from one that did not, which doubling buckets cannot.
+TICK_BUCKETS = tuple(round(m * 10.0 ** d, 7) for d in (-4, -3, -2)
+                     for m in (1.0, 1.25, 1.6, 2.0, 2.5, 3.15, 4.0, 5.0, 6.3, 8.0)) + (0.1, 0.25, 1.0)
 
 
 class TickSampler:
@@ -90,6 +94,17 @@ class RoverCollector(Collector):
         for kind, n in sorted(faults.items()):
             f.add_metric([view.id, str(kind)], float(n))
         yield f
+        planner = status.get("planner") or {}
+        if planner:
+            yield _counter("rover_planner_ticks", "control ticks the local planner ran (buildings or rovers near)",
+                           labels, me, int(planner.get("ticks") or 0))
+            pg = GaugeMetricFamily("rover_planner_state", "1 for what the local planner does now",
+                                   labels=["rover", "state"])
+            for st in ("idle", "clear", "detouring", "blocked", "inside"):
+                pg.add_metric([view.id, st], 1.0 if planner.get("state") == st else 0.0)
+            yield pg
+        yield _gauge("rover_obstacles", "buildings in the team's obstacle set", labels, me,
+                     float(len(status.get("obstacles") or [])))
         yield from self._gossip(status)
         yield _gauge("rover_ws_clients", "operator websocket clients connected", labels, me, float(self.ws_clients()))
         yield _counter("rover_ws_dropped", "websocket clients dropped for being too slow", labels, me,

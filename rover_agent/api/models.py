@@ -170,6 +170,49 @@ class MarkersOut(BaseModel):
     markers: list[MarkerOut]
 
 
+ObstacleId = Annotated[str, Field(min_length=1, max_length=32, pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]*$")]
+Point = tuple[Annotated[float, Field(allow_inf_nan=False)], Annotated[float, Field(allow_inf_nan=False)]]
+MAX_VERTICES = 64  # as rover_agent.config.MAX_OBSTACLE_VERTICES
+
+
+class ObstacleIn(Strict):
+    """A building: its outline as ``polygon`` [[x, y], ...] in field metres (x east, y north
+    of the SW corner) or as ``latlon`` [[lat, lon], ...] in degrees, 3-64 vertices in either
+    winding order. Without ``id`` the rover makes one. The rover checks the rest: inside the
+    field, not crossing itself, the home point outside, the team's set still one datagram.
+    """
+
+    id: ObstacleId | None = None
+    polygon: Annotated[list[Point], Field(min_length=3, max_length=MAX_VERTICES)] | None = None
+    latlon: Annotated[list[Point], Field(min_length=3, max_length=MAX_VERTICES)] | None = None
+
+    @model_validator(mode="after")
+    def _outline(self) -> ObstacleIn:
+        if (self.polygon is None) == (self.latlon is None):
+            raise ValueError("obstacle needs its outline as 'polygon' (field metres) or as 'latlon', not both")
+        for lat, lon in self.latlon or ():
+            if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+                raise ValueError(f"latlon: ({lat}, {lon}) is not a latitude/longitude pair in degrees")
+        return self
+
+
+class ObstacleOut(BaseModel):
+    id: str
+    polygon: list[list[float]] = Field(description="[[x, y], ...] field metres")
+    latlon: list[list[float]] = Field(description="[[lat, lon], ...] degrees")
+
+
+class ObstaclesOut(VersionRef):
+    """The team's buildings: ``source`` "config" until an operator first edits the set."""
+
+    source: Literal["config", "edited"]
+    obstacles: list[ObstacleOut]
+
+
+class ObstacleChangeOut(ChangeOut):
+    obstacle_id: str
+
+
 class DetectionIn(Strict):
     """What an onboard detector saw: a tag id, what it is (``ied``, ``hvt``, ...) and where."""
 
@@ -321,11 +364,12 @@ class WsMessage(BaseModel):
     """A client message on ``/ws``: ``type`` picks the action; ``id`` is echoed in the answer.
 
     - ``auth`` {token}; ``deploy`` {target: PUT /api/target body} (or the body's keys inline);
-      ``clear``; ``marker`` {action: add|remove, ...MarkerIn or id}; ``stop``/``recall``/``resume``;
+      ``clear``; ``marker`` {action: add|remove, ...MarkerIn or id}; ``obstacle`` {action:
+      add|remove, obstacle_id, polygon or latlon}; ``stop``/``recall``/``resume``;
       ``ping``.
     """
 
     model_config = ConfigDict(extra="allow")
 
-    type: Literal["auth", "deploy", "clear", "marker", "stop", "recall", "resume", "ping"]
+    type: Literal["auth", "deploy", "clear", "marker", "obstacle", "stop", "recall", "resume", "ping"]
     id: str | int | None = None

@@ -21,7 +21,7 @@ from typing import Any
 from pydantic import ValidationError
 
 from .adapter import Change, RoverView, change_of
-from .models import DetectionIn, MarkerIn, TargetBody
+from .models import DetectionIn, MarkerIn, ObstacleIn, TargetBody
 from .settings import ApiSettings
 
 # A body this small is validated inline; a thread hop costs more than the work.
@@ -169,6 +169,70 @@ class Operations:
         if not any(m.id == marker_id for m in self.view.markers()):
             raise ApiError(404, f"no marker {marker_id!r}")
         return self._checked(await self.view.rover.remove_marker(marker_id))
+
+    # ------------------------------------------------------------------ obstacles
+
+    def obstacles_doc(self) -> dict[str, Any]:
+        """``GET /api/obstacles``: the set in force with its version, each outline both ways."""
+        rover = self.view.rover
+        state = rover.state
+        v = state.obstacles_version
+        out = []
+        for o in rover.obstacles:
+            geo = self.view.rover.field.to_geodetic([list(p) for p in o.polygon])
+            out.append({"id": o.id, "polygon": [list(p) for p in o.polygon],
+                        "latlon": [[float(a), float(b)] for a, b in geo]})
+        return {"version": v.counter, "origin": v.origin or None,
+                "source": "config" if state.obstacles is None else "edited", "obstacles": out}
+
+    def _outline(self, m: ObstacleIn) -> list[list[float]]:
+        if m.latlon is not None:
+            return [list(self.view.to_local(lat, lon)) for lat, lon in m.latlon]
+        assert m.polygon is not None
+        return [[float(x), float(y)] for x, y in m.polygon]
+
+    def _has_obstacle(self, obstacle_id: str) -> bool:
+        return any(o.id == obstacle_id for o in self.view.rover.obstacles)
+
+    async def add_obstacle_json(self, doc: Any) -> dict[str, Any]:
+        try:
+            m = ObstacleIn.model_validate(doc)
+        except ValidationError as exc:
+            raise validation_error(exc) from None
+        return await self.add_obstacle(m)
+
+    async def add_obstacle(self, m: ObstacleIn) -> dict[str, Any]:
+        """Add a building; an id already in the set is a 409 (``PUT`` replaces)."""
+        if m.id is not None and self._has_obstacle(m.id):
+            raise ApiError(409, f"obstacle {m.id!r} exists already: PUT /api/obstacles/{m.id} replaces it")
+        oid = m.id or f"{self.view.id[:20]}-o{uuid.uuid4().hex[:8]}"
+        try:
+            result = await self.view.rover.add_obstacle(self._outline(m), obstacle_id=oid)
+        except ValueError as exc:
+            raise ApiError(422, f"obstacle: {exc}", [{"loc": "obstacle", "msg": str(exc)}]) from None
+        return {**self._checked(result).as_dict(), "reason": "", "obstacle_id": oid}
+
+    async def replace_obstacle(self, obstacle_id: str, m: ObstacleIn) -> dict[str, Any]:
+        if m.id is not None and m.id != obstacle_id:
+            raise ApiError(422, f"id: the body names {m.id!r}, the path {obstacle_id!r}")
+        if not self._has_obstacle(obstacle_id):
+            raise ApiError(404, f"no obstacle {obstacle_id!r}")
+        try:
+            result = await self.view.rover.replace_obstacle(obstacle_id, self._outline(m))
+        except KeyError:
+            raise ApiError(404, f"no obstacle {obstacle_id!r}") from None
+        except ValueError as exc:
+            raise ApiError(422, f"obstacle: {exc}", [{"loc": "obstacle", "msg": str(exc)}]) from None
+        return {**self._checked(result).as_dict(), "obstacle_id": obstacle_id}
+
+    async def remove_obstacle(self, obstacle_id: str) -> dict[str, Any]:
+        if not self._has_obstacle(obstacle_id):
+            raise ApiError(404, f"no obstacle {obstacle_id!r}")
+        try:
+            result = await self.view.rover.remove_obstacle(obstacle_id)
+        except KeyError:
+            raise ApiError(404, f"no obstacle {obstacle_id!r}") from None
+        return {**self._checked(result).as_dict(), "obstacle_id": obstacle_id}
 
     # ------------------------------------------------------------------ detections
 

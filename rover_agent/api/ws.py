@@ -2,8 +2,8 @@
 
 The server pushes a ``snapshot`` (every known rover's place and state, the metric, the
 versions in force) about 5 times a second and the team's ``reconstruction`` about every
-2 s; the client sends ``deploy`` / ``clear`` / ``marker`` / ``stop`` / ``recall`` /
-``resume`` and gets an ``ack`` (with the version now in force) or an ``error`` with the
+2 s; the client sends ``deploy`` / ``clear`` / ``marker`` / ``obstacle`` / ``stop`` /
+``recall`` / ``resume`` and gets an ``ack`` (with the version now in force) or an ``error`` with the
 reason for each. A malformed message is answered with an error; the connection stays.
 
 Why a hub with bounded queues: a snapshot is built and encoded once per period whatever
@@ -63,6 +63,23 @@ class Hub:
         self.clients: set[Client] = set()
         self.dropped = 0
         self.last_drop = ""
+        self._snapshot: tuple[float, Any, str] | None = None
+
+    def snapshot_text(self) -> str:
+        """The snapshot as JSON text, shared by everything sent within one push period.
+
+        A new client gets this one too: two hundred operators reconnecting at once (a Wi-Fi
+        drop) would otherwise build and encode two hundred snapshots in one turn of the
+        event loop, long enough to make the control loop miss a tick. A change of the
+        rover's saved state (a new ``RoverState``) makes a fresh one at once.
+        """
+        now = time.monotonic()
+        state = getattr(self.view.rover, "state", None)
+        cached = self._snapshot
+        if cached is None or cached[1] is not state or now - cached[0] >= self.settings.snapshot_interval_s * 0.5:
+            text = json.dumps(self.view.snapshot(), allow_nan=False, default=_jsonable)
+            cached = self._snapshot = (now, state, text)
+        return cached[2]
 
     # ------------------------------------------------------------------ fan-out
 
@@ -108,7 +125,7 @@ class Hub:
             if not self.clients:
                 continue
             try:
-                await self.broadcast(json.dumps(self.view.snapshot(), allow_nan=False, default=_jsonable))
+                await self.broadcast(self.snapshot_text())
                 now = time.monotonic()
                 if now >= next_recon:
                     next_recon = now + s.reconstruction_interval_s
@@ -148,7 +165,7 @@ class Hub:
         self.clients.add(client)
         self.offer(client, json.dumps({"type": "hello", "id": self.view.id, "authenticated": True,
                                        "snapshot_hz": 1.0 / self.settings.snapshot_interval_s}))
-        self.offer(client, json.dumps(self.view.snapshot(), allow_nan=False, default=_jsonable))
+        self.offer(client, self.snapshot_text())
         sender = asyncio.create_task(self._send_loop(client), name=f"ws-send {peer}")
         receiver = asyncio.create_task(self._receive_loop(client), name=f"ws-recv {peer}")
         gone = asyncio.create_task(client.gone.wait())
@@ -181,7 +198,7 @@ class Hub:
             return False
         try:
             msg = json.loads(text)
-        except ValueError:
+        except (ValueError, RecursionError):  # nesting too deep for the decoder is malformed too
             msg = None
         if not isinstance(msg, dict) or msg.get("type") != "auth":
             await self._refuse(ws, "the first message must be {type: auth, token}")
@@ -226,6 +243,10 @@ class Hub:
                 continue
             reply = await self.answer(text)
             self.offer(client, reply)
+            # Messages already buffered are received without suspending: a client flooding
+            # thousands of them would hold the event loop (and the control loop's timer)
+            # until its last one is answered. One message per turn of the loop, then.
+            await asyncio.sleep(0)
 
     async def answer(self, text: str) -> str:
         """One client message -> its ack or error, as JSON text. Never raises."""
@@ -233,6 +254,8 @@ class Hub:
             raw = json.loads(text)
         except ValueError as exc:
             return _error(None, f"malformed JSON: {exc}")
+        except RecursionError:  # "[[[[..." deeper than the decoder goes: answered, not fatal
+            return _error(None, "malformed JSON: nested too deeply")
         mid = raw.get("id") if isinstance(raw, dict) else None
         try:
             msg = WsMessage.model_validate(raw)
@@ -262,6 +285,18 @@ class Hub:
             return (await ops.clear()).as_dict()
         if kind in ("stop", "recall", "resume"):
             return (await ops.command(kind)).as_dict()
+        if kind == "obstacle":
+            action = body.pop("action", "add")
+            if action == "remove":
+                oid = body.get("obstacle_id")
+                if not isinstance(oid, str):
+                    raise ApiError(422, "obstacle remove needs 'obstacle_id'")
+                return await ops.remove_obstacle(oid)
+            if action != "add":
+                raise ApiError(422, f"obstacle action must be 'add' or 'remove', got {action!r}")
+            if "obstacle_id" in body:
+                body["id"] = body.pop("obstacle_id")
+            return await ops.add_obstacle_json(body)
         # marker
         action = body.pop("action", "add")
         if action == "remove":

@@ -8,7 +8,8 @@ list of unicast peers). Each rover
   re-broadcasts it a few times (one lost datagram must not leave a rover behind);
 - re-sends what it has to any teammate whose STATE shows an older version, which is how a
   rover that was cut off or restarted catches up without asking;
-- spreads markers and detections the same way;
+- spreads markers and detections the same way, and the team's obstacle set (one version
+  for the whole set, adopted and re-sent like a target) when the host offers one;
 - marks a peer lost when it has been silent longer than ``dropout_s`` and back when heard.
 
 It owns no rover state. The rover is a ``GossipHost``: gossip asks it for the local state and
@@ -39,6 +40,7 @@ from .wire import (
     CommandMsg,
     DetectionMsg,
     MarkerMsg,
+    ObstaclesMsg,
     Reason,
     Rejected,
     ReplayGuard,
@@ -102,6 +104,10 @@ class GossipHost(Protocol):
     def on_marker(self, msg: MarkerMsg) -> bool | Awaitable[bool]: ...
 
     def on_detection(self, msg: DetectionMsg) -> bool | Awaitable[bool]: ...
+
+    # Optional (a host without them neither sends nor adopts obstacle sets):
+    #   current_obstacles() -> ObstaclesMsg | None   the set in force, once an operator edited it
+    #   on_obstacles(msg) -> bool | Awaitable[bool]  adopt a newer set
 
 
 def command_newer(msg: CommandMsg, current: CommandMsg | None) -> bool:
@@ -508,6 +514,14 @@ class Gossip:
     def announce_command(self) -> None:
         self._burst("command", self._safe(self.host.current_command))
 
+    def announce_obstacles(self) -> None:
+        """Spread the host's obstacle set (after an operator edited it on this rover)."""
+        self._burst("obstacles", self._safe(self._current_obstacles))
+
+    def _current_obstacles(self) -> ObstaclesMsg | None:
+        fn = getattr(self.host, "current_obstacles", None)
+        return fn() if callable(fn) else None
+
     def announce_marker(self, msg: MarkerMsg) -> None:
         self._burst(("marker", msg.id), lambda: msg)
 
@@ -570,6 +584,12 @@ class Gossip:
             mkey = ("marker", msg.id)
             self._offer(mkey, msg, msg.version, self._known.get(mkey), self.host.on_marker,
                         lambda: self._relay(mkey, msg))
+        elif isinstance(msg, ObstaclesMsg):
+            adopt = getattr(self.host, "on_obstacles", None)
+            if callable(adopt):
+                cur = self._current_obstacles()
+                self._offer("obstacles", msg, msg.version, None if cur is None else cur.version, adopt,
+                            self.announce_obstacles)
         elif isinstance(msg, DetectionMsg):
             dkey = ("detection", msg.detector, msg.tag_id)
             self._offer(dkey, msg, msg.version, self._known.get(dkey), self.host.on_detection,
@@ -599,8 +619,10 @@ class Gossip:
                 del self._inflight[key]
             if adopted:
                 self.stats.adopted[kind] += 1
-                if kind in ("target", "command"):
-                    self._burst(kind, self._safe(self.host.current_target if kind == "target" else self.host.current_command),
+                if kind in ("target", "command", "obstacles"):
+                    current = {"target": self.host.current_target, "command": self.host.current_command,
+                               "obstacles": self._current_obstacles}[kind]
+                    self._burst(kind, self._safe(current),  # type: ignore[arg-type]
                                 first_delay=self._rng.uniform(0, self.config.rebroadcast_interval_s))
                 else:
                     if len(self._known) > 65536:
@@ -658,6 +680,9 @@ class Gossip:
         command = self.host.current_command()
         if command is not None and peer.command_version != command.version:
             self._resend("command", peer, address, command)
+        obstacles = self._current_obstacles()
+        if obstacles is not None and peer.obstacles_version < obstacles.version:
+            self._resend("obstacles", peer, address, obstacles)
         # Sets: when fingerprints differ, send ours (a random subset when large, so every item
         # goes out sooner or later); the peer sends its own when it hears our STATE, so both
         # converge on the union.

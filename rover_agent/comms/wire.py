@@ -39,7 +39,9 @@ from cryptography.exceptions import InvalidTag
 from cryptography.hazmat.primitives.ciphers.aead import ChaCha20Poly1305
 
 MAGIC: Final = b"RA"
-PROTOCOL_VERSION: Final = 1
+# 2: STATE carries the obstacle set version, and OBSTACLES exists. A rover of another
+# version refuses each datagram as bad_version rather than misreading it.
+PROTOCOL_VERSION: Final = 2
 MAX_DATAGRAM: Final = 1200
 KEY_BYTES: Final = 32
 NONCE_BYTES: Final = 12
@@ -49,6 +51,8 @@ MAX_NAME: Final = 64  # rover ids and team names, as the daemon's configuration 
 MAX_SHORT: Final = 16  # role and mode words
 MAX_MARKER_ID: Final = 32
 MAX_K: Final = 16
+MAX_OBSTACLE_ID: Final = 32
+MAX_OBSTACLE_VERTICES: Final = 64
 FLAG_SEALED: Final = 0x01
 
 _NAME_RE: Final = re.compile(rb"[A-Za-z0-9][A-Za-z0-9._-]*\Z")
@@ -101,6 +105,7 @@ class Kind(enum.IntEnum):
     MARKER = 3
     DETECTION = 4
     COMMAND = 5
+    OBSTACLES = 6
 
 
 class CommandAction(enum.IntEnum):
@@ -176,6 +181,7 @@ class StateMsg(Message):
     coverage_s: float = 0.0  # how much time the c_k average spans
     K: int = 0  # 0: no coverage yet
     ck: tuple[float, ...] = ()  # K*K, row-major in (k1, k2)
+    obstacles_version: Version = field(default_factory=Version)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -255,7 +261,30 @@ class CommandMsg(Message):
         return (self.version.counter, int(self.action), self.version.origin)
 
 
-AnyMessage: TypeAlias = StateMsg | TargetMsg | MarkerMsg | DetectionMsg | CommandMsg
+@dataclass(frozen=True, kw_only=True)
+class ObstaclePolygon:
+    """One building of an OBSTACLES message: id and outline in field metres (x east, y north)."""
+
+    id: str
+    points: tuple[tuple[float, float], ...]
+
+
+@dataclass(frozen=True, kw_only=True)
+class ObstaclesMsg(Message):
+    """The team's whole obstacle set at one version, replacing the one in force (an empty
+    set clears it). Whole-set, not per-building, so a rover that adopts it holds exactly
+    what the operator drew; a set that does not fit one datagram is refused at ``encode``
+    (16-25 rectangles fit, by the length of ids and names), and the rover refuses the edit that would need it.
+    ``lengths`` is the field the metres refer to, checked as for targets."""
+
+    KIND: ClassVar[Kind] = Kind.OBSTACLES
+
+    version: Version
+    lengths: tuple[float, float]
+    polygons: tuple[ObstaclePolygon, ...] = ()
+
+
+AnyMessage: TypeAlias = StateMsg | TargetMsg | MarkerMsg | DetectionMsg | CommandMsg | ObstaclesMsg
 
 
 # ----------------------------------------------------------------------------- field codecs
@@ -419,6 +448,7 @@ def _encode_body(msg: AnyMessage) -> bytes:
         w.f32(msg.coverage_s)
         w.u8(msg.K)
         w.f32s(msg.ck)
+        w.version(msg.obstacles_version)
     elif isinstance(msg, TargetMsg):
         if msg.cleared and msg.phik:
             raise WireError("a cleared target carries no coefficients")
@@ -464,6 +494,21 @@ def _encode_body(msg: AnyMessage) -> bytes:
     elif isinstance(msg, CommandMsg):
         w.version(msg.version)
         w.u8(int(CommandAction(msg.action)))
+    elif isinstance(msg, ObstaclesMsg):
+        if msg.version.counter == 0:
+            raise WireError("an obstacle set needs a version > 0")
+        if len(msg.polygons) > 255:
+            raise WireError("at most 255 obstacles per set")
+        w.version(msg.version)
+        w.f32(msg.lengths[0])
+        w.f32(msg.lengths[1])
+        w.u8(len(msg.polygons))
+        for poly in msg.polygons:
+            if not 3 <= len(poly.points) <= MAX_OBSTACLE_VERTICES:
+                raise WireError(f"obstacle {poly.id!r}: 3-{MAX_OBSTACLE_VERTICES} vertices, got {len(poly.points)}")
+            w.name(poly.id, MAX_OBSTACLE_ID)
+            w.u8(len(poly.points))
+            w.f32s([c for p in poly.points for c in (p[0], p[1])])
     else:
         raise WireError(f"not a wire message: {type(msg).__name__}")
     return w.getvalue()
@@ -488,12 +533,13 @@ def _decode_body(kind: Kind, r: _Reader, sender: str, team: str, boot_id: int, s
         ck = r.f32s(K * K)
         if any(abs(c) > _COEF_LIMIT for c in ck):
             raise Rejected(Reason.BAD_FIELD, "coefficient magnitude")
+        ov = r.version()
         r.done()
         return StateMsg(
             **common, role=role, send_time=send_time, x=x, y=y, lat=lat, lon=lon, vx=vx, vy=vy,
             battery=battery, mode=mode, target_version=tv, command_version=cv, markers_digest=md,
             detections_digest=dd,
-            coverage_s=coverage_s, K=K, ck=ck,
+            coverage_s=coverage_s, K=K, ck=ck, obstacles_version=ov,
         )
     if kind is Kind.TARGET:
         version = r.version()
@@ -552,6 +598,27 @@ def _decode_body(kind: Kind, r: _Reader, sender: str, team: str, boot_id: int, s
             raise Rejected(Reason.BAD_FIELD, f"command action {code}")
         r.done()
         return CommandMsg(**common, version=version, action=CommandAction(code))
+    if kind is Kind.OBSTACLES:
+        version = r.version()
+        if version.counter == 0:
+            raise Rejected(Reason.BAD_FIELD, "obstacle set version 0")
+        lengths = (r.f32(1e-3, _COORD), r.f32(1e-3, _COORD))
+        polygons = []
+        ids: set[str] = set()
+        for _ in range(r.u8()):
+            pid = r.name(MAX_OBSTACLE_ID)
+            if pid in ids:
+                raise Rejected(Reason.BAD_FIELD, f"obstacle id {pid!r} twice")
+            ids.add(pid)
+            n = r.u8()
+            if not 3 <= n <= MAX_OBSTACLE_VERTICES:
+                raise Rejected(Reason.BAD_FIELD, f"obstacle with {n} vertices")
+            flat = r.f32s(2 * n)
+            if any(abs(c) > _COORD for c in flat):
+                raise Rejected(Reason.BAD_FIELD, "obstacle coordinate")
+            polygons.append(ObstaclePolygon(id=pid, points=tuple(zip(flat[0::2], flat[1::2]))))
+        r.done()
+        return ObstaclesMsg(**common, version=version, lengths=lengths, polygons=tuple(polygons))
     raise Rejected(Reason.BAD_KIND, str(kind))  # pragma: no cover - Kind() already refused
 
 
@@ -607,6 +674,10 @@ class Codec:
             detail = ""
             if isinstance(msg, TargetMsg):
                 detail = f" (K={msg.K}, {len(msg.markers)} markers: send fewer markers here, the rest as MARKER messages)"
+            elif isinstance(msg, ObstaclesMsg):
+                vertices = sum(len(p.points) for p in msg.polygons)
+                detail = (f" ({len(msg.polygons)} obstacles, {vertices} vertices: the team's obstacle set travels"
+                          " in one datagram; use fewer or simpler outlines)")
             raise WireError(f"{type(msg).__name__} needs {len(data)} bytes > {MAX_DATAGRAM}{detail}")
         return data
 

@@ -16,6 +16,8 @@ from rover_agent.comms.wire import (
     MarkerAction,
     MarkerInfo,
     MarkerMsg,
+    ObstaclePolygon,
+    ObstaclesMsg,
     Reason,
     Rejected,
     ReplayGuard,
@@ -60,7 +62,20 @@ def samples(sender: str = "r1", team: str = "alpha", K: int = 10) -> list:
         CommandMsg(sender=sender, team=team, boot_id=3, seq=8, version=v, action=CommandAction.STOP),
         CommandMsg(sender=sender, team=team, boot_id=3, seq=9, version=v, action=CommandAction.RESUME),
         CommandMsg(sender=sender, team=team, boot_id=3, seq=10, version=v, action=CommandAction.RECALL),
+        ObstaclesMsg(sender=sender, team=team, boot_id=3, seq=11, version=v, lengths=(200.0, 120.0),
+                     polygons=realistic_obstacles(3)),
+        ObstaclesMsg(sender=sender, team=team, boot_id=3, seq=12, version=Version(9, "r1"), lengths=(200.0, 120.0)),
+        StateMsg(sender=sender, team=team, boot_id=3, seq=13, obstacles_version=Version(4, "r3")),
     ]
+
+
+def realistic_obstacles(n: int) -> tuple[ObstaclePolygon, ...]:
+    """Rectangular buildings with ids as the API makes them."""
+    return tuple(
+        ObstaclePolygon(id=f"rover-{i % 7:02d}-o{i:08x}", points=((5.0 * i, 2.0), (5.0 * i + 3.5, 2.0),
+                                                                    (5.0 * i + 3.5, 9.25), (5.0 * i, 9.25)))
+        for i in range(n)
+    )
 
 
 def approx_equal(a: object, b: object) -> bool:
@@ -75,7 +90,13 @@ def approx_equal(a: object, b: object) -> bool:
         elif isinstance(x, tuple) and x and isinstance(x[0], float):
             if len(x) != len(y) or not all(math.isclose(p, q, rel_tol=1e-6, abs_tol=1e-6) for p, q in zip(x, y, strict=True)):
                 return False
-        elif isinstance(x, tuple) and x and isinstance(x[0], MarkerInfo):
+        elif isinstance(x, tuple) and x and isinstance(x[0], tuple):
+            flat_x = [c for p in x for c in p]
+            flat_y = [c for p in y for c in p]
+            if len(flat_x) != len(flat_y) or not all(math.isclose(p, q, rel_tol=1e-6, abs_tol=1e-5)
+                                                     for p, q in zip(flat_x, flat_y, strict=True)):
+                return False
+        elif isinstance(x, tuple) and x and isinstance(x[0], (MarkerInfo, ObstaclePolygon)):
             if len(x) != len(y) or not all(approx_equal(p, q) for p, q in zip(x, y, strict=True)):
                 return False
         elif x != y:
@@ -278,3 +299,104 @@ def test_encode_refuses_non_ascii_and_wrong_types_with_wire_error() -> None:
     for bad in (StateMsg(sender="rövér", team="a"), StateMsg(sender="r1", team="a", K=1, ck=(None,))):  # type: ignore[arg-type]
         with pytest.raises(WireError):
             encode(bad, KEY)
+
+
+# ----------------------------------------------------------------------------- obstacle sets
+
+
+def test_obstacle_set_that_does_not_fit_fails_clearly_at_encode() -> None:
+    msg = ObstaclesMsg(sender="r1", team="a", version=Version(1, "r1"), lengths=(200.0, 120.0),
+                       polygons=realistic_obstacles(40))
+    with pytest.raises(WireError, match=r"needs \d+ bytes > 1200 \(40 obstacles, 160 vertices"):
+        encode(msg, KEY)
+    # With the longest rover ids and team names, a field's worth of rectangular buildings fits.
+    fits = max(n for n in range(0, 60) if _obstacles_fit(n))
+    assert fits >= 16
+
+
+def _obstacles_fit(n: int) -> bool:
+    msg = ObstaclesMsg(sender=LONG_ID, team="t" * 64, version=Version(2**63, LONG_ID), lengths=(200.0, 120.0),
+                       polygons=realistic_obstacles(n))
+    try:
+        Codec(KEY).encode(msg)
+    except WireError:
+        return False
+    return True
+
+
+@pytest.mark.parametrize("bad", [
+    ObstaclesMsg(sender="r1", team="a", version=Version(), lengths=(1.0, 1.0)),
+    ObstaclesMsg(sender="r1", team="a", version=Version(1, "r1"), lengths=(1.0, 1.0),
+                 polygons=(ObstaclePolygon(id="two", points=((0.0, 0.0), (1.0, 1.0))),)),
+    ObstaclesMsg(sender="r1", team="a", version=Version(1, "r1"), lengths=(1.0, 1.0),
+                 polygons=(ObstaclePolygon(id="nan", points=((0.0, 0.0), (1.0, math.nan), (1.0, 0.0))),)),
+    ObstaclesMsg(sender="r1", team="a", version=Version(1, "r1"), lengths=(1.0, 1.0),
+                 polygons=(ObstaclePolygon(id="bad id", points=((0.0, 0.0), (1.0, 1.0), (1.0, 0.0))),)),
+    ObstaclesMsg(sender="r1", team="a", version=Version(1, "r1"), lengths=(1.0, 1.0),
+                 polygons=(ObstaclePolygon(id="x" * 33, points=((0.0, 0.0), (1.0, 1.0), (1.0, 0.0))),)),
+])
+def test_encode_refuses_invalid_obstacle_sets(bad: ObstaclesMsg) -> None:
+    with pytest.raises(WireError):
+        encode(bad, KEY)
+
+
+def _plain_packet(msg: ObstaclesMsg, body: bytes) -> bytes:
+    from rover_agent.comms import wire
+
+    data = wire._header(msg, 0) + body
+    return data + struct.pack(">I", __import__("zlib").crc32(data))
+
+
+def test_mangled_obstacle_bodies_are_rejected_or_decode_to_a_sane_set() -> None:
+    """Structure-aware fuzzing: the body is mangled *before* the checksum is computed, so the
+    parser itself meets the garbage. Every outcome is one Rejected or a set whose every
+    polygon has 3-64 finite vertices and a unique id."""
+    import random
+
+    from rover_agent.comms import wire
+
+    rng = random.Random(9)
+    base = samples()[10]
+    assert isinstance(base, ObstaclesMsg)
+    body = wire._encode_body(base)
+    codec = Codec(None)
+    outcomes: dict[str, int] = {}
+    for _ in range(5000):
+        b = bytearray(body)
+        op = rng.randrange(4)
+        if op == 0:
+            for _ in range(rng.randint(1, 6)):
+                b[rng.randrange(len(b))] = rng.choice((0, 1, 2, 3, 64, 65, 0x7F, 0x80, 0xFF, rng.randrange(256)))
+        elif op == 1:
+            del b[rng.randrange(len(b)):]
+        elif op == 2:
+            i = rng.randrange(len(b) + 1)
+            b[i:i] = rng.randbytes(rng.randint(1, 24))
+        else:
+            b += rng.randbytes(rng.randint(1, 64))
+        try:
+            msg = codec.decode(_plain_packet(base, bytes(b)))
+        except Rejected as rej:
+            assert rej.reason is not Reason.INTERNAL, rej
+            outcomes[rej.reason.value] = outcomes.get(rej.reason.value, 0) + 1
+            continue
+        assert isinstance(msg, ObstaclesMsg)
+        assert msg.version.counter > 0
+        assert len({p.id for p in msg.polygons}) == len(msg.polygons)
+        for poly in msg.polygons:
+            assert 3 <= len(poly.points) <= 64
+            assert all(math.isfinite(c) for p in poly.points for c in p)
+        outcomes["decoded"] = outcomes.get("decoded", 0) + 1
+    assert outcomes.get("truncated", 0) > 0 and outcomes.get("bad_field", 0) > 0
+
+
+def test_obstacle_set_under_a_wrong_key_or_flipped_bit_is_refused() -> None:
+    msg = samples()[10]
+    data = bytearray(Codec(KEY).encode(msg))
+    with pytest.raises(Rejected) as wrong:
+        Codec(OTHER_KEY).decode(bytes(data))
+    assert wrong.value.reason is Reason.AUTH_FAILED
+    data[-20] ^= 0x01
+    with pytest.raises(Rejected) as flipped:
+        Codec(KEY).decode(bytes(data))
+    assert flipped.value.reason is Reason.AUTH_FAILED

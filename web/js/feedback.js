@@ -21,7 +21,7 @@ export function vibrate(pattern) {
   if (typeof navigator.vibrate === 'function') navigator.vibrate(pattern);
 }
 
-function insidePolygon([x, y], poly) {
+export function insidePolygon([x, y], poly) {
   let inside = false;
   for (let i = 0, j = poly.length - 1; i < poly.length; j = i++) {
     const [xi, yi] = poly[i];

@@ -1,5 +1,6 @@
 // Pointer input on the map: strokes (any number of fingers at once), markers (tap to
-// place, drag to move, long-press to delete) and the eyes-up double-tap regions.
+// place, drag to move, long-press to delete), buildings (tap the corners, tap the first
+// one or double-tap to finish, long-press one to delete) and the eyes-up double-tap regions.
 
 import { featureAt, tone, vibrate } from './feedback.js';
 import { markerAt } from './markers.js';
@@ -13,7 +14,8 @@ const LONG_PRESS_MS = 650;
 export class StageInput {
   // app: {mode, kind, brushWidth(), field, size(), drawing, markers(), operatorXY(),
   //       placeMarker(kind, x, y), moveMarker(m, x, y), removeMarker(m), eyesUpDone(strokes),
-  //       redrawInk(active), redrawLive(), eyesUpState(text)}
+  //       redrawInk(active), redrawLive(), eyesUpState(text), obstacleAt(x, y),
+  //       obstacleTap(x, y, p, double), removeObstacle(o)}
   constructor(el, app) {
     this.el = el;
     this.app = app;
@@ -53,6 +55,9 @@ export class StageInput {
     if (mode === 'markers') {
       g.marker = markerAt(this.app.markers(), this.app.field, p.w, p.h, p.px, p.py);
       if (g.marker) g.timer = setTimeout(() => this.longPress(e.pointerId), LONG_PRESS_MS);
+    } else if (mode === 'obstacles') {
+      g.obstacle = this.app.obstacleAt(...this.metres(p));
+      if (g.obstacle) g.timer = setTimeout(() => this.longPress(e.pointerId), LONG_PRESS_MS);
     } else if (mode !== 'eyesup' || this.shading) {
       const strokeMode = mode === 'eyesup' ? 'attract' : mode;
       g.stroke = { mode: strokeMode, width: this.app.brushWidth(), points: [[clamp(p.u), clamp(p.v)]] };
@@ -93,6 +98,8 @@ export class StageInput {
     if (mode === 'markers' && !cancelled && !g.longPressed) {
       if (g.drag) this.app.moveMarker(g.marker, g.drag.x, g.drag.y);
       else if (tap && !g.marker) this.app.placeMarker(this.app.kind, ...this.metres(p));
+    } else if (mode === 'obstacles') {
+      if (tap && !cancelled && !g.longPressed) this.app.obstacleTap(...this.metres(p), p, this.isDoubleTap(p));
     } else if (mode === 'eyesup') {
       if (g.stroke && !tap && !cancelled) this.regionStrokes.push(g.stroke);
       if (tap && !cancelled) this.eyesUpTap(p);
@@ -105,18 +112,24 @@ export class StageInput {
 
   longPress(pointerId) {
     const g = this.active.get(pointerId);
-    if (!g || g.moved || !g.marker) return;
+    if (!g || g.moved || !(g.marker || g.obstacle)) return;
     g.longPressed = true;
     vibrate(60);
-    this.app.removeMarker(g.marker);
+    if (g.marker) this.app.removeMarker(g.marker);
+    else this.app.removeObstacle(g.obstacle);
+  }
+
+  // Whether this tap completes a double tap (and, if so, starts the next pair afresh).
+  isDoubleTap(p) {
+    const now = performance.now();
+    const last = this.lastTap;
+    const double = !!last && now - last.t < DOUBLE_TAP_MS && Math.hypot(p.px - last.px, p.py - last.py) < DOUBLE_TAP_PX;
+    this.lastTap = double ? null : { t: now, px: p.px, py: p.py };
+    return double;
   }
 
   eyesUpTap(p) {
-    const now = performance.now();
-    const last = this.lastTap;
-    const double = last && now - last.t < DOUBLE_TAP_MS && Math.hypot(p.px - last.px, p.py - last.py) < DOUBLE_TAP_PX;
-    this.lastTap = double ? null : { t: now, px: p.px, py: p.py };
-    if (!double) return;
+    if (!this.isDoubleTap(p)) return;
     if (!this.shading) {
       this.shading = true;
       this.regionStrokes = [];

@@ -6,6 +6,7 @@ import { OperatorPosition } from './feedback.js';
 import { drawBase, drawChrome, loadField } from './field.js';
 import { StageInput } from './input.js';
 import { drawMarkers } from './markers.js';
+import { closesDraft, drawDraft, obstacleAt } from './obstacles.js';
 import { COVERAGE_RGB, TARGET_RGB, drawGrid, gridCanvas } from './overlay.js';
 import { MetricPlot } from './plot.js';
 import { Swarm, drawSwarm, renderRoverTable, teamColor } from './swarm.js';
@@ -29,6 +30,9 @@ const state = {
   coverage: null,
   dragging: null,
   everOpen: false,
+  obstacles: [], // [{id, polygon}] in force, from the rover's snapshots
+  obstaclesKey: '',
+  draft: [], // corners [x, y] (field metres) of the building being drawn
 };
 
 const drawing = new Drawing();
@@ -87,6 +91,7 @@ function redrawLive(dragging = state.dragging) {
     const ctx = canvases.live.getContext('2d');
     ctx.clearRect(0, 0, size.w, size.h);
     drawMarkers(ctx, state.markers, state.field, size.w, size.h, state.dragging);
+    drawDraft(ctx, state.draft, state.field, size.w, size.h);
     drawSwarm(ctx, swarm, state.field, size.w, size.h, state.team);
     drawChrome(ctx, state.field, size.w, size.h);
     const op = operator && operator.xy;
@@ -138,6 +143,7 @@ function onSnapshot(doc) {
   state.lastData = performance.now();
   swarm.update(doc);
   state.markers = withPending(doc.markers || []);
+  setObstacles(doc);
   const me = doc.rover || doc;
   setSelfTeam(me.team);
   setCommand(doc.command);
@@ -151,6 +157,19 @@ function onSnapshot(doc) {
   $('#rover-count').textContent = `(${swarm.rovers.size})`;
   refreshTeams();
   redrawLive();
+}
+
+// The live building list: the map (and the eyes-up vibration, which reads
+// field.obstacles) follows every edit, whichever rover or operator made it.
+function setObstacles(doc) {
+  const items = doc.obstacle_set ? doc.obstacle_set.items
+    : (doc.obstacles || []).map((polygon, i) => ({ id: null, polygon, index: i }));
+  const key = JSON.stringify(items);
+  if (key === state.obstaclesKey) return;
+  state.obstaclesKey = key;
+  state.obstacles = items;
+  state.field.obstacles = items.map((o) => o.polygon);
+  if (size.w) redrawBase();
 }
 
 // A marker the operator just moved or removed stays where the operator left it until the
@@ -289,6 +308,36 @@ async function command(kind) {
   }
 }
 
+function obstacleHint(text, ok = true) {
+  result(text, ok);
+}
+
+async function finishObstacle() {
+  const polygon = state.draft;
+  state.draft = [];
+  redrawLive();
+  try {
+    const ack = await act('obstacle', { action: 'add', polygon }, 'POST', '/api/obstacles', { polygon });
+    obstacleHint(`Building ${ack.obstacle_id} added (obstacle set version ${ack.version})`);
+  } catch (e) {
+    obstacleHint(`Building refused: ${e.message}`, false);
+  }
+}
+
+async function removeObstacle(o) {
+  if (!o.id) {
+    obstacleHint('This building has no id yet; try again in a moment.', false);
+    return;
+  }
+  try {
+    const ack = await act('obstacle', { action: 'remove', obstacle_id: o.id }, 'DELETE',
+      `/api/obstacles/${encodeURIComponent(o.id)}`);
+    obstacleHint(`Building ${o.id} removed (obstacle set version ${ack.version})`);
+  } catch (e) {
+    obstacleHint(`Removing ${o.id} refused: ${e.message}`, false);
+  }
+}
+
 async function markerChange(doc, rest) {
   try {
     await act('marker', doc, ...rest);
@@ -326,6 +375,19 @@ const app = {
     for (const s of strokes) drawing.add(s);
     deploy();
   },
+  obstacleAt: (x, y) => obstacleAt(state.obstacles, [x, y]),
+  obstacleTap: (x, y, p, double) => {
+    if ((double && state.draft.length >= 3) || closesDraft(state.draft, state.field, p.w, p.h, p.px, p.py)) {
+      finishObstacle();
+      return;
+    }
+    if (double) return; // its first tap placed this corner already
+    state.draft.push([x, y]);
+    obstacleHint(state.draft.length < 3 ? `Building: corner ${state.draft.length}; tap the next one`
+      : 'Building: tap the first corner or double-tap to finish');
+    redrawLive();
+  },
+  removeObstacle,
   eyesUpState: (text) => {
     const el = $('#eyesup-state');
     el.hidden = !text;
@@ -339,6 +401,9 @@ function setMode(mode) {
   state.mode = mode;
   for (const b of document.querySelectorAll('#modes button')) b.setAttribute('aria-pressed', b.dataset.mode === mode);
   $('#marker-kinds').hidden = mode !== 'markers';
+  state.draft = [];
+  if (mode === 'obstacles') obstacleHint('Building: tap its corners; long-press a building to delete it');
+  redrawLive();
   input.resetEyesUp();
   app.eyesUpState(mode === 'eyesup' ? 'Double-tap to start a region' : '');
   if (mode === 'eyesup') operator.start();
@@ -403,7 +468,14 @@ function wire() {
       for (const o of document.querySelectorAll('#marker-kinds button')) o.setAttribute('aria-pressed', o === b);
     });
   }
-  $('#undo').addEventListener('click', () => drawing.undo());
+  $('#undo').addEventListener('click', () => {
+    if (state.mode === 'obstacles' && state.draft.length) {
+      state.draft.pop();
+      redrawLive();
+    } else {
+      drawing.undo();
+    }
+  });
   $('#clear').addEventListener('click', () => drawing.clear());
   $('#deploy').addEventListener('click', deploy);
   confirmed($('#stop-all'), () => command('stop'));
