@@ -9,18 +9,18 @@ from __future__ import annotations
 import json
 import os
 import random
-import shutil
 import signal
 import subprocess
 import sys
 import threading
 import time
-import uuid
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
 import pytest
+
+from tests.netns import Hosts, netns_unavailable
 
 REPO = Path(__file__).resolve().parents[2]
 KEY_HEX = "5a" * 32
@@ -147,75 +147,6 @@ def spawn() -> Iterator[Callable[..., Child]]:
 
 
 # ----------------------------------------------------------------------------- namespaces
-
-
-def _run(*cmd: str, check: bool = True) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(list(cmd), capture_output=True, text=True, check=check, timeout=20)
-
-
-def netns_unavailable() -> str | None:
-    """None when network namespaces can be made here, else the reason they cannot."""
-    if shutil.which("ip") is None:
-        return "the 'ip' tool (iproute2) is not installed"
-    if os.geteuid() != 0:
-        return "network namespaces need root"
-    probe = f"rvprobe{uuid.uuid4().hex[:6]}"
-    r = _run("ip", "netns", "add", probe, check=False)
-    if r.returncode != 0:
-        return f"'ip netns add' failed: {r.stderr.strip()}"
-    _run("ip", "netns", "del", probe, check=False)
-    return None
-
-
-class Hosts:
-    """N namespaces ("hosts"), each with eth0 on one bridge living in a namespace of its own,
-    so nothing touches the real host's interfaces."""
-
-    def __init__(self, n: int) -> None:
-        tag = uuid.uuid4().hex[:5]
-        self.tag = tag
-        self.bridge_ns = f"rvbr{tag}"
-        self.names = [f"rvh{i}{tag}" for i in range(n)]
-        self.subnet = f"10.{random.randint(64, 250)}.{random.randint(0, 255)}"
-        self.addrs = [f"{self.subnet}.{i + 1}" for i in range(n)]
-        self._made: list[str] = []
-        try:
-            self._build()
-        except BaseException:
-            self.destroy()
-            raise
-
-    def _build(self) -> None:
-        _run("ip", "netns", "add", self.bridge_ns)
-        self._made.append(self.bridge_ns)
-        b = ("ip", "-n", self.bridge_ns)
-        _run(*b, "link", "add", "br0", "type", "bridge", "mcast_snooping", "0")
-        _run(*b, "link", "set", "br0", "up")
-        for i, ns in enumerate(self.names):
-            _run("ip", "netns", "add", ns)
-            self._made.append(ns)
-            host_end, br_end = f"rv{self.tag}h{i}", f"rv{self.tag}b{i}"
-            _run("ip", "link", "add", host_end, "type", "veth", "peer", "name", br_end)
-            _run("ip", "link", "set", host_end, "netns", ns)
-            _run("ip", "link", "set", br_end, "netns", self.bridge_ns)
-            _run(*b, "link", "set", br_end, "master", "br0")
-            _run(*b, "link", "set", br_end, "up")
-            h = ("ip", "-n", ns)
-            _run(*h, "link", "set", host_end, "name", "eth0")
-            _run(*h, "addr", "add", f"{self.addrs[i]}/24", "dev", "eth0")
-            _run(*h, "link", "set", "eth0", "up")
-            _run(*h, "link", "set", "lo", "up")
-
-    def exec_prefix(self, i: int) -> list[str]:
-        return ["ip", "netns", "exec", self.names[i]]
-
-    def link(self, i: int, up: bool) -> None:
-        _run("ip", "-n", self.names[i], "link", "set", "eth0", "up" if up else "down")
-
-    def destroy(self) -> None:
-        for ns in reversed(self._made):
-            _run("ip", "netns", "del", ns, check=False)
-        self._made.clear()
 
 
 @pytest.fixture

@@ -7,7 +7,9 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from .conftest import KEY_HEX, Child, Hosts, free_port, unique_group
+from tests.netns import Hosts
+
+from .conftest import KEY_HEX, Child, free_port, unique_group
 
 DROPOUT_S = 1.5
 

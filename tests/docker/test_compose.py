@@ -23,7 +23,7 @@ import pytest
 import yaml
 
 from rover_agent.cli import build_parser
-from tests.comms.conftest import Hosts, netns_unavailable
+from tests.netns import Hosts, netns_unavailable
 
 REPO = Path(__file__).resolve().parents[2]
 DOCKER = REPO / "docker"

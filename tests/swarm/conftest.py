@@ -22,7 +22,8 @@ from typing import Any
 
 import pytest
 
-from tests.comms.conftest import KEY_HEX, Hosts, free_port, netns_unavailable, unique_group
+from tests.comms.conftest import KEY_HEX, free_port, unique_group
+from tests.netns import Hosts, netns_unavailable
 
 __all__ = ["KEY_HEX", "Daemon", "Swarm", "free_port", "unique_group", "wait_for"]
 
@@ -169,7 +170,7 @@ def swarm(tmp_path: Path) -> Iterator[Swarm]:
 
 @pytest.fixture
 def hosts4() -> Iterator[Hosts]:
-    """Four network namespaces on one bridge (see ``tests.comms.conftest.Hosts``)."""
+    """Four network namespaces on one bridge (see ``tests.netns.Hosts``)."""
     reason = netns_unavailable()
     if reason is not None:
         pytest.skip(f"network-namespace test skipped: {reason}")

@@ -12,7 +12,7 @@ import statistics
 import time
 from typing import Any
 
-from tests.comms.conftest import Hosts
+from tests.netns import Hosts
 
 from .conftest import ADOPTED, Daemon, Recorder, Swarm, wait_for
 
