@@ -16,6 +16,13 @@ beside the mean E of as many i.i.d. draws from the target as the run has seconds
 
 ``--swarm N [--minutes M]`` instead runs N real daemons on this machine (``swarm_bench``):
 missed ticks, memory per daemon, CPU, and target propagation to every rover.
+
+``--load`` instead loads one real daemon's operator API (``rover_agent.api.loadbench``):
+``--clients`` websockets (default 200) and ``--rate`` ``GET /api/status`` a second (default
+1,000) for ``--load-seconds`` (default 60) in blocks alternating with idle ones; it reports
+the control tick's p50/p99 idle and under load, missed ticks, requests served, latency,
+pushes read and, closed loop, the most ``/api/status`` a second the daemon serves. Exits 1
+when the tick p99 under load is not within 2x of idle or the load was not served.
 """
 
 from __future__ import annotations
@@ -174,9 +181,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--skip-coverage", action="store_true", help="timings only (skips ~20 s of coverage runs)")
     parser.add_argument("--swarm", type=int, metavar="N", help="instead: run N real daemons and measure the swarm")
     parser.add_argument("--minutes", type=float, default=10.0, help="how long the --swarm run lasts (default 10)")
+    load = parser.add_argument_group("--load: the operator API under load (rover_agent.api.loadbench)")
+    load.add_argument("--load", action="store_true", help="instead: load one real daemon's API and measure its ticks")
+    load.add_argument("--clients", type=int, default=200, help="operator websockets (default 200)")
+    load.add_argument("--rate", type=float, default=1000.0, help="GET /api/status a second (default 1000)")
+    load.add_argument("--load-seconds", type=float, default=60.0, help="seconds of load in all (default 60)")
+    load.add_argument("--block", type=float, default=10.0, help="seconds of each idle and load block (default 10)")
+    load.add_argument("--processes", type=int, default=1, help="client processes sharing the load (default 1)")
+    load.add_argument("--saturate", type=float, default=10.0, metavar="S",
+                      help="then S seconds closed loop: the most /api/status a second served (0: skip)")
 
 
 def main(args: argparse.Namespace) -> int:
+    if args.load:
+        from .api.loadbench import benchmark, report_text
+
+        report = benchmark(clients=args.clients, rate=args.rate, duration=args.load_seconds, block=args.block,
+                           processes=args.processes, saturate_s=args.saturate)
+        print(json.dumps(report) if args.json else report_text(report))
+        return 0 if report["ok"] else 1
     if args.swarm:
         from .swarm_bench import swarm_figures
 
