@@ -10,7 +10,8 @@ full tick: fuse, plan, move, c_k update), ``phik_ms`` {"450x225", "64x64"} (grid
 ``batched_step_ms_1000`` (one full tick for 1,000 agents sharing c_k and forecasting each
 other; ``batched_step_ms_1000_f32_stats`` the same with single-precision statistics),
 ``planner_tick_ms`` {median, p95} (one agent's local-planner tick: six buildings, eight
-neighbours, a rollout through a building), and unless ``--skip-coverage``,
+neighbours, a rollout through a building; ``planner_tick_ms_unicycle`` the same for a unicycle),
+and unless ``--skip-coverage``,
 ``coverage``: the bimodal coverage run of the test suite for 1 and 5 agents, its E at 2,000 s
 beside the mean E of as many i.i.d. draws from the target as the run has seconds x agents.
 
@@ -139,6 +140,10 @@ def measure(skip_coverage: bool = False) -> dict[str, object]:
     new_target = _timings(lambda: compose(wide, grid_coefficients(big, wide)), repeats=200) * 1e3
     case = benchmark_case()
     planner = _timings(lambda: plan_velocity(**case), repeats=1000, warmup=20) * 1e3  # type: ignore[arg-type]
+    # The same tick for a unicycle heading east into the building: (speed, turn rate) commands.
+    uni = {**case, "x": np.array([[18.5, 30.0, 0.05]]), "plan": np.tile([[[2.0, 0.0]]], (1, 15, 1)),
+           "dynamics": "unicycle"}
+    planner_uni = _timings(lambda: plan_velocity(**uni), repeats=1000, warmup=20) * 1e3  # type: ignore[arg-type]
     out: dict[str, object] = {
         "controller_tick_us": {"median": float(np.median(tick)), "p95": float(np.percentile(tick, 95))},
         "phik_ms": {"450x225": float(np.median(phik_big)), "64x64": float(np.median(phik_small))},
@@ -146,6 +151,8 @@ def measure(skip_coverage: bool = False) -> dict[str, object]:
         "batched_step_ms_1000": float(np.median(batched)),
         "batched_step_ms_1000_f32_stats": float(np.median(batched32)),
         "planner_tick_ms": {"median": float(np.median(planner)), "p95": float(np.percentile(planner, 95))},
+        "planner_tick_ms_unicycle": {"median": float(np.median(planner_uni)),
+                                     "p95": float(np.percentile(planner_uni, 95))},
     }
     if not skip_coverage:
         out["coverage"] = coverage_figures()
