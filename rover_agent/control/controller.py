@@ -151,6 +151,7 @@ class ErgodicController:
         (N, K, K) the target each agent steers by; own_ck (N, K, K), if the caller already
         has the agent's own c_k, saves recomputing it; peers_forecast (N, K, K), the change
         the agent's teammates will make to the team c_k over the horizon (``peer_forecast``).
+        ``ergodic.fuse_team`` makes team_ck, team_size and peers_forecast from what was heard.
         """
         cfg, basis = self.config, self.basis
         x0 = np.asarray(state, dtype=np.float64)
@@ -240,13 +241,18 @@ class ErgodicController:
         velocities: ArrayLike,
         ck: ArrayLike,
         durations: ArrayLike,
+        age_s: ArrayLike | None = None,
     ) -> FloatArray:
         """How much each of M agents will move its own c_k over the horizon -> (M, K, K).
 
         A teammate is assumed to keep its velocity (straight line, kept in the box):
-            delta_j = (dt_h sum_h F(x_j + v_j t_h) - H dt_h c_j) / (D_j + H dt_h)
-        Divide the sum over an agent's teammates by the team size to get that agent's
-        ``peers_forecast``. Only what gossip carries is needed: position, velocity, c_k, D.
+            x_j'    = clip(x_j + v_j a_j, 0, L)     (only with ``age_s``)
+            delta_j = (dt_h sum_h F(x_j' + v_j t_h) - H dt_h c_j) / (D_j + H dt_h)
+        ``age_s`` (M,) or scalar: seconds the reported positions are old, to carry them on to
+        now before the horizon starts (a rover forecasting at every tick from a table); None
+        forecasts from the positions as given. ``fuse_team`` sums an agent's teammates'
+        deltas and divides by the team size to get that agent's ``peers_forecast``. Only
+        what gossip carries is needed: position, velocity, c_k, D.
         """
         cfg, basis = self.config, self.basis
         x = np.asarray(positions, dtype=np.float64)
@@ -254,6 +260,8 @@ class ErgodicController:
         c = np.asarray(ck, dtype=np.float64)
         D = np.asarray(durations, dtype=np.float64)
         hdt, H = cfg.horizon_dt, cfg.horizon
+        if age_s is not None:
+            x = np.clip(x + v * np.asarray(age_s, dtype=np.float64)[..., None], 0.0, self._lengths)
         t = np.arange(1, H + 1) * hdt
         path = np.clip(x[:, None, :] + v[:, None, :] * t[None, :, None], 0.0, self._lengths)
         cos = np.cos((path[..., None] * basis.omega).astype(np.float32))  # (M, H, 2, K)

@@ -13,11 +13,9 @@ from numpy.typing import ArrayLike, NDArray
 
 from .basis import Basis
 from .controller import ControllerConfig, ErgodicController, integrate
-from .ergodic import CoverageStats, advance_stats, coverage_coefficients, ergodic_metric, start_stats
+from .ergodic import CoverageStats, advance_stats, coverage_coefficients, ergodic_metric, fuse_team, start_stats
 
 FloatArray = NDArray[np.float64]
-_ONES = np.ones(64)
-_ONES.setflags(write=False)
 
 
 @dataclass(frozen=True)
@@ -58,18 +56,16 @@ def step_team(
     x, stats = team.x, team.stats
     n = x.shape[0]
     ck = coverage_coefficients(basis, stats)
-    others = None
     if share and n > 1:
-        fused = np.broadcast_to(ck.mean(axis=0), ck.shape)
-        if forecast_peers:
-            delta = ctrl.peer_forecast(x[:, :2], team.velocity, ck, stats.duration)
-            others = (delta.sum(axis=0) - delta) / n
-        team_size = np.full(n, float(n))
+        # Every agent hears every other at once, itself included: the table is the team's
+        # current c_k, agent i is its row i, and everyone is fresh.
+        delta = ctrl.peer_forecast(x[:, :2], team.velocity, ck, stats.duration) if forecast_peers else None
+        view = fuse_team(None, ck, own_row=np.arange(n), heard_delta=delta)
     else:  # a team of one each: the agent's own statistics are the team's
-        fused = ck
-        team_size = _ONES[:n] if n <= _ONES.size else np.ones(n)
+        view = fuse_team(ck)
     plan = ctrl.plan(
-        x, team.plan, stats.integral, stats.duration, fused, team_size, phik, own_ck=ck, peers_forecast=others
+        x, team.plan, stats.integral, stats.duration, view.ck, view.size, phik, own_ck=ck,
+        peers_forecast=view.forecast,
     )
     moved = integrate(x, plan[:, 0], config, basis.lengths)
     velocity = (moved[:, :2] - x[:, :2]) / config.dt

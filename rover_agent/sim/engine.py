@@ -45,6 +45,7 @@ from ..control import (
     start_stats,
     validate_density,
 )
+from ..control.ergodic import fuse_team
 from ..control.planner import (
     ObstacleMap,
     PlannerConfig,
@@ -292,6 +293,7 @@ def run_scenario(
     range2 = scn.sensor_range_m**2
     min_gap, entries = float("inf"), 0
     detour = no_detour(n)
+    agent_rows = np.arange(n)  # agent i publishes in row i of the gossip table
 
     for step in range(steps):
         t = step * cfg.dt
@@ -336,20 +338,13 @@ def run_scenario(
         stats = state.stats
         ck = coverage_coefficients(basis, stats)
         gossip.deliver(t, ctrl)
+        # Agent i's own (older) publication is row i of the shared table; fusion swaps it
+        # for the agent's current c_k. Forecasts were made on arrival (``_Gossip.deliver``).
         fresh = gossip.fresh(t) & (gossip.sent > -np.inf)
-        heard_sum = gossip.ck[fresh].sum(axis=0)
-        n_fresh = int(fresh.sum())
-        self_heard = fresh.astype(np.float64)
-        team_size = 1.0 + n_fresh - self_heard
-        team = (ck + heard_sum - self_heard[:, None, None] * gossip.ck) / team_size[:, None, None]
-        others = None
-        if n_fresh:
-            delta = gossip.delta
-            heard_delta = delta[fresh].sum(axis=0)
-            others = (heard_delta - self_heard[:, None, None] * delta) / team_size[:, None, None]
+        view = fuse_team(ck, gossip.ck, fresh, own_row=agent_rows, heard_delta=gossip.delta)
 
-        plan = ctrl.plan(x, plan, stats.integral, stats.duration, team, team_size, state.phi_agents,
-                         own_ck=ck, peers_forecast=others)
+        plan = ctrl.plan(x, plan, stats.integral, stats.duration, view.ck, view.size, state.phi_agents,
+                         own_ck=ck, peers_forecast=view.forecast)
         command = plan[:, 0]
         if omap is not None:
             near_pos, near_vel = nearest_neighbours(x[:, :2], velocity, pcfg.neighbours)
