@@ -19,7 +19,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "run": ("rover_agent.daemon", "run one rover daemon"),
     "swarm": ("rover_agent.swarm", "a local swarm of N rover daemons (and vehicle simulators)"),
     "vehicle-sim": ("rover_agent.vehicle_sim", "a simulated rover speaking MAVLink"),
-    "ctl": ("rover_agent.api.ctl", "talk to a rover's operator API (status, target, marker, stop/recall/resume)"),
+    "ctl": ("rover_agent.api.ctl", "talk to a rover's operator API (status, target, marker, obstacle, stop/recall/resume)"),
     "log": ("rover_agent.missionlog", "mission log tools (export)"),
 }
 
@@ -44,7 +44,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
 
 # Script shortcuts onto ``ctl``: ``rover-agent status --url URL`` is ``rover-agent ctl --url URL
 # status``; ``rover-agent command stop`` is ``ctl stop``. ctl's own options may come anywhere.
-SHORTCUTS = ("status", "target", "marker", "command")
+SHORTCUTS = ("status", "target", "marker", "obstacle", "command")
 _CTL_VALUED = ("--url", "--token", "--timeout")
 
 

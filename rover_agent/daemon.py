@@ -18,8 +18,9 @@ failing makes the rover hold until it is back):
 - ``inbox``: applies JSON files dropped into ``STATE_DIR/inbox/`` (a ``PUT /api/target``
   body, ``{"command": "stop" | "recall" | "resume"}``, ``{"clear_target": true}``,
   ``{"marker": {"kind", "x", "y", ["id", "weight"]}}`` or ``{"remove_marker": ID}``) and
-  deletes each one only after the change is durably saved; a debugging aid until the
-  operator API is there,
+  deletes each one only after the change is durably saved, with the file's stamp in the
+  same write, so a file left behind by a kill in between is deleted, not applied twice;
+  a debugging aid until the operator API is there,
 - ``gossip`` (when the rover is in a swarm, see ``RoverConfig.gossip_enabled``): the
   ``comms.Gossip`` endpoint, with this ``Rover`` as its ``GossipHost``. It sends the
   rover's heartbeat (position, health, versions, own c_k) and offers what teammates send:
@@ -41,6 +42,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import contextvars
 import fcntl
 import json
 import logging
@@ -102,6 +104,8 @@ from .control import (
     normalize_metric,
     start_stats,
 )
+from .control.field import GeoProjector
+from .control.ergodic import fuse_team
 from .control.planner import ObstacleMap, PlannerConfig, no_detour, obstacle_map, plan_velocity
 from .control.planner import inside as inside_obstacle
 from .drivers.base import Driver, DriverError, Telemetry
@@ -109,6 +113,7 @@ from .missionlog import MissionLog
 from .safety import CommandState, Decision, Inputs, Limits, apply_command, decide, is_outside
 from .state import (
     DetectionRecord,
+    InboxStamp,
     MarkerRecord,
     ObstacleRecord,
     RoverState,
@@ -142,6 +147,10 @@ PEER_MOTION_S = 2.0
 MIN_CORNER_CLEARANCE_M = 0.5
 
 TaskFactory = Callable[[], Awaitable[None]]
+# The inbox file whose change is being made: ``Rover._save`` writes its stamp in the same
+# state write as the change. A context variable, so only the inbox task's own calls carry
+# it and a gossip adoption saved meanwhile (another task) does not.
+_INBOX_FILE: contextvars.ContextVar[InboxStamp | None] = contextvars.ContextVar("inbox_file", default=None)
 
 
 class _Stop(Exception):
@@ -193,6 +202,12 @@ class Peer:
     ``ck`` is None while the peer has no coverage yet or uses another basis; ``position`` is
     None while it has no fix. ``velocity`` (m/s east/north) and ``duration_s`` (the time its
     c_k averages over) let the controller forecast the peer's coverage over the horizon.
+
+    ``position`` is in THIS rover's field metres: the peer's reported lat/lon (``geo``)
+    projected into this rover's field whenever it gave one, since its own x/y are measured
+    from its own field corners, which a teammate configured differently does not share.
+    ``reported`` keeps the x/y it sent, ``placed_by`` says which of the two ``position`` is
+    ("gps" or "reported").
     """
 
     id: str
@@ -210,6 +225,8 @@ class Peer:
     geo: tuple[float, float] | None = None  # (lat, lon) as the peer reported it
     lost: bool = False
     obstacles_version: Version | None = None
+    reported: tuple[float, float] | None = None  # (x, y) in the peer's own field, as it sent them
+    placed_by: str = "reported"
 
 
 @dataclass(frozen=True)
@@ -285,6 +302,7 @@ class Rover:
         self.driver = driver
         self.state_dir = Path(state_dir)
         self.field = config.field
+        self._geo = GeoProjector(self.field.sw_lat, self.field.sw_lon)  # places peers (``_place_peer``)
         lengths = self.field.lengths
         self.basis = Basis(lengths, config.K)
         self.time_scale = config.sim_time_scale if config.driver == "sim" else 1.0
@@ -420,6 +438,9 @@ class Rover:
         self._metric_value = self._metric_norm = self._metric_max = None
 
     async def _save(self, new_state: RoverState) -> None:
+        stamp = _INBOX_FILE.get()
+        if stamp is not None:  # a change from an inbox file: its stamp goes in the same write
+            new_state = replace(new_state, inbox=stamp)
         await asyncio.to_thread(self.store.save, new_state)
         self.state = new_state
 
@@ -978,10 +999,32 @@ class Rover:
             if c.shape != self.basis.shape or not np.all(np.isfinite(c)):
                 raise ValueError(f"peer {peer_id}: c_k must be finite with shape {self.basis.shape}, got {c.shape}")
         tv = Version(target_version, "") if isinstance(target_version, int) else target_version
+        placed, placed_by = self._place_peer(position, geo)
         self.peers[peer_id] = Peer(
-            peer_id, team, c, time.monotonic() if stamp is None else stamp, tv, position, velocity, command_version,
-            duration_s, role, battery, mode, geo, obstacles_version=obstacles_version,
+            peer_id, team, c, time.monotonic() if stamp is None else stamp, tv, placed, velocity, command_version,
+            duration_s, role, battery, mode, geo, obstacles_version=obstacles_version, reported=position,
+            placed_by=placed_by,
         )
+
+    def _place_peer(self, reported: tuple[float, float] | None,
+                    geo: tuple[float, float] | None) -> tuple[tuple[float, float] | None, str]:
+        """Where a peer is in this rover's field metres, and from what ("gps" or "reported").
+
+        A peer's own x/y are measured from its own field corners, right here only if the
+        team shares one config; its lat/lon are the same for everyone, so they win whenever
+        they make a finite point. A peer far outside this field (a neighbouring one) keeps
+        its far-away position: the planner's reach filter leaves it out, nothing clamps it
+        onto this field's edge. With no usable lat/lon the reported x/y are the best there is.
+        """
+        if reported is None:
+            return None, "reported"
+        if geo is not None:
+            lat, lon = geo
+            if math.isfinite(lat) and math.isfinite(lon) and -90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0:
+                x, y = self._geo.to_local(lat, lon)
+                if math.isfinite(x) and math.isfinite(y):
+                    return (x, y), "gps"
+        return (float(reported[0]), float(reported[1])), "reported"
 
     def own_coverage(self) -> dict[str, Any]:
         """What gossip sends about this rover: c_k, the target version it refers to, position."""
@@ -1012,28 +1055,33 @@ class Rover:
 
     def _team_view(self, own: FloatArray, now: float) -> tuple[FloatArray, int, FloatArray | None]:
         """Team c_k (the mean over this rover and its fresh teammates), the team size, and
-        how the teammates will move it over the horizon.
+        how the teammates will move it over the horizon (``control.ergodic.fuse_team``).
 
-        The forecast is ``rover_agent.sim.engine``'s: each teammate's last position, carried
-        on at its velocity for the time since it was heard, then straight on over the
-        horizon (``ErgodicController.peer_forecast``). Without it every rover of a team sees
-        the same deficit and all of them chase it together.
+        Each placed teammate is forecast at every tick from its last position, carried on
+        at its velocity for the time since this rover heard it, then straight on over the
+        horizon (``ErgodicController.peer_forecast`` with ``age_s``); one without a position
+        is held at its c_k. Without the forecast every rover of a team sees the same deficit
+        and all of them chase it together. The peer table never holds this rover itself.
         """
         mates = self._teammates(now)
-        n = 1 + len(mates)
-        if not mates:
-            return own, 1, None
-        team = (own + np.sum([p.ck for p in mates], axis=0)) / n
-        placed = [p for p in mates if p.position is not None]
-        if not placed:
-            return team, n, None
-        since = np.array([(now - p.stamp) * self.time_scale for p in placed])
-        vel = np.array([p.velocity for p in placed], dtype=np.float64)
-        pos = np.clip(np.array([p.position for p in placed], dtype=np.float64) + vel * since[:, None],
-                      0.0, self.field.lengths)
-        delta = self.controller.peer_forecast(pos, vel, np.array([p.ck for p in placed]),
-                                              np.array([p.duration_s for p in placed]))
-        return team, n, delta.sum(axis=0) / n
+        heard = np.array([p.ck for p in mates]) if mates else None
+        placed = [i for i, p in enumerate(mates) if p.position is not None]
+        delta = None
+        if heard is not None and placed:
+            rows = [mates[i] for i in placed]
+            forecast = self.controller.peer_forecast(
+                np.array([p.position for p in rows], dtype=np.float64),
+                np.array([p.velocity for p in rows], dtype=np.float64),
+                heard[placed], np.array([p.duration_s for p in rows]),
+                age_s=np.array([(now - p.stamp) * self.time_scale for p in rows]),
+            )
+            if len(placed) == len(mates):
+                delta = forecast
+            else:  # a teammate without a position changes nothing over the horizon
+                delta = np.zeros_like(heard)
+                delta[placed] = forecast
+        view = fuse_team(own[None], heard, heard_delta=delta)
+        return view.ck[0], int(view.size[0]), None if view.forecast is None else view.forecast[0]
 
     # ------------------------------------------------------------------ the control loop
 
@@ -1121,8 +1169,12 @@ class Rover:
             if p.position is None or p.lost or age > self.config.dropout_s:
                 continue
             v = np.asarray(p.velocity, dtype=np.float64) if age <= PEER_MOTION_S else np.zeros(2)
-            pos.append(np.clip(np.asarray(p.position, dtype=np.float64) + v * min(age, PEER_MOTION_S) * self.time_scale,
-                               0.0, lengths))
+            # The carried-on position stays in the field (a rover does not drive through its
+            # fence), but one already outside it (on a neighbouring field) is not pulled in
+            # onto this field's edge, where it would be a disc that is not there.
+            base = np.asarray(p.position, dtype=np.float64)
+            pos.append(np.clip(base + v * min(age, PEER_MOTION_S) * self.time_scale,
+                               np.minimum(base, 0.0), np.maximum(base, lengths)))
             vel.append(v)
         if not pos:
             return np.zeros((1, 0, 2)), np.zeros((1, 0, 2))
@@ -1296,8 +1348,23 @@ class Rover:
             await asyncio.sleep(0.2)
 
     async def _apply_inbox_file(self, path: Path) -> None:
+        """Apply one inbox file exactly once, even across a kill.
+
+        The change is saved with the file's stamp (``state.InboxStamp``) in one atomic
+        write, and the file is deleted afterwards; a file that still matches the saved
+        stamp is the leftover of a kill between the two and is deleted without applying.
+        """
+        token: contextvars.Token[InboxStamp | None] | None = None
         try:
-            body = json.loads(path.read_text())
+            mtime_ns = path.stat().st_mtime_ns
+            raw = path.read_bytes()
+            stamp = InboxStamp.of(path.name, raw, mtime_ns)
+            if stamp == self.state.inbox:
+                logger.info("inbox %s: applied before the restart; deleting it", path.name)
+                path.unlink()
+                return
+            body = json.loads(raw)
+            token = _INBOX_FILE.set(stamp)
             if isinstance(body, dict) and "command" in body:
                 result = await self.command(str(body["command"]), version=body.get("version"), origin=body.get("origin"))
             elif isinstance(body, dict) and body.get("clear_target") is True:
@@ -1316,6 +1383,9 @@ class Rover:
             logger.error("inbox %s rejected: %s", path.name, exc)
             with contextlib.suppress(OSError):
                 os.replace(path, path.with_suffix(".rejected"))
+        finally:
+            if token is not None:
+                _INBOX_FILE.reset(token)
 
     def add_task(self, name: str, factory: TaskFactory, *, critical: bool = False) -> None:
         """Run ``factory()`` in the task group, supervised; call before ``run``.
@@ -1367,7 +1437,8 @@ class Rover:
                 lat, lon = p.geo if p.geo is not None else (None, None)
                 ppos = {"lat": lat, "lon": lon, "x": p.position[0], "y": p.position[1]}
             peers.append({
-                "id": p.id, "team": p.team, "role": p.role, "position": ppos, "age_s": round(age, 3),
+                "id": p.id, "team": p.team, "role": p.role, "position": ppos, "placed_by": p.placed_by,
+                "age_s": round(age, 3),
                 "lost": p.lost or age > self.config.dropout_s, "battery": p.battery, "mode": p.mode,
                 "target": None if p.target_version is None else {"version": p.target_version.counter,
                                                                  "origin": p.target_version.origin},

@@ -1,4 +1,5 @@
-"""The state a rover must get back after a crash: target, markers, command, obstacles.
+"""The state a rover must get back after a crash: target, markers, command, obstacles, and
+which inbox file it applied last (so a kill never makes it apply one twice).
 
 Every item carries a Lamport version (a counter and the id of the rover that issued it), so
 the copy each rover of a swarm holds converges on the same newest one whatever order the
@@ -36,7 +37,7 @@ from .safety import CommandState
 
 log = logging.getLogger(__name__)
 
-SCHEMA = 2  # 2: Lamport versions (counter, origin), marker tombstones, detections, obstacles (optional keys)
+SCHEMA = 2  # 2: Lamport versions (counter, origin), marker tombstones, detections, obstacles, inbox (optional keys)
 MAX_GRID_SIDE = 1024
 # "coefficients": a target adopted from a peer, which gossips phi_k rather than the grid.
 TargetKind = Literal["grid", "drawing", "coefficients"]
@@ -292,6 +293,27 @@ class ObstacleRecord:
 
 
 @dataclass(frozen=True)
+class InboxStamp:
+    """The inbox file whose change is the last one saved: its name, a digest of its bytes and
+    its modification time (ns).
+
+    The daemon deletes an inbox file only after its change is saved, so a kill in between
+    leaves the file behind; saved in the same write as the change, this stamp lets the
+    restarted rover recognise that leftover and delete it instead of applying it a second
+    time (a second version of the same drawing would restart the team's coverage). The
+    modification time tells the leftover from the same file dropped again later.
+    """
+
+    name: str
+    digest: str
+    mtime_ns: int
+
+    @classmethod
+    def of(cls, name: str, data: bytes, mtime_ns: int) -> InboxStamp:
+        return cls(name, hashlib.sha256(data).hexdigest()[:32], int(mtime_ns))
+
+
+@dataclass(frozen=True)
 class RoverState:
     """Everything restored at start. Versions only grow, even across restarts."""
 
@@ -306,6 +328,7 @@ class RoverState:
     # target). None: never edited, so the configured buildings are in force.
     obstacles: tuple[ObstacleRecord, ...] | None = None
     obstacles_version: Version = field(default_factory=Version)
+    inbox: InboxStamp | None = None  # the inbox file whose change was the last one from the inbox
 
     @property
     def live_markers(self) -> tuple[MarkerRecord, ...]:
@@ -349,6 +372,7 @@ def _to_json(state: RoverState) -> dict[str, Any]:
         "obstacles": None if state.obstacles is None else [
             {"id": o.id, "polygon": [list(p) for p in o.polygon]} for o in state.obstacles],
         "obstacles_version": _version_json(state.obstacles_version),
+        "inbox": None if state.inbox is None else asdict(state.inbox),
     }
 
 
@@ -367,6 +391,8 @@ def _from_json(doc: Mapping[str, Any]) -> RoverState:
         obstacles=None if doc.get("obstacles") is None else tuple(
             ObstacleRecord(str(o["id"]), tuple((float(x), float(y)) for x, y in o["polygon"])) for o in doc["obstacles"]),
         obstacles_version=_version_from(doc.get("obstacles_version", 0)),
+        inbox=None if doc.get("inbox") is None else InboxStamp(
+            str(doc["inbox"]["name"]), str(doc["inbox"]["digest"]), int(doc["inbox"]["mtime_ns"])),
     )
 
 

@@ -5,6 +5,8 @@
     rover-agent ctl target put FILE [--team T]     # .csv/.txt, .npy, .json (a PUT body) or .png
     rover-agent ctl target clear
     rover-agent ctl marker list | add KIND X Y [--weight W] [--id ID] [--latlon] | rm ID
+    rover-agent ctl obstacle list | add [--id ID] (--xy "X,Y X,Y ..." | --latlon "LAT,LON ..." | --file FILE)
+                             | remove ID
     rover-agent ctl stop | recall | resume
 
 The token comes from ``--token`` or ``ROVER_AGENT_TOKEN``; the URL from ``--url`` or
@@ -58,6 +60,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add.add_argument("--id")
     rm = marker.add_parser("rm", help="remove a marker")
     rm.add_argument("id")
+    obstacle = sub.add_parser("obstacle", help="list, add or remove the team's buildings").add_subparsers(
+        dest="op", required=True)
+    obstacle.add_parser("list", help="the buildings in force, outlines in field metres")
+    oadd = obstacle.add_parser("add", help="add a building: its outline in field metres, in lat/lon, or a JSON body")
+    oadd.add_argument("--id", help="its id (1-32 letters, digits, '.', '_', '-'); the rover makes one if left out")
+    outline = oadd.add_mutually_exclusive_group(required=True)
+    outline.add_argument("--xy", metavar='"X,Y X,Y ..."', help="vertices in field metres (x east, y north of the SW corner)")
+    outline.add_argument("--latlon", metavar='"LAT,LON ..."', help="vertices as latitude,longitude in degrees")
+    outline.add_argument("--file", type=Path, help="a POST /api/obstacles JSON body ({\"polygon\"|\"latlon\": [...]})")
+    orm = obstacle.add_parser("remove", aliases=["rm"], help="remove a building")
+    orm.add_argument("id")
     for kind in ("stop", "recall", "resume"):
         sub.add_parser(kind, help=f"send {kind.upper()} to the team")
 
@@ -93,6 +106,65 @@ def _grid_body(path: Path, team: str | None) -> tuple[bytes, str, dict[str, str]
     if team:
         body["team"] = team
     return json.dumps(body).encode(), "application/json", {}
+
+
+def _points(text: str, option: str) -> list[list[float]]:
+    """``"a,b a,b ..."`` (spaces or ';' between vertices) -> [[a, b], ...]; a usage error otherwise.
+
+    Only the shape is checked here: how many vertices and whether the outline fits the
+    field is the rover's to say, so the operator sees the same answer as from the API.
+    """
+    out: list[list[float]] = []
+    for item in text.replace(";", " ").split():
+        parts = item.split(",")
+        try:
+            if len(parts) != 2:
+                raise ValueError
+            a, b = float(parts[0]), float(parts[1])
+        except ValueError:
+            raise CtlError(f"{option}: {item!r} is not a vertex 'A,B' of two numbers", 2) from None
+        out.append([a, b])
+    if not out:
+        raise CtlError(f"{option}: no vertices given", 2)
+    return out
+
+
+def _obstacle_body(args: argparse.Namespace) -> dict[str, Any]:
+    """The ``POST /api/obstacles`` body of ``obstacle add``; ``--id`` wins over a file's id."""
+    if args.file is not None:
+        try:
+            body = json.loads(args.file.read_text())
+        except (OSError, ValueError) as exc:
+            raise CtlError(f"{args.file}: {exc}", 2) from None
+        if not isinstance(body, dict):
+            raise CtlError(f"{args.file}: expected a JSON object with 'polygon' or 'latlon'", 2)
+    elif args.xy is not None:
+        body = {"polygon": _points(args.xy, "--xy")}
+    else:
+        body = {"latlon": _points(args.latlon, "--latlon")}
+    if args.id:
+        body["id"] = args.id
+    return body
+
+
+def _obstacles(args: argparse.Namespace, client: httpx.Client, auth: dict[str, str]) -> None:
+    if args.op == "list":
+        doc = _check(client.get("/api/obstacles")).json()
+        if args.json:
+            print(json.dumps(doc))
+            return
+        print(f"obstacles v{doc.get('version')}@{doc.get('origin') or '-'} ({doc.get('source')}): "
+              f"{len(doc['obstacles'])}")
+        for o in doc["obstacles"]:
+            outline = " ".join(f"{x:.1f},{y:.1f}" for x, y in o["polygon"])
+            print(f"{o['id']:<24} {outline}")
+        return
+    if args.op == "add":
+        doc = _check(client.post("/api/obstacles", json=_obstacle_body(args), headers=auth)).json()
+        print(json.dumps(doc) if args.json else doc["obstacle_id"])
+        return
+    doc = _check(client.delete(f"/api/obstacles/{args.id}", headers=auth)).json()
+    print(json.dumps(doc) if args.json else f"removed {args.id}")
 
 
 def _check(r: httpx.Response) -> httpx.Response:
@@ -153,6 +225,9 @@ def run(args: argparse.Namespace, client: httpx.Client) -> None:
         else:
             doc = _check(client.delete("/api/target", headers=auth)).json()
         print(json.dumps(doc) if args.json else f"target {args.op}: version {doc['version']}")
+        return
+    if action == "obstacle":
+        _obstacles(args, client, auth)
         return
     # markers
     if args.op == "list":

@@ -7,6 +7,7 @@ metres, so the box keeps the field's real aspect ratio; nothing is squashed onto
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -85,3 +86,38 @@ class Field:
         xy_a = np.asarray(xy, dtype=np.float64)
         L = np.asarray(self.lengths)
         return np.all((xy_a >= 0.0) & (xy_a <= L), axis=-1)
+
+
+class GeoProjector:
+    """GPS -> east/north metres on the tangent plane at an origin, as ``Field.to_local``
+    computes them (the WGS84 ellipsoid), for one point at a time in plain floats.
+
+    A rover places every peer heartbeat with it, and pymap3d costs about 150 us a call through
+    numpy for a single point: at a few hundred rovers gossiping that is a good share of the
+    event loop. The same formulas in plain floats cost a few microseconds.
+    """
+
+    _A = 6378137.0  # WGS84 semi-major axis, m
+    _E2 = (1.0 / 298.257223563) * (2.0 - 1.0 / 298.257223563)  # first eccentricity squared
+
+    def __init__(self, origin_lat: float, origin_lon: float) -> None:
+        phi, lam = math.radians(origin_lat), math.radians(origin_lon)
+        self._sin_phi, self._cos_phi = math.sin(phi), math.cos(phi)
+        self._sin_lam, self._cos_lam = math.sin(lam), math.cos(lam)
+        self._origin = self._ecef(origin_lat, origin_lon)
+
+    @classmethod
+    def _ecef(cls, lat: float, lon: float) -> tuple[float, float, float]:
+        phi, lam = math.radians(lat), math.radians(lon)
+        s = math.sin(phi)
+        n = cls._A / math.sqrt(1.0 - cls._E2 * s * s)
+        c = math.cos(phi)
+        return n * c * math.cos(lam), n * c * math.sin(lam), n * (1.0 - cls._E2) * s
+
+    def to_local(self, lat: float, lon: float) -> tuple[float, float]:
+        """(east, north) metres of (lat, lon) degrees from the origin, on the tangent plane."""
+        x, y, z = self._ecef(lat, lon)
+        dx, dy, dz = x - self._origin[0], y - self._origin[1], z - self._origin[2]
+        east = -self._sin_lam * dx + self._cos_lam * dy
+        north = -self._sin_phi * self._cos_lam * dx - self._sin_phi * self._sin_lam * dy + self._cos_phi * dz
+        return east, north
