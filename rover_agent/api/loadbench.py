@@ -320,10 +320,14 @@ class LoadProcesses:
     The children start, import and say ``ready``; only then does ``run`` let them go, and
     they exit only after ``close``. Interpreter start-up and teardown (a burst of CPU that
     would preempt the daemon on a 2-core machine) thus fall outside the measured block.
+
+    ``nice`` lowers the clients' scheduling priority. Operators' tablets are other machines;
+    on loopback the clients share the daemon's cores, and at a positive niceness they take
+    what the daemon leaves instead of preempting its ticks, which is closer to the field.
     """
 
     def __init__(self, url: str, *, token: str | None, rate: float, ws_clients: int, duration: float,
-                 processes: int = 1, connections: int = 32) -> None:
+                 processes: int = 1, connections: int = 32, nice: int = 0) -> None:
         self.duration = duration
         self.procs: list[subprocess.Popen[bytes]] = []
         try:
@@ -331,7 +335,7 @@ class LoadProcesses:
                 share_ws = ws_clients // processes + (1 if i < ws_clients % processes else 0)
                 argv = [sys.executable, "-m", "rover_agent.api.loadbench", "drive", "--url", url, "--rate",
                         str(rate / processes), "--clients", str(share_ws), "--duration", str(duration),
-                        "--connections", str(max(1, connections // processes)), "--wait"]
+                        "--connections", str(max(1, connections // processes)), "--wait", "--nice", str(nice)]
                 if token:
                     argv += ["--token", token]
                 self.procs.append(subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
@@ -545,7 +549,10 @@ def main(argv: list[str] | None = None) -> int:
         d.add_argument("--duration", type=float, default=10.0)
         d.add_argument("--connections", type=int, default=16)
         d.add_argument("--wait", action="store_true", help="say ready, start on a line on stdin, exit at its end")
+        d.add_argument("--nice", type=int, default=0, help="add this to the process's niceness first")
         a = d.parse_args(args_list[1:])
+        if a.nice:
+            os.nice(a.nice)
         import websockets.asyncio.client  # noqa: F401 - imported before "ready", not inside the block
 
         if a.wait:

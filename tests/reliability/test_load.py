@@ -23,6 +23,9 @@ from .live_daemon import CONTROL_RATE_HZ, HALF_DRAWING, TOKEN, check_p99, live_d
 
 CLIENTS = 200
 RATE = 1000.0
+# The operators' clients would be other machines; here they share the daemon's two cores, so
+# they run niced and take what the daemon leaves rather than preempting its ticks.
+CLIENT_NICENESS = 10
 
 
 def test_200_websockets_and_1000_status_requests_a_second(tmp_path: Path, soak: bool) -> None:
@@ -35,7 +38,7 @@ def test_200_websockets_and_1000_status_requests_a_second(tmp_path: Path, soak: 
         phases.idle(block_s)
         loads = []
         for _ in range(blocks):
-            loaders = LoadProcesses(d.url, token=TOKEN, rate=RATE, ws_clients=CLIENTS, duration=block_s)
+            loaders = LoadProcesses(d.url, token=TOKEN, rate=RATE, ws_clients=CLIENTS, duration=block_s, nice=CLIENT_NICENESS)
             try:
                 phases.restart()  # the client process has started: only the load itself is measured
                 loads.append(loaders.run())
