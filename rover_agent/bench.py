@@ -190,13 +190,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--minutes", type=float, default=10.0, help="how long the --swarm run lasts (default 10)")
     load = parser.add_argument_group("--load: the operator API under load (rover_agent.api.loadbench)")
     load.add_argument("--load", action="store_true", help="instead: load one real daemon's API and measure its ticks")
-    load.add_argument("--clients", type=int, default=200, help="operator websockets (default 200)")
-    load.add_argument("--rate", type=float, default=1000.0, help="GET /api/status a second (default 1000)")
-    load.add_argument("--load-seconds", type=float, default=60.0, help="seconds of load in all (default 60)")
-    load.add_argument("--block", type=float, default=10.0, help="seconds of each idle and load block (default 10)")
-    load.add_argument("--processes", type=int, default=1, help="client processes sharing the load (default 1)")
-    load.add_argument("--saturate", type=float, default=10.0, metavar="S",
-                      help="then S seconds closed loop: the most /api/status a second served (0: skip)")
+    from .api.loadbench import add_options as add_load_options
+
+    add_load_options(load, duration_flag="--load-seconds")
 
 
 def main(args: argparse.Namespace) -> int:

@@ -509,10 +509,12 @@ def merge_blocks(loads: list[dict[str, Any]]) -> dict[str, Any]:
 # ----------------------------------------------------------------------------- command line
 
 
-def add_options(p: argparse.ArgumentParser) -> None:
+def add_options(p: argparse.ArgumentParser | argparse._ArgumentGroup, duration_flag: str = "--duration") -> None:
+    """The load's options, here and under ``rover-agent bench --load`` (where ``--duration``
+    is spelled ``--load-seconds``)."""
     p.add_argument("--clients", type=int, default=200, help="operator websockets (default 200)")
     p.add_argument("--rate", type=float, default=1000.0, help="GET /api/status a second (default 1000)")
-    p.add_argument("--duration", type=float, default=60.0, help="seconds of load in all (default 60)")
+    p.add_argument(duration_flag, type=float, default=60.0, help="seconds of load in all (default 60)")
     p.add_argument("--block", type=float, default=10.0, help="seconds of each idle and load block (default 10)")
     p.add_argument("--processes", type=int, default=1, help="client processes sharing the load (default 1)")
     p.add_argument("--saturate", type=float, default=10.0, metavar="S",
