@@ -18,6 +18,7 @@ import json
 import logging
 import time
 from collections import deque
+from importlib import resources
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from dataclasses import replace
@@ -63,7 +64,6 @@ from .ws import Hub
 log = logging.getLogger("rover_agent.api")
 
 STATUS_TTL_S = 0.1
-WEB_DIR = Path(__file__).resolve().parents[2] / "web"
 ERRORS: dict[int | str, dict[str, Any]] = {
     400: {"model": ErrorOut, "description": "malformed input"},
     401: {"model": ErrorOut, "description": "missing or wrong bearer token"},
@@ -71,6 +71,18 @@ ERRORS: dict[int | str, dict[str, Any]] = {
     413: {"model": ErrorOut, "description": "body too large"},
     422: {"model": ErrorOut, "description": "invalid input; detail names the field"},
 }
+
+
+
+
+def web_dir() -> Path:
+    """The operator app shipped as package data (``rover_agent/web``).
+
+    Found through ``importlib.resources``, so a wheel, a non-editable install, the image and a
+    source checkout serve the same files. A package installed as a zip would need the files
+    extracted first; setuptools installs this one as plain files.
+    """
+    return Path(str(resources.files("rover_agent") / "web"))
 
 
 # ----------------------------------------------------------------------------- services
@@ -340,7 +352,7 @@ def create_app(
 
     _routes(app)
     _document_target_body(app)
-    web = settings.web_dir or WEB_DIR
+    web = settings.web_dir or web_dir()
     if (web / "index.html").is_file():
         app.mount("/", StaticFiles(directory=web, html=True), name="web")
     else:
