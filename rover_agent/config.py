@@ -39,19 +39,36 @@ from pydantic import SecretStr, ValidationError, field_validator, model_validato
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
 
 from .control import Field
+from .vocabulary import MAX_K as MAX_GOSSIP_K
+from .vocabulary import MAX_OBSTACLE_VERTICES, MAX_OBSTACLES, OBSTACLE_ID
+from .vocabulary import NAME as _NAME
 
 ENV_PREFIX = "ROVER_AGENT_"
-_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
 _HEX64 = re.compile(r"^[0-9a-fA-F]{64}$")
 
 # The embedded demonstration field: 200 m east by 120 m north of farmland in central Illinois.
-MAX_GOSSIP_K = 16  # comms.wire.MAX_K: K * K float32 coefficients must fit one datagram
 DEFAULT_FIELD = {"sw_lat": 40.0800, "sw_lon": -88.2200, "ne_lat": 40.0810807, "ne_lon": -88.2176551}
 
 
-MAX_OBSTACLES = 64
-MAX_OBSTACLE_VERTICES = 64
-OBSTACLE_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,31}$")  # as a marker id: it travels in the same alphabet
+
+
+_ORIGIN = re.compile(r"^https?://[A-Za-z0-9.\-\[\]:]+$")
+
+
+def parse_origins(text: str) -> tuple[str, ...]:
+    """``"https://a, http://b:8000/"`` -> ``("https://a", "http://b:8000")``."""
+    return tuple(o.strip().rstrip("/") for o in text.split(",") if o.strip())
+
+
+def parse_detection_rules(text: str) -> dict[str, str]:
+    """``"ied=dd,hvt=ee"`` -> ``{"ied": "dd", "hvt": "ee"}``; ValueError naming a bad rule."""
+    rules: dict[str, str] = {}
+    for item in filter(None, (s.strip() for s in text.split(","))):
+        kind, sep, marker = item.partition("=")
+        if not sep or marker.strip() not in ("ee", "dd") or not kind.strip():
+            raise ValueError(f"detection rule {item!r}: expected KIND=ee or KIND=dd")
+        rules[kind.strip()] = marker.strip()
+    return rules
 
 
 class ConfigError(ValueError):
@@ -194,6 +211,8 @@ class RoverConfig(BaseSettings):
     swarm_key: SecretStr | None = None
     token: SecretStr | None = None
     insecure: bool = False
+    allowed_origins: str = ""  # "https://a.example,http://b:8000": browsers allowed on /ws (empty: same host)
+    detection_rules: str = ""  # "ied=dd,hvt=ee": a detection of that kind becomes a marker
 
     # Files and logs.
     state_dir: Path | None = None
@@ -207,6 +226,30 @@ class RoverConfig(BaseSettings):
         if not _NAME.match(value):
             raise ValueError("must be 1-64 letters, digits, '.', '_' or '-', starting with a letter or digit")
         return value
+
+    @field_validator("allowed_origins")
+    @classmethod
+    def _origins(cls, value: str) -> str:
+        for origin in parse_origins(value):
+            if not _ORIGIN.match(origin):
+                raise ValueError(f"{origin!r} is not an origin: expected scheme://host[:port], e.g. https://tablet.local")
+        return value
+
+    @field_validator("detection_rules")
+    @classmethod
+    def _rules(cls, value: str) -> str:
+        parse_detection_rules(value)
+        return value
+
+    @property
+    def origins(self) -> tuple[str, ...] | None:
+        """The websocket Origin allow-list (None: pages served by this rover only)."""
+        return parse_origins(self.allowed_origins) or None
+
+    @property
+    def rules(self) -> dict[str, str]:
+        """Detection kind -> marker kind (``ee`` or ``dd``)."""
+        return parse_detection_rules(self.detection_rules)
 
     @field_validator("obstacles", mode="before")
     @classmethod
@@ -556,6 +599,8 @@ FIELD_HELP: dict[str, str] = {
     "swarm_key": "64 hex digits (32 bytes) authenticating swarm messages",
     "token": "bearer token of the operator API (16+ characters)",
     "insecure": "allow running gossip and API without key/token (bench use only)",
+    "allowed_origins": "comma-separated browser origins allowed on the operator websocket, e.g. https://tablet.local:8443 (empty: only pages this rover serves)",
+    "detection_rules": "comma-separated KIND=ee|dd: a detection of that kind becomes an easter egg or a disabling device",
     "state_dir": "where state, mission log and status live (default: $XDG_STATE_HOME/rover-agent/ID)",
     "log_format": "text (human-readable) or json (one object per line)",
     "log_level": "debug, info, warning or error",

@@ -26,15 +26,11 @@ import math
 from dataclasses import dataclass
 from typing import Literal
 
-CommandKind = Literal["run", "stop", "recall"]
+from .vocabulary import COMMAND_PRIORITY, COMMAND_WORDS, CommandKind, CommandWord, kind_after
 Action = Literal["drive", "hold"]
 
 # How far outside the box still counts as inside: GPS noise must not trigger a recovery.
 OUTSIDE_TOLERANCE_M = 0.25
-
-
-# Priority between concurrent commands; the values are those of ``comms.wire.CommandAction``.
-COMMAND_PRIORITY: dict[str, int] = {"run": 1, "resume": 1, "recall": 2, "stop": 3}
 
 
 @dataclass(frozen=True)
@@ -62,12 +58,12 @@ def apply_command(current: CommandState, kind: str, version: int, origin: str = 
     does not order after the current one (see ``CommandState.order``) is ignored: it is a
     replay, already superseded, or a RESUME that lost a tie to a concurrent STOP.
     """
-    if kind not in ("stop", "recall", "resume"):
-        raise ValueError(f"unknown command {kind!r}; expected stop, recall or resume")
+    if kind not in COMMAND_WORDS:
+        raise ValueError(f"unknown command {kind!r}; expected {', '.join(COMMAND_WORDS)}")
     if not isinstance(version, int) or isinstance(version, bool) or version < 1:
         raise ValueError(f"command version must be a positive integer, got {version!r}")
-    new_kind: CommandKind = "run" if kind == "resume" else kind  # type: ignore[assignment]
-    new = CommandState(new_kind, version, origin)
+    word: CommandWord = kind  # type: ignore[assignment]  # checked against COMMAND_WORDS above
+    new = CommandState(kind_after(word), version, origin)
     if new.order <= current.order:
         return None
     return new

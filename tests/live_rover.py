@@ -19,7 +19,7 @@ import httpx
 
 from rover_agent.api import ApiSettings, create_app, serve
 from rover_agent.config import RoverConfig
-from rover_agent.daemon import Rover, make_driver
+from rover_agent.rover import Rover, make_driver
 
 T = TypeVar("T")
 

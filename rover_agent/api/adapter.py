@@ -1,12 +1,8 @@
-"""A thin read/write view of the daemon's ``Rover`` for the API.
+"""Read models the routes answer with, built from the rover (``port.OperatedRover``) on each call.
 
-The API only calls the rover's public methods (``apply_target``, ``clear_target``,
-``command``, ``add_marker``, ``remove_marker``, ``status``, ``own_coverage``) and reads its
-public attributes (``config``, ``field``, ``basis``, ``state``, ``peers``, ``loop_stats``).
-Everything that depends on how those look -- versions as plain integers or as Lamport
-``Version(counter, origin)`` pairs, markers with or without tombstones, a peer table as a
-dict or as the gossip layer's ``PeerTable`` -- is absorbed here, so the routes stay the
-same while the daemon grows.
+Everything here reads the rover's own typed state; nothing is cached but the address the
+rover is reached at. The team coverage the API serves is the rover's ``team_view()``: the
+same fusion (fresh teammates, lost ones out, same target) the control tick steers by.
 """
 
 from __future__ import annotations
@@ -14,76 +10,41 @@ from __future__ import annotations
 import math
 import socket
 import time
-from collections.abc import Iterable
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from ..comms.gossip import GossipStats
 from ..control import drawing_density, reconstruct
+from ..rover.ledger import ChangeResult
+from ..state import MarkerRecord, TargetRecord
+from .port import OperatedRover
 
 FloatArray = NDArray[np.float64]
 MAX_RESOLUTION = 512
 
 
-class RoverLike(Protocol):
-    """What the API needs of a rover; ``rover_agent.daemon.Rover`` is the real one."""
-
-    config: Any
-    field: Any
-    basis: Any
-    state: Any
-
-    def status(self) -> dict[str, Any]: ...
-    def own_coverage(self) -> dict[str, Any]: ...
-    async def apply_target(self, spec: Any, **kw: Any) -> Any: ...
-    async def clear_target(self, **kw: Any) -> Any: ...
-    async def command(self, kind: str, **kw: Any) -> Any: ...
-    async def add_marker(self, kind: str, x: float, y: float, **kw: Any) -> Any: ...
-    async def remove_marker(self, marker_id: str, **kw: Any) -> Any: ...
-
-
-def counter(v: Any) -> int:
-    """The counter of a version that is an int, a ``Version`` or a {counter|version} dict."""
-    if v is None:
-        return 0
-    if isinstance(v, int):
-        return v
-    if isinstance(v, dict):
-        return int(v.get("counter", v.get("version", 0)) or 0)
-    return int(getattr(v, "counter", 0))
-
-
-def origin_of(v: Any, default: str | None = None) -> str | None:
-    if isinstance(v, dict):
-        return v.get("origin") or default
-    o = getattr(v, "origin", None)
-    return o if o else default
-
-
 @dataclass(frozen=True)
 class Change:
-    """A rover ``ChangeResult`` seen through the API: counter and origin apart."""
+    """A rover ``ChangeResult`` as the API answers it: counter and origin apart (None if unset)."""
 
     applied: bool
     version: int
     origin: str | None
     reason: str
 
+    @classmethod
+    def of(cls, result: ChangeResult) -> Change:
+        return cls(result.applied, result.version, result.origin or None, result.reason)
+
     def as_dict(self) -> dict[str, Any]:
         return {"applied": self.applied, "version": self.version, "origin": self.origin, "reason": self.reason}
 
 
-def change_of(result: Any, default_origin: str | None = None) -> Change:
-    v = getattr(result, "version", 0)
-    origin = getattr(result, "origin", None) or origin_of(v, default_origin)
-    return Change(bool(getattr(result, "applied", False)), counter(v), origin,
-                  str(getattr(result, "reason", "") or ""))
-
-
-def _finite(v: Any) -> float | None:
+def _finite(v: float | None) -> float | None:
     if v is None:
         return None
     f = float(v)
@@ -93,9 +54,8 @@ def _finite(v: Any) -> float | None:
 class RoverView:
     """Read models the routes answer with, built from the rover on each call."""
 
-    def __init__(self, rover: RoverLike, *, gossip: Any = None) -> None:
+    def __init__(self, rover: OperatedRover) -> None:
         self.rover = rover
-        self._gossip = gossip
         self._ticks_seen: tuple[int, float] = (-1, time.monotonic())
 
     # ------------------------------------------------------------------ identity, versions
@@ -104,7 +64,7 @@ class RoverView:
     def ip(self) -> str | None:
         """The address operators reach this rover at: the API's bind address, or for a
         wildcard bind the address of the interface that routes off this host."""
-        host = str(getattr(self.rover.config, "http_host", "") or "")
+        host = self.rover.config.http_host
         if host not in ("", "0.0.0.0", "::"):
             return host
         try:
@@ -116,25 +76,19 @@ class RoverView:
 
     @property
     def id(self) -> str:
-        return str(self.rover.config.id)
-
-    @property
-    def gossip(self) -> Any:
-        return self._gossip if self._gossip is not None else getattr(self.rover, "gossip", None)
+        return self.rover.config.id
 
     def target_version(self) -> tuple[int, str | None]:
-        state = self.rover.state
-        v = state.target_version
-        rec = state.target
-        return counter(v), origin_of(v, rec.origin if rec is not None else None)
+        v = self.rover.state.target_version
+        return v.counter, v.origin or None
 
     def markers_version(self) -> tuple[int, str | None]:
         v = self.rover.state.markers_version
-        return counter(v), origin_of(v)
+        return v.counter, v.origin or None
 
     # ------------------------------------------------------------------ target
 
-    def target_record(self) -> Any:
+    def target_record(self) -> TargetRecord | None:
         return self.rover.state.target
 
     def target_grid(self, resolution: int | None = None) -> FloatArray | None:
@@ -147,12 +101,11 @@ class RoverView:
         rec = self.target_record()
         if rec is None:
             return None
-        kind = getattr(rec, "kind", "grid")
-        if kind == "grid" and getattr(rec, "data", None) is not None:
+        if rec.kind == "grid" and rec.data is not None:
             g = np.asarray(rec.data, dtype=np.float64)
-        elif kind == "drawing":
+        elif rec.kind == "drawing":
             g = drawing_density(rec.attract, rec.repel)
-        elif getattr(rec, "phik", None) is not None:
+        elif rec.phik is not None:
             w, h = self.grid_size(resolution or 64)
             g = np.clip(reconstruct(rec.phik, self.rover.basis, w, h), 0.0, None)
         else:
@@ -170,11 +123,8 @@ class RoverView:
 
     # ------------------------------------------------------------------ markers
 
-    def markers(self) -> list[Any]:
-        state = self.rover.state
-        live = getattr(state, "live_markers", None)
-        items: Iterable[Any] = live if live is not None else state.markers
-        return [m for m in items if not getattr(m, "removed", False)]
+    def markers(self) -> list[MarkerRecord]:
+        return list(self.rover.state.live_markers)
 
     def marker_docs(self) -> list[dict[str, Any]]:
         ms = self.markers()
@@ -183,8 +133,7 @@ class RoverView:
         geo = self.rover.field.to_geodetic(np.array([[m.x, m.y] for m in ms], dtype=np.float64))
         return [
             {"id": m.id, "kind": m.kind, "x": float(m.x), "y": float(m.y), "lat": float(g[0]), "lon": float(g[1]),
-             "weight": float(m.weight), "origin": getattr(m, "origin", None) or None,
-             "version": counter(getattr(m, "version", None)) or None}
+             "weight": float(m.weight), "origin": m.origin or None, "version": m.version or None}
             for m, g in zip(ms, geo)
         ]
 
@@ -199,50 +148,11 @@ class RoverView:
     # ------------------------------------------------------------------ coverage
 
     def team_coverage(self) -> tuple[FloatArray | None, int]:
-        """The team's c_k (mean of this rover's and its fresh teammates') and the team size.
-
-        Uses ``Rover.team_coverage()`` when the rover offers it; otherwise averages the same
-        way the control loop does: same team, heard within the dropout time.
-        """
-        fn = getattr(self.rover, "team_coverage", None)
-        if callable(fn):
-            ck, n = fn()
-            return (None if ck is None else np.asarray(ck, dtype=np.float64)), int(n)
-        own = self.rover.own_coverage().get("ck")
-        members: list[FloatArray] = [] if own is None else [np.asarray(own, dtype=np.float64)]
-        cfg = self.rover.config
-        now = time.monotonic()
-        shape = tuple(self.rover.basis.shape)
-        my_version, my_origin = self.target_version()
-        for p in self._peer_objects():
-            ck = getattr(p, "ck", None)
-            stamp = getattr(p, "stamp", getattr(p, "arrived", None))
-            if ck is None or stamp is None or getattr(p, "team", None) != cfg.team:
-                continue
-            if now - float(stamp) > float(cfg.dropout_s):
-                continue
-            tv = getattr(p, "target_version", None)
-            if tv is not None and counter(tv) != my_version:
-                continue
-            if origin_of(tv) and my_origin and origin_of(tv) != my_origin:
-                continue
-            c = np.asarray(ck, dtype=np.float64)
-            if c.shape == shape and np.all(np.isfinite(c)):
-                members.append(c)
-        if not members:
+        """The team's c_k and team size, exactly as the controller fuses them now."""
+        view = self.rover.team_view()
+        if view is None:
             return None, 0
-        return np.mean(members, axis=0), len(members)
-
-    def _peer_objects(self) -> list[Any]:
-        peers = getattr(self.rover, "peers", None)
-        if peers is None:
-            return []
-        if isinstance(peers, dict):
-            return list(peers.values())
-        try:
-            return list(peers)
-        except TypeError:
-            return []
+        return np.asarray(view.ck[0], dtype=np.float64), int(view.size[0])
 
     def reconstruction_grid(self, resolution: int) -> tuple[dict[str, Any], FloatArray | None]:
         """(width, height, team_size, target_version) and the (H, W) coverage grid or None."""
@@ -258,24 +168,14 @@ class RoverView:
     # ------------------------------------------------------------------ status
 
     def status(self) -> dict[str, Any]:
-        """``Rover.status()`` with versions as counter + origin and the issue's extra fields."""
+        """The rover's status document with the API's additions: the address it is reached
+        at, the field an operator draws on, the target's time, finite metric values."""
         doc = dict(self.rover.status())
-        t = dict(doc.get("target") or {})
-        v, o = self.target_version()
         rec = self.target_record()
-        t["version"] = v
-        t["origin"] = o
-        t.setdefault("active", rec is not None)
-        t.setdefault("kind", getattr(rec, "kind", None))
-        t.setdefault("time", getattr(rec, "received_at", None) if rec is not None else None)
-        doc["target"] = t
-        m = doc.get("metric") or {}
-        doc["metric"] = {"value": _finite(m.get("value")), "normalized": _finite(m.get("normalized"))}
-        for key in ("command_version", "markers_version"):
-            if key in doc and not isinstance(doc[key], int):
-                doc[key] = counter(doc[key])
-        doc.setdefault("ip", self.ip)
-        doc["peers"] = [dict(p) for p in doc.get("peers") or []]
+        doc["target"] = {**doc["target"], "time": rec.received_at if rec is not None else None}
+        m = doc["metric"]
+        doc["metric"] = {"value": _finite(m["value"]), "normalized": _finite(m["normalized"])}
+        doc["ip"] = self.ip
         doc["field"] = self.field_info()
         return jsonsafe(doc)  # type: ignore[no-any-return]
 
@@ -317,33 +217,21 @@ class RoverView:
 
     # ------------------------------------------------------------------ loop and link health
 
-    def loop_stats(self) -> Any:
-        return getattr(self.rover, "loop_stats", None)
-
     def loop_alive(self, stall_s: float = 2.0) -> bool:
         """Whether the control loop ticked within ``stall_s`` (sampled on every call)."""
-        ls = self.loop_stats()
-        if ls is None:
-            return False
+        ticks = self.rover.loop_stats.ticks
         now = time.monotonic()
-        ticks = int(ls.ticks)
         last, when = self._ticks_seen
         if ticks != last:
             self._ticks_seen = (ticks, now)
             return ticks > 0
         return ticks > 0 and now - when <= stall_s
 
-    def gossip_stats(self, status: dict[str, Any] | None = None) -> dict[str, Any] | None:
-        """The gossip endpoint's counters: from the endpoint given to the app, else from the
-        ``gossip`` section of the rover's status (present while the rover is in a swarm)."""
-        stats = getattr(self.gossip, "stats", None)
-        snap = getattr(stats, "snapshot", None)
-        if callable(snap):
-            return snap()  # type: ignore[no-any-return]
-        doc = (status if status is not None else self.rover.status()).get("gossip")
-        if isinstance(doc, dict) and "packets_in" in doc:
-            return doc
-        return None
+    def gossip_stats(self) -> dict[str, Any] | None:
+        """The gossip endpoint's counters while the rover is in a swarm, else None."""
+        gossip = self.rover.gossip
+        stats: GossipStats | None = None if gossip is None else gossip.stats
+        return None if stats is None else stats.snapshot()
 
 
 def jsonsafe(obj: Any) -> Any:

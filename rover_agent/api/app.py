@@ -35,7 +35,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from starlette.websockets import WebSocket
 
 from . import grids
-from .adapter import RoverLike, RoverView
+from .adapter import RoverView
 from .metrics import CONTENT_TYPE, Metrics
 from .models import (
     ChangeOut,
@@ -58,6 +58,7 @@ from .models import (
     TargetOut,
 )
 from .ops import ApiError, Operations, token_ok
+from .port import OperatedRover
 from .settings import ApiSettings
 from .ws import Hub
 
@@ -105,8 +106,8 @@ class MetricHistory:
             self.version = version
             self.points.clear()
             self._t0 = time.monotonic()
-            self.since = getattr(rec, "received_at", None) if rec is not None else time.time()
-        m = self.view.rover.status().get("metric") or {}
+            self.since = rec.received_at if rec is not None else time.time()
+        m = self.view.rover.status()["metric"]
         if rec is None and m.get("value") is None:
             return
         self.points.append((time.monotonic() - self._t0, m.get("value"), m.get("normalized")))
@@ -115,9 +116,9 @@ class MetricHistory:
 class Services:
     """Everything one app shares between requests: the rover view and what hangs off it."""
 
-    def __init__(self, rover: RoverLike, settings: ApiSettings, gossip: Any = None) -> None:
+    def __init__(self, rover: OperatedRover, settings: ApiSettings) -> None:
         self.settings = settings
-        self.view = RoverView(rover, gossip=gossip)
+        self.view = RoverView(rover)
         self.ops = Operations(self.view, settings)
         self.hub = Hub(self.view, self.ops, settings)
         self.metrics = Metrics(self.view, lambda: len(self.hub.clients), lambda: self.hub.dropped)
@@ -294,22 +295,17 @@ class StatusFastPath:
 
 
 def create_app(
-    rover: RoverLike,
+    rover: OperatedRover,
     *,
     token: str | None = None,
     settings: ApiSettings | None = None,
-    gossip: Any = None,
 ) -> FastAPI:
-    """The operator API around ``rover``; ``token`` (or ``settings.token``) guards changes.
-
-    ``gossip`` is the rover's ``comms.gossip.Gossip`` endpoint, for its packet counters in
-    ``/metrics`` (the rover's own ``gossip`` attribute is used when not given).
-    """
+    """The operator API around ``rover``; ``token`` (or ``settings.token``) guards changes."""
     if settings is None:
         settings = ApiSettings(token=token)
     elif token is not None:
         settings = replace(settings, token=token)
-    services = Services(rover, settings, gossip)
+    services = Services(rover, settings)
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -395,7 +391,7 @@ def _routes(app: FastAPI) -> None:
     @app.get("/readyz", response_model=Readiness, tags=["health"], responses={503: {"model": Readiness}})
     async def readyz(view: ViewDep) -> JSONResponse:
         """Readiness: the vehicle link is up and the control loop is ticking."""
-        link = view.rover.status().get("link") == "up"
+        link = view.rover.status()["link"] == "up"
         loop = view.loop_alive()
         ok = link and loop
         detail = "" if ok else ", ".join(x for x, bad in (("driver not connected", not link),

@@ -20,7 +20,7 @@ from prometheus_client import CollectorRegistry, Histogram, generate_latest
 from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, Metric
 from prometheus_client.registry import Collector
 
-from .adapter import RoverView, counter
+from .adapter import RoverView
 
 CONTENT_TYPE = "text/plain; version=0.0.4; charset=utf-8"
 # Ten buckets a decade (steps of about 1.26x) from 0.1 ms to 0.1 s, where a tick's work lies:
@@ -39,9 +39,7 @@ class TickSampler:
         self._ticks = 0
 
     def __call__(self) -> None:
-        ls = self.view.loop_stats()
-        if ls is None:
-            return
+        ls = self.view.rover.loop_stats
         ticks = int(ls.ticks)
         new = ticks - self._ticks
         self._ticks = ticks
@@ -64,13 +62,12 @@ class RoverCollector(Collector):
         view = self.view
         labels = ["rover"]
         me = [view.id]
-        ls = view.loop_stats()
-        if ls is not None:
-            yield _counter("rover_control_ticks", "control ticks run", labels, me, ls.ticks)
-            yield _counter("rover_control_missed_ticks", "control ticks skipped because the loop woke late", labels, me,
-                           ls.missed)
-            yield _counter("rover_control_tick_errors", "control ticks that raised (the rover held)", labels, me,
-                           ls.errors)
+        ls = view.rover.loop_stats
+        yield _counter("rover_control_ticks", "control ticks run", labels, me, ls.ticks)
+        yield _counter("rover_control_missed_ticks", "control ticks skipped because the loop woke late", labels, me,
+                       ls.missed)
+        yield _counter("rover_control_tick_errors", "control ticks that raised (the rover held)", labels, me,
+                       ls.errors)
         status = view.rover.status()
         metric = status.get("metric") or {}
         for name, key, doc in (("rover_ergodic_metric", "value", "ergodic metric E of the team's coverage"),
@@ -111,7 +108,7 @@ class RoverCollector(Collector):
                        self.ws_dropped())
 
     def _gossip(self, status: dict[str, Any]) -> Iterator[Metric]:
-        snap = self.view.gossip_stats(status)
+        snap = self.view.gossip_stats()
         if snap is None:
             return
         me = [self.view.id]
@@ -136,9 +133,9 @@ class RoverCollector(Collector):
         yield acc
 
 
-def _counter(name: str, doc: str, labels: list[str], values: list[str], v: Any) -> CounterMetricFamily:
+def _counter(name: str, doc: str, labels: list[str], values: list[str], v: float) -> CounterMetricFamily:
     c = CounterMetricFamily(name, doc, labels=labels)
-    c.add_metric(values, float(counter(v) if not isinstance(v, (int, float)) else v))
+    c.add_metric(values, float(v))
     return c
 
 

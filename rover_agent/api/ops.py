@@ -20,16 +20,13 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from .adapter import Change, RoverView, change_of
+from ..rover.ledger import ChangeResult
+from .adapter import Change, RoverView
 from .models import DetectionIn, MarkerIn, ObstacleIn, TargetBody
 from .settings import ApiSettings
 
 # A body this small is validated inline; a thread hop costs more than the work.
 INLINE_BYTES = 64 * 1024
-
-# One cell of constant density: the uniform target over the whole field.
-UNIFORM_TARGET: dict[str, Any] = {"grid": {"width": 1, "height": 1, "data": [1.0]}}
-
 
 class ApiError(Exception):
     """A refused request: HTTP status, one-line ``detail`` naming the problem, per-field errors."""
@@ -125,10 +122,10 @@ class Operations:
         Clearing never leaves the team without a target (which would hold every rover): the
         operator's "clear" means "stop favouring anywhere", as it did in the paper's app.
         """
-        return await self.deploy_json(UNIFORM_TARGET)
+        return self._checked(await self.view.rover.clear_target())
 
-    def _checked(self, result: Any) -> Change:
-        change = change_of(result, self.view.id)
+    def _checked(self, result: ChangeResult) -> Change:
+        change = Change.of(result)
         if not change.applied:
             raise ApiError(409, f"not applied: {change.reason or 'declined by the rover'}")
         return change
@@ -258,10 +255,9 @@ class Operations:
         doc: dict[str, Any] = {"detector": detector, "tag_id": d.tag_id, "kind": d.kind, "x": x, "y": y,
                                "lat": lat, "lon": lon, "t": time.time(), "marker_kind": marker_kind,
                                "marker_id": None, "shared": False}
-        record = getattr(self.view.rover, "add_detection", None)
-        if marker_kind is not None and callable(record) and detector == self.view.id:
+        if marker_kind is not None and detector == self.view.id:
             try:
-                await record(d.tag_id, marker_kind, x, y)
+                await self.view.rover.add_detection(d.tag_id, marker_kind, x, y)
                 doc["shared"] = True
             except ValueError as exc:
                 raise ApiError(422, f"detection: {exc}") from None
@@ -280,7 +276,7 @@ class Operations:
     def all_detections(self) -> list[dict[str, Any]]:
         """Detections reported here, and those the rover holds (its own and its team's)."""
         out = dict(self.detections)
-        for rec in getattr(self.view.rover.state, "detections", ()):
+        for rec in self.view.rover.state.detections:
             key = (rec.detector, rec.tag_id)
             if key in out:
                 continue

@@ -11,10 +11,13 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-from typing import Any
+from typing import TYPE_CHECKING
 
 import uvicorn
 from fastapi import FastAPI
+
+if TYPE_CHECKING:
+    from ..rover import Rover
 
 log = logging.getLogger("rover_agent.api")
 
@@ -69,7 +72,7 @@ async def serve(app: FastAPI, host: str, port: int, *, log_level: str = "warning
     log.info("operator API on %s:%d stopped", host, port)
 
 
-def attach(rover: Any, *, gossip: Any = None) -> FastAPI:
+def attach(rover: Rover) -> FastAPI:
     """Build the API from ``rover.config`` and register it as the rover's ``api`` task.
 
     The token comes from the config (``--token`` / ``ROVER_AGENT_TOKEN``); listening beyond
@@ -77,17 +80,12 @@ def attach(rover: Any, *, gossip: Any = None) -> FastAPI:
     the rover keeps driving its last target if the API fails, and the supervisor restarts it.
     """
     from .app import create_app
-    from .settings import ApiSettings, check_bind, parse_rules
+    from .settings import ApiSettings, check_bind
 
     cfg = rover.config
-    token = cfg.token.get_secret_value() if getattr(cfg, "token", None) is not None else None
-    check_bind(cfg.http_host, token, bool(getattr(cfg, "insecure", False)))
-    origins = getattr(cfg, "allowed_origins", None)
-    settings = ApiSettings(
-        token=token,
-        detection_rules=parse_rules(getattr(cfg, "detection_rules", "") or ""),
-        allowed_origins=tuple(o.strip().rstrip("/") for o in origins.split(",") if o.strip()) if origins else None,
-    )
-    app = create_app(rover, settings=settings, gossip=gossip)
+    token = cfg.token.get_secret_value() if cfg.token is not None else None
+    check_bind(cfg.http_host, token, cfg.insecure)
+    settings = ApiSettings(token=token, detection_rules=cfg.rules, allowed_origins=cfg.origins)
+    app = create_app(rover, settings=settings)
     rover.add_task("api", lambda: serve(app, cfg.http_host, cfg.http_port))
     return app

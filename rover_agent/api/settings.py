@@ -6,6 +6,8 @@ import ipaddress
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..config import parse_detection_rules as parse_rules
+
 MiB = 1024 * 1024
 
 
@@ -41,17 +43,6 @@ class ApiSettings:
                 raise ValueError(f"detection rule {kind!r} -> {marker!r}: the marker kind must be 'ee' or 'dd'")
         if self.token is not None and len(self.token) < 16:
             raise ValueError("token must be at least 16 characters")
-
-
-def parse_rules(text: str) -> dict[str, str]:
-    """``"ied=dd,hvt=ee"`` -> ``{"ied": "dd", "hvt": "ee"}`` (for a config string)."""
-    rules: dict[str, str] = {}
-    for item in filter(None, (s.strip() for s in text.split(","))):
-        kind, sep, marker = item.partition("=")
-        if not sep or marker.strip() not in ("ee", "dd") or not kind.strip():
-            raise ValueError(f"detection rule {item!r}: expected KIND=ee or KIND=dd")
-        rules[kind.strip()] = marker.strip()
-    return rules
 
 
 def check_bind(host: str, token: str | None, insecure: bool) -> None:

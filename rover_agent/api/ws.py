@@ -74,7 +74,7 @@ class Hub:
         rover's saved state (a new ``RoverState``) makes a fresh one at once.
         """
         now = time.monotonic()
-        state = getattr(self.view.rover, "state", None)
+        state = self.view.rover.state
         cached = self._snapshot
         if cached is None or cached[1] is not state or now - cached[0] >= self.settings.snapshot_interval_s * 0.5:
             text = json.dumps(self.view.snapshot(), allow_nan=False, default=_jsonable)

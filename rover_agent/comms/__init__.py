@@ -13,8 +13,8 @@ from .gossip import (
     PeerInfo,
     PeerTable,
     command_newer,
-    next_version,
 )
+from ..vocabulary import next_version
 from .wire import (
     MAX_DATAGRAM,
     PROTOCOL_VERSION,

@@ -20,7 +20,8 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from .gossip import Gossip, GossipConfig, command_newer, next_version
+from ..vocabulary import next_version
+from .gossip import Gossip, GossipConfig, command_newer
 from .wire import (
     CommandAction,
     CommandMsg,

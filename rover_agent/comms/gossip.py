@@ -115,11 +115,6 @@ def command_newer(msg: CommandMsg, current: CommandMsg | None) -> bool:
     return current is None or msg.order > current.order
 
 
-def next_version(current: Version | None, origin: str) -> Version:
-    """The Lamport version for a change this rover originates, given the newest one it knows."""
-    return (current or Version()).next(origin)
-
-
 # ----------------------------------------------------------------------------- peers
 
 

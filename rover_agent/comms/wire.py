@@ -38,21 +38,27 @@ from typing import Any, ClassVar, Final, Literal, TypeAlias
 from cryptography.exceptions import InvalidTag
 from cryptography.hazmat.primitives.ciphers.aead import ChaCha20Poly1305
 
+from ..vocabulary import (
+    MAX_DATAGRAM,
+    MAX_K,
+    MAX_MARKER_ID,
+    MAX_NAME,
+    MAX_OBSTACLE_ID,
+    MAX_OBSTACLE_VERTICES,
+    MAX_SHORT,
+    CommandWord,
+    MarkerKind,
+    Version,
+)
+
 MAGIC: Final = b"RA"
 # 2: STATE carries the obstacle set version, and OBSTACLES exists. A rover of another
 # version refuses each datagram as bad_version rather than misreading it.
 PROTOCOL_VERSION: Final = 2
-MAX_DATAGRAM: Final = 1200
 KEY_BYTES: Final = 32
 NONCE_BYTES: Final = 12
 TAG_BYTES: Final = 16
 CRC_BYTES: Final = 4
-MAX_NAME: Final = 64  # rover ids and team names, as the daemon's configuration allows
-MAX_SHORT: Final = 16  # role and mode words
-MAX_MARKER_ID: Final = 32
-MAX_K: Final = 16
-MAX_OBSTACLE_ID: Final = 32
-MAX_OBSTACLE_VERTICES: Final = 64
 FLAG_SEALED: Final = 0x01
 
 _NAME_RE: Final = re.compile(rb"[A-Za-z0-9][A-Za-z0-9._-]*\Z")
@@ -117,27 +123,23 @@ class CommandAction(enum.IntEnum):
     STOP = 3
 
 
+def command_action(word: CommandWord) -> CommandAction:
+    """The wire code of an operator's command word."""
+    return CommandAction[word.upper()]
+
+
+def command_word(action: CommandAction) -> CommandWord:
+    """The operator's command word a wire code stands for."""
+    return action.name.lower()  # type: ignore[return-value]  # RESUME/RECALL/STOP are the words
+
+
 class MarkerAction(enum.IntEnum):
     ADD = 1  # add or move
     REMOVE = 2
 
 
-MarkerKind: TypeAlias = Literal["ee", "dd"]
 _MARKER_KINDS: Final[dict[str, int]] = {"ee": 1, "dd": 2}
 _MARKER_NAMES: Final[dict[int, MarkerKind]] = {1: "ee", 2: "dd"}
-
-
-@dataclass(frozen=True, order=True)
-class Version:
-    """A Lamport version: counter first, the origin rover's id breaking ties between rovers
-    that issued the same counter concurrently. Totally ordered, identical on every rover."""
-
-    counter: int = 0
-    origin: str = ""
-
-    def next(self, origin: str) -> Version:
-        """The version a rover that knows ``self`` issues for its next change."""
-        return Version(self.counter + 1, origin)
 
 
 # ----------------------------------------------------------------------------- messages

@@ -17,7 +17,7 @@ from fastapi import FastAPI
 from rover_agent.api import attach, check_bind, parse_rules, serve
 from rover_agent.api import ctl
 from rover_agent.config import RoverConfig
-from rover_agent.daemon import Rover, make_driver
+from rover_agent.rover import Rover, make_driver
 
 
 def run_ctl(live: Live, *argv: str, token: str | None = TOKEN) -> int:
@@ -167,7 +167,7 @@ def test_static_ui_is_served_at_the_root(live: Live, tmp_path: Path) -> None:
     assert _asgi_get(live, app, "/api/status").json()["id"] == "r1"  # the API still wins over the mount
 
 
-def test_gossip_counters_reach_metrics(live: Live) -> None:
+def test_gossip_counters_reach_metrics(live: Live, monkeypatch: pytest.MonkeyPatch) -> None:
     from collections import Counter
     from types import SimpleNamespace
 
@@ -177,7 +177,8 @@ def test_gossip_counters_reach_metrics(live: Live) -> None:
     from rover_agent.comms.gossip import GossipStats
 
     stats = GossipStats(packets_in=5, packets_out=7, rejected=Counter({"auth_failed": 2, "replay": 1}))
-    app = create_app(live.rover, token=TOKEN, gossip=SimpleNamespace(stats=stats))
+    monkeypatch.setattr(live.rover.link, "gossip", SimpleNamespace(stats=stats))  # the endpoint's counters
+    app = create_app(live.rover, token=TOKEN)
     fams = {f.name: f for f in text_string_to_metric_families(_asgi_get(live, app, "/metrics").text)}
     assert fams["rover_gossip_packets_in"].samples[0].value == 5
     assert fams["rover_gossip_packets_out"].samples[0].value == 7

@@ -84,7 +84,7 @@ def test_add_in_metres_and_latlon_replace_and_delete(live: Live, http: httpx.Cli
     assert r.status_code == 200 and r.json()["applied"]
     assert made not in ids(http)
     # The planner steers by the edited set: its map now has the two remaining buildings.
-    assert live.rover._omaps[1].n_polygons == 2
+    assert live.rover.control.steering.raw.n_polygons == 2
 
 
 @pytest.mark.parametrize(

@@ -77,7 +77,7 @@ def test_the_app_draws_a_configured_building_adds_one_and_long_press_removes_it(
         for (x, y), (ex, ey) in zip(shed["polygon"], corners):
             assert abs(x - ex) < 2.0 and abs(y - ey) < 2.0
         # The rover's planner has it, and the map shows it once the rover's snapshot does.
-        assert live.rover._omaps[1].n_polygons == 2
+        assert live.rover.control.steering.raw.n_polygons == 2
         wait_for(lambda: is_building(base_pixel(page, 42, 90)), 10, "the new building on the map")
         shots(page, "added", keep=True)
 

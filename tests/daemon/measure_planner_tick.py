@@ -22,7 +22,7 @@ from typing import Any
 import pymap3d
 
 from rover_agent.config import DEFAULT_FIELD, RoverConfig
-from rover_agent.daemon import Rover, make_driver
+from rover_agent.rover import Rover, make_driver
 
 
 def geo(x: float, y: float) -> list[float]:

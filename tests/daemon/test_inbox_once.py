@@ -17,7 +17,7 @@ from daemon_helpers import Daemons, corner_drawing, field_corners, read_status, 
 
 from rover_agent.comms.wire import Version
 from rover_agent.config import RoverConfig
-from rover_agent.daemon import Rover, make_driver
+from rover_agent.rover import Rover, make_driver
 from rover_agent.state import InboxStamp, RoverState, StateStore, parse_target
 
 
@@ -128,7 +128,9 @@ def test_the_same_file_dropped_again_later_is_applied(tmp_path: Path) -> None:
 @pytest.mark.parametrize("body, check", [
     ({"command": "stop"}, lambda s: (s.command.kind, s.command.version) == ("stop", 1)),
     ({"marker": {"kind": "dd", "x": 10, "y": 10, "id": "m1"}}, lambda s: s.markers_version.counter == 1),
-    ({"clear_target": True}, lambda s: s.target is None and s.target_version.counter == 1),
+    # Clear is uniform exploration: a new flat target, as DELETE /api/target.
+    ({"clear_target": True}, lambda s: s.target is not None and s.target.kind == "grid" and s.target.width == 1
+     and s.target_version.counter == 1),
 ])
 def test_every_kind_of_inbox_change_is_exactly_once(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                                     body: dict[str, Any], check: Callable[[RoverState], bool]) -> None:

@@ -17,7 +17,8 @@ from daemon_helpers import clean_env, field_corners, run_cli
 
 from rover_agent.comms.wire import Codec, ObstaclesMsg, StateMsg, Version
 from rover_agent.config import ConfigError, RoverConfig, load_config
-from rover_agent.daemon import Rover, grow_polygon, make_driver
+from rover_agent.rover import Rover, make_driver
+from rover_agent.rover.obstacles import grow_polygon
 
 SW = (40.08, -88.22)
 KEY = bytes(range(32))
@@ -191,10 +192,10 @@ def test_a_peer_in_the_way_is_avoided_as_a_disc(tmp_path: Path) -> None:
     rover = make_rover(tmp_path, safety_radius=2.0)
     here = np.array([[20.0, 20.0]])
     plan = np.tile([[[2.0, 0.0]]], (1, rover.controller.config.horizon, 1))
-    free = rover._local_plan(here, plan, time.monotonic())
+    free = rover.control.local_plan(here, plan, time.monotonic())
     assert free == (2.0, 0.0) and rover.planner_stats.ticks == 0
     rover.peer_update("r2", team="blue", ck=None, position=(22.5, 20.0), velocity=(0.0, 0.0))
-    vx, vy = rover._local_plan(here, plan, time.monotonic())
+    vx, vy = rover.control.local_plan(here, plan, time.monotonic())
     dt = rover.controller.config.dt
     after = here[0] + np.array([vx, vy]) * dt
     assert math.dist(after, (22.5, 20.0)) >= 2.0
@@ -222,7 +223,7 @@ def test_an_edited_set_travels_one_datagram_and_the_newest_wins(tmp_path: Path) 
         assert isinstance(wire, ObstaclesMsg)
         assert await b.on_obstacles(wire)
         assert [o.id for o in b.obstacles] == ["tent"] and b.state.obstacles_version == Version(2, "a")
-        assert b._omaps[1].n_polygons == 1
+        assert b.control.steering.raw.n_polygons == 1
         assert not await b.on_obstacles(wire)  # not newer
         assert not await other_team.on_obstacles(wire)
         # A newer edit on b comes back to a the same way, and its heartbeat says so.
@@ -239,7 +240,7 @@ def test_an_edited_set_travels_one_datagram_and_the_newest_wins(tmp_path: Path) 
     again = make_rover(tmp_path / "b", id="b", obstacles=[{"id": "wall", "polygon": building(*WALL)}])
     assert sorted(o.id for o in again.obstacles) == ["shed", "tent"]
     assert again.state.obstacles_version == Version(3, "b")
-    assert again._omaps[1].n_polygons == 2
+    assert again.control.steering.raw.n_polygons == 2
     again.log.close()
 
 
@@ -303,8 +304,8 @@ def test_a_rover_in_the_clearance_band_still_gets_out_and_one_inside_a_building_
     rover = make_rover(tmp_path, obstacles=[{"id": "wall", "polygon": building(*WALL)}], obstacle_clearance=1.0)
     plan = np.tile([[[-2.0, 0.0]]], (1, rover.controller.config.horizon, 1))  # the controller wants west
     # 0.5 m from the wall: inside the grown outline, outside the real one.
-    band = rover._local_plan(np.array([[WALL[0] - 0.5, 20.0]]), plan, time.monotonic())
+    band = rover.control.local_plan(np.array([[WALL[0] - 0.5, 20.0]]), plan, time.monotonic())
     assert band[0] < 0 and rover.status()["planner"]["state"] != "inside"
-    rover._local_plan(np.array([[28.0, 20.0]]), plan, time.monotonic())
+    rover.control.local_plan(np.array([[28.0, 20.0]]), plan, time.monotonic())
     assert rover.status()["planner"]["state"] == "inside"
     rover.log.close()

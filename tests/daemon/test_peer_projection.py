@@ -18,7 +18,7 @@ from rover_agent.comms.wire import StateMsg
 from rover_agent.config import RoverConfig
 from rover_agent.control.field import Field
 from rover_agent.control.field import GeoProjector
-from rover_agent.daemon import NO_FIX, Rover, make_driver
+from rover_agent.rover import NO_FIX, Rover, make_driver
 
 SW = (40.08, -88.22)  # rover A's south-west corner
 
@@ -73,7 +73,7 @@ def test_two_rovers_with_different_corners_see_each_other_where_they_really_are(
             b.on_peer_state(a_says, time.monotonic())
             seen["a_status"] = a.status()["peers"]
             seen["b_status"] = b.status()["peers"]
-            seen["a_neighbours"] = a._neighbours(np.array([[28.0, 20.0]]), time.monotonic())[0]
+            seen["a_neighbours"] = a.control.neighbours(np.array([[28.0, 20.0]]), time.monotonic())[0]
         finally:
             for r in (a, b):
                 r.request_stop()
@@ -99,7 +99,7 @@ def test_the_planner_avoids_the_peers_true_position_not_its_reported_one(tmp_pat
     here = np.array([[20.0, 20.0]])
     plan = np.tile([[[2.0, 0.0]]], (1, rover.controller.config.horizon, 1))
     rover.on_peer_state(heartbeat("r2", ground_xy=(22.5, 20.0), reported=(50.0, 2.0)), time.monotonic())
-    vx, vy = rover._local_plan(here, plan, time.monotonic())
+    vx, vy = rover.control.local_plan(here, plan, time.monotonic())
     after = here[0] + np.array([vx, vy]) * rover.controller.config.dt
     assert math.dist(after, (22.5, 20.0)) >= 2.0
     assert (vx, vy) != (2.0, 0.0) and rover.status()["planner"]["neighbours"] == 1
@@ -118,7 +118,7 @@ def test_a_peer_on_a_neighbouring_field_is_kept_but_not_pulled_onto_this_fields_
     rover.peers["far"].velocity = (-1.0, 0.0)  # even heading this way, it is 5 km off
     here = np.array([[59.0, 20.0]])
     plan = np.tile([[[0.0, 2.0]]], (1, rover.controller.config.horizon, 1))
-    assert rover._local_plan(here, plan, time.monotonic()) == (0.0, 2.0)
+    assert rover.control.local_plan(here, plan, time.monotonic()) == (0.0, 2.0)
     assert rover.planner_stats.ticks == 0 and rover.status()["planner"]["neighbours"] == 0
     [peer] = rover.status()["peers"]
     assert peer["placed_by"] == "gps" and not peer["lost"]

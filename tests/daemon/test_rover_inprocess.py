@@ -14,7 +14,8 @@ import numpy as np
 from daemon_helpers import corner_drawing, field_corners
 
 from rover_agent.config import RoverConfig
-from rover_agent.daemon import Rover, make_driver
+from rover_agent.vocabulary import Version
+from rover_agent.rover import Rover, make_driver
 
 
 def make_rover(tmp_path: Path, **overrides: Any) -> Rover:
@@ -62,7 +63,7 @@ def test_no_target_holds_then_target_drives(tmp_path: Path) -> None:
         assert json.loads((tmp_path / "state.json").read_text())["target"]["version"] == 1
         other = await rover.apply_target({**corner_drawing(), "team": "red"})
         assert not other.applied and "team" in other.reason
-        old = await rover.apply_target(corner_drawing(corner="sw"), version=1)
+        old = await rover.apply_target(corner_drawing(corner="sw"), version=Version(1, rover.config.id))
         assert not old.applied and rover.status()["target"]["version"] == 1
 
     with_rover(tmp_path, body)
@@ -80,7 +81,7 @@ def test_stop_recall_resume(tmp_path: Path) -> None:
         await until(lambda: reason(rover) == "recalled: at home", 5.0, "back home")
         pos = rover.status()["position"]
         assert math.hypot(pos["x"] - home[0], pos["y"] - home[1]) <= rover.config.home_tolerance_m + 0.5
-        stale = await rover.command("resume", version=1)
+        stale = await rover.command("resume", version=Version(1, rover.config.id))
         assert not stale.applied and rover.status()["command"] == "recall"
         assert (await rover.command("resume")).applied
         await until(lambda: reason(rover) == "following the controller", 1.0, "driving again")
@@ -128,13 +129,13 @@ def test_stale_telemetry_holds_until_the_driver_is_back(tmp_path: Path) -> None:
 def test_team_coverage_uses_fresh_teammates_only(tmp_path: Path) -> None:
     async def body(rover: Rover) -> None:
         await rover.apply_target(corner_drawing())
-        await until(lambda: rover.own_coverage()["ck"] is not None, 2.0, "own coverage")
-        ck = rover.own_coverage()["ck"]
+        await until(lambda: rover.control.own_ck() is not None, 2.0, "own coverage")
+        ck = rover.control.own_ck()
         now = time.monotonic()
-        rover.peer_update("r2", team="blue", ck=ck, target_version=1, position=(10.0, 10.0))
-        rover.peer_update("r3", team="blue", ck=ck, target_version=1, stamp=now - 120.0)  # silent > dropout
-        rover.peer_update("r4", team="red", ck=ck, target_version=1)  # other team
-        rover.peer_update("r5", team="blue", ck=ck, target_version=0)  # older target
+        rover.peer_update("r2", team="blue", ck=ck, target_version=Version(1, ""), position=(10.0, 10.0))
+        rover.peer_update("r3", team="blue", ck=ck, target_version=Version(1, ""), stamp=now - 120.0)  # silent > dropout
+        rover.peer_update("r4", team="red", ck=ck, target_version=Version(1, ""))  # other team
+        rover.peer_update("r5", team="blue", ck=ck, target_version=Version(0, ""))  # older target
         await until(lambda: rover.status()["team_size"] == 2, 1.0, "team of two")
         peers = {p["id"]: p for p in rover.status()["peers"]}
         assert peers["r3"]["lost"] and not peers["r2"]["lost"]
@@ -146,13 +147,13 @@ def test_team_coverage_uses_fresh_teammates_only(tmp_path: Path) -> None:
 def test_target_change_resets_coverage_and_metric_max(tmp_path: Path) -> None:
     async def body(rover: Rover) -> None:
         await rover.apply_target(corner_drawing())
-        await until(lambda: rover.own_coverage()["duration_s"] > 5.0, 3.0, "coverage building up")
+        await until(lambda: rover.control.coverage_duration > 5.0, 3.0, "coverage building up")
         await until(lambda: (rover.status()["metric"]["normalized"] or 1.0) < 0.95, 3.0, "metric falling")
         await rover.apply_target(corner_drawing(corner="sw"))
-        assert rover.own_coverage()["duration_s"] == 0.0
+        assert rover.control.coverage_duration == 0.0
         assert rover.status()["metric"]["normalized"] is None
         await until(lambda: rover.status()["metric"]["normalized"] is not None, 1.0, "metric restarted")
-        assert rover.own_coverage()["duration_s"] < 2.0
+        assert rover.control.coverage_duration < 2.0
 
     with_rover(tmp_path, body)
 

@@ -23,7 +23,7 @@ import pytest
 
 from .conftest import VehicleProc, child_env, free_udp_port, record
 
-daemon = pytest.importorskip("rover_agent.daemon", reason="the rover daemon is not in this build")
+daemon = pytest.importorskip("rover_agent.rover", reason="the rover daemon is not in this build")
 
 
 def read_status(state_dir: Path) -> dict[str, Any] | None:

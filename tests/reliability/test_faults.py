@@ -32,7 +32,7 @@ from typing import Any
 import pytest
 
 from rover_agent.config import RoverConfig
-from rover_agent.daemon import Rover, make_driver
+from rover_agent.rover import Rover, make_driver
 from rover_agent.state import RoverState, StateStore, parse_target
 from tests.netns import netns_unavailable
 

@@ -24,7 +24,7 @@ from rover_agent.comms.wire import (
     Version,
 )
 from rover_agent.config import RoverConfig
-from rover_agent.daemon import Rover, make_driver
+from rover_agent.rover import Rover, make_driver
 from rover_agent.safety import CommandState, apply_command
 
 from .test_swarm_daemons import drawing
@@ -144,15 +144,19 @@ def test_peer_states_feed_fusion_forecast_and_status(tmp_path: Path) -> None:
         for m in (mate, other_team, stale_target):
             rover.on_peer_state(m, now)
         own = np.zeros((10, 10))
-        team, n, forecast = rover._team_view(own, now + 1.0)
-        assert n == 2 and np.allclose(team, np.array(ck).reshape(10, 10) / 2)
-        assert forecast is not None and forecast.shape == (10, 10)
-        assert rover._team_view(own, now + 10.0)[1] == 1  # silent > dropout: out of fusion
+
+        def team_size(at: float) -> int:
+            return int(rover.peers.team_view(own, at, tv).size[0])
+
+        view = rover.peers.team_view(own, now + 1.0, tv)
+        assert team_size(now + 1.0) == 2 and np.allclose(view.ck[0], np.array(ck).reshape(10, 10) / 2)
+        assert view.forecast is not None and view.forecast[0].shape == (10, 10)
+        assert team_size(now + 10.0) == 1  # silent > dropout: out of fusion
         rover.on_peer_lost("r2")  # what gossip says once it is silent > dropout
-        assert rover._team_view(own, now + 1.0)[1] == 1
+        assert team_size(now + 1.0) == 1
         assert {p["id"]: p["lost"] for p in rover.status()["peers"]} == {"r2": True, "r3": False, "x9": False}
         rover.on_peer_state(mate, now + 10.0)  # heard again: back in
-        assert rover._team_view(own, now + 10.5)[1] == 2
+        assert team_size(now + 10.5) == 2
     finally:
         rover.log.close()
 

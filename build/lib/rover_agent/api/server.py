@@ -1,0 +1,93 @@
+"""Serving the app inside the daemon's own event loop.
+
+The rover runs one asyncio task group; the API is one more task in it, not a thread or a
+process, so routes call the rover directly and a change is applied by the same loop that
+runs the controller. uvicorn therefore must not install signal handlers (the daemon owns
+SIGINT/SIGTERM and cancels the task) nor start its own loop.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+from typing import Any
+
+import uvicorn
+from fastapi import FastAPI
+
+log = logging.getLogger("rover_agent.api")
+
+
+class _Server(uvicorn.Server):
+    """A uvicorn server that leaves signals to its host."""
+
+    @contextlib.contextmanager
+    def capture_signals(self):  # type: ignore[no-untyped-def,override]
+        yield
+
+
+def make_server(app: FastAPI, host: str, port: int, *, log_level: str = "warning") -> uvicorn.Server:
+    config = uvicorn.Config(
+        app, host=host, port=port, lifespan="on", log_level=log_level, access_log=False,
+        # Every client gets the same pushes: compressing each copy per connection would cost
+        # the event loop (and so the control loop) more than the bytes it saves on a LAN.
+        ws_max_size=4 * 1024 * 1024, ws_ping_interval=20.0, ws_ping_timeout=20.0, ws_per_message_deflate=False,
+        timeout_graceful_shutdown=2, server_header=False,
+    )
+    return _Server(config)
+
+
+async def _serve_once(server: uvicorn.Server, host: str, port: int) -> None:
+    try:
+        await server.serve()
+    except SystemExit:
+        # uvicorn exits the process when it cannot bind or its lifespan fails; inside the
+        # daemon that must be an ordinary, supervised failure of this one task instead.
+        raise OSError(f"operator API could not start on {host}:{port} (address in use?)") from None
+    if not server.started:
+        raise OSError(f"operator API could not listen on {host}:{port}")
+
+
+async def serve(app: FastAPI, host: str, port: int, *, log_level: str = "warning") -> None:
+    """Run the app until cancelled, in the running loop; OSError if it cannot listen.
+
+    On cancellation the server is asked to exit (open websockets closed, at most 2 s of
+    grace) and the cancellation then propagates, as a task-group member's should. The
+    server runs in its own task so that a cancel lets it shut down instead of cutting it off
+    mid-request, and its listening socket is always closed.
+    """
+    server = make_server(app, host, port, log_level=log_level)
+    task = asyncio.ensure_future(_serve_once(server, host, port))
+    try:
+        await asyncio.shield(task)
+    except asyncio.CancelledError:
+        server.should_exit = True
+        with contextlib.suppress(BaseException):
+            await asyncio.wait_for(task, 3.0)
+        raise
+    log.info("operator API on %s:%d stopped", host, port)
+
+
+def attach(rover: Any, *, gossip: Any = None) -> FastAPI:
+    """Build the API from ``rover.config`` and register it as the rover's ``api`` task.
+
+    The token comes from the config (``--token`` / ``ROVER_AGENT_TOKEN``); listening beyond
+    loopback without one is refused (ValueError) unless ``insecure``. Not a critical task:
+    the rover keeps driving its last target if the API fails, and the supervisor restarts it.
+    """
+    from .app import create_app
+    from .settings import ApiSettings, check_bind, parse_rules
+
+    cfg = rover.config
+    token = cfg.token.get_secret_value() if getattr(cfg, "token", None) is not None else None
+    check_bind(cfg.http_host, token, bool(getattr(cfg, "insecure", False)))
+    origins = getattr(cfg, "allowed_origins", None)
+    settings = ApiSettings(
+        token=token,
+        detection_rules=parse_rules(getattr(cfg, "detection_rules", "") or ""),
+        allowed_origins=tuple(o.strip().rstrip("/") for o in origins.split(",") if o.strip()) if origins else None,
+    )
+    app = create_app(rover, settings=settings, gossip=gossip)
+    rover.add_task("api", lambda: serve(app, cfg.http_host, cfg.http_port))
+    return app

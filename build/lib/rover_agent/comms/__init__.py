@@ -1,0 +1,46 @@
+"""Swarm communication: the authenticated wire format and the gossip transport.
+
+``wire`` turns messages into datagrams of at most 1,200 bytes and any bytes back into one
+message or one ``Rejected``; ``gossip`` spreads them over UDP multicast (or a unicast peer
+list) and talks to the rover only through the ``GossipHost`` protocol, so it owns no state.
+"""
+
+from .gossip import (
+    Gossip,
+    GossipConfig,
+    GossipHost,
+    GossipStats,
+    PeerInfo,
+    PeerTable,
+    command_newer,
+    next_version,
+)
+from .wire import (
+    MAX_DATAGRAM,
+    PROTOCOL_VERSION,
+    Codec,
+    CommandAction,
+    CommandMsg,
+    DetectionMsg,
+    MarkerAction,
+    MarkerInfo,
+    MarkerMsg,
+    Reason,
+    Rejected,
+    ReplayGuard,
+    StateMsg,
+    TargetMsg,
+    Version,
+    WireError,
+    decode,
+    encode,
+    new_boot_id,
+    parse_key,
+)
+
+__all__ = [
+    "MAX_DATAGRAM", "PROTOCOL_VERSION", "Codec", "CommandAction", "CommandMsg", "DetectionMsg", "Gossip",
+    "GossipConfig", "GossipHost", "GossipStats", "MarkerAction", "MarkerInfo", "MarkerMsg", "PeerInfo", "PeerTable",
+    "Reason", "Rejected", "ReplayGuard", "StateMsg", "TargetMsg", "Version", "WireError", "command_newer", "decode",
+    "encode", "new_boot_id", "next_version", "parse_key",
+]

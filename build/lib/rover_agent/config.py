@@ -1,0 +1,563 @@
+"""One rover's configuration, validated before anything starts.
+
+Every field can come from four places. When a field is given in more than one, the first of
+these wins:
+
+1. a command-line flag of ``rover-agent run`` (``--http-port 8081``; ``_`` becomes ``-``),
+2. an environment variable ``ROVER_AGENT_<FIELD>`` (``ROVER_AGENT_HTTP_PORT=8081``; the
+   name is not case-sensitive),
+3. the config file named by ``--config FILE`` (or ``ROVER_AGENT_CONFIG``): TOML when the
+   name ends in ``.toml``, YAML when it ends in ``.yaml`` or ``.yml``; keys are the field
+   names, all at the top level,
+4. the defaults below (an embedded 200 m x 120 m field, the simulated driver).
+
+So a file describes the mission, the environment adapts it to one machine (a container's
+id, its port), and a flag overrides both for one run. ``examples/rover.toml`` lists every
+field with its meaning.
+
+An invalid value stops the start with one line naming the field, where it came from and
+what is wrong; unknown keys in a config file are errors too, since a misspelt safety limit
+silently falling back to its default is worse than refusing to start.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import json
+import math
+import os
+import re
+import tomllib
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, ValidationInfo
+from pydantic import Field as PydanticField
+from pydantic import SecretStr, ValidationError, field_validator, model_validator
+from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
+
+from .control import Field
+
+ENV_PREFIX = "ROVER_AGENT_"
+_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
+_HEX64 = re.compile(r"^[0-9a-fA-F]{64}$")
+
+# The embedded demonstration field: 200 m east by 120 m north of farmland in central Illinois.
+MAX_GOSSIP_K = 16  # comms.wire.MAX_K: K * K float32 coefficients must fit one datagram
+DEFAULT_FIELD = {"sw_lat": 40.0800, "sw_lon": -88.2200, "ne_lat": 40.0810807, "ne_lon": -88.2176551}
+
+
+MAX_OBSTACLES = 64
+MAX_OBSTACLE_VERTICES = 64
+OBSTACLE_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,31}$")  # as a marker id: it travels in the same alphabet
+
+
+class ConfigError(ValueError):
+    """A configuration a rover must not start with; ``str()`` is the one line to show."""
+
+
+def _segments_cross(a: tuple[float, float], b: tuple[float, float], c: tuple[float, float],
+                    d: tuple[float, float]) -> bool:
+    """Whether segments a-b and c-d share a point (touching and collinear overlap included)."""
+    def orient(p: tuple[float, float], q: tuple[float, float], r: tuple[float, float]) -> float:
+        return (q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0])
+
+    def on(p: tuple[float, float], q: tuple[float, float], r: tuple[float, float]) -> bool:
+        return min(p[0], q[0]) - 1e-9 <= r[0] <= max(p[0], q[0]) + 1e-9 and \
+            min(p[1], q[1]) - 1e-9 <= r[1] <= max(p[1], q[1]) + 1e-9
+
+    o1, o2, o3, o4 = orient(a, b, c), orient(a, b, d), orient(c, d, a), orient(c, d, b)
+    if ((o1 > 0 > o2) or (o1 < 0 < o2)) and ((o3 > 0 > o4) or (o3 < 0 < o4)):
+        return True
+    return any(abs(o) <= 1e-12 and on(p, q, r) for o, p, q, r in
+               ((o1, a, b, c), (o2, a, b, d), (o3, c, d, a), (o4, c, d, b)))
+
+
+def polygon_problem(points: Sequence[Sequence[float]], lengths: Sequence[float]) -> str | None:
+    """What makes a building outline unusable in a field of ``lengths`` metres, or None.
+
+    The local planner treats outlines as simple polygons inside the field: one that crosses
+    itself has no inside the planner and an operator would agree on, and corners outside
+    the field would put walls where the geofence already is.
+    """
+    if not isinstance(points, Sequence) or len(points) < 3:
+        return f"a polygon needs at least 3 vertices, got {len(points) if isinstance(points, Sequence) else 0}"
+    if len(points) > MAX_OBSTACLE_VERTICES:
+        return f"a polygon has at most {MAX_OBSTACLE_VERTICES} vertices, got {len(points)}"
+    pts: list[tuple[float, float]] = []
+    for i, p in enumerate(points):
+        if not isinstance(p, Sequence) or len(p) != 2:
+            return f"vertex {i} must be a pair of numbers"
+        try:
+            x, y = float(p[0]), float(p[1])
+        except (TypeError, ValueError):
+            return f"vertex {i} must be a pair of numbers"
+        if not (math.isfinite(x) and math.isfinite(y)):
+            return f"vertex {i} is not finite"
+        pts.append((x, y))
+    L1, L2 = float(lengths[0]), float(lengths[1])
+    tol = 1e-6
+    for i, (x, y) in enumerate(pts):
+        if not (-tol <= x <= L1 + tol and -tol <= y <= L2 + tol):
+            return f"vertex {i} at ({x:.1f}, {y:.1f}) m lies outside the {L1:.0f} x {L2:.0f} m field"
+    n = len(pts)
+    for i in range(n):
+        if math.dist(pts[i], pts[i - 1]) < 1e-6:
+            return f"vertex {i} repeats vertex {(i - 1) % n}"
+    for i in range(n):
+        for j in range(i + 1, n):
+            if j == i + 1 or (i == 0 and j == n - 1):
+                continue  # neighbouring edges share a vertex
+            if _segments_cross(pts[i], pts[(i + 1) % n], pts[j], pts[(j + 1) % n]):
+                return f"the polygon crosses itself (edges {i} and {j})"
+    area2 = sum(pts[i][0] * pts[(i + 1) % n][1] - pts[(i + 1) % n][0] * pts[i][1] for i in range(n))
+    if abs(area2) < 1e-6:
+        return "the polygon has zero area"
+    return None
+
+
+class ObstacleConfig(BaseModel):
+    """A building: an id and its outline as [lat, lon] vertices in degrees, in either order."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    id: str
+    polygon: tuple[tuple[float, float], ...]
+
+    @field_validator("id")
+    @classmethod
+    def _id(cls, value: str) -> str:
+        if not OBSTACLE_ID.match(value):
+            raise ValueError("obstacle id must be 1-32 letters, digits, '.', '_' or '-'")
+        return value
+
+
+def _default_state_dir(rover_id: str) -> Path:
+    base = os.environ.get("XDG_STATE_HOME") or os.path.join(os.path.expanduser("~"), ".local", "state")
+    return Path(base) / "rover-agent" / rover_id
+
+
+class RoverConfig(BaseSettings):
+    """Everything one rover needs to know before it starts; immutable once loaded."""
+
+    model_config = SettingsConfigDict(
+        env_prefix=ENV_PREFIX, case_sensitive=False, extra="forbid", frozen=True
+    )
+
+    # Identity.
+    id: str = "rover-1"
+    team: str = "default"
+    role: Literal["explorer", "dd_blocker"] = "explorer"
+
+    # The field (exploration space and geofence) and the rally point.
+    sw_lat: float = DEFAULT_FIELD["sw_lat"]
+    sw_lon: float = DEFAULT_FIELD["sw_lon"]
+    ne_lat: float = DEFAULT_FIELD["ne_lat"]
+    ne_lon: float = DEFAULT_FIELD["ne_lon"]
+    home_lat: float | None = None
+    home_lon: float | None = None
+
+    # Control.
+    control_rate_hz: float = PydanticField(10.0, gt=0, le=200)
+    K: int = PydanticField(10, ge=2, le=64)
+    horizon: int = PydanticField(15, ge=1, le=1000)
+    max_speed: float = PydanticField(2.0, gt=0, le=20)
+    dropout_s: float = PydanticField(60.0, gt=0)
+    telemetry_timeout_s: float = PydanticField(1.0, gt=0, le=60)
+    target_ttl_s: float | None = PydanticField(None, gt=0)
+    fence_lookahead_s: float = PydanticField(2.0, gt=0, le=30)
+    home_tolerance_m: float = PydanticField(1.5, gt=0)
+
+    # Obstacles: buildings the local planner keeps the rover out of, and other rovers.
+    obstacles: tuple[ObstacleConfig, ...] = ()
+    safety_radius: float = PydanticField(2.0, ge=0, le=100)
+    obstacle_clearance: float = PydanticField(1.0, ge=0, le=50)
+
+    # The vehicle.
+    driver: Literal["sim", "mavsdk"] = "sim"
+    mavlink_url: str = "udpin://0.0.0.0:14540"
+    sim_time_scale: float = PydanticField(1.0, gt=0, le=50)
+
+    # Operator API and swarm communication.
+    http_host: str = "127.0.0.1"
+    http_port: int = PydanticField(8080, ge=1, le=65535)
+    gossip: Literal["auto", "on", "off"] = "auto"
+    gossip_group: str = "239.255.42.99"
+    gossip_port: int = PydanticField(47474, ge=1, le=65535)
+    # 0.0.0.0: the interface the routing table picks for the group (the radio on a rover).
+    gossip_interface: str = "0.0.0.0"
+    gossip_ttl: int = PydanticField(1, ge=0, le=255)
+    gossip_peers: str = ""  # "HOST:PORT,HOST:PORT": unicast instead of multicast
+    gossip_rate_hz: float = PydanticField(2.0, gt=0, le=50)
+    swarm_key: SecretStr | None = None
+    token: SecretStr | None = None
+    insecure: bool = False
+
+    # Files and logs.
+    state_dir: Path | None = None
+    log_format: Literal["text", "json"] = "text"
+    log_level: Literal["debug", "info", "warning", "error"] = "info"
+    trajectory_hz: float = PydanticField(1.0, gt=0, le=50)
+
+    @field_validator("id", "team")
+    @classmethod
+    def _simple_name(cls, value: str) -> str:
+        if not _NAME.match(value):
+            raise ValueError("must be 1-64 letters, digits, '.', '_' or '-', starting with a letter or digit")
+        return value
+
+    @field_validator("obstacles", mode="before")
+    @classmethod
+    def _obstacles_json(cls, value: Any) -> Any:
+        # A flag or an environment variable gives a JSON string.
+        if isinstance(value, str):
+            try:
+                value = json.loads(value) if value.strip() else []
+            except json.JSONDecodeError:
+                raise ValueError('must be a JSON list like [{"id": "hangar", "polygon": [[lat, lon], ...]}]') from None
+        return value
+
+    @field_validator("obstacles")
+    @classmethod
+    def _obstacle_geometry(cls, value: tuple[ObstacleConfig, ...], info: ValidationInfo) -> tuple[ObstacleConfig, ...]:
+        if len(value) > MAX_OBSTACLES:
+            raise ValueError(f"at most {MAX_OBSTACLES} obstacles, got {len(value)}")
+        vertices = sum(len(ob.polygon) for ob in value)
+        if vertices > 4 * MAX_OBSTACLE_VERTICES:
+            raise ValueError(f"at most {4 * MAX_OBSTACLE_VERTICES} vertices in all, got {vertices}")
+        seen: set[str] = set()
+        for ob in value:
+            if ob.id in seen:
+                raise ValueError(f"{ob.id}: the id is used twice")
+            seen.add(ob.id)
+        corners = [info.data.get(k) for k in ("sw_lat", "sw_lon", "ne_lat", "ne_lon")]
+        if any(c is None for c in corners):
+            return value  # the corners' own error is the one to show
+        try:
+            field = Field(*corners)  # type: ignore[arg-type]
+        except ValueError:
+            return value
+        for ob in value:
+            for i, (lat, lon) in enumerate(ob.polygon):
+                if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+                    raise ValueError(f"{ob.id}: vertex {i} is not a [lat, lon] pair in degrees")
+            xy = field.to_local([p[0] for p in ob.polygon], [p[1] for p in ob.polygon]).tolist() if ob.polygon else []
+            problem = polygon_problem(xy, field.lengths)
+            if problem is not None:
+                raise ValueError(f"{ob.id}: {problem}")
+        return value
+
+    @field_validator("swarm_key")
+    @classmethod
+    def _hex_key(cls, value: SecretStr | None) -> SecretStr | None:
+        if value is not None and not _HEX64.match(value.get_secret_value()):
+            raise ValueError("must be 64 hex digits (32 bytes)")
+        return value
+
+    @field_validator("token")
+    @classmethod
+    def _token(cls, value: SecretStr | None) -> SecretStr | None:
+        if value is not None and len(value.get_secret_value()) < 16:
+            raise ValueError("must be at least 16 characters")
+        return value
+
+    @field_validator("gossip_group")
+    @classmethod
+    def _multicast(cls, value: str) -> str:
+        try:
+            address = ipaddress.IPv4Address(value)
+        except ValueError:
+            raise ValueError("must be an IPv4 address") from None
+        if not address.is_multicast:
+            raise ValueError("must be an IPv4 multicast address (224.0.0.0/4)")
+        return value
+
+    @field_validator("gossip_interface")
+    @classmethod
+    def _interface(cls, value: str) -> str:
+        try:
+            ipaddress.IPv4Address(value)
+        except ValueError:
+            if not re.match(r"^[A-Za-z0-9][A-Za-z0-9._@-]{0,14}$", value):
+                raise ValueError("must be an IPv4 address of an interface or an interface name (eth0, wlan0)") from None
+        return value
+
+    @field_validator("gossip_peers", mode="before")
+    @classmethod
+    def _peers(cls, value: Any) -> Any:
+        if isinstance(value, (list, tuple)):
+            value = ",".join(str(v) for v in value)
+        if not isinstance(value, str):
+            return value
+        items = [v.strip() for v in value.split(",") if v.strip()]
+        for item in items:
+            host, sep, port = item.rpartition(":")
+            if not sep or not port.isdigit() or not 1 <= int(port) <= 65535:
+                raise ValueError(f"{item!r}: expected HOST:PORT")
+            try:
+                ipaddress.IPv4Address(host)
+            except ValueError:
+                raise ValueError(f"{item!r}: HOST must be an IPv4 address") from None
+        return ",".join(items)
+
+    @field_validator("mavlink_url")
+    @classmethod
+    def _mavlink_url(cls, value: str) -> str:
+        if not re.match(r"^(udpin|udpout|udp|tcpin|tcpout|tcp|serial)://\S+$", value):
+            raise ValueError("must look like udpin://HOST:PORT, udpout://HOST:PORT, tcpout://HOST:PORT or serial:///dev/X:BAUD")
+        return value
+
+    @model_validator(mode="after")
+    def _geometry(self) -> RoverConfig:
+        try:
+            field = Field(self.sw_lat, self.sw_lon, self.ne_lat, self.ne_lon)
+        except ValueError as exc:
+            raise ValueError(f"field corners: {exc}") from None
+        if (self.home_lat is None) != (self.home_lon is None):
+            raise ValueError("home_lat and home_lon: give both or neither")
+        if (
+            self.home_lat is not None
+            and self.home_lon is not None
+            and not bool(field.contains(field.to_local(self.home_lat, self.home_lon)))
+        ):
+            raise ValueError("home_lat/home_lon: the home point must lie inside the field")
+        home_xy = field.to_local(*self.home)
+        for ob, poly in zip(self.obstacles, self.obstacle_polygons):
+            if _inside(home_xy, poly):
+                raise ValueError(f"obstacles: the home point lies inside {ob.id!r} (RECALL could never get there); move home_lat/home_lon")
+        if self.gossip_enabled:
+            if self.K > MAX_GOSSIP_K:
+                raise ValueError(f"K: the swarm's messages carry at most K = {MAX_GOSSIP_K} (or set gossip = off)")
+            if self.swarm_key is None and not self.insecure and not self.gossip_loopback_only:
+                where = f"peers {self.gossip_peers}" if self.gossip_peers else f"interface {self.gossip_interface}"
+                raise ValueError(
+                    f"swarm_key: required for gossip on a non-loopback network ({where}); "
+                    "give one, or --insecure on a bench, or --gossip off"
+                )
+        return self
+
+    # ------------------------------------------------------------------ derived values
+
+    @property
+    def field(self) -> Field:
+        return Field(self.sw_lat, self.sw_lon, self.ne_lat, self.ne_lon)
+
+    @property
+    def home(self) -> tuple[float, float]:
+        """(lat, lon) of the rally point; the field's centre unless configured."""
+        if self.home_lat is not None and self.home_lon is not None:
+            return self.home_lat, self.home_lon
+        f = self.field
+        lat, lon = f.to_geodetic([f.lengths[0] / 2.0, f.lengths[1] / 2.0])
+        return float(lat), float(lon)
+
+    @property
+    def obstacle_polygons(self) -> list[list[tuple[float, float]]]:
+        """The configured buildings in field metres (east, north of the SW corner)."""
+        f = self.field
+        out = []
+        for ob in self.obstacles:
+            xy = f.to_local([p[0] for p in ob.polygon], [p[1] for p in ob.polygon])
+            out.append([(float(x), float(y)) for x, y in xy])
+        return out
+
+    @property
+    def resolved_state_dir(self) -> Path:
+        return self.state_dir if self.state_dir is not None else _default_state_dir(self.id)
+
+    @property
+    def gossip_enabled(self) -> bool:
+        """Whether this rover joins the swarm.
+
+        ``on``/``off`` say so. ``auto`` (the default) joins when a swarm is configured: a
+        swarm key, ``insecure``, or a ``gossip_interface`` or ``gossip_peers`` given. A rover
+        started with none of them (a bench, a single vehicle) runs alone rather than
+        refusing to start; one that names a network but no key is refused instead, since it
+        would otherwise trust anyone on that network.
+        """
+        if self.gossip != "auto":
+            return self.gossip == "on"
+        asked = {"gossip_interface", "gossip_peers"} & self.model_fields_set
+        return self.swarm_key is not None or self.insecure or bool(asked)
+
+    @property
+    def gossip_peer_addresses(self) -> tuple[tuple[str, int], ...]:
+        out = []
+        for item in filter(None, self.gossip_peers.split(",")):
+            host, _, port = item.rpartition(":")
+            out.append((host, int(port)))
+        return tuple(out)
+
+    @property
+    def gossip_loopback_only(self) -> bool:
+        """True when every gossip datagram stays on this host (no key needed there)."""
+        try:
+            here = ipaddress.IPv4Address(self.gossip_interface).is_loopback
+        except ValueError:
+            here = self.gossip_interface == "lo"
+        # In unicast mode the interface address is also what the socket binds.
+        return here and all(ipaddress.IPv4Address(h).is_loopback for h, _ in self.gossip_peer_addresses)
+
+    @property
+    def swarm_key_bytes(self) -> bytes | None:
+        return bytes.fromhex(self.swarm_key.get_secret_value()) if self.swarm_key else None
+
+    # ------------------------------------------------------------------ sources
+
+    @classmethod
+    def settings_customise_sources(
+        cls,
+        settings_cls: type[BaseSettings],
+        init_settings: PydanticBaseSettingsSource,
+        env_settings: PydanticBaseSettingsSource,
+        dotenv_settings: PydanticBaseSettingsSource,
+        file_secret_settings: PydanticBaseSettingsSource,
+    ) -> tuple[PydanticBaseSettingsSource, ...]:
+        return (init_settings, env_settings, _FileSource(settings_cls))
+
+
+def _inside(xy: Sequence[float], poly: Sequence[Sequence[float]]) -> bool:
+    """Crossing-number test of one point against one polygon."""
+    x, y = float(xy[0]), float(xy[1])
+    hit = False
+    n = len(poly)
+    for i in range(n):
+        (ax, ay), (bx, by) = poly[i], poly[(i + 1) % n]
+        if (ay > y) != (by > y) and x < ax + (y - ay) * (bx - ax) / (by - ay):
+            hit = not hit
+    return hit
+
+
+class _FileSource(PydanticBaseSettingsSource):
+    """The values of the config file being loaded (set by ``load_config``), lowest but defaults."""
+
+    values: Mapping[str, Any] = {}
+
+    def get_field_value(self, field: Any, field_name: str) -> tuple[Any, str, bool]:
+        return self.values.get(field_name), field_name, False
+
+    def __call__(self) -> dict[str, Any]:
+        return dict(self.values)
+
+
+FIELD_NAMES: tuple[str, ...] = tuple(RoverConfig.model_fields)
+
+
+def read_config_file(path: Path) -> dict[str, Any]:
+    """Parse a TOML or YAML config file into field values; ConfigError naming the problem."""
+    suffix = path.suffix.lower()
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise ConfigError(f"config: cannot read {path}: {exc.strerror or exc}") from None
+    try:
+        if suffix == ".toml":
+            data: Any = tomllib.loads(raw.decode("utf-8"))
+        elif suffix in (".yaml", ".yml"):
+            data = yaml.safe_load(raw) or {}
+        else:
+            raise ConfigError(f"config: {path}: expected a .toml, .yaml or .yml file")
+    except (tomllib.TOMLDecodeError, yaml.YAMLError, UnicodeDecodeError) as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ConfigError(f"config: {path} is not valid {suffix[1:].upper()}: {first}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"config: {path}: expected a table of key = value at the top level")
+    by_lower = {name.lower(): name for name in FIELD_NAMES}
+    values: dict[str, Any] = {}
+    for key, value in data.items():
+        name = by_lower.get(str(key).lower())
+        if name is None:
+            raise ConfigError(f"config: {path}: unknown key {key!r}")
+        values[name] = value
+    return values
+
+
+def load_config(
+    config_file: Path | str | None = None, overrides: Mapping[str, Any] | None = None
+) -> RoverConfig:
+    """Merge flags (``overrides``), environment, file and defaults; ConfigError on bad input."""
+    if config_file is None:
+        config_file = os.environ.get(ENV_PREFIX + "CONFIG") or None
+    file_values = read_config_file(Path(config_file)) if config_file else {}
+    flags = {k: v for k, v in (overrides or {}).items() if v is not None}
+    _FileSource.values = file_values
+    try:
+        return RoverConfig(**flags)
+    except ValidationError as exc:
+        raise ConfigError(_one_line(exc, flags, os.environ, config_file)) from None
+    finally:
+        _FileSource.values = {}
+
+
+def _one_line(
+    exc: ValidationError, flags: Mapping[str, Any], env: Mapping[str, str], config_file: Path | str | None
+) -> str:
+    """The first validation error as ``invalid config: FIELD (from SOURCE): REASON``."""
+    lowered_env = {k.lower() for k in env}
+    parts = []
+    for err in exc.errors()[:3]:
+        loc = ".".join(str(p) for p in err.get("loc", ())) or "config"
+        msg = str(err.get("msg", "invalid")).removeprefix("Value error, ")
+        if err.get("type") == "extra_forbidden":
+            msg = "unknown setting"
+        source = ""
+        top = str(err.get("loc", ("",))[0]) if err.get("loc") else loc
+        if top in flags:
+            source = f" (from --{top.replace('_', '-')})"
+        elif (ENV_PREFIX + top).lower() in lowered_env:
+            source = f" (from {ENV_PREFIX}{top.upper()})"
+        elif config_file and top in _FileSource.values:
+            source = f" (from {config_file})"
+        if loc == "config":
+            parts.append(msg)
+        else:
+            parts.append(f"{loc}{source}: {msg}")
+    more = len(exc.errors()) - 3
+    tail = f"; and {more} more" if more > 0 else ""
+    return "invalid config: " + "; ".join(parts) + tail
+
+
+FIELD_HELP: dict[str, str] = {
+    "id": "this rover's name, unique in the swarm",
+    "team": "sub-team; coverage is shared within a team only",
+    "role": "explorer, or dd_blocker (drawn to disabling devices that repel everyone else)",
+    "sw_lat": "field south-west corner latitude (degrees)",
+    "sw_lon": "field south-west corner longitude (degrees)",
+    "ne_lat": "field north-east corner latitude (degrees)",
+    "ne_lon": "field north-east corner longitude (degrees)",
+    "home_lat": "home/rally point latitude (default: field centre)",
+    "home_lon": "home/rally point longitude (default: field centre)",
+    "control_rate_hz": "control loop rate (Hz)",
+    "K": "basis modes per axis",
+    "horizon": "controller look-ahead in rollout steps of 1 s (replanned every tick)",
+    "max_speed": "top ground speed (m/s)",
+    "dropout_s": "a peer silent this long drops out of the team's coverage",
+    "telemetry_timeout_s": "hold when vehicle telemetry is older than this (s)",
+    "target_ttl_s": "hold when the target is older than this (s); unset: targets persist",
+    "fence_lookahead_s": "geofence look-ahead: motion that would cross a wall within this time is clipped (s)",
+    "home_tolerance_m": "a recalled rover within this distance of home holds (m)",
+    "obstacles": 'buildings as JSON [{"id": ID, "polygon": [[lat, lon], ...]}] (the team\'s initial set)',
+    "safety_radius": "rover centres never come closer than this to each other (m)",
+    "obstacle_clearance": "rover centres keep this far from a building's walls (m)",
+    "driver": "vehicle driver: sim (embedded simulated rover) or mavsdk",
+    "mavlink_url": "MAVLink connection for the mavsdk driver",
+    "sim_time_scale": "simulated seconds per wall second (sim driver only)",
+    "http_host": "operator API address",
+    "http_port": "operator API port",
+    "gossip": "join the swarm: on, off, or auto (when a key, insecure or a gossip network is configured)",
+    "gossip_group": "UDP multicast group of the swarm",
+    "gossip_port": "UDP port of the swarm",
+    "gossip_interface": "IPv4 address or name of the interface the swarm is on (0.0.0.0: the routed one; 127.0.0.1 for a local swarm)",
+    "gossip_ttl": "multicast TTL (1: the local network only)",
+    "gossip_peers": "HOST:PORT,HOST:PORT: unicast to these peers instead of multicast (networks without multicast)",
+    "gossip_rate_hz": "rate of this rover's state heartbeat to the swarm (Hz)",
+    "swarm_key": "64 hex digits (32 bytes) authenticating swarm messages",
+    "token": "bearer token of the operator API (16+ characters)",
+    "insecure": "allow running gossip and API without key/token (bench use only)",
+    "state_dir": "where state, mission log and status live (default: $XDG_STATE_HOME/rover-agent/ID)",
+    "log_format": "text (human-readable) or json (one object per line)",
+    "log_level": "debug, info, warning or error",
+    "trajectory_hz": "mission-log trajectory sample rate (Hz)",
+}

@@ -1,0 +1,76 @@
+"""The ergodic control core: pure math, no I/O, no asyncio.
+
+Arrays carry a leading agent axis, so one rover's daemon (N = 1) and the batched simulator
+(N in the thousands) run the same code. Read in this order: ``field`` (GPS box -> metres),
+``basis`` (F_k, Lambda_k), ``targets`` (phi_k from grids, drawings, markers),
+``ergodic`` (c_k, team fusion, metric), ``controller`` (the receding-horizon law),
+``simulate`` (the closed loop in memory), ``planner`` (buildings and other rovers, between
+the controller and the vehicle).
+"""
+
+from .basis import DEFAULT_K, Basis
+from .controller import ControllerConfig, ErgodicController, integrate
+from .ergodic import (
+    CoverageStats,
+    advance_stats,
+    coverage_coefficients,
+    ergodic_metric,
+    normalize_metric,
+    start_stats,
+    team_coefficients,
+)
+from .field import Field
+from .planner import (
+    ObstacleMap,
+    PlannerConfig,
+    no_detour,
+    obstacle_map,
+    plan_velocity,
+    step_team_avoiding,
+)
+from .simulate import CoverageRun, TeamState, run_coverage, start_team, step_team
+from .targets import (
+    Marker,
+    compose,
+    drawing_density,
+    grid_coefficients,
+    reconstruct,
+    role_view,
+    uniform_coefficients,
+    validate_density,
+)
+
+__all__ = [
+    "DEFAULT_K",
+    "Basis",
+    "ControllerConfig",
+    "CoverageRun",
+    "CoverageStats",
+    "TeamState",
+    "ErgodicController",
+    "Field",
+    "Marker",
+    "ObstacleMap",
+    "PlannerConfig",
+    "advance_stats",
+    "compose",
+    "coverage_coefficients",
+    "drawing_density",
+    "ergodic_metric",
+    "grid_coefficients",
+    "integrate",
+    "no_detour",
+    "normalize_metric",
+    "obstacle_map",
+    "plan_velocity",
+    "reconstruct",
+    "role_view",
+    "run_coverage",
+    "start_stats",
+    "start_team",
+    "step_team",
+    "step_team_avoiding",
+    "team_coefficients",
+    "uniform_coefficients",
+    "validate_density",
+]

@@ -1,0 +1,288 @@
+"""Receding-horizon ergodic control, batched over a leading agent axis.
+
+Each tick, for every agent j (independently: the law needs only what the team shares):
+
+1. Rollout. Drive the warm-start plan u_h (h = 0..H-1, each held for a rollout step of
+   ``horizon_dt`` seconds) forward from the agent's state: x_{h+1} = x_h + f(x_h, u_h) dt_h.
+   The rollout really moves, and it looks ``H * horizon_dt`` seconds ahead (15 s by default)
+   while the loop replans every control period ``dt``.
+2. Predicted team statistics at the horizon's end: the agent's own part from its rollout,
+   teammates' parts either held at their current c_k or, when their positions and
+   velocities are known, forecast along a straight line (``peer_forecast``):
+       c_own^pred = (S + dt_h sum_h F(x_{h+1})) / (D + H dt_h)
+       c^pred     = c_team + (c_own^pred - c_own) / N_team + forecast of the others
+   Forecasting teammates is what keeps agents that share c_k from herding: without it,
+   every agent sees the same deficit and all of them chase it together.
+3. Running cost along the rollout: the ergodic term's gradient
+       l_x(x_h) ~ sum_k Lambda_k (c_k^pred - phi_k) dF_k/dx(x_h)
+   scaled to unit size over the horizon, plus a boundary barrier Phi that grows from 0 to
+   ``barrier_weight`` across a margin inside each wall. The cosine basis has dF_k/dx_i = 0 on
+   the walls (x_i = 0 or L_i), so the ergodic term alone cannot pull an agent off a wall it
+   slides along; the barrier can.
+4. Co-state, integrated backwards from rho_H = 0 (the discrete adjoint of the rollout):
+       rho_h = rho_{h+1} + l_x(x_{h+1}) + (df/dx)^T rho_{h+1} dt_h
+5. Control: u_h = -R^-1 h(x_h)^T rho_h, saturated to the vehicle's limits. R is set per tick
+   so the strongest control over the horizon is exactly the top speed: the law is then the
+   same whatever the field size, the elapsed time or the metric's scale.
+
+The first control is applied for one control period; the sequence, advanced by that period,
+warm-starts the next tick.
+
+Single integrator: x = (east, north), u = (v_east, v_north), h = I, df/dx = 0.
+Unicycle (differential drive): x = (east, north, heading), u = (speed, turn rate),
+h(x) = [[cos th, 0], [sin th, 0], [0, 1]].
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .basis import Basis
+
+FloatArray = NDArray[np.float64]
+Dynamics = Literal["single_integrator", "unicycle"]
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Tuning of the ergodic controller; speeds in metres (or box units) per second."""
+
+    dt: float = 0.1  # control period, seconds
+    horizon: int = 15  # rollout steps
+    horizon_dt: float = 1.0  # seconds per rollout step
+    max_speed: float = 1.0
+    max_turn_rate: float = 1.5  # rad/s, unicycle only
+    dynamics: Dynamics = "single_integrator"
+    barrier_margin: float = 0.04  # fraction of the shorter side where the barrier acts
+    barrier_weight: float = 3.0  # barrier gradient at the wall, in units of the ergodic one
+
+    def __post_init__(self) -> None:
+        if not (self.dt > 0 and np.isfinite(self.dt)):
+            raise ValueError(f"dt must be positive, got {self.dt}")
+        if not (self.horizon_dt > 0 and np.isfinite(self.horizon_dt)):
+            raise ValueError(f"horizon_dt must be positive, got {self.horizon_dt}")
+        if not (isinstance(self.horizon, int) and 1 <= self.horizon <= 1000):
+            raise ValueError(f"horizon must be an integer in [1, 1000], got {self.horizon!r}")
+        if not (self.max_speed > 0 and np.isfinite(self.max_speed)):
+            raise ValueError(f"max_speed must be positive, got {self.max_speed}")
+        if not (self.max_turn_rate > 0 and np.isfinite(self.max_turn_rate)):
+            raise ValueError(f"max_turn_rate must be positive, got {self.max_turn_rate}")
+        if self.dynamics not in ("single_integrator", "unicycle"):
+            raise ValueError(f"unknown dynamics {self.dynamics!r}")
+        if not 0 < self.barrier_margin < 0.5:
+            raise ValueError(f"barrier_margin must lie in (0, 0.5), got {self.barrier_margin}")
+        if not self.barrier_weight >= 0:
+            raise ValueError(f"barrier_weight must be >= 0, got {self.barrier_weight}")
+
+    @property
+    def horizon_s(self) -> float:
+        return self.horizon * self.horizon_dt
+
+    @property
+    def state_dim(self) -> int:
+        return 2 if self.dynamics == "single_integrator" else 3
+
+
+def _positions_along(x0: FloatArray, plan: FloatArray, cfg: ControllerConfig) -> tuple[FloatArray, FloatArray | None]:
+    """Rollout: positions x_1..x_H (N, H, 2) and, for the unicycle, headings th_0..th_{H-1}."""
+    dt = cfg.horizon_dt
+    if cfg.dynamics == "single_integrator":
+        return x0[:, None, :2] + np.cumsum(plan, axis=1) * dt, None
+    theta0 = x0[:, 2:3]
+    theta = theta0 + np.concatenate([np.zeros_like(theta0), np.cumsum(plan[:, :-1, 1], axis=1) * dt], axis=1)
+    step = plan[:, :, 0, None] * np.stack([np.cos(theta), np.sin(theta)], axis=-1) * dt
+    return x0[:, None, :2] + np.cumsum(step, axis=1), theta
+
+
+def _reverse_cumsum(a: FloatArray, axis: int = 1) -> FloatArray:
+    return np.flip(np.cumsum(np.flip(a, axis=axis), axis=axis), axis=axis)
+
+
+class ErgodicController:
+    """The receding-horizon law for N agents sharing one basis and configuration.
+
+    Stateless: everything that persists between ticks (the warm-start plan, the statistics)
+    is passed in and returned, so the daemon (N = 1) and the simulator (N in the thousands)
+    run the same arithmetic.
+    """
+
+    def __init__(self, basis: Basis, config: ControllerConfig | None = None) -> None:
+        self.basis = basis
+        self.config = config or ControllerConfig()
+        L = np.asarray(basis.lengths)
+        self._lengths = L
+        self._margin = self.config.barrier_margin * float(L.min())
+        self._far_wall = L - self._margin
+        self._omega32 = basis.omega.astype(np.float32)
+        self._lam_over_h = basis.lam * basis.inv_h
+
+    def initial_plan(self, n_agents: int) -> FloatArray:
+        """A zero plan (N, H, 2): the first tick's rollout stands still and plans from there."""
+        return np.zeros((n_agents, self.config.horizon, 2))
+
+    def barrier_gradient(self, p: FloatArray) -> FloatArray:
+        """Gradient of the wall barrier at points (..., 2), pointing out of the box (unit scale)."""
+        m = self._margin
+        inner = np.minimum(p - m, 0.0)
+        outer = np.maximum(p - self._far_wall, 0.0)
+        return (inner + outer) * (self.config.barrier_weight / m)
+
+    def plan(
+        self,
+        state: ArrayLike,
+        plan: ArrayLike,
+        own_integral: ArrayLike,
+        own_duration: ArrayLike,
+        team_ck: ArrayLike,
+        team_size: ArrayLike,
+        phik: ArrayLike,
+        own_ck: ArrayLike | None = None,
+        peers_forecast: ArrayLike | None = None,
+    ) -> FloatArray:
+        """One tick for N agents -> the new plan (N, H, 2); apply ``new_plan[:, 0]``.
+
+        state (N, 2|3); plan (N, H, 2); own_integral (N, K, K) and own_duration (N,) are the
+        agent's running sums (``CoverageStats``); team_ck (N, K, K) each agent's fused team
+        statistics; team_size (N,) how many agents that fusion averaged; phik (K, K) or
+        (N, K, K) the target each agent steers by; own_ck (N, K, K), if the caller already
+        has the agent's own c_k, saves recomputing it; peers_forecast (N, K, K), the change
+        the agent's teammates will make to the team c_k over the horizon (``peer_forecast``).
+        ``ergodic.fuse_team`` makes team_ck, team_size and peers_forecast from what was heard.
+        """
+        cfg, basis = self.config, self.basis
+        x0 = np.asarray(state, dtype=np.float64)
+        u = np.asarray(plan, dtype=np.float64)
+        S = np.asarray(own_integral, dtype=np.float64)
+        D = np.asarray(own_duration, dtype=np.float64)
+        dt, H = cfg.horizon_dt, cfg.horizon
+
+        p, theta = _positions_along(x0, u, cfg)
+        p = np.clip(p, 0.0, self._lengths)
+
+        # cos / sin of omega_i x_i at every rollout point: (N, H, axis, K). Single precision:
+        # a prediction needs no more, and it makes the trigonometry about ten times faster.
+        phase = (p[..., None] * basis.omega).astype(np.float32)
+        cos, sin = np.cos(phase), np.sin(phase)
+        cx, cy = cos[:, :, 0], cos[:, :, 1]
+
+        # Predicted statistics at the end of the horizon: sum_h F(x_h) = cx^T cy / h_k.
+        visited = np.matmul(cx.transpose(0, 2, 1), cy) * basis.inv_h  # (N, K, K), float64
+        if own_ck is None:
+            here = cx[:, 0, :, None] * cy[:, 0, None, :] * basis.inv_h
+            own_ck = np.where((D > 0)[:, None, None], S / np.maximum(D, 1e-300)[:, None, None], here)
+        own_pred = (S + dt * visited) / (D + H * dt)[:, None, None]
+        scale_own = 1.0 / np.asarray(team_size, dtype=np.float64)[:, None, None]
+        c_pred = team_ck + (own_pred - own_ck) * scale_own
+        if peers_forecast is not None:
+            c_pred = c_pred + peers_forecast
+
+        # Ergodic gradient along the rollout (constant factors dropped: it is scaled to unit
+        # size next): d/dx_i sum_k W_k F_k with W = Lambda (c_pred - phi) / h_k.
+        w = (self._lam_over_h * (c_pred - phik)).astype(np.float32)  # (N, K1, K2)
+        along = np.empty_like(sin)  # (N, H, 2, K)
+        np.matmul(cy, w.transpose(0, 2, 1), out=along[:, :, 0])
+        np.matmul(cx, w, out=along[:, :, 1])
+        along *= sin
+        along *= self._omega32
+        g = -along.sum(axis=-1, dtype=np.float64)  # (N, H, 2)
+        top = np.sqrt((g * g).sum(axis=-1).max(axis=1))  # (N,)
+        g = g / np.maximum(top, 1e-300)[:, None, None] + self.barrier_gradient(p)
+
+        # Backward pass: rho_h sums the running-cost gradient at x_{h+1} .. x_H.
+        rho_p = np.cumsum(g[:, ::-1], axis=1)[:, ::-1]  # (N, H, 2)
+        if cfg.dynamics == "single_integrator":
+            return self._saturate_velocity(-rho_p)
+        assert theta is not None  # the unicycle rollout always has headings
+        return self._unicycle_controls(u, theta, rho_p)
+
+    def _saturate_velocity(self, direction: FloatArray) -> FloatArray:
+        """-R^-1 rho with R chosen so the largest |u| over the horizon is the top speed."""
+        top = np.sqrt((direction * direction).sum(axis=-1).max(axis=1))  # (N,)
+        return direction * (self.config.max_speed / np.maximum(top, 1e-300))[:, None, None]
+
+    def _unicycle_controls(self, u: FloatArray, theta: FloatArray, rho_p: FloatArray) -> FloatArray:
+        """u = -R^-1 h^T rho for (speed, turn rate) with the heading co-state from the adjoint.
+
+        d x_{h+1} / d theta_h = v_h dt (-sin th_h, cos th_h), so the heading co-state gathers
+        that lever arm over the later steps. R_v makes the strongest speed the top speed;
+        R_w = R_v * l^2 with l = top speed / top turn rate, the turning radius, keeps units right.
+        """
+        cfg = self.config
+        heading = np.stack([np.cos(theta), np.sin(theta)], axis=-1)  # (N, H, 2)
+        normal = np.stack([-np.sin(theta), np.cos(theta)], axis=-1)
+        gv = np.sum(heading * rho_p, axis=-1)  # h^T rho, speed channel (N, H)
+        # theta_h moves x_{h+1}, whose co-state is rho_p[:, h]; omega_h moves theta_{h+1..}.
+        lever = u[:, :, 0] * cfg.horizon_dt * np.sum(normal * rho_p, axis=-1)  # (N, H)
+        rho_th = np.concatenate([_reverse_cumsum(lever[:, 1:]), np.zeros_like(lever[:, :1])], axis=1)
+        top = np.max(np.abs(gv), axis=1)
+        inv_r = cfg.max_speed / np.where(top > 0, top, 1.0)  # R_v^-1 (N,)
+        radius = cfg.max_speed / cfg.max_turn_rate
+        v = np.clip(-inv_r[:, None] * gv, -cfg.max_speed, cfg.max_speed)
+        w = np.clip(-inv_r[:, None] * rho_th / radius**2, -cfg.max_turn_rate, cfg.max_turn_rate)
+        return np.stack([v, w], axis=-1)
+
+    def shift(self, plan: FloatArray) -> FloatArray:
+        """The warm start for the next tick: the plan advanced by one control period.
+
+        Rollout steps last ``horizon_dt``; a control period moves the plan along by the
+        fraction dt / horizon_dt of a step (linear interpolation, last control held).
+        """
+        nxt = np.concatenate([plan[:, 1:], plan[:, -1:]], axis=1)
+        f = min(1.0, self.config.dt / self.config.horizon_dt)
+        return plan + f * (nxt - plan)
+
+    def peer_forecast(
+        self,
+        positions: ArrayLike,
+        velocities: ArrayLike,
+        ck: ArrayLike,
+        durations: ArrayLike,
+        age_s: ArrayLike | None = None,
+    ) -> FloatArray:
+        """How much each of M agents will move its own c_k over the horizon -> (M, K, K).
+
+        A teammate is assumed to keep its velocity (straight line, kept in the box):
+            x_j'    = clip(x_j + v_j a_j, 0, L)     (only with ``age_s``)
+            delta_j = (dt_h sum_h F(x_j' + v_j t_h) - H dt_h c_j) / (D_j + H dt_h)
+        ``age_s`` (M,) or scalar: seconds the reported positions are old, to carry them on to
+        now before the horizon starts (a rover forecasting at every tick from a table); None
+        forecasts from the positions as given. ``fuse_team`` sums an agent's teammates'
+        deltas and divides by the team size to get that agent's ``peers_forecast``. Only
+        what gossip carries is needed: position, velocity, c_k, D.
+        """
+        cfg, basis = self.config, self.basis
+        x = np.asarray(positions, dtype=np.float64)
+        v = np.asarray(velocities, dtype=np.float64)
+        c = np.asarray(ck, dtype=np.float64)
+        D = np.asarray(durations, dtype=np.float64)
+        hdt, H = cfg.horizon_dt, cfg.horizon
+        if age_s is not None:
+            x = np.clip(x + v * np.asarray(age_s, dtype=np.float64)[..., None], 0.0, self._lengths)
+        t = np.arange(1, H + 1) * hdt
+        path = np.clip(x[:, None, :] + v[:, None, :] * t[None, :, None], 0.0, self._lengths)
+        cos = np.cos((path[..., None] * basis.omega).astype(np.float32))  # (M, H, 2, K)
+        visited = np.matmul(cos[:, :, 0].transpose(0, 2, 1), cos[:, :, 1]) * basis.inv_h
+        return (hdt * visited - H * hdt * c) / (D + H * hdt)[:, None, None]
+
+
+def integrate(
+    state: ArrayLike, control: ArrayLike, config: ControllerConfig, lengths: ArrayLike
+) -> FloatArray:
+    """Advance N agents by one tick of their kinematics, kept inside the box (N, 2|3)."""
+    x = np.asarray(state, dtype=np.float64)
+    u = np.asarray(control, dtype=np.float64)
+    L = np.asarray(lengths, dtype=np.float64)
+    dt = config.dt
+    if config.dynamics == "single_integrator":
+        speed = np.sqrt((u * u).sum(axis=-1, keepdims=True))
+        u = u * np.minimum(1.0, config.max_speed / np.maximum(speed, 1e-300))
+        return np.clip(x + u * dt, 0.0, L)
+    v = np.clip(u[:, 0], -config.max_speed, config.max_speed)
+    w = np.clip(u[:, 1], -config.max_turn_rate, config.max_turn_rate)
+    th = x[:, 2]
+    pos = x[:, :2] + (v * dt)[:, None] * np.stack([np.cos(th), np.sin(th)], axis=-1)
+    return np.concatenate([np.clip(pos, 0.0, L), (th + w * dt)[:, None]], axis=-1)

@@ -1,0 +1,1035 @@
+"""The local planner under the ergodic controller: buildings and other rovers, every tick.
+
+The controller stays obstacle-agnostic. Each tick it hands over its plan, whose rollout says
+where it would drive over the next ``H * horizon_dt`` seconds; this module turns that into one
+command that enters no building and keeps every other rover outside a safety radius. What
+the controller could not reach at once it asks for again later, because its statistics keep
+the deficit; so coverage of the free ground recovers without the controller knowing why.
+
+Which planner, and why. The paper's rovers ran RT-RRT* (Naderi, Rajamaki and Hamalainen,
+2015) under the ergodic controller. This module follows instead the global dynamic window
+approach (Brock and Khatib, 1999): a global path gives the direction, a dynamic window
+(Fox, Burgard and Thrun, 1997) picks each tick's command among sampled admissible ones.
+Brock and Khatib take the global part from a grid navigation function; here it is the
+visibility graph (Lozano-Perez and Wesley, 1979), which for polygonal buildings gives the
+exact shortest paths that RT-RRT*'s rewired tree only approaches as it keeps sampling.
+Moving rovers enter the window as velocity obstacles (Fiorini and Shiller, 1998); RT-RRT*
+handles them by re-planning its tree. The reasons not to grow RT-RRT*'s tree:
+- it is per-agent state carried and grown between ticks, so it cannot be one vectorized
+  computation over the leading agent axis that the simulator runs for thousands of rovers
+  and the daemon for one; everything here is a fixed amount of array arithmetic per tick;
+- its paths are random (they depend on the samples drawn), so two runs from the same state
+  differ, and a path found is short only after enough rewiring; the graph is exact and
+  deterministic, and built once per map;
+- its real-time bound is a sampling budget per tick, not a bound on the answer's quality.
+What is kept from the paper's interface: the controller's forward-simulated path is the
+planner's goal, and the planner answers with one command per tick.
+
+Guarantees (with the configuration's radii; "step" is what the vehicle drives in one tick):
+- No step enters a building or leaves the field: each candidate is tested exactly (segment
+  crossings and end point inside, no sampling), and a command that stays put (for a
+  unicycle: turning on the spot) is always admissible, so a safe command always exists.
+- Rovers of a team that all run this planner, once further apart than the safety radius,
+  never come closer than it (tiers below), whatever their speeds and turns; for unicycles
+  the radius is widened by the most an arc can stray from the straight step.
+- If a free path round the (clearance-grown) buildings to the goal exists on the graph, the
+  guidance finds its first waypoint; there is no path (``found`` False) only when the goal
+  is sealed off, and the agent then follows its controller (safely).
+- With no building within the look-ahead and no rover near, the command is the
+  controller's, bit for bit: in free space the planner changes nothing.
+- Bounded time: per agent and tick O(H E + V^2 + C M) operations (rollout steps H, building
+  edges E, graph corners V, candidates C, neighbours M), no iteration to convergence;
+  ``rover-agent bench`` reports ``planner_tick_ms`` (median, p95) against a 5 ms budget.
+Not guaranteed: progress among moving rovers. Head-on pairs pass by a keep-right
+convention, but a crowd can in principle hold a rover up; the ergodic layer, whose
+statistics keep growing where it stands, then moves its goals.
+
+Method, in two layers, both batched over a leading agent axis:
+
+1. Guidance on the visibility graph. The nodes are the buildings' convex corners pushed out
+   by a clearance; the edges are the straight segments between nodes that cross no building.
+   Shortest node-to-node distances D (V, V) are solved once per map (Floyd-Warshall). Per
+   tick only the agent's and the goal's sight lines are new, so the first waypoint of the
+   shortest path is a closed-form minimum over node pairs:
+       cost(a, b) = |x - c_a| + D_ab + |c_b - g|,  c_a seen from x, c_b seen from g
+   (or |x - g| when g is in sight). The agent's own sight lines must pass the buildings'
+   corners 0.9 of a clearance away (less where the agent itself is closer), so that one
+   standing inside the clearance band does not aim along a line grazing the building. The goal g comes from the controller's rollout:
+   its first free point past the first blocked segment or, when the rollout ends inside a
+   building, the first free point further along its last direction. The planner acts only
+   when the rollout meets a building within ``look_ahead_s`` (one rollout step by default):
+   the rest of the rollout is a forecast the controller replans every tick, and acting on
+   it made agents beside a building zig-zag (``detour_guidance`` has the measurements).
+   While the planner does not act, the preferred command is the controller's first one.
+   One piece of state, passed in and returned like the controller's plan: a detour goal an
+   agent has committed to (``detour_guidance`` says when and why). It breaks the local
+   minimum of a concave building, where a memoryless planner dithers in the pocket.
+
+2. The dynamic window for the tick itself. Single integrator: candidates u_c are the
+   preferred velocity, a ring of headings at a few speeds, and standing still; the step is
+   x -> x + u_c dt. Unicycle: candidates are (speed, turn rate) pairs within the limits
+   (the preferred pair, a grid, turning on the spot); the step is both what the integrator
+   drives (straight along the heading) and the arc of constant speed and turn rate, and the
+   safety radius grows by the most the two can differ (``unicycle_sweep``). A candidate must
+   stay in the field and cross no building edge. Against each neighbour j, at d_j = p_j - x
+   with known velocity v_j and the candidate's step velocity u_c:
+       approach_c = min_j min_{t in [0, dt]} |d_j + (v_j - u_c) t|      (it keeps its velocity)
+       worst_c    = min_j |d_j - u_c dt| - v_max dt                     (it does anything)
+   and receding_c: for every neighbour closer than r + 2 v_max dt (where no step can keep
+   worst_c >= r), the step does not close in on it, s_c . d_j <= 0. Tier 0: approach_c and
+   worst_c at least the safety radius r; tier 1: approach_c >= r and receding; tier 2
+   (neighbours whose known velocities bring them too close already): receding, the largest
+   approach_c; tiers 3 and 4 (approach_c >= r only; neither) are never needed, since
+   standing still recedes from everyone. Within tiers 0, 1 and 3 the candidate nearest the
+   preference wins, plus a velocity-obstacle
+   penalty that grows as the time to reach r + 2 v_max dt of a neighbour falls below
+   ``time_horizon`` (closing speed ranks candidates once inside that radius), so rovers give
+   way before the hard check bites. A preference aimed into a close neighbour's disc is
+   first turned to pass it on the right (``keep_right``), as both rovers of a head-on pair
+   do, so they pass rather than hold each other up. The preference itself is scored first, alone: when it
+   is tier 0 with no penalty nothing can beat it, and the other candidates are skipped.
+   No two rovers of a team that all run this planner come closer than r once apart by r:
+   a pair further than r + 2 v_max dt apart stays beyond r because either one's worst_c
+   says so, whatever the other does within v_max; a closer pair does not close in, since
+   |d + s_j - s_i|^2 = |d|^2 + 2 d . (s_j - s_i) + |s_j - s_i|^2 >= |d|^2 when both steps recede.
+
+Coordinates are field metres (east, north) from the south-west corner; polygons are lists of
+corners in either winding order.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .controller import ErgodicController, integrate
+from .ergodic import advance_stats, coverage_coefficients
+from .simulate import TeamState
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+_EPS = 1e-12
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Tuning of the local planner; lengths in metres, times in seconds."""
+
+    safety_radius: float = 1.0  # rover centres never come closer than this
+    clearance: float = 1.0  # graph corners sit this far out from a building's corners
+    headings: int = 16  # candidate directions on the ring
+    speeds: tuple[float, ...] = (1.0, 0.5, 0.25)  # ring speeds, fractions of the top speed
+    neighbours: int = 8  # nearest rovers each agent checks against
+    time_horizon: float = 3.0  # velocity-obstacle look-ahead
+    avoid_weight: float = 1.0  # penalty of an imminent collision, in (top speed)^2 units
+    look_ahead_s: float = 1.0  # how much of the controller's rollout the planner acts on
+
+    def __post_init__(self) -> None:
+        if not (self.safety_radius >= 0 and np.isfinite(self.safety_radius)):
+            raise ValueError(f"safety_radius must be >= 0, got {self.safety_radius}")
+        if not (self.clearance > 0 and np.isfinite(self.clearance)):
+            raise ValueError(f"clearance must be positive, got {self.clearance}")
+        if not (isinstance(self.headings, int) and 4 <= self.headings <= 256):
+            raise ValueError(f"headings must be an integer in [4, 256], got {self.headings!r}")
+        if not self.speeds or not all(0 < s <= 1 for s in self.speeds):
+            raise ValueError(f"speeds must be fractions in (0, 1], got {self.speeds!r}")
+        if not (isinstance(self.neighbours, int) and 0 <= self.neighbours <= 64):
+            raise ValueError(f"neighbours must be an integer in [0, 64], got {self.neighbours!r}")
+        if not self.time_horizon > 0:
+            raise ValueError(f"time_horizon must be positive, got {self.time_horizon}")
+        if not self.avoid_weight >= 0:
+            raise ValueError(f"avoid_weight must be >= 0, got {self.avoid_weight}")
+        if not (self.look_ahead_s > 0 and np.isfinite(self.look_ahead_s)):
+            raise ValueError(f"look_ahead_s must be positive, got {self.look_ahead_s}")
+
+    def look_ahead_steps(self, horizon_dt: float) -> int:
+        """Rollout steps the planner acts on: ceil(look_ahead_s / horizon_dt), at least one."""
+        return max(1, int(np.ceil(self.look_ahead_s / horizon_dt - 1e-9)))
+
+
+# ----------------------------------------------------------------------------- geometry
+
+
+def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
+    """z of the cross product of (..., 2) vectors."""
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
+@dataclass(frozen=True)
+class ObstacleMap:
+    """Buildings as polygon edges, plus the visibility graph around them (built once).
+
+    edge_a, edge_b (E, 2): each edge's ends; edge_poly (E,): which polygon it bounds;
+    corners (V, 2): graph nodes; corner_dist (V, V): shortest node-to-node path lengths
+    through free space (inf when there is none).
+    """
+
+    lengths: FloatArray  # (2,) field size
+    edge_a: FloatArray
+    edge_b: FloatArray
+    edge_poly: NDArray[np.int64]
+    n_polygons: int
+    corners: FloatArray
+    corner_dist: FloatArray
+
+    @property
+    def empty(self) -> bool:
+        return self.n_polygons == 0
+
+
+def segments_blocked(omap: ObstacleMap, a: ArrayLike, b: ArrayLike) -> BoolArray:
+    """Whether segments a -> b (broadcastable (..., 2)) touch any building edge -> (...,).
+
+    With r = b - a and s = d - c for an edge c -> d, the lines meet at a + t r = c + w s with
+        t = (c - a) x s / (r x s),   w = (c - a) x r / (r x s);
+    the segments touch when both t and w lie in [0, 1]. Parallel pairs count as apart: a
+    segment that slides along an edge does not enter the building, and one that does enter
+    crosses another edge or ends inside (``inside``).
+    """
+    A = np.asarray(a, dtype=np.float64)[..., None, :]  # (..., 1, 2)
+    B = np.asarray(b, dtype=np.float64)[..., None, :]
+    if omap.edge_a.shape[0] == 0:
+        return np.zeros(np.broadcast_shapes(A.shape, B.shape)[:-2], dtype=bool)
+    r = B - A
+    s = omap.edge_b - omap.edge_a  # (E, 2)
+    ca = omap.edge_a - A  # (..., E, 2)
+    den = _cross(r, s)
+    ok = np.abs(den) > _EPS
+    safe = np.where(ok, den, 1.0)
+    t = _cross(ca, s) / safe
+    w = _cross(ca, r) / safe
+    hit = ok & (t >= 0.0) & (t <= 1.0) & (w >= 0.0) & (w <= 1.0)
+    return hit.any(axis=-1)
+
+
+def inside(omap: ObstacleMap, points: ArrayLike) -> BoolArray:
+    """Which of (..., 2) points lie inside a building (crossing number per polygon) -> (...,)."""
+    p = np.asarray(points, dtype=np.float64)
+    if omap.n_polygons == 0:
+        return np.zeros(p.shape[:-1], dtype=bool)
+    px, py = p[..., 0, None], p[..., 1, None]  # (..., 1)
+    ax, ay = omap.edge_a[:, 0], omap.edge_a[:, 1]
+    bx, by = omap.edge_b[:, 0], omap.edge_b[:, 1]
+    straddle = (ay > py) != (by > py)  # (..., E)
+    dy = np.where(by != ay, by - ay, 1.0)
+    x_cross = ax + (py - ay) * (bx - ax) / dy
+    crossing = straddle & (px < x_cross)
+    onehot = np.zeros((omap.edge_a.shape[0], omap.n_polygons))
+    onehot[np.arange(omap.edge_a.shape[0]), omap.edge_poly] = 1.0
+    counts = crossing.astype(np.float64) @ onehot  # (..., P)
+    return (np.round(counts).astype(np.int64) % 2 == 1).any(axis=-1)
+
+
+def edge_distance(omap: ObstacleMap, points: ArrayLike) -> FloatArray:
+    """Distance from (..., 2) points to the nearest building edge (inf with no buildings).
+
+    To the segment a -> b: |p - (a + t (b - a))| with t = clip((p - a) . (b - a) / |b - a|^2, 0, 1).
+    """
+    p = np.asarray(points, dtype=np.float64)[..., None, :]  # (..., 1, 2)
+    if omap.edge_a.shape[0] == 0:
+        return np.full(p.shape[:-2], np.inf)
+    e = omap.edge_b - omap.edge_a
+    t = np.clip(np.sum((p - omap.edge_a) * e, axis=-1) / np.sum(e * e, axis=-1), 0.0, 1.0)
+    gap = p - (omap.edge_a + t[..., None] * e)
+    return np.sqrt(np.min(np.sum(gap * gap, axis=-1), axis=-1))
+
+
+def _in_box(points: FloatArray, lengths: FloatArray) -> BoolArray:
+    return np.all((points >= 0.0) & (points <= lengths), axis=-1)
+
+
+def obstacle_map(polygons: list[ArrayLike] | tuple[ArrayLike, ...], lengths: ArrayLike, clearance: float = 1.0) -> ObstacleMap:
+    """Edges, graph corners and all-pairs corner distances for a list of (P_i, 2) polygons.
+
+    A convex corner p with neighbouring edge normals n1, n2 (pointing out of the building)
+    moves to p + clearance (n1 + n2) / (1 + n1 . n2), the corner of the building grown by
+    ``clearance``. Concave corners are never on a shortest path and are dropped, as are
+    corners that land outside the field or inside another building.
+    """
+    L = np.asarray(lengths, dtype=np.float64)
+    edge_a, edge_b, edge_poly, corners = [], [], [], []
+    for k, poly in enumerate(polygons):
+        P = np.asarray(poly, dtype=np.float64)
+        if P.ndim != 2 or P.shape[1] != 2 or P.shape[0] < 3 or not np.all(np.isfinite(P)):
+            raise ValueError(f"obstacle {k}: expected at least three finite [x, y] corners")
+        nxt = np.roll(P, -1, axis=0)
+        area2 = float(np.sum(_cross(P, nxt)))
+        if abs(area2) < _EPS:
+            raise ValueError(f"obstacle {k}: polygon has zero area")
+        if area2 < 0:  # make it counter-clockwise: outward normal of edge e is (e_y, -e_x)
+            P, nxt = P[::-1].copy(), np.roll(P[::-1], -1, axis=0)
+        edge_a.append(P)
+        edge_b.append(nxt)
+        edge_poly.append(np.full(len(P), len(edge_poly)))
+        e = nxt - P
+        n = np.stack([e[:, 1], -e[:, 0]], axis=-1) / np.linalg.norm(e, axis=-1, keepdims=True)
+        n_in, n_out = np.roll(n, 1, axis=0), n  # normals of the edges into and out of corner i
+        convex = _cross(np.roll(e, 1, axis=0), e) > 0
+        offset = (n_in + n_out) / np.maximum(1.0 + np.sum(n_in * n_out, axis=-1, keepdims=True), 0.25)
+        corners.append((P + clearance * offset)[convex])
+    if not edge_a:
+        return ObstacleMap(L, np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, dtype=np.int64), 0,
+                           np.zeros((0, 2)), np.zeros((0, 0)))
+    base = ObstacleMap(L, np.concatenate(edge_a), np.concatenate(edge_b), np.concatenate(edge_poly),
+                       len(edge_a), np.zeros((0, 2)), np.zeros((0, 0)))
+    C = np.concatenate(corners)
+    C = C[_in_box(C, L) & ~inside(base, C)]
+    # Sight lines between corners, then shortest paths: D_ij = min(D_ij, D_ik + D_kj) over k.
+    seen = ~segments_blocked(base, C[:, None, :], C[None, :, :])
+    D = np.where(seen, np.linalg.norm(C[:, None, :] - C[None, :, :], axis=-1), np.inf)
+    np.fill_diagonal(D, 0.0)
+    for k in range(len(C)):
+        D = np.minimum(D, D[:, k, None] + D[None, k, :])
+    return ObstacleMap(L, base.edge_a, base.edge_b, base.edge_poly, base.n_polygons, C, D)
+
+
+# ----------------------------------------------------------------------------- guidance
+
+
+def rollout_path(x0: ArrayLike, plan: ArrayLike, horizon_dt: float, lengths: ArrayLike,
+                 dynamics: str = "single_integrator") -> FloatArray:
+    """The controller's forward simulation, start included: (N, H+1, 2), kept in the field.
+
+    As in the controller's own rollout. Single integrator: x_{h+1} = x_h + u_h dt_h.
+    Unicycle, u = (speed v, turn rate w), x0 (N, 3) with the heading:
+        th_h = th_0 + dt_h sum_{i<h} w_i,   x_{h+1} = x_h + v_h dt_h (cos th_h, sin th_h).
+    """
+    x = np.asarray(x0, dtype=np.float64)
+    u = np.asarray(plan, dtype=np.float64)
+    L = np.asarray(lengths, dtype=np.float64)
+    if dynamics == "unicycle":
+        th = x[:, 2:3] + np.concatenate([np.zeros_like(x[:, 2:3]), np.cumsum(u[:, :-1, 1], axis=1)], axis=1) * horizon_dt
+        step = (u[:, :, 0] * horizon_dt)[..., None] * np.stack([np.cos(th), np.sin(th)], axis=-1)
+    else:
+        step = u * horizon_dt
+    pts = np.clip(x[:, None, :2] + np.cumsum(step, axis=1), 0.0, L)
+    return np.concatenate([x[:, None, :2], pts], axis=1)
+
+
+def local_goal(omap: ObstacleMap, path: FloatArray, ray_step: float | None = None,
+               look_ahead: int | None = None) -> tuple[FloatArray, BoolArray]:
+    """Where the planner steers each agent -> (goal (N, 2), blocked (N,)).
+
+    ``blocked`` says the rollout meets a building within its first ``look_ahead`` steps
+    (default: anywhere); only then is the goal used. It
+    is the first rollout point after the first blocked segment that lies outside every
+    building; if none does, the first free point on the ray that continues the rollout's
+    last direction; failing that (the ray leaves the field inside a building), the graph
+    corner nearest the rollout's end.
+    """
+    N, H1, _ = path.shape
+    la = H1 - 1 if look_ahead is None else max(1, min(int(look_ahead), H1 - 1))
+    seg_hit = segments_blocked(omap, path[:, :la], path[:, 1:la + 1])  # (N, la)
+    blocked = seg_hit.any(axis=1)
+    goal = path[:, -1].copy()
+    if not blocked.any():
+        return goal, blocked
+    idx = np.flatnonzero(blocked)
+    P = path[idx]
+    free = ~inside(omap, P)  # (n, H+1)
+    first_hit = np.argmax(seg_hit[idx], axis=1)  # segment h joins points h and h+1
+    after = np.arange(H1)[None, :] > first_hit[:, None]
+    usable = free & after
+    has = usable.any(axis=1)
+    pick = np.argmax(usable, axis=1)
+    g = P[np.arange(len(idx)), pick]
+    if (~has).any():
+        m = np.flatnonzero(~has)
+        end = P[m, -1]
+        direction = P[m, -1] - P[m, -2]
+        lazy = np.linalg.norm(direction, axis=-1) < _EPS
+        direction[lazy] = (P[m, -1] - P[m, 0])[lazy]
+        norm = np.linalg.norm(direction, axis=-1, keepdims=True)
+        direction = direction / np.maximum(norm, _EPS)
+        step = ray_step or max(float(np.min(omap.lengths)) / 100.0, 0.25)
+        reach = float(np.hypot(*omap.lengths))
+        s = np.arange(1, int(reach / step) + 1) * step  # (S,)
+        ray = end[:, None, :] + s[None, :, None] * direction[:, None, :]  # (m, S, 2)
+        ok = _in_box(ray, omap.lengths) & ~inside(omap, ray) & (norm > _EPS)
+        found = ok.any(axis=1)
+        g_ray = ray[np.arange(len(m)), np.argmax(ok, axis=1)]
+        if len(omap.corners):
+            near = np.argmin(np.sum((end[:, None, :] - omap.corners[None]) ** 2, axis=-1), axis=1)
+            g_fallback = omap.corners[near]
+        else:
+            g_fallback = P[m, 0]
+        g[m] = np.where(found[:, None], g_ray, g_fallback)
+    goal[idx] = g
+    return goal, blocked
+
+
+def in_sight(omap: ObstacleMap, a: ArrayLike, b: ArrayLike, margin: ArrayLike = 0.0) -> BoolArray:
+    """Whether segments a -> b (broadcastable (..., 2)) cross no building and pass every
+    building corner q at least ``margin`` away -> (...,).
+
+    Distance of q to the segment: |q - a - t (b - a)|, t = clip((q - a) . (b - a) / |b - a|^2, 0, 1).
+    """
+    A = np.asarray(a, dtype=np.float64)
+    B = np.asarray(b, dtype=np.float64)
+    clear = ~segments_blocked(omap, A, B)
+    m = np.asarray(margin, dtype=np.float64)
+    if omap.edge_a.shape[0] == 0 or not np.any(m > 0):
+        return clear
+    r = (B - A)[..., None, :]  # (..., 1, 2)
+    qa = omap.edge_a - A[..., None, :]  # (..., E, 2)
+    t = np.clip(np.sum(qa * r, axis=-1) / np.maximum(np.sum(r * r, axis=-1), _EPS), 0.0, 1.0)
+    gap = np.linalg.norm(qa - t[..., None] * r, axis=-1).min(axis=-1)
+    return clear & (gap >= m)
+
+
+def first_waypoint(omap: ObstacleMap, x: FloatArray, goal: FloatArray,
+                   margin: ArrayLike = 0.0) -> tuple[FloatArray, BoolArray]:
+    """First point of the shortest free path x -> goal on the visibility graph -> ((N, 2), found (N,)).
+
+    waypoint = goal if it is in sight, else c_a* with (a*, b*) = argmin_{a, b} cost(a, b).
+    The agent's own sight lines (to the goal and to the corners) must pass the buildings'
+    corners ``margin`` (N,) away: an agent inside the clearance band by a corner otherwise
+    "sees" the next corner along a line that grazes the building, steps back out of it,
+    sees the grown corner again and alternates between the two for ever (measured: two
+    rovers held at a corner for 1,500 s of a coverage run).
+    """
+    m = np.broadcast_to(np.asarray(margin, dtype=np.float64), x.shape[:1])
+    direct = in_sight(omap, x, goal, m)
+    way = goal.copy()
+    found = direct.copy()
+    todo = np.flatnonzero(~direct)
+    if todo.size == 0 or len(omap.corners) == 0:
+        return way, found
+    C = omap.corners
+    xs, gs = x[todo], goal[todo]
+    from_x = np.where(in_sight(omap, xs[:, None, :], C[None], m[todo, None]),
+                      np.linalg.norm(xs[:, None, :] - C[None], axis=-1), np.inf)  # (n, V)
+    to_g = np.where(~segments_blocked(omap, C[None], gs[:, None, :]),
+                    np.linalg.norm(C[None] - gs[:, None, :], axis=-1), np.inf)  # (n, V)
+    # Through b: best_b = min_a from_x[a] + D[a, b]; then + to_g[b].
+    via = from_x[:, :, None] + omap.corner_dist[None]  # (n, V_a, V_b)
+    a_star = np.argmin(via, axis=1)  # (n, V_b)
+    total = np.take_along_axis(via, a_star[:, None, :], axis=1)[:, 0] + to_g  # (n, V_b)
+    b_star = np.argmin(total, axis=1)
+    ok = np.isfinite(total[np.arange(todo.size), b_star])
+    way[todo] = C[a_star[np.arange(todo.size), b_star]]
+    found[todo] = ok
+    return way, found
+
+
+def no_detour(n_agents: int) -> FloatArray:
+    """The detour state of agents that all follow their controllers: (N, 2) of NaN."""
+    return np.full((n_agents, 2), np.nan)
+
+
+def detour_guidance(
+    omap: ObstacleMap,
+    x: ArrayLike,
+    path: FloatArray,
+    detour: ArrayLike,
+    max_speed: float,
+    reach: float,
+    look_ahead: int | None = None,
+    margin: float = 0.0,
+    commit_all: bool = False,
+) -> tuple[BoolArray, FloatArray, FloatArray]:
+    """Which agents the planner steers, and where -> (active (N,), velocity (N, 2), detour (N, 2)).
+
+    ``path`` (N, H+1, 2) is the controller's rollout (``rollout_path``). An agent is active
+    while its rollout meets a building within ``look_ahead`` steps, or while it holds a
+    committed detour goal; its velocity is then top speed towards the first waypoint round
+    the buildings to the goal (the rows of inactive agents are zero).
+
+    Why only the first ``look_ahead`` steps: the rollout is a 15 s forecast that the
+    controller replans every tick. Acting on where it *would* meet a building 10 s from now
+    replaced the controller's first control by a top-speed dash towards the far side of
+    the building, every tick the tail of the rollout poked into it and not the next; agents
+    in the middle of an attract region next to a building zig-zagged there, and that is
+    what made the obstacle runs cover less evenly than the obstacle-free ones (measured on
+    the coverage test's eight starts over 1,800 s: worst total variation 0.144 acting on
+    the whole rollout, 0.098 acting on its first step; tests/planner/test_coverage.py).
+    The part of the rollout beyond the look-ahead is the controller's business: by the time
+    the agent gets there it has planned again.
+
+    A goal is committed to only when the way round starts by moving away from it, as out of
+    the pocket of a concave building: there a rollout that ends just short of the wall
+    alternates "clear, go on" and "blocked, go round" and a memoryless agent dithers in the
+    pocket. A committed goal is held, also over fresh ones, until the agent is within
+    ``reach`` of it, sees it with its rollout clear, or its controller points away from it.
+    Everywhere else the goal is fresh each tick, so the agent follows the controller as it
+    changes its mind; holding every detour goal sends agents round and round a building
+    whose far side always has the larger deficit.
+
+    ``commit_all`` (unicycles) commits to every detour and holds it until the goal is
+    reached or in sight: a unicycle's rollout starts along its heading, so one that has
+    turned along a wall has a clear first step, follows its controller back into the wall,
+    and turns away again; and whether its controller "points away" from the goal says as
+    much about where it faces as about what it wants.
+    """
+    xa = np.asarray(x, dtype=np.float64)[:, :2]
+    old = np.asarray(detour, dtype=np.float64)
+    fresh, blocked = local_goal(omap, path, look_ahead=look_ahead)
+    held = np.all(np.isfinite(old), axis=1)
+    if held.any():
+        h = np.flatnonzero(held)
+        to_goal = old[h] - xa[h]
+        intent = path[h, -1] - xa[h]
+        arrived = np.linalg.norm(to_goal, axis=-1) <= reach
+        seen = ~segments_blocked(omap, xa[h], old[h]) & ~blocked[h]
+        turned = (np.sum(to_goal * intent, axis=-1) <= 0.0) & (not commit_all)
+        held[h] = ~(arrived | seen | turned)
+    # A held goal wins over a fresh one: the rollout of an agent on its way round keeps
+    # poking into the walls it is rounding, and each poke would offer a worse goal.
+    goal = np.where(held[:, None], old, np.where(blocked[:, None], fresh, np.nan))
+    velocity = np.zeros_like(xa)
+    active = np.zeros(xa.shape[0], dtype=bool)
+    idx = np.flatnonzero(blocked | held)
+    if idx.size == 0:
+        return active, velocity, goal
+    # Sight lines from the agent keep clear of the corners by ``margin``, or by 0.9 of the
+    # agent's own distance to the buildings where it is closer than that.
+    m = np.minimum(margin, 0.9 * edge_distance(omap, xa[idx])) if margin > 0 else 0.0
+    way, found = first_waypoint(omap, xa[idx], goal[idx], m)
+    d = way - xa[idx]
+    dist = np.linalg.norm(d, axis=-1, keepdims=True)
+    velocity[idx] = d * (max_speed / np.maximum(dist, _EPS))
+    active[idx] = found & (dist[:, 0] > _EPS)
+    # Commit only where the way round starts by moving away from the goal (the pocket of a
+    # concave building); a detour round a corner follows the controller's goal as it sweeps.
+    away = np.sum(d * (goal[idx] - xa[idx]), axis=-1) < 0.0
+    keep = found & (held[idx] | away | commit_all)
+    goal[idx] = np.where(keep[:, None], goal[idx], np.nan)
+    return active, velocity, goal
+
+
+def preferred_velocity(
+    omap: ObstacleMap,
+    x: ArrayLike,
+    plan: ArrayLike,
+    detour: ArrayLike,
+    horizon_dt: float,
+    max_speed: float,
+    reach: float,
+    look_ahead: int | None = None,
+    margin: float = 0.0,
+) -> tuple[FloatArray, FloatArray]:
+    """What each single-integrator agent would like to do -> (velocity (N, 2), detour (N, 2)).
+
+    The controller's first control while its rollout is clear for ``look_ahead`` steps (and
+    no detour is held), else top speed towards the first waypoint round the buildings to
+    the local goal (``detour_guidance``). ``detour`` holds each agent's committed goal (NaN:
+    none), passed back in next tick like the controller's plan.
+    """
+    xa = np.asarray(x, dtype=np.float64)[:, :2]
+    u0 = np.asarray(plan, dtype=np.float64)[:, 0]
+    path = rollout_path(xa, plan, horizon_dt, omap.lengths)
+    active, toward, goal = detour_guidance(omap, xa, path, detour, max_speed, reach, look_ahead, margin)
+    return np.where(active[:, None], toward, u0), goal
+
+
+def preferred_controls(
+    omap: ObstacleMap,
+    x: ArrayLike,
+    plan: ArrayLike,
+    detour: ArrayLike,
+    horizon_dt: float,
+    dt: float,
+    max_speed: float,
+    max_turn_rate: float,
+    reach: float,
+    look_ahead: int | None = None,
+    margin: float = 0.0,
+) -> tuple[FloatArray, FloatArray]:
+    """``preferred_velocity`` for unicycle agents -> (controls (N, 2) speed, turn rate; detour).
+
+    x (N, 3) with the heading th. Following the controller, its first control. On a
+    detour, the wanted direction psi becomes controls that face it and then drive:
+        e = wrap(psi - th),   w = clip(e / dt, +-w_max),   v = v_max max(cos e, 0)
+    (dead-beat on the heading: a turn that fits in one tick is done in one tick, without
+    overshoot; the rover slows while it faces away and turns on the spot beyond 90 deg).
+    """
+    xa = np.asarray(x, dtype=np.float64)
+    u0 = np.asarray(plan, dtype=np.float64)[:, 0]
+    path = rollout_path(xa, plan, horizon_dt, omap.lengths, dynamics="unicycle")
+    active, toward, goal = detour_guidance(omap, xa, path, detour, max_speed, reach, look_ahead, margin,
+                                           commit_all=True)
+    psi = np.arctan2(toward[:, 1], toward[:, 0])
+    e = np.angle(np.exp(1j * (psi - xa[:, 2])))
+    turn = np.stack([max_speed * np.maximum(np.cos(e), 0.0), np.clip(e / dt, -max_turn_rate, max_turn_rate)], axis=-1)
+    return np.where(active[:, None], turn, u0), goal
+
+
+# ----------------------------------------------------------------------------- the tick
+
+
+def nearest_neighbours(positions: ArrayLike, velocities: ArrayLike, k: int,
+                       valid: ArrayLike | None = None, *,
+                       teams: ArrayLike | None = None) -> tuple[FloatArray, FloatArray]:
+    """For each of N team members its k nearest others -> positions, velocities (N, k, 2).
+
+    Absent slots (fewer than k others, or invalid ones such as disabled rovers) are NaN.
+    ``teams`` (N,) labels, if given, keep each agent to its own team's members (several
+    independent teams simulated in one batch).
+    """
+    p = np.asarray(positions, dtype=np.float64)[:, :2]
+    v = np.asarray(velocities, dtype=np.float64)
+    N = p.shape[0]
+    ok = np.ones(N, dtype=bool) if valid is None else np.asarray(valid, dtype=bool)
+    k = min(k, N - 1)
+    if k <= 0:
+        return np.full((N, 0, 2), np.nan), np.full((N, 0, 2), np.nan)
+    d2 = np.sum((p[:, None, :] - p[None, :, :]) ** 2, axis=-1)
+    d2[np.arange(N), np.arange(N)] = np.inf
+    d2[:, ~ok] = np.inf
+    if teams is not None:
+        label = np.asarray(teams)
+        d2[label[:, None] != label[None, :]] = np.inf
+    d2 = np.where(np.isnan(d2), np.inf, d2)
+    nearest = np.argpartition(d2, k - 1, axis=1)[:, :k] if k < N - 1 else np.argsort(d2, axis=1)[:, :k]
+    absent = ~np.isfinite(np.take_along_axis(d2, nearest, axis=1))
+    pos = np.where(absent[..., None], np.nan, p[nearest])
+    vel = np.where(absent[..., None], np.nan, v[nearest])
+    return pos, vel
+
+
+def candidate_velocities(v_pref: FloatArray, max_speed: float, cfg: PlannerConfig) -> FloatArray:
+    """(N, C, 2): the preferred velocity, a ring of headings (aligned with it) at each speed, 0."""
+    N = v_pref.shape[0]
+    heading = np.arctan2(v_pref[:, 1], v_pref[:, 0])  # (N,)
+    angles = heading[:, None] + 2.0 * np.pi * np.arange(cfg.headings)[None, :] / cfg.headings  # (N, A)
+    unit = np.stack([np.cos(angles), np.sin(angles)], axis=-1)  # (N, A, 2)
+    speeds = max_speed * np.asarray(cfg.speeds)
+    ring = (speeds[None, :, None, None] * unit[:, None]).reshape(N, -1, 2)
+    return np.concatenate([v_pref[:, None], ring, np.zeros((N, 1, 2))], axis=1)
+
+
+def closest_approach(rel_pos: FloatArray, rel_vel: FloatArray, dt: float) -> FloatArray:
+    """min_{t in [0, dt]} |d + w t| for (..., 2) relative positions d and velocities w -> (...,).
+
+    t* = clip(-d . w / |w|^2, 0, dt).
+    """
+    ww = np.sum(rel_vel * rel_vel, axis=-1)
+    t = np.clip(-np.sum(rel_pos * rel_vel, axis=-1) / np.maximum(ww, _EPS), 0.0, dt)
+    return np.linalg.norm(rel_pos + rel_vel * t[..., None], axis=-1)
+
+
+def time_to_collision(rel_pos: FloatArray, rel_vel: FloatArray, radius: float) -> FloatArray:
+    """First t >= 0 with |d + w t| = radius (inf if never; 0 if already closer) -> (...,).
+
+    |w|^2 t^2 + 2 (d . w) t + |d|^2 - radius^2 = 0, smaller root.
+    """
+    a = np.sum(rel_vel * rel_vel, axis=-1)
+    b = np.sum(rel_pos * rel_vel, axis=-1)
+    c = np.sum(rel_pos * rel_pos, axis=-1) - radius**2
+    disc = b * b - a * c
+    approaching = (b < 0) & (disc > 0) & (a > _EPS)
+    t = (-b - np.sqrt(np.maximum(disc, 0.0))) / np.maximum(a, _EPS)
+    return np.where(c <= 0, 0.0, np.where(approaching, t, np.inf))
+
+
+def _scores(
+    omap: ObstacleMap,
+    x: FloatArray,
+    step: FloatArray,
+    sweep: FloatArray,
+    cost: FloatArray,
+    still: BoolArray,
+    P: FloatArray,
+    V: FloatArray,
+    dt: float,
+    max_speed: float,
+    cfg: PlannerConfig,
+    slack: float,
+) -> FloatArray:
+    """Score (n, C) of candidate ticks (lower wins, inf inadmissible): tier * 1e12 + cost.
+
+    x (n, 2); step (n, C, 2) each candidate's displacement over the tick, as straight as the
+    vehicle drives it; sweep (n, C, S, 2) the points it passes after x (its end included),
+    checked against the buildings as a polyline; cost (n, C) distance from the preference;
+    still (n, C) or (C,) the candidates that stay put (always admissible: turning on the
+    spot enters nothing); P, V (n, M, 2) neighbours.
+    ``slack`` is how far the driven path may stray from the straight step (0 for a single
+    integrator): it is added to the safety radius.
+    """
+    pts = np.concatenate([np.broadcast_to(x[:, None, None, :], (*sweep.shape[:2], 1, 2)), sweep], axis=2)
+    wall_ok = np.all(_in_box(sweep, omap.lengths), axis=-1)
+    # Only agents within one step of an edge can reach one.
+    near = np.flatnonzero(edge_distance(omap, x) <= max_speed * dt * (1.0 + 1e-6) + slack + 1e-9)
+    if near.size:
+        q = pts[near]
+        wall_ok[near] &= ~segments_blocked(omap, q[:, :, :-1], q[:, :, 1:]).any(axis=-1) & ~inside(omap, q[:, :, -1])
+    wall_ok |= still  # standing still enters nothing
+    tier = np.zeros(cost.shape)
+    cost = cost.copy()
+    U = step / dt
+    # Either of two rovers may stray from its straight step by ``slack``.
+    r_safe = cfg.safety_radius + 2.0 * slack
+    r_plan = r_safe + 2.0 * max_speed * dt
+    if P.size:
+        # Only rovers that could meet within the look-ahead matter: |d| <= r + (v + |v_j|) tau.
+        present = np.all(np.isfinite(P), axis=-1) & np.all(np.isfinite(V), axis=-1)  # (n, M)
+        reach = r_plan + (max_speed + np.linalg.norm(np.nan_to_num(V), axis=-1)) * cfg.time_horizon
+        present &= np.linalg.norm(np.nan_to_num(P - x[:, None, :], nan=1e9), axis=-1) <= reach
+        busy = np.flatnonzero(present.any(axis=1))
+        if busy.size:
+            pr = present[busy]
+            d = np.where(pr[..., None], P[busy] - x[busy, None, :], 1e9)[:, None]  # (b, 1, M, 2)
+            w = np.where(pr[..., None], V[busy], 0.0)[:, None] - U[busy][:, :, None, :]  # (b, C, M, 2)
+            approach = closest_approach(d, w, dt).min(axis=-1)  # (b, C)
+            # Whatever a neighbour does within its top speed, it ends the tick within
+            # max_speed dt of where it is now: |x + u dt - p_j| - max_speed dt is the worst gap.
+            worst = (np.linalg.norm(d - step[busy][:, :, None, :], axis=-1) - max_speed * dt).min(axis=-1)
+            ttc = time_to_collision(d, w, r_plan)
+            urgency = np.clip(1.0 - ttc / cfg.time_horizon, 0.0, 1.0)
+            # Already inside the planning radius every candidate "collides" at t = 0; rank
+            # them by closing speed instead, so moving apart costs nothing and the two
+            # rovers do not hold each other in place.
+            dist = np.linalg.norm(d, axis=-1)
+            closing = -np.sum(d * w, axis=-1) / np.maximum(dist, _EPS) / (2.0 * max_speed)
+            urgency = np.where(dist <= r_plan, np.clip(closing, 0.0, 1.0), urgency)
+            c = cost[busy] + cfg.avoid_weight * max_speed**2 * np.sum(urgency**2, axis=-1)
+            r = r_safe
+            # Closer than r_plan no step keeps worst >= r for sure (a unicycle cannot even
+            # back straight off); there a step that does not close in on the neighbour's
+            # current position (step . d_j <= 0) is what a team can rely on: if both of two
+            # rovers take such steps, |d + s_j - s_i|^2 = |d|^2 + 2 d . (s_j - s_i) + ... >= |d|^2
+            # all through the tick, so a pair never closes below where it stands.
+            receding = np.all((dist[:, 0] > r_plan)[:, None, :]
+                              | (np.sum(step[busy][:, :, None, :] * d, axis=-1) <= 0.0), axis=-1)  # (b, C)
+            t = np.where(approach >= r, np.where(worst >= r, 0.0, np.where(receding, 1.0, 3.0)),
+                         np.where(receding, 2.0, 4.0))
+            # Where the neighbours' known velocities already bring them too close: the
+            # largest closest approach (receding steps first; then whatever the preference).
+            cost[busy] = np.where(t == 2.0, -approach, np.where(t == 4.0, -np.minimum(approach, worst), c))
+            tier[busy] = t
+    return np.where(wall_ok, tier * 1e12 + cost, np.inf)
+
+
+def _choose(score_fn: Callable[[NDArray[np.int64], NDArray[np.int64]], FloatArray], n: int,
+            n_candidates: int) -> NDArray[np.int64]:
+    """argmin of ``score_fn(agents, candidates)`` per agent, trying candidate 0 alone first.
+
+    Candidate 0 is the preference (cost 0). Where it is admissible at tier 0 with no
+    collision penalty its score is 0, the least any candidate can have, so it wins and
+    the other candidates need not be scored: most ticks of most agents end here.
+    """
+    best = np.zeros(n, dtype=np.int64)
+    first = score_fn(np.arange(n), np.arange(1))[:, 0]
+    rest = np.flatnonzero(~(first <= 0.0))
+    if rest.size:
+        best[rest] = np.argmin(score_fn(rest, np.arange(n_candidates)), axis=1)
+    return best
+
+
+def keep_right(x: FloatArray, v_pref: FloatArray, neighbour_pos: FloatArray, radius: float) -> FloatArray:
+    """Preferences aimed into a close neighbour's disc, turned to pass it on the right -> (N, 2).
+
+    For the nearest neighbour within 2 ``radius`` at d = p_j - x, with psi the angle from the
+    preference to d and beta = asin(min(1, radius / |d|)) the half-angle the disc subtends:
+    if |psi| < beta the preference turns to the heading angle(d) - beta, same speed. Two
+    rovers meeting head-on each turn right and pass; scoring candidates by closeness to the
+    preference alone leaves both standing still, each its own best option while the other
+    blocks the way (measured: two rovers held at a building's corner for good).
+    """
+    P = np.asarray(neighbour_pos, dtype=np.float64)
+    if P.size == 0:
+        return v_pref
+    d = P - x[:, None, :]
+    dist = np.linalg.norm(d, axis=-1)
+    dist = np.where(np.isfinite(dist), dist, np.inf)
+    j = np.argmin(dist, axis=1)
+    rows = np.arange(x.shape[0])
+    dj, rj = d[rows, j], dist[rows, j]
+    speed = np.linalg.norm(v_pref, axis=-1)
+    ang_d = np.arctan2(dj[:, 1], dj[:, 0])
+    psi = np.angle(np.exp(1j * (ang_d - np.arctan2(v_pref[:, 1], v_pref[:, 0]))))
+    beta = np.arcsin(np.minimum(1.0, radius / np.maximum(rj, _EPS)))
+    turn = (rj <= 2.0 * radius) & (np.abs(psi) < beta) & (speed > _EPS)
+    heading = ang_d - beta
+    turned = speed[:, None] * np.stack([np.cos(heading), np.sin(heading)], axis=-1)
+    return np.where(turn[:, None], turned, v_pref)
+
+
+def safe_velocity(
+    omap: ObstacleMap,
+    x: ArrayLike,
+    v_pref: ArrayLike,
+    neighbour_pos: ArrayLike,
+    neighbour_vel: ArrayLike,
+    dt: float,
+    max_speed: float,
+    cfg: PlannerConfig,
+) -> FloatArray:
+    """The admissible candidate nearest the preferred velocity -> (N, 2) (see the module notes).
+
+    x (N, 2); v_pref (N, 2); neighbour_pos, neighbour_vel (N, M, 2), NaN rows absent.
+    """
+    xa = np.asarray(x, dtype=np.float64)[:, :2]
+    vp = np.asarray(v_pref, dtype=np.float64)
+    speed = np.linalg.norm(vp, axis=-1, keepdims=True)
+    vp = vp * np.minimum(1.0, max_speed / np.maximum(speed, _EPS))
+    P = np.asarray(neighbour_pos, dtype=np.float64)
+    vp = keep_right(xa, vp, P, cfg.safety_radius + 2.0 * max_speed * dt)
+    U = candidate_velocities(vp, max_speed, cfg)  # (N, C, 2)
+    V = np.asarray(neighbour_vel, dtype=np.float64)
+    C = U.shape[1]
+
+    def score(agents: NDArray[np.int64], cands: NDArray[np.int64]) -> FloatArray:
+        u = U[agents][:, cands]
+        still = cands == C - 1
+        cost = np.sum((u - vp[agents, None, :]) ** 2, axis=-1)
+        return _scores(omap, xa[agents], u * dt, xa[agents, None, None, :] + u[:, :, None, :] * dt, cost, still,
+                       P[agents], V[agents], dt, max_speed, cfg, 0.0)
+
+    best = _choose(score, xa.shape[0], C)
+    return U[np.arange(U.shape[0]), best]
+
+
+def candidate_controls(u_pref: FloatArray, max_speed: float, max_turn_rate: float, cfg: PlannerConfig) -> FloatArray:
+    """(N, C, 2) unicycle candidates (speed, turn rate): the preference, then a grid.
+
+    Speeds: the ring speeds forward, half the slowest in reverse, and 0; turn rates:
+    ``headings // 2 + 1`` values evenly over [-w_max, w_max] (0 included for an odd count).
+    Every speed-0 candidate turns on the spot and so enters nothing.
+    """
+    N = u_pref.shape[0]
+    speeds = max_speed * np.concatenate([np.asarray(cfg.speeds), [-0.5 * min(cfg.speeds), 0.0]])
+    turns = np.linspace(-max_turn_rate, max_turn_rate, cfg.headings // 2 + 1)
+    grid = np.stack(np.meshgrid(speeds, turns, indexing="ij"), axis=-1).reshape(-1, 2)
+    return np.concatenate([u_pref[:, None], np.broadcast_to(grid, (N, *grid.shape))], axis=1)
+
+
+def unicycle_sweep(x: FloatArray, controls: FloatArray, dt: float, samples: int = 4) -> tuple[FloatArray, FloatArray, float]:
+    """What a unicycle drives in one tick -> (step (..., 2), sweep (..., samples + 1, 2), slack).
+
+    x (N, 3); controls (N, C, 2). Two paths count as driven: the simulator's integrator
+    moves straight along the current heading, x + v dt (cos th, sin th), and a vehicle
+    holding (v, w) drives the arc x(s) = x + (v / w) (sin(th + w s) - sin th,
+    cos th - cos(th + w s)). ``sweep`` holds the arc at ``samples`` points (its end last
+    but one) and the straight end last, so the polyline x -> arc -> straight end covers
+    both; ``step`` is the straight one. ``slack`` bounds how far either strays from the
+    straight step: |v| dt sin(|w| dt) <= v_max dt min(1, w_max dt), added to the safety radius.
+    """
+    v, w = controls[..., 0], controls[..., 1]
+    th = x[:, None, 2]
+    s = dt * np.arange(1, samples + 1) / samples  # (S,)
+    phi = th[..., None] + w[..., None] * s  # (N, C, S)
+    small = np.abs(w) < 1e-9
+    ws = np.where(small, 1.0, w)[..., None]
+    arc_x = np.where(small[..., None], v[..., None] * s * np.cos(th[..., None]), v[..., None] * (np.sin(phi) - np.sin(th[..., None])) / ws)
+    arc_y = np.where(small[..., None], v[..., None] * s * np.sin(th[..., None]), v[..., None] * (np.cos(th[..., None]) - np.cos(phi)) / ws)
+    arc = x[:, None, None, :2] + np.stack([arc_x, arc_y], axis=-1)  # (N, C, S, 2)
+    step = (v * dt)[..., None] * np.stack([np.cos(th), np.sin(th)], axis=-1)
+    sweep = np.concatenate([arc, (x[:, None, :2] + step)[:, :, None, :]], axis=2)
+    slack = float(np.max(np.abs(v), initial=0.0) * dt * min(1.0, float(np.max(np.abs(w), initial=0.0)) * dt))
+    return step, sweep, slack
+
+
+def safe_controls(
+    omap: ObstacleMap,
+    x: ArrayLike,
+    u_pref: ArrayLike,
+    neighbour_pos: ArrayLike,
+    neighbour_vel: ArrayLike,
+    dt: float,
+    max_speed: float,
+    max_turn_rate: float,
+    cfg: PlannerConfig,
+) -> FloatArray:
+    """``safe_velocity`` for unicycle agents: admissible (speed, turn rate) nearest u_pref -> (N, 2).
+
+    x (N, 3). The candidates are controls; each is checked on the path the vehicle drives
+    with it (``unicycle_sweep``), against buildings and neighbours alike; the preference
+    distance is ((v - v_p) / v_max)^2 + ((w - w_p) / w_max)^2, times v_max^2 so the
+    collision penalty weighs as for the single integrator.
+    """
+    xa = np.asarray(x, dtype=np.float64)
+    up = np.asarray(u_pref, dtype=np.float64).copy()
+    up[:, 0] = np.clip(up[:, 0], -max_speed, max_speed)
+    up[:, 1] = np.clip(up[:, 1], -max_turn_rate, max_turn_rate)
+    P = np.asarray(neighbour_pos, dtype=np.float64)
+    V = np.asarray(neighbour_vel, dtype=np.float64)
+    scale = np.array([1.0, max_speed / max_turn_rate])
+    _, _, slack = unicycle_sweep(xa[:1], np.array([[[max_speed, max_turn_rate]]]), dt)
+    # Keep right, as the single integrator does, on the direction the preference drives:
+    # turn towards the kept-right direction (forwards, or backwards when reversing).
+    th = xa[:, 2]
+    motion = up[:, :1] * np.stack([np.cos(th), np.sin(th)], axis=-1)
+    kept = keep_right(xa[:, :2], motion, P, cfg.safety_radius + 2.0 * slack + 2.0 * max_speed * dt)
+    moved = np.any(kept != motion, axis=-1)
+    if moved.any():
+        face = np.arctan2(kept[:, 1], kept[:, 0]) + np.where(up[:, 0] < 0, np.pi, 0.0)
+        e = np.angle(np.exp(1j * (face - th)))
+        up = np.where(moved[:, None], np.stack([up[:, 0] * np.maximum(np.cos(e), 0.0),
+                                                np.clip(e / dt, -max_turn_rate, max_turn_rate)], axis=-1), up)
+    U = candidate_controls(up, max_speed, max_turn_rate, cfg)
+
+    def score(agents: NDArray[np.int64], cands: NDArray[np.int64]) -> FloatArray:
+        u = U[agents][:, cands]
+        step, sweep, _ = unicycle_sweep(xa[agents], u, dt)
+        cost = np.sum(((u - up[agents, None, :]) * scale) ** 2, axis=-1)
+        return _scores(omap, xa[agents, :2], step, sweep, cost, u[..., 0] == 0.0, P[agents], V[agents], dt,
+                       max_speed, cfg, slack)
+
+    best = _choose(score, xa.shape[0], U.shape[1])
+    return U[np.arange(U.shape[0]), best]
+
+
+def plan_velocity(
+    omap: ObstacleMap,
+    x: ArrayLike,
+    plan: ArrayLike,
+    neighbour_pos: ArrayLike,
+    neighbour_vel: ArrayLike,
+    *,
+    dt: float,
+    horizon_dt: float,
+    max_speed: float,
+    detour: ArrayLike | None = None,
+    cfg: PlannerConfig | None = None,
+    dynamics: str = "single_integrator",
+    max_turn_rate: float = 1.5,
+) -> tuple[FloatArray, FloatArray]:
+    """One planner tick for N agents -> (safe command (N, 2), detour (N, 2)).
+
+    plan (N, H, 2) is the controller's new plan; apply the command in place of
+    ``plan[:, 0]`` and pass the detour back next tick (``no_detour`` to start; None means
+    no agent is committed to a detour). Single integrator (the default): the command is a
+    velocity. ``dynamics="unicycle"``: x is (N, 3) with the heading, the plan and the
+    command are (speed, turn rate), and the turn rate is limited to ``max_turn_rate``.
+    """
+    cfg = cfg or PlannerConfig()
+    xa = np.asarray(x, dtype=np.float64)
+    state = no_detour(xa.shape[0]) if detour is None else detour
+    reach = max(2.0 * cfg.clearance, max_speed * horizon_dt)
+    ahead = cfg.look_ahead_steps(horizon_dt)
+    margin = 0.9 * cfg.clearance  # most of the way out to the graph's corners
+    if dynamics == "unicycle":
+        u_pref, state = preferred_controls(omap, xa, plan, state, horizon_dt, dt, max_speed, max_turn_rate, reach, ahead,
+                                           margin)
+        return safe_controls(omap, xa, u_pref, neighbour_pos, neighbour_vel, dt, max_speed, max_turn_rate, cfg), state
+    if dynamics != "single_integrator":
+        raise ValueError(f"unknown dynamics {dynamics!r}")
+    v_pref, state = preferred_velocity(omap, xa[:, :2], plan, state, horizon_dt, max_speed, reach, ahead, margin)
+    return safe_velocity(omap, xa[:, :2], v_pref, neighbour_pos, neighbour_vel, dt, max_speed, cfg), state
+
+
+def step_team_avoiding(
+    ctrl: ErgodicController,
+    team: TeamState,
+    phik: ArrayLike,
+    omap: ObstacleMap,
+    detour: FloatArray,
+    cfg: PlannerConfig | None = None,
+    *,
+    memory_s: float | None = None,
+    teams: ArrayLike | None = None,
+) -> tuple[TeamState, FloatArray]:
+    """``simulate.step_team`` with the planner between controller and integrator.
+
+    Returns the new team state and the planner's detour state (start with ``no_detour``).
+
+    The team shares c_k and forecasts its members (as ``step_team`` with its defaults); each
+    agent's neighbours are its nearest teammates at their last velocities. ``teams`` (N,)
+    integer labels 0..T-1 split the agents into independent teams run side by side (fusion,
+    forecasts and neighbours within a team only), so several runs cost one batched loop.
+    Single integrator or unicycle, as the controller's configuration says.
+    """
+    cfg = cfg or PlannerConfig()
+    basis, config = ctrl.basis, ctrl.config
+    x, stats = team.x, team.stats
+    n = x.shape[0]
+    label = np.zeros(n, dtype=np.int64) if teams is None else np.asarray(teams, dtype=np.int64)
+    onehot = (label[None, :] == np.arange(label.max() + 1)[:, None]).astype(np.float64)  # (T, N)
+    size = onehot.sum(axis=1)[label]  # (N,) members of each agent's team
+    ck = coverage_coefficients(basis, stats)
+    flat = ck.reshape(n, -1)
+    fused = (onehot.T @ (onehot @ flat)).reshape(ck.shape) / size[:, None, None]
+    others = None
+    if n > 1:
+        delta = ctrl.peer_forecast(x[:, :2], team.velocity, ck, stats.duration).reshape(n, -1)
+        others = ((onehot.T @ (onehot @ delta) - delta) / size[:, None]).reshape(ck.shape)
+    plan = ctrl.plan(x, team.plan, stats.integral, stats.duration, fused, size, phik,
+                     own_ck=ck, peers_forecast=others)
+    near_pos, near_vel = nearest_neighbours(x, team.velocity, cfg.neighbours, teams=teams)
+    command, detour = plan_velocity(omap, x, plan, near_pos, near_vel, dt=config.dt, horizon_dt=config.horizon_dt,
+                                    max_speed=config.max_speed, detour=detour, cfg=cfg, dynamics=config.dynamics,
+                                    max_turn_rate=config.max_turn_rate)
+    moved = integrate(x, command, config, basis.lengths)
+    velocity = (moved[:, :2] - x[:, :2]) / config.dt
+    stats = advance_stats(basis, stats, moved[:, :2], config.dt, memory_s)
+    return TeamState(moved, ctrl.shift(plan), stats, velocity), detour
+
+
+def free_mask(omap: ObstacleMap, centres: ArrayLike) -> BoolArray:
+    """Which cell centres (..., 2) are outside every building: the free part of a raster."""
+    return ~inside(omap, centres)
+
+
+def reachable_mask(omap: ObstacleMap, centres: ArrayLike, sources: ArrayLike) -> BoolArray:
+    """Which cell centres (..., 2) an agent at one of ``sources`` (S, 2) can drive to.
+
+    A free centre c is reachable when a source sees it, or when a graph corner that some
+    source reaches sees it; a corner b is reached when a source sees a corner a with a
+    finite path length D_ab. So "reachable" means reachable along the planner's own
+    graph: a gap too narrow for the clearance-grown corners is closed, as it is to the
+    planner. Courtyards sealed by buildings are not reachable; their target mass is not
+    coverable and counts for nothing.
+    """
+    c = np.asarray(centres, dtype=np.float64)
+    flat = c.reshape(-1, 2)
+    src = np.asarray(sources, dtype=np.float64).reshape(-1, 2)[:, :2]
+    free = ~inside(omap, flat)
+    if omap.empty:
+        return free.reshape(c.shape[:-1])
+    src = src[~inside(omap, src)]
+    seen = np.zeros(len(flat), dtype=bool)
+    for s in src:  # a handful of sources; each test is vectorized over the cells
+        seen |= ~segments_blocked(omap, s, flat)
+    C = omap.corners
+    if len(C) and len(src):
+        sees = ~segments_blocked(omap, src[:, None, :], C[None])  # (S, V)
+        reached = (sees[:, :, None] & np.isfinite(omap.corner_dist)[None]).any(axis=(0, 1))  # (V,)
+        for b in np.flatnonzero(reached):
+            seen |= ~segments_blocked(omap, C[b], flat)
+    return (free & seen).reshape(c.shape[:-1])
+
+
+def reachable_target(grid: ArrayLike, reachable: ArrayLike) -> FloatArray:
+    """The reachable target mass: the target on the reachable cells, renormalised there.
+
+        phi_R(c) = phi(c) 1[c in R] / sum_{c' in R} phi(c')
+    with R the reachable cells (``reachable_mask``). What the team can cover is all the
+    operator asked for that it can get to; the rest (inside buildings, behind them in a
+    sealed courtyard) no rover can sense. With no mass on R at all, uniform on R.
+    """
+    g = np.asarray(grid, dtype=np.float64)
+    r = np.asarray(reachable, dtype=bool)
+    masked = np.where(r, g, 0.0)
+    total = masked.sum()
+    return masked / total if total > 0 else np.where(r, 1.0, 0.0) / max(int(r.sum()), 1)
+
+
+def benchmark_case(n_neighbours: int = 8, seed: int = 0) -> dict[str, object]:
+    """A representative single-agent tick (keyword arguments of ``plan_velocity``).
+
+    A 100 m field with six buildings (four rectangles, two hexagons), the agent's rollout
+    running through one of them from its first step on (so the tick takes the detour: the
+    guidance on the graph as well as the candidate check), and ``n_neighbours`` rovers
+    around it.
+    """
+    rng = np.random.default_rng(seed)
+    L = np.array([100.0, 100.0])
+    rects = [(20, 35, 20, 45), (55, 75, 10, 25), (60, 80, 55, 70), (25, 40, 65, 85)]
+    polys: list[FloatArray] = [np.array([[a, c], [b, c], [b, d], [a, d]], dtype=float) for a, b, c, d in rects]
+    ang = np.arange(6) * np.pi / 3
+    for cx, cy in ((50.0, 50.0), (85.0, 35.0)):
+        polys.append(np.stack([cx + 6 * np.cos(ang), cy + 6 * np.sin(ang)], axis=-1))
+    omap = obstacle_map(polys, L, clearance=1.0)
+    x = np.array([[18.5, 30.0]])  # 1.5 m west of the first building
+    plan = np.tile([[[1.0, 0.1]]], (1, 15, 1)) * 2.0  # heads east straight through a building
+    ang_n = rng.uniform(0, 2 * np.pi, n_neighbours)
+    rad_n = rng.uniform(3.0, 12.0, n_neighbours)
+    pos = x[0] + np.stack([rad_n * np.cos(ang_n), rad_n * np.sin(ang_n)], axis=-1)
+    vel = rng.normal(0.0, 1.0, (n_neighbours, 2))
+    return {"omap": omap, "x": x, "plan": plan, "neighbour_pos": pos[None], "neighbour_vel": vel[None],
+            "dt": 0.1, "horizon_dt": 1.0, "max_speed": 2.0}

@@ -1,0 +1,561 @@
+"""MavsdkDriver: one rover behind a MAVLink autopilot, reached through MAVSDK 4.x (``mavsdk.asyncio``).
+
+What it does
+------------
+``connect()`` adds the connection URL, waits for an autopilot and a position fix, arms, sends a
+first velocity setpoint, switches the vehicle to offboard and returns. From then on the driver
+keeps the link by itself in background tasks:
+
+- a streamer sends the current velocity setpoint (SET_POSITION_TARGET_LOCAL_NED, velocity only,
+  vx = north, vy = east) at ``stream_hz`` (default 10 Hz; PX4 wants more than 2 Hz);
+- a supervisor watches telemetry. No position for ``link_timeout_s`` (1 s) marks the link down;
+  ``telemetry().link`` says so at once. Fresh telemetry again marks it up, and only then is the
+  vehicle re-armed and put back into offboard ("resume only with fresh telemetry"). If the
+  vehicle stays silent for ``rebuild_after_s`` (5 s) the whole MAVSDK instance is torn down and
+  rebuilt with exponential backoff, which is what a serial or TCP link needs after the far
+  side restarted; over UDP, MAVSDK already picks up a restarted vehicle on the same instance.
+- when the vehicle leaves offboard on its own (its failsafe after a stall, a mode change) while
+  the link is up, the driver puts it back after a grace of 2 s (``reengage=True``). Set
+  ``reengage=False`` where a human with an RC transmitter must be able to take a vehicle away
+  from the driver for good.
+
+While the link is down the driver streams zero velocity whatever is asked, keeps the last
+command, and raises no error: the daemon reads the link state from ``telemetry()`` and holds.
+
+Why setpoints are sent by hand, not through MAVSDK's Offboard plugin
+-------------------------------------------------------------------
+The Offboard plugin resends the last setpoint at 20 Hz from MAVSDK's own C++ threads. If the
+Python event loop freezes (a blocking call, a stuck handler, a long GC pause) while the process
+lives on, those threads keep telling the vehicle to drive at the old velocity and the vehicle's
+offboard-loss failsafe never fires. A watchdog OS thread could notice the frozen loop and
+overwrite the setpoint with zero, but that is a second control path with its own failure modes
+(shared state with the loop, a misfire stopping a healthy rover, one more thing that must be
+alive for the rover to be safe). Instead every setpoint here is a MAVLink message sent by a
+coroutine on the event loop (MavlinkDirect). A frozen loop therefore sends nothing, and the
+vehicle's own offboard-loss failsafe stops it: the safety rests on the autopilot, which is the
+part that keeps running. Offboard mode itself is entered with a plain DO_SET_MODE command, so the
+Offboard plugin is never started. The stream also stops driving when only the *caller* stalls
+and the loop is alive: a velocity not renewed within ``command_timeout_s`` (0.5 s) is replaced
+by zero. ``tests/mavlink/test_freeze.py`` freezes a driving process for 3 s and checks that
+``rover-agent vehicle-sim`` (0.5 s failsafe) is told to stop within 1 s.
+
+Pointing it at PX4 SITL
+-----------------------
+Start a PX4 SITL with a rover airframe (on recent PX4, ``make px4_sitl gz_rover_differential``).
+PX4 sends its API/offboard MAVLink stream to UDP port 14540 on localhost, so the driver listens
+with ``mavlink_url="udpin://0.0.0.0:14540"`` (the default of ``rover-agent run --driver mavsdk``).
+For a SITL on another machine, make PX4 send that stream to this host (the partner address
+``-t`` of its ``mavlink start`` line, or the ``MAV_x_BROADCAST`` parameter). PX4 leaves offboard
+when setpoints stop (it wants more than 2 Hz) and then, after ``COM_OF_LOSS_T``, applies
+``COM_OBL_ACT`` / ``COM_OBL_RC_ACT``: check both on the vehicle and choose hold for a rover;
+together they bound how fast a PX4 rover stops after a frozen loop. ``return_mode="rtl"`` uses
+PX4's return mode; the default ``"goto"`` drives to the given point through the same setpoint
+stream, so it too stops when the loop freezes.
+
+ArduPilot Rover
+---------------
+The mode for external velocity control is GUIDED (custom mode 15), not offboard; RTL is 11 and
+HOLD 4. The driver picks these when the heartbeat reports an ArduPilot autopilot. ArduPilot
+Rover keeps executing the last velocity setpoint for about 3 s before it stops on its own, so
+after a frozen loop an ArduPilot rover drives on for up to 3 s, not 0.5 s; keep that distance
+(3 s at top speed) inside the geofence margin. ArduPilot streams telemetry at the rates of its
+``SRx_*`` parameters: set ``SRx_POSITION`` to 5 Hz or more, or the 1 s link-loss timeout here
+will flap. A SITL (``sim_vehicle.py -v Rover``) is reached at ``tcp://127.0.0.1:5760`` or, through
+MAVProxy, ``udpin://0.0.0.0:14550``. The ArduPilot mode numbers are wired in but have not been
+exercised against an ArduPilot SITL.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import math
+import time
+from collections import deque
+from dataclasses import dataclass, fields
+from typing import Any, Literal
+
+import pymap3d
+
+from rover_agent.drivers.base import Driver, DriverError, LinkState, Telemetry
+
+log = logging.getLogger("rover_agent.drivers.mavsdk")
+
+MAV_CMD_DO_SET_MODE = 176
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+MAV_FRAME_LOCAL_NED = 1
+# SET_POSITION_TARGET_LOCAL_NED: ignore position (bits 0-2), acceleration (6-8), yaw (10) and
+# yaw rate (11); only the velocity is meant.
+VELOCITY_ONLY_TYPE_MASK = 0b0000_1101_1100_0111
+
+# (custom main mode, custom sub mode) per autopilot family, for DO_SET_MODE.
+_PX4_MODES: dict[str, tuple[int, int]] = {"offboard": (6, 0), "hold": (4, 3), "return": (4, 5)}
+_ARDUPILOT_ROVER_MODES: dict[str, tuple[int, int]] = {"offboard": (15, 0), "hold": (4, 0), "return": (11, 0)}
+
+_mavsdk_logs_routed = False
+
+
+def route_mavsdk_logs() -> None:
+    """Send MAVSDK's own log lines to Python logging instead of stdout.
+
+    MAVSDK prints to stdout by default, which would mix with anything a program writes there
+    (the vehicle simulator's status lines). Idempotent.
+    """
+    global _mavsdk_logs_routed
+    if _mavsdk_logs_routed:
+        return
+    from mavsdk.logging import LogLevel, log_subscribe
+
+    mlog = logging.getLogger("mavsdk")
+    levels = {
+        LogLevel.DEBUG: logging.DEBUG,
+        LogLevel.INFO: logging.INFO,
+        LogLevel.WARN: logging.WARNING,
+        LogLevel.ERROR: logging.ERROR,
+    }
+
+    def forward(level: LogLevel, message: str, file: str | None, line: int) -> bool:
+        mlog.log(levels.get(level, logging.INFO), "%s", message)
+        return True
+
+    log_subscribe(forward)
+    _mavsdk_logs_routed = True
+
+
+@dataclass
+class MavsdkOptions:
+    """Tuning of MavsdkDriver; every field can be passed as a keyword to the constructor."""
+
+    stream_hz: float = 10.0  # setpoint rate; >= 5 Hz
+    link_timeout_s: float = 1.0  # no position this long -> link down
+    command_timeout_s: float = 0.5  # a velocity not renewed this long is replaced by zero
+    connect_timeout_s: float = 30.0  # connect() gives up after this
+    rebuild_after_s: float = 5.0  # silent this long -> tear the MAVSDK instance down, rebuild
+    backoff_initial_s: float = 0.5
+    backoff_max_s: float = 8.0
+    reengage: bool = True  # put the vehicle back into offboard when it left it by itself
+    reengage_grace_s: float = 2.0  # heartbeats report the mode at 1 Hz; do not chase stale ones
+    return_mode: Literal["goto", "rtl"] = "goto"  # drive to the point, or the autopilot's RTL
+    return_speed: float = 1.5  # m/s when driving home itself
+    arrive_radius_m: float = 1.0
+    command_ack_timeout_s: float = 3.0
+
+
+@dataclass
+class _Latest:
+    """Telemetry fields as they arrive; each MAVSDK stream updates its own part."""
+
+    lat: float = math.nan
+    lon: float = math.nan
+    position_stamp: float = -math.inf
+    heading_deg: float = 0.0
+    v_north: float = 0.0
+    v_east: float = 0.0
+    battery: float = math.nan
+    armed: bool = False
+    mode: str = "unknown"
+
+
+class _Session:
+    """One MAVSDK instance with its system and plugins; rebuilt whole after a long outage."""
+
+    def __init__(self) -> None:
+        self.mavsdk: Any = None
+        self.system: Any = None
+        self.telemetry: Any = None
+        self.action: Any = None
+        self.direct: Any = None
+        self.autopilot: str = "px4"
+        self.tasks: list[asyncio.Task[None]] = []
+
+
+class MavsdkDriver(Driver):
+    """base.Driver over MAVSDK; see the module docstring for the link and safety behaviour."""
+
+    def __init__(self, mavlink_url: str, **options: Any) -> None:
+        known = {f.name for f in fields(MavsdkOptions)}
+        unknown = sorted(set(options) - known)
+        if unknown:
+            log.warning("MavsdkDriver: ignoring unknown options %s", ", ".join(unknown))
+        self.url = mavlink_url
+        self.options = MavsdkOptions(**{k: v for k, v in options.items() if k in known})
+        if self.options.stream_hz < 5.0:
+            raise ValueError("stream_hz must be at least 5 (vehicles drop out of offboard below ~2 Hz)")
+        self._latest = _Latest()
+        self._session: _Session | None = None
+        self._supervisor: asyncio.Task[None] | None = None
+        self._ready = asyncio.Event()
+        self._closed = False
+        self._link: LinkState = "down"
+        self._engaged = False
+        self._engaged_at = -math.inf
+        self._engage_retry_at = -math.inf
+        self._engage_failures = 0
+        # What the caller wants: "velocity" (with its stamp), "hold", "goto" a point, or "rtl".
+        self._intent: str = "hold"
+        self._command = (0.0, 0.0)
+        self._command_stamp = -math.inf
+        self._goto: tuple[float, float] | None = None
+        self.link_changes: deque[tuple[float, LinkState]] = deque(maxlen=64)  # (monotonic time, new state)
+        self.sessions_opened = 0
+        self.setpoints_sent = 0
+
+    # -- the Driver interface --------------------------------------------------------------------
+
+    async def connect(self) -> None:
+        """Return once the vehicle is armed and in offboard for the first time.
+
+        On a timeout the background supervisor keeps trying, so calling connect() again just
+        waits further; only close() stops it.
+        """
+        if self._closed:
+            raise DriverError("driver is closed")
+        if self._supervisor is None or self._supervisor.done():
+            route_mavsdk_logs()
+            self._supervisor = asyncio.create_task(self._supervise(), name="mavsdk-supervisor")
+        supervisor = self._supervisor
+        ready = asyncio.create_task(self._ready.wait())
+        try:
+            await asyncio.wait({ready, supervisor}, timeout=self.options.connect_timeout_s,
+                               return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            ready.cancel()
+        if self._ready.is_set():
+            return
+        if supervisor.done():
+            exc = None if supervisor.cancelled() else supervisor.exception()
+            raise DriverError(f"MAVLink supervisor stopped: {exc!r}")
+        raise DriverError(
+            f"no armed vehicle in offboard on {self.url} within {self.options.connect_timeout_s:.0f} s; still trying"
+        )
+
+    async def close(self) -> None:
+        """Stop the vehicle and drop the link; quick (the daemon allows 0.5 s) and idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        self._intent, self._command = "hold", (0.0, 0.0)
+        try:
+            session = self._session
+            if session is not None and self._link_fresh():
+                with contextlib.suppress(Exception):
+                    await self._send_setpoint(session, 0.0, 0.0)
+                    # Ending the stream alone hands the vehicle to its offboard-loss action,
+                    # which on a real autopilot may be RTL or land: ask for hold explicitly.
+                    await asyncio.wait_for(self._set_mode(session, "hold"), 0.3)
+        finally:
+            supervisor, self._supervisor = self._supervisor, None
+            if supervisor is not None:
+                supervisor.cancel()
+                with contextlib.suppress(asyncio.CancelledError, Exception):
+                    await supervisor
+            if self._session is not None:
+                await self._close_session(self._session)
+                self._session = None
+            self._set_link("down")
+
+    def telemetry(self) -> Telemetry | None:
+        t = self._latest
+        if not math.isfinite(t.position_stamp):
+            return None
+        self._refresh_link()
+        battery = t.battery if math.isfinite(t.battery) else 1.0
+        return Telemetry(
+            lat=t.lat,
+            lon=t.lon,
+            heading_deg=t.heading_deg,
+            v_east=t.v_east,
+            v_north=t.v_north,
+            battery=battery,
+            armed=t.armed,
+            mode=t.mode,
+            link=self._link,
+            stamp=t.position_stamp,
+        )
+
+    async def set_velocity(self, v_east: float, v_north: float) -> None:
+        if not (math.isfinite(v_east) and math.isfinite(v_north)):
+            raise DriverError(f"velocity must be finite, got ({v_east}, {v_north})")
+        if self._intent == "rtl":
+            self._engaged = False  # leave the autopilot's return for offboard at once
+        self._intent = "velocity"
+        self._command = (float(v_east), float(v_north))
+        self._command_stamp = time.monotonic()
+
+    async def hold(self) -> None:
+        if self._intent == "rtl":
+            self._engaged = False
+        self._intent = "hold"
+        self._command = (0.0, 0.0)
+
+    async def return_home(self, lat: float, lon: float) -> None:
+        if not (math.isfinite(lat) and math.isfinite(lon)):
+            raise DriverError(f"home must be finite, got ({lat}, {lon})")
+        if self.options.return_mode == "rtl":
+            session = self._session
+            if session is None or not self._link_fresh():
+                raise DriverError("link down: cannot ask the autopilot to return")
+            await self._set_mode(session, "return")
+            self._intent = "rtl"
+            return
+        self._intent = "goto"
+        self._goto = (float(lat), float(lon))
+
+    # -- link state --------------------------------------------------------------------------------
+
+    def _link_fresh(self) -> bool:
+        return time.monotonic() - self._latest.position_stamp < self.options.link_timeout_s
+
+    def _refresh_link(self) -> None:
+        if self._link == "up" and not self._link_fresh():
+            self._set_link("down")
+
+    def _set_link(self, state: LinkState) -> None:
+        if state != self._link:
+            self._link = state
+            self.link_changes.append((time.monotonic(), state))
+            if state == "down":
+                self._engaged = False
+                if self._closed:
+                    log.info("MAVLink link closed")
+                else:
+                    log.warning("MAVLink link down: no position for %.1f s", self.options.link_timeout_s)
+            else:
+                self._engage_failures, self._engage_retry_at = 0, -math.inf  # maybe another vehicle
+                log.info("MAVLink link up")
+
+    # -- what to send ------------------------------------------------------------------------------
+
+    def _desired_velocity(self, now: float) -> tuple[float, float] | None:
+        """(east, north) to stream now, or None to send nothing (the autopilot is returning)."""
+        if self._intent == "rtl":
+            return None
+        if not self._link_fresh():
+            return 0.0, 0.0  # link down: hold, whatever was asked
+        if self._intent == "velocity":
+            if now - self._command_stamp > self.options.command_timeout_s:
+                return 0.0, 0.0
+            return self._command
+        if self._intent == "goto" and self._goto is not None:
+            t = self._latest
+            east, north, _ = pymap3d.geodetic2enu(self._goto[0], self._goto[1], 0.0, t.lat, t.lon, 0.0)
+            dist = math.hypot(east, north)
+            if dist < self.options.arrive_radius_m:
+                return 0.0, 0.0
+            speed = min(self.options.return_speed, 0.5 * dist)
+            return float(east) / dist * speed, float(north) / dist * speed
+        return 0.0, 0.0
+
+    # -- background tasks --------------------------------------------------------------------------
+
+    async def _supervise(self) -> None:
+        """Own the sessions: open one, run it until the vehicle is gone for long, rebuild."""
+        backoff = self.options.backoff_initial_s
+        while not self._closed:
+            session = _Session()
+            try:
+                await self._open_session(session)
+                self._session = session
+                backoff = self.options.backoff_initial_s
+                await self._run_session(session)
+            except asyncio.CancelledError:
+                await self._close_session(session)
+                self._session = None
+                raise
+            except Exception as exc:  # noqa: BLE001 - any failure means: rebuild the link
+                log.warning("MAVLink session on %s failed: %s", self.url, exc)
+            self._set_link("down")
+            await self._close_session(session)
+            self._session = None
+            if self._closed:
+                return
+            log.info("reconnecting to %s in %.1f s", self.url, backoff)
+            await asyncio.sleep(backoff)
+            backoff = min(backoff * 2.0, self.options.backoff_max_s)
+
+    async def _open_session(self, s: _Session) -> None:
+        from mavsdk.asyncio import Autopilot, ComponentType, Configuration, Mavsdk
+        from mavsdk.asyncio.plugins.action import ActionAsync
+        from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
+        from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+        self.sessions_opened += 1
+        s.mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+        await s.mavsdk.add_any_connection(self.url)
+        log.info("waiting for an autopilot on %s", self.url)
+        # Keep the instance while waiting: tearing it down would close the port the vehicle
+        # is about to talk to. Only a failed connection (above) means rebuild with backoff.
+        while s.system is None:
+            s.system = await s.mavsdk.first_autopilot(timeout_s=5.0)
+        s.autopilot = "ardupilot" if await s.system.autopilot_type() == Autopilot.ARDUPILOT else "px4"
+        s.telemetry = TelemetryAsync(s.system)
+        s.action = ActionAsync(s.system)
+        s.direct = MavlinkDirectAsync(s.system)
+        s.tasks = [
+            asyncio.create_task(self._follow(s, name), name=f"mavsdk-{name}")
+            for name in ("position", "velocity", "heading", "battery", "armed", "mode")
+        ]
+        s.tasks.append(asyncio.create_task(self._stream(s), name="mavsdk-stream"))
+        log.info("autopilot found on %s (%s)", self.url, s.autopilot)
+
+    async def _close_session(self, s: _Session) -> None:
+        for task in s.tasks:
+            task.cancel()
+        await asyncio.gather(*s.tasks, return_exceptions=True)
+        s.tasks = []
+        if s.mavsdk is not None:
+            mavsdk, s.mavsdk = s.mavsdk, None
+            # destroy() joins MAVSDK's threads; keep that off the event loop.
+            with contextlib.suppress(Exception):
+                await asyncio.get_running_loop().run_in_executor(None, mavsdk.destroy)
+
+    async def _follow(self, s: _Session, name: str) -> None:
+        """Copy one telemetry stream into self._latest."""
+        t, latest = s.telemetry, self._latest
+        if name == "position":
+            async for p in t.subscribe_position():
+                if math.isfinite(p.latitude_deg) and math.isfinite(p.longitude_deg) and (p.latitude_deg, p.longitude_deg) != (0.0, 0.0):
+                    latest.lat, latest.lon = p.latitude_deg, p.longitude_deg
+                    latest.position_stamp = time.monotonic()
+        elif name == "velocity":
+            async for v in t.subscribe_velocity_ned():
+                latest.v_north, latest.v_east = v.north_m_s, v.east_m_s
+        elif name == "heading":
+            async for h in t.subscribe_heading():
+                if math.isfinite(h.heading_deg):
+                    latest.heading_deg = h.heading_deg % 360.0
+        elif name == "battery":
+            async for b in t.subscribe_battery():
+                if math.isfinite(b.remaining_percent):
+                    latest.battery = min(1.0, max(0.0, b.remaining_percent / 100.0))
+        elif name == "armed":
+            async for armed in t.subscribe_armed():
+                latest.armed = bool(armed)
+        elif name == "mode":
+            async for mode in t.subscribe_flight_mode():
+                latest.mode = _mode_name(mode)
+
+    async def _stream(self, s: _Session) -> None:
+        """Send the wanted setpoint at stream_hz, from the event loop only (see module docstring)."""
+        period = 1.0 / self.options.stream_hz
+        next_at = time.monotonic()
+        while True:
+            now = time.monotonic()
+            v = self._desired_velocity(now)
+            if v is not None:
+                try:
+                    await self._send_setpoint(s, *v)
+                except Exception as exc:  # noqa: BLE001 - a lost message is not worth a rebuild
+                    log.debug("setpoint not sent: %s", exc)
+            next_at += period
+            delay = next_at - time.monotonic()
+            if delay < 0:  # after a stall, do not fire a burst to catch up
+                next_at, delay = time.monotonic(), 0.0
+            await asyncio.sleep(delay)
+
+    async def _run_session(self, s: _Session) -> None:
+        """Watch the link; (re-)engage the vehicle when it is fresh; return when it is gone."""
+        period = 1.0 / self.options.stream_hz
+        while True:
+            await asyncio.sleep(period)
+            for task in s.tasks:
+                if task.done() and not task.cancelled() and task.exception() is not None:
+                    raise DriverError(f"{task.get_name()} stopped: {task.exception()!r}")
+            now = time.monotonic()
+            silent = now - self._latest.position_stamp
+            if silent >= self.options.link_timeout_s:
+                self._set_link("down")
+                if silent >= self.options.rebuild_after_s and math.isfinite(self._latest.position_stamp):
+                    log.warning("vehicle silent for %.1f s: rebuilding the MAVLink connection", silent)
+                    return
+                continue
+            self._set_link("up")
+            if now < self._engage_retry_at:
+                continue
+            if self._intent == "rtl":
+                continue
+            t = self._latest
+            left = self._engaged and (not t.armed or t.mode != "offboard")
+            if self._engaged and not (left and self.options.reengage and now - self._engaged_at > self.options.reengage_grace_s):
+                continue
+            if left:
+                log.warning("vehicle left offboard (armed=%s, mode=%s): re-engaging", t.armed, t.mode)
+            try:
+                await self._engage(s)
+                self._engage_failures = 0
+            except Exception as exc:  # noqa: BLE001 - retried below, the link is still up
+                # A vehicle that refuses (pre-arm checks, RC override) is asked again, less and
+                # less often, so the log shows the reason without repeating it ten times a second.
+                self._engage_failures += 1
+                delay = min(1.0 * 2 ** (self._engage_failures - 1), 8.0)
+                log.warning("could not engage the vehicle (%d): %s; again in %.0f s", self._engage_failures, exc, delay)
+                self._engage_retry_at = time.monotonic() + delay
+
+    async def _engage(self, s: _Session) -> None:
+        """Arm, prime the setpoint stream, switch to offboard: the vehicle follows us again."""
+        timeout = self.options.command_ack_timeout_s
+        # Arm even if telemetry says armed: after an outage that may be the old vehicle's state,
+        # and arming an armed vehicle is accepted as a no-op.
+        await asyncio.wait_for(s.action.arm(), timeout)
+        # Offboard is refused without a setpoint stream already running; prime it.
+        v = self._desired_velocity(time.monotonic()) or (0.0, 0.0)
+        for _ in range(3):
+            await self._send_setpoint(s, *v)
+            await asyncio.sleep(0.02)
+        await asyncio.wait_for(self._set_mode(s, "offboard"), timeout)
+        self._engaged = True
+        self._engaged_at = time.monotonic()
+        if not self._ready.is_set():
+            log.info("vehicle armed and in offboard")
+            self._ready.set()
+        else:
+            log.info("vehicle re-engaged: armed and in offboard")
+
+    # -- MAVLink messages --------------------------------------------------------------------------
+
+    async def _send_setpoint(self, s: _Session, v_east: float, v_north: float) -> None:
+        from mavsdk.asyncio.plugins.mavlink_direct import MavlinkMessage
+
+        target = await s.system.get_system_id()
+        fields_json = json.dumps(
+            {
+                "time_boot_ms": int(time.monotonic() * 1000) & 0xFFFFFFFF,
+                "target_system": target,
+                "target_component": 1,
+                "coordinate_frame": MAV_FRAME_LOCAL_NED,
+                "type_mask": VELOCITY_ONLY_TYPE_MASK,
+                "x": 0.0, "y": 0.0, "z": 0.0,
+                "vx": v_north, "vy": v_east, "vz": 0.0,
+                "afx": 0.0, "afy": 0.0, "afz": 0.0,
+                "yaw": 0.0, "yaw_rate": 0.0,
+            }
+        )
+        await s.direct.send_message(
+            MavlinkMessage("SET_POSITION_TARGET_LOCAL_NED", 0, 0, target, 1, fields_json)
+        )
+        self.setpoints_sent += 1
+
+    async def _set_mode(self, s: _Session, mode: str) -> None:
+        from mavsdk.asyncio.plugins.mavlink_direct import MavlinkMessage
+
+        table = _ARDUPILOT_ROVER_MODES if s.autopilot == "ardupilot" else _PX4_MODES
+        main_mode, sub_mode = table[mode]
+        target = await s.system.get_system_id()
+        command = {
+            "target_system": target, "target_component": 1,
+            "command": MAV_CMD_DO_SET_MODE, "confirmation": 0,
+            "param1": MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, "param2": main_mode, "param3": sub_mode,
+            "param4": 0, "param5": 0, "param6": 0, "param7": 0,
+        }
+        ack = await s.direct.send_command(MavlinkMessage("COMMAND_LONG", 0, 0, target, 1, json.dumps(command)))
+        result = json.loads(ack.fields_json or "{}").get("result")
+        if result != 0:
+            raise DriverError(f"the vehicle refused mode {mode} (MAV_RESULT {result})")
+
+
+def _mode_name(mode: Any) -> str:
+    names = {"OFFBOARD": "offboard", "HOLD": "hold", "RETURN_TO_LAUNCH": "return", "MANUAL": "manual"}
+    name = getattr(mode, "name", str(mode))
+    return names.get(name, name.lower())

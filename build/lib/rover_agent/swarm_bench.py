@@ -1,0 +1,125 @@
+"""The local-swarm benchmark behind ``rover-agent bench --swarm N``.
+
+Starts N real daemons with ``rover-agent swarm``'s command lines, waits until every rover
+lists every other, then for the given time hands a new target to a random rover every
+``period_s`` and measures, from each rover's status file:
+
+- target propagation: the wall-clock time a rover adopted the target minus the time the
+  first rover did (every daemon shares this machine's clock, so the difference is exact);
+- missed control ticks and tick duration, as each daemon counts them;
+- resident memory per daemon (``/proc/PID/status``) and CPU time of the whole swarm.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .swarm import _stop, plan_children
+
+
+def _status(path: Path) -> dict[str, Any] | None:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def _rss_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024.0
+    return float("nan")
+
+
+def _cpu_s(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _drawing(rng: random.Random, width: int = 40, height: int = 24) -> dict[str, Any]:
+    """An attract blob somewhere random: a new target each time."""
+    cx, cy, r = rng.uniform(5, width - 5), rng.uniform(4, height - 4), rng.uniform(3, 6)
+    attract = [int((c - cx) ** 2 + (row - cy) ** 2 < r * r) for row in range(height) for c in range(width)]
+    return {"drawing": {"width": width, "height": height, "attract": attract}}
+
+
+def swarm_figures(n: int, minutes: float, period_s: float = 30.0, seed: int = 0) -> dict[str, Any]:
+    rng = random.Random(seed)
+    root = Path(tempfile.mkdtemp(prefix="rover-swarm-bench-"))
+    args = argparse.Namespace(
+        n=n, base_port=rng.randint(20000, 30000), http_host="127.0.0.1", driver="sim",
+        mavlink_base_port=rng.randint(50000, 55000), team="alpha",
+        gossip_group=f"239.255.{rng.randint(1, 254)}.{rng.randint(1, 254)}", gossip_port=rng.randint(40000, 49000),
+        swarm_key=None, token=None, config=None, state_root=root,
+    )
+    children = plan_children(args)
+    ids = [c.name for c in children if c.name.startswith("rover-")]
+    logs = []
+    try:
+        for c in children:
+            log = open(root / f"{c.name}.log", "wb")
+            c.proc = subprocess.Popen(c.argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+            logs.append(log)
+        t_start = time.monotonic()
+        while True:
+            st = {r: _status(root / r / "status.json") for r in ids}
+            if all(s and len([p for p in s.get("peers", []) if not p.get("lost")]) == n - 1 for s in st.values()):
+                break
+            if time.monotonic() - t_start > 60 + 3 * n:
+                raise RuntimeError("the swarm did not form")
+            time.sleep(1.0)
+        formed_s = time.monotonic() - t_start
+        base = {r: (_status(root / r / "status.json") or {}).get("loop", {}) for r in ids}
+        cpu0 = sum(_cpu_s(c.proc.pid) for c in children if c.proc)
+        t0 = time.monotonic()
+        propagation: list[float] = []
+        while time.monotonic() - t0 < minutes * 60:
+            origin = rng.choice(ids)
+            body = _drawing(rng)
+            inbox = root / origin / "inbox"
+            tmp = inbox / ".next.json.tmp"
+            tmp.write_text(json.dumps(body))
+            tmp.rename(inbox / f"bench-{time.monotonic_ns()}.json")
+            time.sleep(min(period_s, max(1.0, minutes * 60 - (time.monotonic() - t0))))
+            st = {r: _status(root / r / "status.json") for r in ids}
+            times = [s["target"].get("adopted_at") for s in st.values() if s and s.get("target")]
+            versions = {json.dumps(s["target"].get("version")) for s in st.values() if s}
+            if len(versions) == 1 and all(isinstance(t, (int, float)) for t in times):
+                first = min(times)  # type: ignore[type-var]
+                propagation += [t - first for t in times if t != first]  # type: ignore[operator]
+        wall = time.monotonic() - t0
+        cpu = sum(_cpu_s(c.proc.pid) for c in children if c.proc) - cpu0
+        rss = [_rss_mb(c.proc.pid) for c in children if c.proc and c.name.startswith("rover-")]
+        end = {r: (_status(root / r / "status.json") or {}).get("loop", {}) for r in ids}
+        ticks = sum(end[r].get("ticks", 0) - base[r].get("ticks", 0) for r in ids)
+        missed = sum(end[r].get("missed", 0) - base[r].get("missed", 0) for r in ids)
+        p99 = [end[r].get("duration_ms", {}).get("p99") for r in ids]
+        prop = np.array(propagation) * 1000.0
+        return {
+            "rovers": n,
+            "minutes": round(wall / 60.0, 2),
+            "formed_s": round(formed_s, 1),
+            "ticks": int(ticks),
+            "missed_ticks_pct": 100.0 * missed / ticks if ticks else None,
+            "tick_duration_p99_ms_median_over_rovers": float(np.median([v for v in p99 if v is not None])) if any(p99) else None,
+            "rss_mb_per_daemon": {"median": float(np.median(rss)), "max": float(np.max(rss))},
+            "cpu_cores_used": cpu / wall,
+            "target_propagation_ms": (
+                {"samples": int(prop.size), "median": float(np.median(prop)), "p95": float(np.percentile(prop, 95)), "max": float(prop.max())}
+                if prop.size else None
+            ),
+        }
+    finally:
+        _stop(children)
+        for log in logs:
+            log.close()

@@ -1,0 +1,47 @@
+"""The ``missionlog`` task: the trajectory and metric rows, committed once a second."""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+
+from ..missionlog import MissionLog
+from .control_loop import ControlLoop
+from .ledger import Ledger
+
+
+class Recorder:
+    """Samples the control loop into the mission log at ``trajectory_hz`` (and 1 Hz metric)."""
+
+    def __init__(self, log: MissionLog, control: ControlLoop, ledger: Ledger, trajectory_hz: float) -> None:
+        self._log = log
+        self._control = control
+        self._ledger = ledger
+        self.trajectory_hz = trajectory_hz
+
+    async def run(self) -> None:
+        next_traj = 0.0
+        next_metric = 0.0
+        control = self._control
+        while True:
+            # Until the first trajectory row, look every control period: a restarted rover
+            # drives from its first tick, and its log must not start a second later.
+            await asyncio.sleep(min(1.0, 1.0 / self.trajectory_hz) if next_traj else control.period)
+            now = time.monotonic()
+            wall = time.time()
+            tel, pos = control.telemetry, control.position
+            if now >= next_traj and tel is not None and pos is not None:
+                self._log.add_trajectory((
+                    wall, pos[0], pos[1], tel.lat, tel.lon, tel.heading_deg, math.hypot(tel.v_east, tel.v_north),
+                    tel.battery, tel.mode, tel.link, control.decision.action,
+                ))
+                next_traj = now + 1.0 / self.trajectory_hz
+            if now >= next_metric:
+                loop = control.loop_stats.summary()
+                self._log.add_metric((
+                    wall, self._ledger.state.target_version.counter, control.metric_value, control.metric_norm,
+                    control.team_size, loop["duration_ms"]["p99"], loop["jitter_ms"]["p99"],
+                ))
+                next_metric = now + 1.0
+                await asyncio.wrap_future(self._log.flush())
