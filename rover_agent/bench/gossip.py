@@ -1,35 +1,49 @@
-"""Gossip figures on this host: ``python -m tests.comms.measure_figures`` prints one JSON object.
+"""Gossip figures on this host, behind ``rover-agent bench --gossip`` (one JSON object).
 
-- target propagation to N local rovers (median, max over repeated targets),
-- bytes/s sent per rover at the default rates,
+Every rover is the reference gossip host (``rover_agent.comms.testing``) in a process of its
+own, on loopback multicast with a group and port of this run's own:
+
+- target propagation to N local rovers (median, max over repeated targets), for 5 and 20;
+- bytes/s sent per rover at the default rates;
 - CPU of one rover receiving the STATE of 50 peers (simulated from one sender process).
 
-Not collected by pytest (no ``test_`` prefix): it takes about a minute and its numbers are
-for people, not assertions.
+It takes about two minutes; its numbers are for people, not assertions.
 """
 
 from __future__ import annotations
 
-import json
 import os
 import statistics
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from typing import Any
 
-from .conftest import KEY_HEX, Child, free_port, selftest_argv, unique_group
+from ..comms.testing import KEY_HEX, Child, free_port, host_argv, unique_group
 
 
 def _start(n: int, *extra: str) -> list[Child]:
     group, port = unique_group(), free_port()
     args = ("--key", KEY_HEX, "--group", group, "--port", str(port), "--interface", "127.0.0.1", *extra)
-    kids = [Child(f"r{i}", selftest_argv(f"r{i}", *args)) for i in range(n)]
-    for k in kids:
-        assert k.wait_for(lambda e: e["ev"] == "ready", 60) is not None
-    for k in kids:
-        assert k.wait_for(lambda e: e["ev"] == "peers" and len(e["peers"]) >= n - 1, 20) is not None
+    kids = [Child(f"r{i}", host_argv(f"r{i}", *args)) for i in range(n)]
+    try:
+        for k in kids:
+            _expect(k, lambda e: e["ev"] == "ready", 60, "ready")
+        for k in kids:
+            _expect(k, lambda e: e["ev"] == "peers" and len(e["peers"]) >= n - 1, 20, f"listing {n - 1} peers")
+    except BaseException:
+        for k in kids:
+            k.stop()
+        raise
     return kids
+
+
+def _expect(kid: Child, pred: Callable[[dict[str, Any]], bool], timeout: float, what: str) -> dict[str, Any]:
+    ev = kid.wait_for(pred, timeout)
+    if ev is None:
+        raise RuntimeError(f"{kid.name} not {what} within {timeout} s: {''.join(kid.stderr_tail)}")
+    return ev
 
 
 def propagation(n: int, repeats: int = 10) -> dict[str, Any]:
@@ -40,13 +54,13 @@ def propagation(n: int, repeats: int = 10) -> dict[str, Any]:
             origin = kids[rep % n]
             m = len(origin.events)
             origin.send(op="target")
-            ev = origin.wait_for(lambda e, o=origin, m=m: e["ev"] == "originated" and o.events.index(e) >= m, 5)
-            assert ev is not None
+            ev = _expect(origin, lambda e, o=origin, m=m: e["ev"] == "originated" and o.events.index(e) >= m, 5,
+                         "originating a target")
             version, t0 = ev["version"], ev["t"]
             for k in kids:
                 if k is not origin:
-                    got = k.wait_for(lambda e, v=version: e["ev"] == "target" and e["version"] == v, 5)
-                    assert got is not None, f"{k.name} missed {version}"
+                    got = _expect(k, lambda e, v=version: e["ev"] == "target" and e["version"] == v, 5,
+                                  f"adopting {version}")
                     delays.append(got["t"] - t0)
             time.sleep(0.3)
         return {"rovers": n, "samples": len(delays), "median_ms": round(statistics.median(delays) * 1e3, 2),
@@ -102,10 +116,10 @@ def _cpu_seconds(pid: int) -> float:
 
 def cpu_receiving(peers: int = 50, seconds: float = 20.0) -> dict[str, Any]:
     group, port = unique_group(), free_port()
-    rx = Child("rx", selftest_argv("rx", "--key", KEY_HEX, "--group", group, "--port", str(port),
-                                   "--interface", "127.0.0.1"))
-    assert rx.wait_for(lambda e: e["ev"] == "ready", 30) is not None
+    rx = Child("rx", host_argv("rx", "--key", KEY_HEX, "--group", group, "--port", str(port),
+                               "--interface", "127.0.0.1"))
     try:
+        _expect(rx, lambda e: e["ev"] == "ready", 30, "ready")
         idle0, t0 = _cpu_seconds(rx.proc.pid), time.monotonic()
         time.sleep(5)
         idle = (_cpu_seconds(rx.proc.pid) - idle0) / (time.monotonic() - t0)
@@ -125,15 +139,11 @@ def cpu_receiving(peers: int = 50, seconds: float = 20.0) -> dict[str, Any]:
         rx.stop()
 
 
-def main() -> None:
-    out = {
+def figures() -> dict[str, Any]:
+    """Every figure above, one after the other (never two swarms at once)."""
+    return {
         "propagation_5": propagation(5),
         "propagation_20": propagation(20),
         "bytes_per_rover": bytes_per_second(),
         "cpu_50_peers": cpu_receiving(),
     }
-    print(json.dumps(out, indent=2))
-
-
-if __name__ == "__main__":
-    main()

@@ -1,5 +1,5 @@
-"""What the local planner adds to a rover's control tick: ``python -m tests.daemon.measure_planner_tick [SECONDS]``
-prints one JSON object.
+"""What the local planner adds to a rover's control tick, behind ``rover-agent bench
+--planner-tick [--planner-seconds SECONDS]`` (one JSON object).
 
 One in-process rover (sim driver, 10 Hz, 5x time) on the embedded 200 m x 120 m field, steered
 towards its east edge, run twice for SECONDS (default 20) each: once with no buildings (the
@@ -7,14 +7,13 @@ planner is never called) and once with six buildings in the way. For each run: t
 duration (``status.loop.duration_ms``: the control work of a tick, planner included) and the
 planner's own share (``status.planner.duration_ms``), p50/p99/max in milliseconds.
 
-Not collected by pytest (no ``test_`` prefix): its numbers are for people, not assertions.
+Its numbers are for people, not assertions; ``planner_tick_ms`` of the micro-benchmarks is the
+planner alone, outside a rover.
 """
 
 from __future__ import annotations
 
 import asyncio
-import json
-import sys
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -54,7 +53,7 @@ async def one_run(state_dir: Path, obstacles: list[dict[str, Any]], seconds: flo
             "planner_ms": status["planner"]["duration_ms"], "planner_ticks": status["planner"]["ticks"]}
 
 
-async def main(seconds: float) -> dict[str, Any]:
+async def measure(seconds: float) -> dict[str, Any]:
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
         for name, obstacles in (("no_buildings", []), ("six_buildings", six_buildings())):
@@ -64,5 +63,6 @@ async def main(seconds: float) -> dict[str, Any]:
     return out
 
 
-if __name__ == "__main__":
-    print(json.dumps(asyncio.run(main(float(sys.argv[1]) if len(sys.argv) > 1 else 20.0)), indent=1))
+def figures(seconds: float = 20.0) -> dict[str, Any]:
+    """Both runs of ``seconds`` each, one after the other, in a loop of this process's own."""
+    return asyncio.run(measure(seconds))

@@ -20,7 +20,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from rover_agent.comms import wire
-from rover_agent.comms._selftest import MemoryHost
+from rover_agent.comms.testing import MemoryHost
 from rover_agent.comms.gossip import Gossip, GossipConfig
 from rover_agent.comms.wire import Codec, Rejected, StateMsg, Version
 

@@ -10,7 +10,7 @@ from typing import Any
 
 import pytest
 
-from rover_agent.comms._selftest import MemoryHost
+from rover_agent.comms.testing import MemoryHost
 from rover_agent.comms.gossip import Gossip, GossipConfig, PeerTable
 from rover_agent.comms.wire import (
     CommandAction,

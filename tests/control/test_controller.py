@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rover_agent.bench import bimodal_case
+from rover_agent.bench.micro import bimodal_case
 from rover_agent.control import (
     Basis,
     ControllerConfig,

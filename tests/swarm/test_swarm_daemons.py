@@ -12,26 +12,12 @@ import statistics
 import time
 from typing import Any
 
+from rover_agent.testing import drawing, give_target, lists_all, propagation
 from tests.netns import Hosts
 
-from .conftest import ADOPTED, Daemon, Recorder, Swarm, wait_for
+from .conftest import Daemon, Recorder, Swarm, wait_for
 
 DROPOUT_S = 3.0
-
-
-def drawing(corner: str = "ne", width: int = 20, height: int = 12) -> dict[str, Any]:
-    attract = [0] * (width * height)
-    rows = range(height // 2) if corner[0] == "n" else range(height // 2, height)
-    cols = range(width // 2, width) if corner[1] == "e" else range(width // 2)
-    for r in rows:
-        for c in cols:
-            attract[r * width + c] = 1
-    return {"drawing": {"width": width, "height": height, "attract": attract}}
-
-
-def lists_all(d: Daemon, others: list[str]) -> bool:
-    peers = d.peers()
-    return all(o in peers and not peers[o]["lost"] for o in others)
 
 
 def heard_all_at(d: Daemon, others: list[str]) -> float | None:
@@ -44,26 +30,6 @@ def heard_all_at(d: Daemon, others: list[str]) -> float | None:
     if not all(o in seen for o in others):
         return None
     return max(seen[o] for o in others)
-
-
-def _inbox_targets(d: Daemon) -> list[str]:
-    return [m.group(1) for doc in d.log() if (m := ADOPTED.match(doc["msg"])) and " from inbox " in doc["msg"]]
-
-
-def give_target(origin: Daemon, name: str, corner: str) -> str:
-    """Drop a target into ``origin``'s inbox; the Lamport version it was issued as (from its log)."""
-    before = len(_inbox_targets(origin))
-    origin.drop(name, drawing(corner))
-    return str(wait_for(lambda: (t := _inbox_targets(origin)[before:]) and t[0], 5.0, f"{origin.id} taking the target"))
-
-
-def propagation(version: str, origin: Daemon, others: list[Daemon], timeout: float) -> list[float]:
-    t0 = wait_for(lambda: origin.adopted_at(version), 3.0, f"{origin.id} logging {version}")
-    out = []
-    for d in others:
-        t = wait_for(lambda d=d: d.adopted_at(version), timeout, f"{d.id} adopting {version}\n{d.tail()}")
-        out.append(t - t0)
-    return out
 
 
 def test_five_daemons_on_loopback(swarm: Swarm) -> None:

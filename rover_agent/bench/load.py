@@ -1,7 +1,10 @@
 """Load benchmark of the operator API: does serving operators slow the control loop?
 
-    python -m rover_agent.api.loadbench [--clients 200] [--rate 1000] [--duration 60] [--json]
-    rover-agent bench --load [same options]
+    rover-agent bench --load [--clients 200] [--rate 1000] [--load-seconds 60] [--json]
+    python -m rover_agent.bench.load [same options, --duration for --load-seconds]
+
+(The second form needs nothing else of this package but ``rover-agent run``, so the file can be
+copied into an older tree to measure it the same way; it runs as whatever module it is.)
 
 A real ``rover-agent run`` daemon (simulated driver, its own state directory, swarm key and
 multicast group) is started; the load comes from ``--processes`` separate client processes:
@@ -43,6 +46,8 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import urlsplit
 
+# The client processes run this file again as the module it was started as.
+MODULE = __spec__.name if __spec__ is not None else "rover_agent.bench.load"
 TOKEN = "loadbench-token-0123456789"
 HALF_DRAWING: dict[str, Any] = {
     "drawing": {"width": 20, "height": 12, "attract": [1 if i % 20 < 10 else 0 for i in range(240)]}}
@@ -333,7 +338,7 @@ class LoadProcesses:
         try:
             for i in range(processes):
                 share_ws = ws_clients // processes + (1 if i < ws_clients % processes else 0)
-                argv = [sys.executable, "-m", "rover_agent.api.loadbench", "drive", "--url", url, "--rate",
+                argv = [sys.executable, "-m", MODULE, "drive", "--url", url, "--rate",
                         str(rate / processes), "--clients", str(share_ws), "--duration", str(duration),
                         "--connections", str(max(1, connections // processes)), "--wait", "--nice", str(nice)]
                 if token:
@@ -543,7 +548,7 @@ def report_text(report: dict[str, Any]) -> str:
 def main(argv: list[str] | None = None) -> int:
     args_list = list(sys.argv[1:] if argv is None else argv)
     if args_list[:1] == ["drive"]:
-        d = argparse.ArgumentParser(prog="python -m rover_agent.api.loadbench drive")
+        d = argparse.ArgumentParser(prog=f"python -m {MODULE} drive")
         d.add_argument("--url", required=True)
         d.add_argument("--token")
         d.add_argument("--rate", type=float, default=1000.0)
@@ -565,7 +570,7 @@ def main(argv: list[str] | None = None) -> int:
         if a.wait:
             sys.stdin.read()
         return 0
-    p = argparse.ArgumentParser(prog="python -m rover_agent.api.loadbench", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog=f"python -m {MODULE}", description=__doc__.splitlines()[0])
     add_options(p)
     p.add_argument("--json", action="store_true")
     args = p.parse_args(args_list)

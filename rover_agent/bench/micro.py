@@ -1,8 +1,8 @@
-"""``rover-agent bench``: how fast the control core is, and how well it covers.
+"""The micro-benchmarks (the default of ``rover-agent bench``): how fast the control core is,
+and how well it covers.
 
-Figures, not pass/fail: tests assert behaviour, this prints numbers to compare across
-changes. Every timing is the median (and p95 where a distribution matters) of repeated runs
-in this process, so quote ratios measured in one run rather than absolute values across runs.
+Every timing is the median (and p95 where a distribution matters) of repeated runs in this
+process, so quote ratios measured in one run rather than absolute values across runs.
 
 Keys of ``--json``: ``controller_tick_us`` {median, p95} (one agent, K = 10, horizon 15, the
 full tick: fuse, plan, move, c_k update), ``phik_ms`` {"450x225", "64x64"} (grid -> phi_k),
@@ -14,31 +14,19 @@ neighbours, a rollout through a building; ``planner_tick_ms_unicycle`` the same 
 and unless ``--skip-coverage``,
 ``coverage``: the bimodal coverage run of the test suite for 1 and 5 agents, its E at 2,000 s
 beside the mean E of as many i.i.d. draws from the target as the run has seconds x agents.
-
-``--swarm N [--minutes M]`` instead runs N real daemons on this machine (``swarm_bench``):
-missed ticks, memory per daemon, CPU, and target propagation to every rover.
-
-``--load`` instead loads one real daemon's operator API (``rover_agent.api.loadbench``):
-``--clients`` websockets (default 200) and ``--rate`` ``GET /api/status`` a second (default
-1,000) for ``--load-seconds`` (default 60) in blocks alternating with idle ones; it reports
-the control tick's p50/p99 idle and under load, missed ticks, requests served, latency,
-pushes read and, closed loop, the most ``/api/status`` a second the daemon serves. Exits 1
-when the tick p99 under load is not within 2x of idle or the load was not served.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import time
 from collections.abc import Callable
-from typing import Any
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from .control import (
+from ..control import (
     Basis,
     ControllerConfig,
     ErgodicController,
@@ -49,7 +37,7 @@ from .control import (
     start_team,
     step_team,
 )
-from .control.planner import benchmark_case, plan_velocity
+from ..control.planner import benchmark_case, plan_velocity
 
 FloatArray = NDArray[np.float64]
 
@@ -183,47 +171,20 @@ def coverage_figures(duration_s: float = 2000.0) -> dict[str, object]:
     return figures
 
 
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--json", action="store_true", help="print one JSON object")
-    parser.add_argument("--skip-coverage", action="store_true", help="timings only (skips ~20 s of coverage runs)")
-    parser.add_argument("--swarm", type=int, metavar="N", help="instead: run N real daemons and measure the swarm")
-    parser.add_argument("--minutes", type=float, default=10.0, help="how long the --swarm run lasts (default 10)")
-    load = parser.add_argument_group("--load: the operator API under load (rover_agent.api.loadbench)")
-    load.add_argument("--load", action="store_true", help="instead: load one real daemon's API and measure its ticks")
-    from .api.loadbench import add_options as add_load_options
-
-    add_load_options(load, duration_flag="--load-seconds")
-
-
-def main(args: argparse.Namespace) -> int:
-    if args.load:
-        from .api.loadbench import benchmark, report_text
-
-        report = benchmark(clients=args.clients, rate=args.rate, duration=args.load_seconds, block=args.block,
-                           processes=args.processes, saturate_s=args.saturate)
-        print(json.dumps(report) if args.json else report_text(report))
-        return 0 if report["ok"] else 1
-    if args.swarm:
-        from .swarm_bench import swarm_figures
-
-        print(json.dumps(swarm_figures(args.swarm, args.minutes), indent=None if args.json else 2))
-        return 0
-    result = measure(skip_coverage=args.skip_coverage)
-    if args.json:
-        print(json.dumps(result))
-        return 0
+def report_text(result: dict[str, object]) -> str:
+    """The figures of ``measure`` as lines for people."""
     tick = result["controller_tick_us"]
     phik = result["phik_ms"]
-    print(f"controller tick (1 agent, K=10, H=15): median {tick['median']:.1f} us, p95 {tick['p95']:.1f} us")  # type: ignore[index]
-    print(f"phi_k 450x225: {phik['450x225']:.3f} ms   64x64: {phik['64x64']:.3f} ms")  # type: ignore[index]
-    print(f"new target (450x225 grid -> active phi_k): {result['new_target_ms']:.3f} ms")
-    print(f"batched step, 1000 agents: {result['batched_step_ms_1000']:.2f} ms "
-          f"({result['batched_step_ms_1000_f32_stats']:.2f} ms with single-precision statistics)")
+    lines = [f"controller tick (1 agent, K=10, H=15): median {tick['median']:.1f} us, p95 {tick['p95']:.1f} us",  # type: ignore[index]
+             f"phi_k 450x225: {phik['450x225']:.3f} ms   64x64: {phik['64x64']:.3f} ms",  # type: ignore[index]
+             f"new target (450x225 grid -> active phi_k): {result['new_target_ms']:.3f} ms",
+             f"batched step, 1000 agents: {result['batched_step_ms_1000']:.2f} ms "
+             f"({result['batched_step_ms_1000_f32_stats']:.2f} ms with single-precision statistics)"]
     coverage: dict[str, dict[str, Any]] = result.get("coverage", {})  # type: ignore[assignment]
     for name, fig in coverage.items():
-        print(
+        lines.append(
             f"coverage {name}: E(2000 s) {fig['E_end']:.3e} vs i.i.d. {fig['E_iid']:.3e} "
             f"(x{fig['E_end_over_iid']:.2f}); E fell x{fig['E_first_over_end']:.0f}; "
             f"time fractions {np.round(fig['time_fractions'], 3).tolist()} vs mass {np.round(fig['target_mass'], 3).tolist()}"
         )
-    return 0
+    return "\n".join(lines)

@@ -1,12 +1,38 @@
-"""A minimal rover for exercising gossip across real processes and hosts.
+"""The reference gossip host, for tests and benchmarks of the gossip: public and stable.
 
-``python -m rover_agent.comms._selftest --id r1 --team a --interface 127.0.0.1 ...`` runs one
-gossip endpoint with an in-memory host and speaks JSON lines: events on stdout (``ready``,
-``peers``, ``target``, ``command``, ``stats``), requests on stdin (``{"op": "target"}``,
-``{"op": "command", "action": "stop"}``, ``{"op": "stats"}``, ``{"op": "quit"}``). Wall-clock
-stamps in events let a parent on the same host measure propagation times.
+``MemoryHost`` is the reference ``GossipHost``: everything the daemon must do for the gossip
+(keep target, command, markers, detections and peers; adopt only what is newer), in memory and
+without disk, so a test of ``Gossip`` needs no daemon. In one process::
 
-``MemoryHost`` is also the reference ``GossipHost``: what the daemon must do, without disk.
+    from rover_agent.comms.gossip import Gossip, GossipConfig
+    from rover_agent.comms.testing import MemoryHost, free_port, unique_group
+
+    host = MemoryHost("r1", "a")
+    gossip = Gossip(GossipConfig(id="r1", team="a", key=bytes(32), group=unique_group(),
+                                 port=free_port(), interface="127.0.0.1"), host)
+    await gossip.start()
+    host.set_target()          # what an operator's PUT does: next version, adopted
+    gossip.announce_target()   # ...and told to the team; a second host's ``target`` follows
+
+Across real processes (and network namespaces), this module is also a program:
+``python -m rover_agent.comms.testing --id r1 --team a --interface 127.0.0.1 ...`` runs one
+gossip endpoint around a ``MemoryHost`` and speaks JSON lines: events on stdout (``ready``,
+``peers``, ``target``, ``originated``, ``command``, ``stats``), requests on stdin
+(``{"op": "target"}``, ``{"op": "command", "action": "stop"}``, ``{"op": "stats"}``,
+``{"op": "quit"}``). Wall-clock stamps in events let a parent on the same host measure
+propagation times. ``Child`` is the parent's side: it starts one such process (``host_argv``
+builds its command line, optionally behind a prefix such as ``ip netns exec NS``), collects its
+events on a thread, and waits for the one a test expects::
+
+    kid = Child("r1", host_argv("r1", "--key", KEY_HEX, "--group", group, "--port", str(port)))
+    try:
+        assert kid.wait_for(lambda e: e["ev"] == "ready", 30) is not None
+        kid.send(op="target")
+    finally:
+        kid.stop()
+
+``free_port`` and ``unique_group`` give each test a port and multicast group of its own, so
+tests running at the same time on one machine never hear each other.
 """
 
 from __future__ import annotations
@@ -15,9 +41,15 @@ import argparse
 import asyncio
 import json
 import os
+import random
+import signal
+import socket
+import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
 
 from .gossip import Gossip, GossipConfig, command_newer, next_version
@@ -205,7 +237,8 @@ async def run(args: argparse.Namespace) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
+    ap = argparse.ArgumentParser(prog="python -m rover_agent.comms.testing",
+                                 description="One gossip endpoint around a MemoryHost, speaking JSON lines.")
     ap.add_argument("--id", required=True)
     ap.add_argument("--team", default="a")
     ap.add_argument("--key", default=None, help="64 hex digits")
@@ -220,6 +253,119 @@ def main(argv: Sequence[str] | None = None) -> None:
     ap.add_argument("--dropout", type=float, default=60.0)
     ap.add_argument("--K", type=int, default=10)
     asyncio.run(run(ap.parse_args(argv)))
+
+
+
+# ----------------------------------------------------------------------------- the parent's side
+
+KEY_HEX = "5a" * 32  # a swarm key for tests: 64 hex digits, never a field's
+
+
+def free_port() -> int:
+    """A UDP port unlikely to collide with a parallel run (random, checked bindable)."""
+    for _ in range(100):
+        port = random.randint(20000, 60000)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            try:
+                s.bind(("0.0.0.0", port))
+            except OSError:
+                continue
+        return port
+    raise RuntimeError("no free UDP port")
+
+
+def unique_group() -> str:
+    """A multicast group of its own per test, so concurrent runs never hear each other."""
+    return f"239.{random.randint(100, 250)}.{random.randint(0, 255)}.{random.randint(1, 254)}"
+
+
+def host_argv(rover_id: str, *extra: str, prefix: Sequence[str] = ()) -> list[str]:
+    """The command line of one gossip host process (this module as a program)."""
+    return [*prefix, sys.executable, "-m", "rover_agent.comms.testing", "--id", rover_id, *extra]
+
+
+class Child:
+    """One gossip host process and the events it printed (read on a thread as they come)."""
+
+    def __init__(self, name: str, argv: Sequence[str], cwd: Path | None = None) -> None:
+        self.name = name
+        self.proc = subprocess.Popen(
+            list(argv), stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+            cwd=cwd, start_new_session=True,
+        )
+        self.events: list[dict[str, Any]] = []
+        self._cv = threading.Condition()
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+        self.stderr_tail: list[str] = []
+        threading.Thread(target=self._read_err, daemon=True).start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            try:
+                ev = json.loads(line)
+            except ValueError:
+                continue
+            with self._cv:
+                self.events.append(ev)
+                self._cv.notify_all()
+
+    def _read_err(self) -> None:
+        assert self.proc.stderr is not None
+        for line in self.proc.stderr:
+            self.stderr_tail = [*self.stderr_tail[-20:], line.decode(errors="replace")]
+
+    def send(self, **req: Any) -> None:
+        assert self.proc.stdin is not None
+        self.proc.stdin.write((json.dumps(req) + "\n").encode())
+        self.proc.stdin.flush()
+
+    def wait_for(self, pred: Callable[[dict[str, Any]], bool], timeout: float) -> dict[str, Any] | None:
+        """The first event (already seen or to come) matching ``pred``, or None on timeout."""
+        deadline = time.monotonic() + timeout
+        with self._cv:
+            i = 0
+            while True:
+                while i < len(self.events):
+                    if pred(self.events[i]):
+                        return self.events[i]
+                    i += 1
+                left = deadline - time.monotonic()
+                if left <= 0 or (self.proc.poll() is not None and i >= len(self.events)):
+                    return None
+                self._cv.wait(min(left, 0.05))
+
+    def stats(self, timeout: float = 3.0) -> dict[str, Any]:
+        """The process's gossip counters and peer table, asked for now."""
+        n = len(self.events)
+        self.send(op="stats")
+        ev = self.wait_for(lambda e: e["ev"] == "stats" and self.events.index(e) >= n, timeout)
+        if ev is None:
+            raise RuntimeError(f"{self.name} gave no stats; stderr: {''.join(self.stderr_tail)}")
+        return ev
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+        self.proc.wait(timeout=5)
+
+    def stop(self) -> None:
+        """Ask the process to quit; kill it (and its process group) if it does not."""
+        if self.proc.poll() is None:
+            try:
+                self.send(op="quit")
+                self.proc.wait(timeout=2)
+            except (OSError, subprocess.TimeoutExpired):
+                pass
+        if self.proc.poll() is None:
+            self.kill()
+        for f in (self.proc.stdin, self.proc.stdout, self.proc.stderr):
+            if f is not None:
+                try:
+                    f.close()
+                except OSError:
+                    pass
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-"""The local-swarm benchmark behind ``rover-agent bench --swarm N``.
+"""The local-swarm benchmark behind ``rover-agent bench --swarm N [--minutes M]``.
 
 Starts N real daemons with ``rover-agent swarm``'s command lines, waits until every rover
 lists every other, then for the given time hands a new target to a random rover every
@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from .swarm import _stop, plan_children
+from ..swarm import _stop, plan_children
 
 
 def _status(path: Path) -> dict[str, Any] | None:

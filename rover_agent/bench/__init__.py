@@ -1,0 +1,127 @@
+"""``rover-agent bench``: figures to compare across changes, never pass/fail.
+
+Tests assert behaviour; benchmarks print numbers. One entry point runs one bench at a time:
+
+- micro (the default, ``micro``): the control core in this process: controller tick, phi_k,
+  new target, the 1,000-agent step, the local planner's tick, and unless ``--skip-coverage``
+  the bimodal coverage run against i.i.d. sampling;
+- ``--swarm N [--minutes M]`` (``swarm``): N real daemons on this machine: missed ticks,
+  memory per daemon, CPU, and target propagation to every rover;
+- ``--load`` (``load``): one real daemon's operator API under ``--clients`` websockets and
+  ``--rate`` ``GET /api/status`` a second: the control tick idle and under load; exits 1 when
+  the tick p99 under load is not within 2x of idle or the load was not served;
+- ``--gossip`` (``gossip``): the gossip alone between reference hosts: propagation to 5 and 20
+  rovers, bytes a second per rover, CPU of one rover hearing 50 peers;
+- ``--planner-tick`` (``planner_tick``): what the local planner adds to a rover's control tick,
+  an in-process rover with no buildings and with six;
+- ``--propagation [N]`` (``propagation``): target propagation across N real daemons, timed from
+  their logs.
+
+``--json`` prints one JSON object for any of them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+__all__ = ["add_arguments", "main"]
+
+BENCHES = ("swarm", "load", "gossip", "planner_tick", "propagation")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.description = ("Benchmarks: figures to compare across changes, never pass/fail. One bench a run: "
+                          "micro (the default), --swarm, --load, --gossip, --planner-tick or --propagation.")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    micro = parser.add_argument_group("micro (the default): the control core in this process (rover_agent.bench.micro)")
+    micro.add_argument("--skip-coverage", action="store_true", help="timings only (skips ~20 s of coverage runs)")
+    swarm = parser.add_argument_group("--swarm: N real daemons on this machine (rover_agent.bench.swarm)")
+    swarm.add_argument("--swarm", type=int, metavar="N", help="instead: run N real daemons and measure the swarm")
+    swarm.add_argument("--minutes", type=float, default=10.0, help="how long the --swarm run lasts (default 10)")
+    load = parser.add_argument_group("--load: the operator API under load (rover_agent.bench.load)")
+    load.add_argument("--load", action="store_true", help="instead: load one real daemon's API and measure its ticks")
+    from .load import add_options as add_load_options
+
+    add_load_options(load, duration_flag="--load-seconds")
+    gossip = parser.add_argument_group("--gossip: the gossip between reference hosts (rover_agent.bench.gossip)")
+    gossip.add_argument("--gossip", action="store_true",
+                        help="instead: propagation to 5 and 20 rovers, bytes/s per rover, CPU hearing 50 peers (~2 min)")
+    planner = parser.add_argument_group("--planner-tick: the planner inside a rover's tick "
+                                        "(rover_agent.bench.planner_tick)")
+    planner.add_argument("--planner-tick", action="store_true",
+                         help="instead: one in-process rover's tick with no buildings and with six")
+    planner.add_argument("--planner-seconds", type=float, default=20.0, metavar="S",
+                         help="how long each of the two --planner-tick runs lasts (default 20)")
+    prop = parser.add_argument_group("--propagation: a target across N real daemons (rover_agent.bench.propagation)")
+    prop.add_argument("--propagation", type=int, nargs="?", const=20, metavar="N",
+                      help="instead: N daemons (default 20), a target given to one, timed to every other")
+    prop.add_argument("--rounds", type=int, default=3, help="targets given in the --propagation run (default 3)")
+    prop.add_argument("--control-rate-hz", type=float, default=2.0,
+                      help="the --propagation daemons' control rate (default 2)")
+
+
+def _chosen(args: argparse.Namespace) -> list[str]:
+    return [b for b in BENCHES if getattr(args, b) not in (None, False)]
+
+
+def _usage_error(args: argparse.Namespace) -> str | None:
+    chosen = _chosen(args)
+    if len(chosen) > 1:
+        return "give at most one of " + ", ".join("--" + b.replace("_", "-") for b in chosen)
+    if args.swarm is not None and args.swarm < 1:
+        return f"--swarm needs N >= 1, not {args.swarm}"
+    if args.propagation is not None and args.propagation < 2:
+        return f"--propagation needs N >= 2 daemons, not {args.propagation}"
+    if args.rounds < 1:
+        return f"--rounds needs at least 1, not {args.rounds}"
+    for flag, value in (("--minutes", args.minutes), ("--planner-seconds", args.planner_seconds),
+                        ("--control-rate-hz", args.control_rate_hz)):
+        if not value > 0:
+            return f"{flag} must be positive, not {value:g}"
+    return None
+
+
+def main(args: argparse.Namespace) -> int:
+    error = _usage_error(args)
+    if error is not None:
+        print(f"rover-agent bench: {error}", file=sys.stderr)
+        return 2
+    indent = None if args.json else 2
+    if args.load:
+        from .load import benchmark, report_text
+
+        report = benchmark(clients=args.clients, rate=args.rate, duration=args.load_seconds, block=args.block,
+                           processes=args.processes, saturate_s=args.saturate)
+        print(json.dumps(report) if args.json else report_text(report))
+        return 0 if report["ok"] else 1
+    if args.swarm is not None:
+        from .swarm import swarm_figures
+
+        print(json.dumps(swarm_figures(args.swarm, args.minutes), indent=indent))
+        return 0
+    if args.gossip:
+        from . import gossip
+
+        print(json.dumps(gossip.figures(), indent=indent))
+        return 0
+    if args.planner_tick:
+        from . import planner_tick
+
+        print(json.dumps(planner_tick.figures(args.planner_seconds), indent=indent))
+        return 0
+    if args.propagation is not None:
+        from . import propagation
+
+        if args.json:
+            print(json.dumps(propagation.figures(args.propagation, args.rounds, args.control_rate_hz,
+                                                 say=lambda line: print(line, file=sys.stderr))))
+        else:
+            propagation.figures(args.propagation, args.rounds, args.control_rate_hz)
+        return 0
+    from . import micro
+
+    result = micro.measure(skip_coverage=args.skip_coverage)
+    print(json.dumps(result) if args.json else micro.report_text(result))
+    return 0
