@@ -37,7 +37,7 @@ from .safety import CommandState
 
 log = logging.getLogger(__name__)
 
-SCHEMA = 2  # 2: Lamport versions (counter, origin), marker tombstones, detections, obstacles, inbox (optional keys)
+SCHEMA = 2  # 2: Lamport versions (counter, origin), marker tombstones, detections, obstacles, inbox, coverage (optional keys)
 MAX_GRID_SIDE = 1024
 # "coefficients": a target adopted from a peer, which gossips phi_k rather than the grid.
 TargetKind = Literal["grid", "drawing", "coefficients"]
@@ -313,6 +313,37 @@ class InboxStamp:
         return cls(name, hashlib.sha256(data).hexdigest()[:32], int(mtime_ns))
 
 
+@dataclass(frozen=True, eq=False)
+class CoverageRecord:
+    """This rover's coverage sums for one target: S_k (K, K) and D (seconds), as of ``saved_at``.
+
+    Saved with the state (periodically and at shutdown), so a restarted rover carries on its
+    share of the team's time average instead of starting it again; meaningful only while the
+    target it was gathered for (``target_version``) is still in force.
+    """
+
+    target_version: Version
+    integral: FloatArray
+    duration: float
+    saved_at: float = 0.0  # wall clock, s
+
+    def to_json(self) -> dict[str, Any]:
+        K = int(self.integral.shape[0])
+        return {"target_version": _version_json(self.target_version), "K": K, "integral": _encode(self.integral),
+                "duration": float(self.duration), "saved_at": float(self.saved_at)}
+
+    @classmethod
+    def from_json(cls, doc: Mapping[str, Any]) -> CoverageRecord:
+        K = int(doc["K"])
+        if not 1 <= K <= 64:
+            raise ValueError(f"coverage K = {K}")
+        integral = _decode(str(doc["integral"]), (K, K), mask=False)
+        duration = float(doc["duration"])
+        if not (np.all(np.isfinite(integral)) and duration >= 0 and np.isfinite(duration)):
+            raise ValueError("coverage sums are not finite")
+        return cls(_version_from(doc["target_version"]), integral, duration, float(doc.get("saved_at", 0.0)))
+
+
 @dataclass(frozen=True)
 class RoverState:
     """Everything restored at start. Versions only grow, even across restarts."""
@@ -329,6 +360,7 @@ class RoverState:
     obstacles: tuple[ObstacleRecord, ...] | None = None
     obstacles_version: Version = field(default_factory=Version)
     inbox: InboxStamp | None = None  # the inbox file whose change was the last one from the inbox
+    coverage: CoverageRecord | None = None  # this rover's coverage sums for the target in force
 
     @property
     def live_markers(self) -> tuple[MarkerRecord, ...]:
@@ -373,6 +405,7 @@ def _to_json(state: RoverState) -> dict[str, Any]:
             {"id": o.id, "polygon": [list(p) for p in o.polygon]} for o in state.obstacles],
         "obstacles_version": _version_json(state.obstacles_version),
         "inbox": None if state.inbox is None else asdict(state.inbox),
+        "coverage": None if state.coverage is None else state.coverage.to_json(),
     }
 
 
@@ -393,6 +426,7 @@ def _from_json(doc: Mapping[str, Any]) -> RoverState:
         obstacles_version=_version_from(doc.get("obstacles_version", 0)),
         inbox=None if doc.get("inbox") is None else InboxStamp(
             str(doc["inbox"]["name"]), str(doc["inbox"]["digest"]), int(doc["inbox"]["mtime_ns"])),
+        coverage=None if doc.get("coverage") is None else CoverageRecord.from_json(doc["coverage"]),
     )
 
 

@@ -91,6 +91,7 @@ def schema() -> dict[str, object]:
     return {
         "commands": list(COMMAND_WORDS),
         "command_kinds": list(COMMAND_KINDS),
+        "command_kind_after": {w: kind_after(w) for w in COMMAND_WORDS},
         "marker_kinds": list(MARKER_KINDS),
         "limits": {
             "name": MAX_NAME, "marker_id": MAX_MARKER_ID, "obstacle_id": MAX_OBSTACLE_ID, "K": MAX_K,

@@ -34,6 +34,7 @@ from pydantic import ValidationError
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from starlette.websockets import WebSocket
 
+from .. import vocabulary
 from . import grids
 from .adapter import RoverView
 from .metrics import CONTENT_TYPE, Metrics
@@ -399,6 +400,14 @@ def _routes(app: FastAPI) -> None:
         body = Readiness(ready=ok, driver="up" if link else "down", control_loop="running" if loop else "stalled",
                          detail=detail)
         return JSONResponse(body.model_dump(), status_code=200 if ok else 503)
+
+    # ------------------------------------------------------------------ vocabulary
+
+    @app.get("/api/schema", tags=["status"])
+    async def schema() -> dict[str, Any]:
+        """The domain's words the app and scripts share with the rover: command words and
+        what each puts in force, marker kinds, id alphabet and limits."""
+        return vocabulary.schema()
 
     # ------------------------------------------------------------------ status
 

@@ -116,6 +116,12 @@ class ControlLoop:
         self._plan = self.controller.initial_plan(1)
         self.metric_value = self.metric_norm = self._metric_max = None
 
+    def resume_coverage(self, integral: FloatArray, duration: float) -> None:
+        """Carry on from saved sums (a restart): the next tick starts a segment where it stands."""
+        here = np.full((1, 2), np.nan)
+        self.stats = CoverageStats(np.asarray(integral, dtype=np.float64)[None], np.array([float(duration)]), here)
+        self._segment_t = None
+
     def own_ck(self) -> FloatArray | None:
         """This rover's c_k (K, K), None before its first tick with a target."""
         return None if self.stats is None else coverage_coefficients(self.basis, self.stats)[0]

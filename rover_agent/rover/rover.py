@@ -9,6 +9,7 @@ The parts, one concept each (read in this order to follow a change):
   each validates a change, commits it through the ledger and says what changed;
 - ``link``: the gossip host (what the swarm is told, what is adopted from it);
 - the background tasks: ``driver_link``, ``recorder`` (mission log), ``status_file``, ``inbox``,
+  ``checkpoint`` (coverage sums saved with the state),
   each run and restarted by the ``supervisor``;
 - ``status()``: the ``/api/status`` document (``rover.status.build_status``).
 
@@ -43,6 +44,7 @@ from ..missionlog import MissionLog
 from ..safety import Limits
 from ..state import ObstacleRecord, RoverState, StateStore
 from ..vocabulary import Version
+from .checkpoint import Checkpoint
 from .commands import CommandBook
 from .control_loop import ControlLoop
 from .detections import DetectionBook
@@ -114,9 +116,11 @@ class Rover:
         self.recorder = Recorder(self.log, self.control, self.ledger, config.trajectory_hz)
         self.status_file = StatusFile(self.state_dir, self.status)
         self.inbox = Inbox(self.state_dir, self.ledger, self.targets, self.commands)
+        self.checkpoint = Checkpoint(self.ledger, self.control)
         self._stop = asyncio.Event()
         self._started = time.monotonic()
         self.targets.restore()
+        self.checkpoint.restore()
 
     # ------------------------------------------------------------------ what the API reads
 
@@ -287,6 +291,7 @@ class Rover:
             TaskSpec("missionlog", self.recorder.run),
             TaskSpec("status", self.status_file.run),
             TaskSpec("inbox", self.inbox.run),
+            TaskSpec("checkpoint", self.checkpoint.run),
         ]
         if self.config.gossip_enabled:
             builtin.append(TaskSpec("gossip", self.link.run))
@@ -311,6 +316,7 @@ class Rover:
         with contextlib.suppress(Exception):
             await asyncio.wait_for(self.driver.close(), SHUTDOWN_STEP_S)
         self.control.stopped()
+        self.ledger.replace_unsaved(self.checkpoint.with_coverage(self.ledger.state))
         self.ledger.save_now()
         with contextlib.suppress(Exception):
             self.status_file.write()

@@ -173,7 +173,8 @@ class TargetBook:
 
     async def _install(self, rec: TargetRecord | None, target_phik: FloatArray | None, version: Version) -> None:
         """Commit and switch to a new target (None: a teammate's "no target"); coverage restarts."""
-        await self._ledger.commit(replace(self._ledger.state, target=rec, target_version=version))
+        # The saved coverage sums were gathered for the old target: they go with it.
+        await self._ledger.commit(replace(self._ledger.state, target=rec, target_version=version, coverage=None))
         self._target_phik = target_phik
         self._recompose()
         self._control.restart_coverage()
