@@ -267,17 +267,28 @@ class MarkerRecord:
 
 @dataclass(frozen=True)
 class DetectionRecord:
-    """A tag a rover saw: keyed by (detector, tag id), newest version wins."""
+    """A tag a rover saw: keyed by (detector, tag id), newest version wins.
+
+    ``kind`` is what the detector said it saw; ``marker_kind`` the marker the swarm steers by
+    because of it (``ee``/``dd``, None: none; a saved ``ee``/``dd`` detection of schema 2
+    without the key is that marker). ``seen_at`` is when this rover learnt of it (wall clock).
+    """
 
     detector: str
     tag_id: int
-    kind: Literal["ee", "dd"]
+    kind: str
     x: float
     y: float
     lat: float = 0.0
     lon: float = 0.0
     version: int = 0
     origin: str = ""
+    marker_kind: str | None = None
+    seen_at: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.marker_kind is None and self.kind in ("ee", "dd"):
+            object.__setattr__(self, "marker_kind", self.kind)
 
     @property
     def lamport(self) -> Version:
@@ -377,9 +388,11 @@ class RoverState:
     def with_markers(self, markers: Sequence[MarkerRecord], version: Version) -> RoverState:
         return replace(self, markers=tuple(markers), markers_version=version)
 
-    def with_detection(self, rec: DetectionRecord) -> RoverState:
+    def with_detection(self, rec: DetectionRecord, keep: int | None = None) -> RoverState:
+        """Replace (or add) one detection, newest last; beyond ``keep`` the oldest go."""
         others = [d for d in self.detections if (d.detector, d.tag_id) != (rec.detector, rec.tag_id)]
-        return replace(self, detections=(*others, rec))
+        kept = (*others, rec)
+        return replace(self, detections=kept if keep is None else kept[-keep:])
 
 
 def _version_json(v: Version) -> dict[str, Any]:

@@ -74,6 +74,8 @@ MAX_K: Final = 16  # K * K float32 coefficients must fit one datagram
 MAX_OBSTACLES: Final = 64
 MAX_OBSTACLE_VERTICES: Final = 64
 MAX_DATAGRAM: Final = 1200
+MAX_DETECTION_KIND: Final = 32  # "ied", "hvt", "ee", ...: what an onboard detector says it saw
+MAX_DETECTIONS: Final = 1000  # detections a rover keeps (the oldest go first)
 
 
 def name_pattern(max_len: int) -> re.Pattern[str]:
@@ -84,6 +86,7 @@ def name_pattern(max_len: int) -> re.Pattern[str]:
 NAME: Final = name_pattern(MAX_NAME)
 MARKER_ID: Final = name_pattern(MAX_MARKER_ID)
 OBSTACLE_ID: Final = name_pattern(MAX_OBSTACLE_ID)
+DETECTION_KIND: Final = name_pattern(MAX_DETECTION_KIND)
 
 
 def schema() -> dict[str, object]:
@@ -96,6 +99,7 @@ def schema() -> dict[str, object]:
         "limits": {
             "name": MAX_NAME, "marker_id": MAX_MARKER_ID, "obstacle_id": MAX_OBSTACLE_ID, "K": MAX_K,
             "obstacles": MAX_OBSTACLES, "obstacle_vertices": MAX_OBSTACLE_VERTICES,
+            "detection_kind": MAX_DETECTION_KIND, "detections": MAX_DETECTIONS,
         },
         "id_pattern": r"^[A-Za-z0-9][A-Za-z0-9._-]*$",
     }

@@ -13,14 +13,14 @@ from __future__ import annotations
 
 import asyncio
 import hmac
-import time
 import uuid
-from collections import OrderedDict
 from typing import Any
 
 from pydantic import ValidationError
 
 from ..rover.ledger import ChangeResult
+from ..state import DetectionRecord
+from ..vocabulary import MARKER_KINDS
 from .adapter import Change, RoverView
 from .models import DetectionIn, MarkerIn, ObstacleIn, TargetBody
 from .settings import ApiSettings
@@ -73,7 +73,6 @@ class Operations:
     def __init__(self, view: RoverView, settings: ApiSettings) -> None:
         self.view = view
         self.settings = settings
-        self.detections: OrderedDict[tuple[str, int], dict[str, Any]] = OrderedDict()
 
     # ------------------------------------------------------------------ target
 
@@ -234,53 +233,39 @@ class Operations:
     # ------------------------------------------------------------------ detections
 
     async def detection(self, d: DetectionIn) -> tuple[dict[str, Any], dict[str, Any] | None]:
-        """Record a detection; a configured rule for its kind makes (or moves) a marker.
-
-        The swarm carries detections as ``ee``/``dd`` (``comms.wire.DetectionMsg``), so one
-        reaches the rover (and through it the team) when its kind is ``ee``/``dd`` itself or
-        a rule maps it to one; any other kind is kept on this rover only.
-        """
+        """Record a detection (any kind: the rover keeps it and spreads it to the team); a
+        configured rule for its kind also makes (or moves) a marker."""
         if d.lat is not None and d.lon is not None:
             x, y = self.view.to_local(d.lat, d.lon)
-            lat, lon = d.lat, d.lon
         else:
             assert d.x is not None and d.y is not None
             x, y = d.x, d.y
-            lat, lon = self.view.to_geodetic(x, y)
         if not (0.0 <= x <= self.view.rover.field.lengths[0] and 0.0 <= y <= self.view.rover.field.lengths[1]):
             raise ApiError(422, f"detection ({x:.1f}, {y:.1f}) m lies outside the field", [{"loc": "x", "msg": "outside"}])
         detector = d.detector or self.view.id
         rule = self.settings.detection_rules.get(d.kind)
-        marker_kind = rule or (d.kind if d.kind in ("ee", "dd") else None)
-        doc: dict[str, Any] = {"detector": detector, "tag_id": d.tag_id, "kind": d.kind, "x": x, "y": y,
-                               "lat": lat, "lon": lon, "t": time.time(), "marker_kind": marker_kind,
-                               "marker_id": None, "shared": False}
-        if marker_kind is not None and detector == self.view.id:
-            try:
-                await self.view.rover.add_detection(d.tag_id, marker_kind, x, y)
-                doc["shared"] = True
-            except ValueError as exc:
-                raise ApiError(422, f"detection: {exc}") from None
+        marker_kind = rule or (d.kind if d.kind in MARKER_KINDS else None)
+        try:
+            await self.view.rover.add_detection(d.tag_id, d.kind, x, y, marker_kind=marker_kind, detector=detector)
+        except ValueError as exc:
+            raise ApiError(422, f"detection: {exc}", [{"loc": "detection", "msg": str(exc)}]) from None
         marker = None
         if rule is not None:
-            mid = f"det-{detector}-{d.tag_id}"
-            marker = await self.add_marker(MarkerIn(kind=rule, x=x, y=y, id=mid))  # type: ignore[arg-type]
-            doc["marker_id"] = mid
-        key = (detector, d.tag_id)
-        self.detections.pop(key, None)
-        self.detections[key] = doc
-        while len(self.detections) > self.settings.max_detections:
-            self.detections.popitem(last=False)
-        return doc, marker
+            marker = await self.add_marker(MarkerIn(kind=rule, x=x, y=y, id=self._rule_marker_id(detector, d.tag_id)))
+        rec = next(r for r in self.view.rover.state.detections if (r.detector, r.tag_id) == (detector, d.tag_id))
+        return self._detection_doc(rec), marker
+
+    @staticmethod
+    def _rule_marker_id(detector: str, tag_id: int) -> str:
+        return f"det-{detector}-{tag_id}"
+
+    def _detection_doc(self, rec: DetectionRecord) -> dict[str, Any]:
+        rule = self.settings.detection_rules.get(rec.kind)
+        return {"detector": rec.detector, "tag_id": rec.tag_id, "kind": rec.kind, "x": rec.x, "y": rec.y,
+                "lat": rec.lat, "lon": rec.lon, "t": rec.seen_at or None, "marker_kind": rec.marker_kind,
+                "marker_id": self._rule_marker_id(rec.detector, rec.tag_id) if rule is not None else None,
+                "shared": True}
 
     def all_detections(self) -> list[dict[str, Any]]:
-        """Detections reported here, and those the rover holds (its own and its team's)."""
-        out = dict(self.detections)
-        for rec in self.view.rover.state.detections:
-            key = (rec.detector, rec.tag_id)
-            if key in out:
-                continue
-            out[key] = {"detector": rec.detector, "tag_id": rec.tag_id, "kind": rec.kind, "x": rec.x, "y": rec.y,
-                        "lat": rec.lat, "lon": rec.lon, "t": None, "marker_kind": rec.kind, "marker_id": None,
-                        "shared": True}
-        return list(out.values())
+        """Every detection the rover holds, its own and its team's, oldest first."""
+        return [self._detection_doc(rec) for rec in self.view.rover.state.detections]

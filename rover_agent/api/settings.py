@@ -32,7 +32,6 @@ class ApiSettings:
     ws_send_timeout_s: float = 5.0
     ws_auth_timeout_s: float = 5.0
     detection_rules: dict[str, str] = field(default_factory=dict)
-    max_detections: int = 1000
     metric_sample_s: float = 1.0
     metric_history_len: int = 3600
     web_dir: Path | None = None

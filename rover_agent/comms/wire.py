@@ -39,7 +39,9 @@ from cryptography.exceptions import InvalidTag
 from cryptography.hazmat.primitives.ciphers.aead import ChaCha20Poly1305
 
 from ..vocabulary import (
+    MARKER_KINDS,
     MAX_DATAGRAM,
+    MAX_DETECTION_KIND,
     MAX_K,
     MAX_MARKER_ID,
     MAX_NAME,
@@ -52,9 +54,11 @@ from ..vocabulary import (
 )
 
 MAGIC: Final = b"RA"
-# 2: STATE carries the obstacle set version, and OBSTACLES exists. A rover of another
-# version refuses each datagram as bad_version rather than misreading it.
-PROTOCOL_VERSION: Final = 2
+# 2: STATE carries the obstacle set version, and OBSTACLES exists. 3: DETECTION carries
+# the detector's own kind of what it saw (any name, not only ee/dd) beside the marker kind
+# the swarm steers by, if any. A rover of another version refuses each datagram as
+# bad_version rather than misreading it.
+PROTOCOL_VERSION: Final = 3
 KEY_BYTES: Final = 32
 NONCE_BYTES: Final = 12
 TAG_BYTES: Final = 16
@@ -230,18 +234,28 @@ class MarkerMsg(Message):
 
 @dataclass(frozen=True, kw_only=True)
 class DetectionMsg(Message):
-    """A rover saw a tag. Keyed by (detector, tag_id); a newer ``version`` updates it."""
+    """A rover saw a tag. Keyed by (detector, tag_id); a newer ``version`` updates it.
+
+    ``kind`` is what the detector says it saw (``ied``, ``hvt``, ``ee``, ...); ``marker_kind``
+    the marker the swarm steers by because of it (``ee``/``dd``; None: none). A detection of
+    kind ``ee`` or ``dd`` is that marker kind unless told otherwise.
+    """
 
     KIND: ClassVar[Kind] = Kind.DETECTION
 
     version: Version
     tag_id: int
-    kind: MarkerKind
+    kind: str
     x: float
     y: float
     lat: float = 0.0
     lon: float = 0.0
     detector: str = ""
+    marker_kind: MarkerKind | None = None
+
+    def __post_init__(self) -> None:
+        if self.marker_kind is None and self.kind in MARKER_KINDS:
+            object.__setattr__(self, "marker_kind", self.kind)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -487,7 +501,8 @@ def _encode_body(msg: AnyMessage) -> bytes:
             raise WireError(f"tag id {msg.tag_id} outside u32")
         w.version(msg.version)
         w.u32(msg.tag_id)
-        w.u8(_marker_code(msg.kind))
+        w.u8(0 if msg.marker_kind is None else _marker_code(msg.marker_kind))
+        w.name(msg.kind, MAX_DETECTION_KIND)
         w.f32(msg.x)
         w.f32(msg.y)
         w.f64(msg.lat)
@@ -585,12 +600,15 @@ def _decode_body(kind: Kind, r: _Reader, sender: str, team: str, boot_id: int, s
         if version.counter == 0:
             raise Rejected(Reason.BAD_FIELD, "detection version 0")
         tag = r.u32()
-        mk = _marker_kind(r.u8())
+        code = r.u8()
+        mk = None if code == 0 else _marker_kind(code)
+        what = r.name(MAX_DETECTION_KIND)
         x, y = r.f32(-_COORD, _COORD), r.f32(-_COORD, _COORD)
         lat, lon = r.f64(-90.0, 90.0), r.f64(-180.0, 180.0)
         detector = r.name()
         r.done()
-        return DetectionMsg(**common, version=version, tag_id=tag, kind=mk, x=x, y=y, lat=lat, lon=lon, detector=detector)
+        return DetectionMsg(**common, version=version, tag_id=tag, kind=what, x=x, y=y, lat=lat, lon=lon,
+                            detector=detector, marker_kind=mk)
     if kind is Kind.COMMAND:
         version = r.version()
         if version.counter == 0:

@@ -201,8 +201,9 @@ class Rover:
                             source: str = "api") -> ChangeResult:
         return await self.targets.remove_marker(marker_id, version=version, source=source)
 
-    async def add_detection(self, tag_id: int, kind: str, x: float, y: float) -> ChangeResult:
-        return await self.detections.add(tag_id, kind, x, y)
+    async def add_detection(self, tag_id: int, kind: str, x: float, y: float, *, marker_kind: str | None = None,
+                            detector: str | None = None) -> ChangeResult:
+        return await self.detections.add(tag_id, kind, x, y, marker_kind=marker_kind, detector=detector)
 
     async def add_obstacle(self, points: Sequence[Sequence[float]], *, obstacle_id: str | None = None,
                            source: str = "api") -> ChangeResult:

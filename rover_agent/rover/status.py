@@ -88,8 +88,8 @@ def build_status(parts: StatusParts) -> dict[str, Any]:
         "command_origin": state.command.origin or None,
         "markers": [{"id": m.id, "kind": m.kind, "x": m.x, "y": m.y, "weight": m.weight,
                      "version": m.version, "origin": m.origin} for m in state.live_markers],
-        "detections": [{"detector": d.detector, "tag_id": d.tag_id, "kind": d.kind, "x": d.x, "y": d.y}
-                       for d in state.detections],
+        "detections": [{"detector": d.detector, "tag_id": d.tag_id, "kind": d.kind, "marker_kind": d.marker_kind,
+                        "x": d.x, "y": d.y} for d in state.detections],
         "safety": {"action": control.decision.action, "reason": control.decision.reason},
         # Polygons in field metres, as the app draws them; the ids and version beside.
         "obstacles": _polygons(parts.obstacles),

@@ -326,7 +326,7 @@ def test_detection_rule_makes_a_marker(live: Live) -> None:
     assert doc["detection"]["shared"] is True
     m = next(m for m in live.rover.state.live_markers if m.id == "det-r1-3")
     assert (m.kind, m.x, m.y) == ("ee", 40.0, 30.0)
-    assert any(d.tag_id == 3 and d.kind == "ee" for d in live.rover.state.detections)
+    assert any(d.tag_id == 3 and d.kind == "hvt" and d.marker_kind == "ee" for d in live.rover.state.detections)
 
 
 # ----------------------------------------------------------------------------- metrics

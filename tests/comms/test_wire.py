@@ -400,3 +400,16 @@ def test_obstacle_set_under_a_wrong_key_or_flipped_bit_is_refused() -> None:
     with pytest.raises(Rejected) as flipped:
         Codec(KEY).decode(bytes(data))
     assert flipped.value.reason is Reason.AUTH_FAILED
+
+
+def test_a_detection_of_any_kind_round_trips_with_its_marker_kind() -> None:
+    codec = Codec(bytes(32))
+    for kind, marker in (("ied", None), ("hvt", "ee"), ("dd", "dd")):
+        msg = DetectionMsg(sender="r1", team="a", version=Version(2, "r1"), tag_id=9, kind=kind, x=1.0, y=2.0,
+                           marker_kind=marker)  # type: ignore[arg-type]
+        back = codec.decode(codec.encode(msg))
+        assert isinstance(back, DetectionMsg)
+        assert (back.kind, back.marker_kind) == (kind, marker)
+    with pytest.raises(WireError):
+        codec.encode(DetectionMsg(sender="r1", team="a", version=Version(2, "r1"), tag_id=9, kind="x" * 33, x=1.0,
+                                  y=2.0))
