@@ -211,6 +211,9 @@ class RoverConfig(BaseSettings):
     swarm_key: SecretStr | None = None
     token: SecretStr | None = None
     insecure: bool = False
+    tls: Literal["off", "self-signed"] = "off"  # self-signed: a key and certificate made in state_dir
+    tls_cert: Path | None = None  # PEM certificate (chain) for HTTPS/WSS, with tls_key
+    tls_key: Path | None = None
     allowed_origins: str = ""  # "https://a.example,http://b:8000": browsers allowed on /ws (empty: same host)
     detection_rules: str = ""  # "ied=dd,hvt=ee": a detection of that kind becomes a marker
 
@@ -227,11 +230,26 @@ class RoverConfig(BaseSettings):
             raise ValueError("must be 1-64 letters, digits, '.', '_' or '-', starting with a letter or digit")
         return value
 
+    @model_validator(mode="after")
+    def _tls_pair(self) -> RoverConfig:
+        if (self.tls_cert is None) != (self.tls_key is None):
+            raise ValueError("tls_cert and tls_key: give both, or neither")
+        if self.tls_cert is not None and self.tls == "self-signed":
+            raise ValueError("tls: self-signed makes its own certificate; drop it or drop tls_cert/tls_key")
+        for name, path in (("tls_cert", self.tls_cert), ("tls_key", self.tls_key)):
+            if path is not None and not path.is_file():
+                raise ValueError(f"{name}: {path} is not a readable file")
+        return self
+
+    @property
+    def tls_enabled(self) -> bool:
+        return self.tls == "self-signed" or self.tls_cert is not None
+
     @field_validator("allowed_origins")
     @classmethod
     def _origins(cls, value: str) -> str:
         for origin in parse_origins(value):
-            if not _ORIGIN.match(origin):
+            if origin != "*" and not _ORIGIN.match(origin):
                 raise ValueError(f"{origin!r} is not an origin: expected scheme://host[:port], e.g. https://tablet.local")
         return value
 
@@ -599,6 +617,9 @@ FIELD_HELP: dict[str, str] = {
     "swarm_key": "64 hex digits (32 bytes) authenticating swarm messages",
     "token": "bearer token of the operator API (16+ characters)",
     "insecure": "allow running gossip and API without key/token (bench use only)",
+    "tls": "off, or self-signed: serve HTTPS/WSS with a key and certificate made in state_dir on first start",
+    "tls_cert": "PEM certificate (chain) to serve the operator API over HTTPS/WSS (with tls_key)",
+    "tls_key": "PEM private key of tls_cert",
     "allowed_origins": "comma-separated browser origins allowed on the operator websocket, e.g. https://tablet.local:8443 (empty: only pages this rover serves)",
     "detection_rules": "comma-separated KIND=ee|dd: a detection of that kind becomes an easter egg or a disabling device",
     "state_dir": "where state, mission log and status live (default: $XDG_STATE_HOME/rover-agent/ID)",

@@ -22,6 +22,7 @@ from ..control import drawing_density, reconstruct
 from ..rover.ledger import ChangeResult
 from ..state import MarkerRecord, TargetRecord
 from .port import OperatedRover
+from .tls import TlsMaterial
 
 FloatArray = NDArray[np.float64]
 MAX_RESOLUTION = 512
@@ -54,8 +55,9 @@ def _finite(v: float | None) -> float | None:
 class RoverView:
     """Read models the routes answer with, built from the rover on each call."""
 
-    def __init__(self, rover: OperatedRover) -> None:
+    def __init__(self, rover: OperatedRover, *, tls: TlsMaterial | None = None) -> None:
         self.rover = rover
+        self.tls = tls
         self._ticks_seen: tuple[int, float] = (-1, time.monotonic())
 
     # ------------------------------------------------------------------ identity, versions
@@ -177,6 +179,7 @@ class RoverView:
         doc["metric"] = {"value": _finite(m["value"]), "normalized": _finite(m["normalized"])}
         doc["ip"] = self.ip
         doc["field"] = self.field_info()
+        doc["tls"] = {"enabled": False} if self.tls is None else self.tls.status()
         return jsonsafe(doc)  # type: ignore[no-any-return]
 
     def field_info(self) -> dict[str, Any]:

@@ -119,7 +119,7 @@ class Services:
 
     def __init__(self, rover: OperatedRover, settings: ApiSettings) -> None:
         self.settings = settings
-        self.view = RoverView(rover)
+        self.view = RoverView(rover, tls=settings.tls)
         self.ops = Operations(self.view, settings)
         self.hub = Hub(self.view, self.ops, settings)
         self.metrics = Metrics(self.view, lambda: len(self.hub.clients), lambda: self.hub.dropped)

@@ -11,10 +11,14 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import sys
 from typing import TYPE_CHECKING
 
 import uvicorn
 from fastapi import FastAPI
+
+from .settings import is_loopback
+from .tls import TlsMaterial, load, self_signed
 
 if TYPE_CHECKING:
     from ..rover import Rover
@@ -30,13 +34,15 @@ class _Server(uvicorn.Server):
         yield
 
 
-def make_server(app: FastAPI, host: str, port: int, *, log_level: str = "warning") -> uvicorn.Server:
+def make_server(app: FastAPI, host: str, port: int, *, log_level: str = "warning",
+                tls: TlsMaterial | None = None) -> uvicorn.Server:
     config = uvicorn.Config(
         app, host=host, port=port, lifespan="on", log_level=log_level, access_log=False,
         # Every client gets the same pushes: compressing each copy per connection would cost
         # the event loop (and so the control loop) more than the bytes it saves on a LAN.
         ws_max_size=4 * 1024 * 1024, ws_ping_interval=20.0, ws_ping_timeout=20.0, ws_per_message_deflate=False,
         timeout_graceful_shutdown=2, server_header=False,
+        ssl_certfile=None if tls is None else str(tls.cert), ssl_keyfile=None if tls is None else str(tls.key),
     )
     return _Server(config)
 
@@ -52,7 +58,8 @@ async def _serve_once(server: uvicorn.Server, host: str, port: int) -> None:
         raise OSError(f"operator API could not listen on {host}:{port}")
 
 
-async def serve(app: FastAPI, host: str, port: int, *, log_level: str = "warning") -> None:
+async def serve(app: FastAPI, host: str, port: int, *, log_level: str = "warning",
+                tls: TlsMaterial | None = None) -> None:
     """Run the app until cancelled, in the running loop; OSError if it cannot listen.
 
     On cancellation the server is asked to exit (open websockets closed, at most 2 s of
@@ -60,7 +67,7 @@ async def serve(app: FastAPI, host: str, port: int, *, log_level: str = "warning
     server runs in its own task so that a cancel lets it shut down instead of cutting it off
     mid-request, and its listening socket is always closed.
     """
-    server = make_server(app, host, port, log_level=log_level)
+    server = make_server(app, host, port, log_level=log_level, tls=tls)
     task = asyncio.ensure_future(_serve_once(server, host, port))
     try:
         await asyncio.shield(task)
@@ -85,7 +92,25 @@ def attach(rover: Rover) -> FastAPI:
     cfg = rover.config
     token = cfg.token.get_secret_value() if cfg.token is not None else None
     check_bind(cfg.http_host, token, cfg.insecure)
-    settings = ApiSettings(token=token, detection_rules=cfg.rules, allowed_origins=cfg.origins)
+    tls = operator_tls(rover)
+    if tls is None and not is_loopback(cfg.http_host):
+        log.warning("operator API on %s:%d is plain HTTP beyond this host: the bearer token crosses the network in "
+                    "clear text (give --tls self-signed or --tls-cert/--tls-key)", cfg.http_host, cfg.http_port)
+    settings = ApiSettings(token=token, detection_rules=cfg.rules, allowed_origins=cfg.origins, tls=tls)
     app = create_app(rover, settings=settings)
-    rover.add_task("api", lambda: serve(app, cfg.http_host, cfg.http_port))
+    rover.add_task("api", lambda: serve(app, cfg.http_host, cfg.http_port, tls=tls))
     return app
+
+
+def operator_tls(rover: Rover) -> TlsMaterial | None:
+    """The certificate and key the API serves, checked now (ValueError naming the setting)."""
+    cfg = rover.config
+    if cfg.tls_cert is not None and cfg.tls_key is not None:
+        tls = load(cfg.tls_cert, cfg.tls_key)
+    elif cfg.tls == "self-signed":
+        tls = self_signed(rover.state_dir, cfg.id, cfg.http_host)
+    else:
+        return None
+    log.info("operator API over HTTPS (%s certificate), SHA-256 fingerprint %s", tls.source, tls.fingerprint_sha256)
+    print(f"rover-agent run: {cfg.id} TLS certificate SHA-256 fingerprint {tls.fingerprint_sha256}", file=sys.stderr)
+    return tls

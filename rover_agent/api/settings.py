@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..config import parse_detection_rules as parse_rules
+from .tls import TlsMaterial
 
 MiB = 1024 * 1024
 
@@ -32,6 +33,7 @@ class ApiSettings:
     ws_send_timeout_s: float = 5.0
     ws_auth_timeout_s: float = 5.0
     detection_rules: dict[str, str] = field(default_factory=dict)
+    tls: TlsMaterial | None = None  # served over HTTPS/WSS with this pair (its fingerprint in /api/status)
     metric_sample_s: float = 1.0
     metric_history_len: int = 3600
     web_dir: Path | None = None
@@ -44,15 +46,18 @@ class ApiSettings:
             raise ValueError("token must be at least 16 characters")
 
 
+def is_loopback(host: str) -> bool:
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return host == "localhost"
+
+
 def check_bind(host: str, token: str | None, insecure: bool) -> None:
     """ValueError when the API would listen beyond this host with no token and no --insecure."""
     if token is not None or insecure:
         return
-    try:
-        loopback = ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        loopback = host == "localhost"
-    if not loopback:
+    if not is_loopback(host):
         raise ValueError(
             f"http_host {host}: the operator API needs a token to listen beyond this host "
             "(give --token, or --insecure on a bench)"
