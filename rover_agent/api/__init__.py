@@ -7,6 +7,7 @@
 
 from .app import create_app
 from .server import attach, serve
-from .settings import ApiSettings, check_bind, parse_rules
+from ..config import parse_detection_rules as parse_rules
+from .settings import ApiSettings, check_bind
 
 __all__ = ["ApiSettings", "attach", "check_bind", "create_app", "parse_rules", "serve"]

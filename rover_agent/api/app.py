@@ -445,7 +445,7 @@ def _routes(app: FastAPI) -> None:
             status = view.rover.status()
             rovers = [(p["position"]["x"], p["position"]["y"]) for p in [status, *status.get("peers", [])]
                       if p.get("position")]
-            png = await asyncio.to_thread(grids.render_png, grid, tuple(view.rover.field.lengths),
+            png = await asyncio.to_thread(grids.render_png, grid, view.rover.field.lengths,
                                           markers=view.marker_docs(), rovers=rovers, size=size)
             return Response(png, media_type="image/png", headers={"X-Target-Version": str(version)})
         out: dict[str, Any] = {"version": version, "origin": origin, "active": rec is not None,

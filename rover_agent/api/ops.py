@@ -80,7 +80,7 @@ class Operations:
         try:
             if size <= INLINE_BYTES:
                 return fn(arg)  # type: ignore[no-any-return]
-            return await asyncio.to_thread(fn, arg)  # type: ignore[no-any-return]
+            return await asyncio.to_thread(fn, arg)
         except ValidationError as exc:
             raise validation_error(exc) from None
 

@@ -30,7 +30,7 @@ class _Server(uvicorn.Server):
     """A uvicorn server that leaves signals to its host."""
 
     @contextlib.contextmanager
-    def capture_signals(self):  # type: ignore[no-untyped-def,override]
+    def capture_signals(self):  # type: ignore[no-untyped-def]
         yield
 
 
