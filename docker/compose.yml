@@ -4,6 +4,7 @@
 # Run:  cp docker/swarm.env.example docker/swarm.env   (and put your own key in it)
 #       docker compose -f docker/compose.yml up --build
 # Rover 1's operator UI: http://localhost:8000/
+# QGroundControl on this host shows every vehicle (vehicle i is MAVLink system i, sent to UDP 14550).
 
 x-rover: &rover
   image: rover-agent:latest
@@ -16,6 +17,7 @@ x-vehicle: &vehicle
   entrypoint: ["rover-agent", "vehicle-sim"]
   restart: unless-stopped
   networks: [swarm]
+  extra_hosts: ["host.docker.internal:host-gateway"]
 
 services:
   rover-1:
@@ -38,7 +40,8 @@ services:
   vehicle-1:
     <<: *vehicle
     hostname: vehicle-1
-    command: ["--mavlink-url", "udpout://rover-1:14540", "--home-lat", "40.0801081", "--home-lon", "-88.2196092"]
+    command: ["--mavlink-url", "udpout://rover-1:14540", "--gcs-url", "udpout://host.docker.internal:14550",
+              "--system-id", "1", "--home-lat", "40.0801081", "--home-lon", "-88.2196092"]
 
   rover-2:
     <<: *rover
@@ -56,7 +59,8 @@ services:
   vehicle-2:
     <<: *vehicle
     hostname: vehicle-2
-    command: ["--mavlink-url", "udpout://rover-2:14540", "--home-lat", "40.0801081", "--home-lon", "-88.2192184"]
+    command: ["--mavlink-url", "udpout://rover-2:14540", "--gcs-url", "udpout://host.docker.internal:14550",
+              "--system-id", "2", "--home-lat", "40.0801081", "--home-lon", "-88.2192184"]
 
   rover-3:
     <<: *rover
@@ -74,7 +78,8 @@ services:
   vehicle-3:
     <<: *vehicle
     hostname: vehicle-3
-    command: ["--mavlink-url", "udpout://rover-3:14540", "--home-lat", "40.0801081", "--home-lon", "-88.2188276"]
+    command: ["--mavlink-url", "udpout://rover-3:14540", "--gcs-url", "udpout://host.docker.internal:14550",
+              "--system-id", "3", "--home-lat", "40.0801081", "--home-lon", "-88.2188276"]
 
   rover-4:
     <<: *rover
@@ -92,7 +97,8 @@ services:
   vehicle-4:
     <<: *vehicle
     hostname: vehicle-4
-    command: ["--mavlink-url", "udpout://rover-4:14540", "--home-lat", "40.0801081", "--home-lon", "-88.2184367"]
+    command: ["--mavlink-url", "udpout://rover-4:14540", "--gcs-url", "udpout://host.docker.internal:14550",
+              "--system-id", "4", "--home-lat", "40.0801081", "--home-lon", "-88.2184367"]
 
   rover-5:
     <<: *rover
@@ -110,7 +116,8 @@ services:
   vehicle-5:
     <<: *vehicle
     hostname: vehicle-5
-    command: ["--mavlink-url", "udpout://rover-5:14540", "--home-lat", "40.0801081", "--home-lon", "-88.2180459"]
+    command: ["--mavlink-url", "udpout://rover-5:14540", "--gcs-url", "udpout://host.docker.internal:14550",
+              "--system-id", "5", "--home-lat", "40.0801081", "--home-lon", "-88.2180459"]
 
 networks:
   swarm:

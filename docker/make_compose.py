@@ -4,6 +4,8 @@
 
 Rover i (service ``rover-i``) runs the daemon with the MAVSDK driver and listens for MAVLink
 on UDP 14540; ``vehicle-i`` runs ``rover-agent vehicle-sim`` sending to ``rover-i:14540``.
+Vehicle i is MAVLink system i and also streams to UDP 14550 on the Docker host, where
+QGroundControl listens, so a QGroundControl on the host shows every vehicle.
 Homes (start and rally points) are spread along the south edge of the default field.
 """
 
@@ -24,6 +26,7 @@ HEADER = """\
 # Run:  cp docker/swarm.env.example docker/swarm.env   (and put your own key in it)
 #       docker compose -f docker/compose.yml up --build
 # Rover 1's operator UI: http://localhost:8000/
+# QGroundControl on this host shows every vehicle (vehicle i is MAVLink system i, sent to UDP 14550).
 
 x-rover: &rover
   image: rover-agent:latest
@@ -36,6 +39,7 @@ x-vehicle: &vehicle
   entrypoint: ["rover-agent", "vehicle-sim"]
   restart: unless-stopped
   networks: [swarm]
+  extra_hosts: ["host.docker.internal:host-gateway"]
 
 services:
 """
@@ -57,7 +61,8 @@ ROVER = """\
   vehicle-{i}:
     <<: *vehicle
     hostname: vehicle-{i}
-    command: ["--mavlink-url", "udpout://rover-{i}:14540", "--home-lat", "{lat:.7f}", "--home-lon", "{lon:.7f}"]
+    command: ["--mavlink-url", "udpout://rover-{i}:14540", "--gcs-url", "udpout://host.docker.internal:14550",
+              "--system-id", "{i}", "--home-lat", "{lat:.7f}", "--home-lon", "{lon:.7f}"]
 
 """
 

@@ -3,8 +3,10 @@
 Every rover is its own ``rover-agent run`` process with its own state directory and HTTP
 port (base port + i); they gossip over loopback multicast, sealed with a swarm key made for
 this launch (or the one given). With ``--driver mavsdk`` each rover also gets its own
-``rover-agent vehicle-sim`` speaking MAVLink to it over loopback UDP. The rovers start (and
-rally) at homes spread along the field's south edge.
+``rover-agent vehicle-sim`` speaking MAVLink to it over loopback UDP (vehicle i is MAVLink
+system i, on UDP port ``--mavlink-base-port`` + i - 1), and every vehicle also streams to a
+ground station on UDP ``--gcs-port`` (14550, where QGroundControl listens), so QGroundControl
+shows the whole swarm. The rovers start (and rally) at homes spread along the field's south edge.
 
 Ctrl-C (or SIGTERM) stops everything: the daemons first, so each holds its vehicle and
 flushes its state, then the vehicle simulators.
@@ -25,6 +27,7 @@ from pathlib import Path
 from .config import RoverConfig
 
 MAVLINK_BASE_PORT = 14540
+GCS_PORT = 14550
 
 
 @dataclass
@@ -75,10 +78,13 @@ def plan_children(args: argparse.Namespace) -> list[Child]:
         if args.driver == "mavsdk":
             port = args.mavlink_base_port + i
             argv += ["--mavlink-url", f"udpin://0.0.0.0:{port}"]
-            vehicles.append(Child(f"vehicle-{i + 1}", [
+            vehicle = [
                 *exe, "vehicle-sim", "--mavlink-url", f"udpout://127.0.0.1:{port}",
-                "--home-lat", repr(lat), "--home-lon", repr(lon),
-            ]))
+                "--home-lat", repr(lat), "--home-lon", repr(lon), "--system-id", str(i + 1),
+            ]
+            if args.gcs_port:
+                vehicle += ["--gcs-url", f"udpout://127.0.0.1:{args.gcs_port}"]
+            vehicles.append(Child(f"vehicle-{i + 1}", vehicle))
         rovers.append(Child(rid, argv))
     return vehicles + rovers
 
@@ -89,6 +95,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--http-host", default="127.0.0.1", help="where the daemons listen (default 127.0.0.1)")
     parser.add_argument("--driver", choices=["sim", "mavsdk"], default="sim", help="sim (in-process) or mavsdk (one vehicle-sim each)")
     parser.add_argument("--mavlink-base-port", type=int, default=MAVLINK_BASE_PORT, help="UDP port of vehicle 1's MAVLink link")
+    parser.add_argument("--gcs-port", type=int, default=GCS_PORT,
+                        help=f"UDP port on 127.0.0.1 every vehicle-sim also streams to, for a ground station (default {GCS_PORT}; 0: none)")
     parser.add_argument("--team", default="alpha", help="team of every rover (default alpha)")
     parser.add_argument("--gossip-group", default="239.255.42.99", help="multicast group")
     parser.add_argument("--gossip-port", type=int, default=47999, help="multicast port")
@@ -121,6 +129,12 @@ def main(args: argparse.Namespace) -> int:
         return 2
     if not 1 <= args.base_port <= 65535 - args.n:
         print("rover-agent swarm: --base-port leaves no room for the rovers' ports", file=sys.stderr)
+        return 2
+    if args.driver == "mavsdk" and args.n > 250:
+        print("rover-agent swarm: --driver mavsdk takes at most 250 rovers (one MAVLink system id each)", file=sys.stderr)
+        return 2
+    if not 0 <= args.gcs_port <= 65535:
+        print("rover-agent swarm: --gcs-port must be within 0..65535", file=sys.stderr)
         return 2
     if args.swarm_key is not None and (len(args.swarm_key) != 64 or any(c not in "0123456789abcdefABCDEF" for c in args.swarm_key)):
         print("rover-agent swarm: --swarm-key must be 64 hex digits", file=sys.stderr)

@@ -121,3 +121,23 @@ def test_driver_rejects_bad_input_and_options() -> None:
 
 def test_driver_telemetry_is_none_before_the_first_fix() -> None:
     assert MavsdkDriver("udpin://0.0.0.0:1").telemetry() is None
+
+
+def test_sim_modes_are_px4_modes_and_offboard_needs_a_setpoint_stream() -> None:
+    from rover_agent.vehicle_sim import MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, px4_custom_mode, px4_mode_name
+
+    assert px4_custom_mode("offboard") == 6 << 16
+    assert px4_custom_mode("hold") == (4 << 16) | (3 << 24)  # AUTO / LOITER
+    assert px4_custom_mode("return") == (4 << 16) | (5 << 24)  # AUTO / RTL
+    assert px4_mode_name(4, 3) == "hold" and px4_mode_name(6, 0) == "offboard" and px4_mode_name(1, 0) is None
+    v = sim()
+    assert v.request_mode("offboard", 1.0) == MAV_RESULT_DENIED and v.mode == "hold"
+    v.on_setpoint(setpoint(), 1.0)
+    assert v.request_mode("offboard", 1.2) == MAV_RESULT_ACCEPTED and v.mode == "offboard"
+    assert v.request_mode(None, 1.3) == MAV_RESULT_DENIED and v.mode == "offboard"
+    v.request_arm(True)
+    hb = v.message("HEARTBEAT", 1.3)
+    assert hb is not None and hb["type"] == 10 and hb["autopilot"] == 12
+    assert hb["base_mode"] & 128 and hb["custom_mode"] == 6 << 16
+    v.request_arm(False)
+    assert v.mode == "hold" and not v.message("HEARTBEAT", 1.4)["base_mode"] & 128  # type: ignore[index]
