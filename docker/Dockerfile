@@ -3,6 +3,21 @@
 # with `--entrypoint rover-agent` and the command `vehicle-sim ...`.
 #
 #   docker build -f docker/Dockerfile -t rover-agent .
+#
+# Two stages: the first builds the package's wheel, the second installs that wheel (not the
+# source tree), so the image holds exactly what `pip install rover-agent` gives a user, the
+# operator app included (package data). tests/install/test_image_files.py stages the files the
+# COPY lines below take and checks that a wheel built from them serves the app.
+FROM python:3.11-slim AS build
+
+ENV PIP_NO_CACHE_DIR=1 \
+    PIP_DISABLE_PIP_VERSION_CHECK=1
+
+WORKDIR /src
+COPY pyproject.toml README.md ./
+COPY rover_agent ./rover_agent
+RUN pip wheel --no-deps --wheel-dir /wheels .
+
 FROM python:3.11-slim
 
 ENV PYTHONUNBUFFERED=1 \
@@ -10,11 +25,11 @@ ENV PYTHONUNBUFFERED=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1
 
 WORKDIR /opt/rover-agent
-COPY pyproject.toml README.md ./
-COPY rover_agent ./rover_agent
+COPY --from=build /wheels /tmp/wheels
 COPY scenarios ./scenarios
 COPY examples ./examples
-RUN pip install . \
+RUN pip install /tmp/wheels/rover_agent-*.whl \
+    && rm -rf /tmp/wheels \
     && useradd --system --uid 10001 --home-dir /var/lib/rover-agent --create-home rover
 
 USER rover
