@@ -7,6 +7,12 @@ the whole grid (not all zero) and the conversion itself stay with the rover, whi
 a ``ValueError`` the API turns into a 422 as well.
 
 Grids are row-major lists, row 0 at the field's NORTH edge, column 0 at its WEST edge.
+
+Every number an operator or a script sends is validated strictly: a JSON number, never
+``true``/``false`` or a numeric string. Pydantic's lax mode would take ``true`` as a density of
+1 and ``"1"`` as 1, so a grid of booleans or of strings would become an active target; here they
+are a 422 naming the field (``grid.data.17: Input should be a valid number``). An integer is a
+valid float; a float is not a valid integer (cell counts, stroke cells, tag ids).
 """
 
 from __future__ import annotations
@@ -17,9 +23,12 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 MAX_GRID_SIDE = 1024  # the same cap as rover_agent.state.MAX_GRID_SIDE
 
-Side = Annotated[int, Field(ge=1, le=MAX_GRID_SIDE, description=f"cells, 1..{MAX_GRID_SIDE}")]
-Density = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
-Stroke = Annotated[int, Field(ge=0, le=1)]
+Side = Annotated[int, Field(strict=True, ge=1, le=MAX_GRID_SIDE, description=f"cells, 1..{MAX_GRID_SIDE}")]
+Density = Annotated[float, Field(strict=True, ge=0.0, allow_inf_nan=False)]
+Stroke = Annotated[int, Field(strict=True, ge=0, le=1)]
+Number = Annotated[float, Field(strict=True, allow_inf_nan=False)]
+Latitude = Annotated[float, Field(strict=True, ge=-90, le=90)]
+Longitude = Annotated[float, Field(strict=True, ge=-180, le=180)]
 TeamName = Annotated[str, Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]*$")]
 CommandKind = Literal["stop", "recall", "resume"]
 MarkerKind = Literal["ee", "dd"]
@@ -136,11 +145,11 @@ class MarkerIn(Strict):
     """
 
     kind: MarkerKind
-    x: float | None = None
-    y: float | None = None
-    lat: Annotated[float, Field(ge=-90, le=90)] | None = None
-    lon: Annotated[float, Field(ge=-180, le=180)] | None = None
-    weight: Annotated[float, Field(gt=0, le=1e6)] = 1.0
+    x: Number | None = None
+    y: Number | None = None
+    lat: Latitude | None = None
+    lon: Longitude | None = None
+    weight: Annotated[float, Field(strict=True, gt=0, le=1e6)] = 1.0
     id: Annotated[str, Field(min_length=1, max_length=32, pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]*$")] | None = None
 
     @model_validator(mode="after")
@@ -171,7 +180,7 @@ class MarkersOut(BaseModel):
 
 
 ObstacleId = Annotated[str, Field(min_length=1, max_length=32, pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]*$")]
-Point = tuple[Annotated[float, Field(allow_inf_nan=False)], Annotated[float, Field(allow_inf_nan=False)]]
+Point = tuple[Number, Number]
 MAX_VERTICES = 64  # as rover_agent.config.MAX_OBSTACLE_VERTICES
 
 
@@ -216,12 +225,12 @@ class ObstacleChangeOut(ChangeOut):
 class DetectionIn(Strict):
     """What an onboard detector saw: a tag id, what it is (``ied``, ``hvt``, ...) and where."""
 
-    tag_id: Annotated[int, Field(ge=0, le=2**31 - 1)]
+    tag_id: Annotated[int, Field(strict=True, ge=0, le=2**31 - 1)]
     kind: Annotated[str, Field(min_length=1, max_length=32, pattern=r"^[A-Za-z0-9_.-]+$")]
-    x: float | None = None
-    y: float | None = None
-    lat: Annotated[float, Field(ge=-90, le=90)] | None = None
-    lon: Annotated[float, Field(ge=-180, le=180)] | None = None
+    x: Number | None = None
+    y: Number | None = None
+    lat: Latitude | None = None
+    lon: Longitude | None = None
     detector: Annotated[str, Field(min_length=1, max_length=16, pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]*$")] | None = None
 
     @model_validator(mode="after")

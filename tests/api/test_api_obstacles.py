@@ -101,6 +101,10 @@ def test_add_in_metres_and_latlon_replace_and_delete(live: Live, http: httpx.Cli
         ({"id": "hangar", "polygon": [[1, 1], [5, 1], [5, 5]]}, 409, "exists"),
         ({"polygon": [[25, 15], [35, 15], [35, 25], [25, 25]]}, 422, "home point"),
         ({"polygon": [[1, 1], [5, 1], [5, 5]], "shape": "box"}, 422, "shape"),
+        # Strict numbers: a numeric string or a boolean is not a coordinate.
+        ({"polygon": [[1, 1], [5, 1], ["5", 5]]}, 422, "polygon.2.0"),
+        ({"polygon": [[1, 1], [5, 1], [5, True]]}, 422, "polygon.2.1"),
+        ({"latlon": [geo(1, 1), geo(5, 1), [str(geo(5, 5)[0]), geo(5, 5)[1]]]}, 422, "latlon.2.0"),
     ],
 )
 def test_bad_input_is_refused_and_changes_nothing(live: Live, http: httpx.Client, body: dict[str, Any],

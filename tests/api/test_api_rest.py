@@ -149,6 +149,17 @@ BAD_BODIES: list[tuple[str, bytes, int, str]] = [
     ("unknown key", json.dumps({**_grid(1, 1, [1]), "colour": "red"}).encode(), 422, "colour"),
     ("bad team", json.dumps({**_grid(1, 1, [1]), "team": 5}).encode(), 422, "team"),
     ("not an object", b"[1, 2, 3]", 422, "body"),
+    # Strict numbers: booleans and numeric strings are not densities, sizes or stroke cells.
+    ("boolean densities", json.dumps(_grid(2, 1, [True, False])).encode(), 422, "grid.data.0"),
+    ("one boolean density", json.dumps(_grid(2, 1, [1, True])).encode(), 422, "grid.data.1"),
+    ("numeric strings", json.dumps(_grid(2, 1, ["1", "0.5"])).encode(), 422, "grid.data.0"),
+    ("string width", json.dumps(_grid("2", 1, [1, 1])).encode(), 422, "grid.width"),
+    ("boolean height", json.dumps(_grid(1, True, [1])).encode(), 422, "grid.height"),
+    ("fractional width", json.dumps(_grid(2.0, 1, [1, 1])).encode(), 422, "grid.width"),
+    ("boolean stroke", json.dumps({"drawing": {"width": 2, "height": 1, "attract": [True, 0]}}).encode(), 422,
+     "drawing.attract.0"),
+    ("string stroke", json.dumps({"drawing": {"width": 2, "height": 1, "repel": [0, "1"]}}).encode(), 422,
+     "drawing.repel.1"),
     ("malformed json", b'{"grid": {"width": 2,', 400, "malformed JSON"),
     ("empty body", b"", 400, "malformed JSON"),
 ]
@@ -254,6 +265,12 @@ def test_markers_add_list_move_remove(live: Live, http: httpx.Client) -> None:
     ({"kind": "ee", "x": 5, "y": 5, "lat": 40.08, "lon": -88.22}, "not both"),
     ({"kind": "ee", "x": 5, "y": 5, "weight": -1}, "weight"),
     ({"kind": "ee", "x": 5, "y": 5, "id": "bad id!"}, "id"),
+    ({"kind": "ee", "x": "5", "y": 5}, "x: Input should be a valid number"),
+    ({"kind": "ee", "x": 5, "y": False}, "y: Input should be a valid number"),
+    ({"kind": "dd", "lat": "40.0801", "lon": -88.2188}, "lat: Input should be a valid number"),
+    ({"kind": "dd", "lat": 40.0801, "lon": True}, "lon: Input should be a valid number"),
+    ({"kind": "ee", "x": 5, "y": 5, "weight": "2"}, "weight: Input should be a valid number"),
+    ({"kind": "ee", "x": 5, "y": 5, "weight": True}, "weight: Input should be a valid number"),
 ])
 def test_bad_marker_is_refused(live: Live, http: httpx.Client, body: dict[str, Any], names: str) -> None:
     before = live.rover.state.markers
@@ -307,6 +324,21 @@ def test_detections_rules_off_by_default(live: Live, http: httpx.Client) -> None
     assert live.rover.state.live_markers == markers
     bad = http.post("/api/detections", json={"tag_id": 7, "kind": "ied", "x": 200, "y": 10}, headers=AUTH)
     assert bad.status_code == 422 and "outside" in bad.json()["detail"]
+
+
+@pytest.mark.parametrize(("body", "names"), [
+    ({"tag_id": "7", "kind": "ied", "x": 20, "y": 10}, "tag_id: Input should be a valid integer"),
+    ({"tag_id": True, "kind": "ied", "x": 20, "y": 10}, "tag_id: Input should be a valid integer"),
+    ({"tag_id": 7.5, "kind": "ied", "x": 20, "y": 10}, "tag_id"),
+    ({"tag_id": 7, "kind": "ied", "x": "20", "y": 10}, "x: Input should be a valid number"),
+    ({"tag_id": 7, "kind": "ied", "lat": 40.0801, "lon": "-88.2188"}, "lon: Input should be a valid number"),
+])
+def test_detection_with_a_number_that_is_not_a_number_is_refused(live: Live, http: httpx.Client,
+                                                                 body: dict[str, Any], names: str) -> None:
+    before = http.get("/api/detections").json()["detections"]
+    r = http.post("/api/detections", json=body, headers=AUTH)
+    assert r.status_code == 422 and names in r.json()["detail"], r.text
+    assert http.get("/api/detections").json()["detections"] == before
 
 
 def test_detection_rule_makes_a_marker(live: Live) -> None:

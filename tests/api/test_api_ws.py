@@ -81,6 +81,25 @@ def test_bad_messages_get_errors_and_the_connection_stays(live: Live, ws: Client
     assert recv_until(ws, "ack", id=3)["op"] == "ping"
 
 
+@pytest.mark.parametrize(("message", "names"), [
+    ({"type": "deploy", "target": {"grid": {"width": 2, "height": 1, "data": [True, False]}}}, "grid.data.0"),
+    ({"type": "deploy", "target": {"grid": {"width": 2, "height": 1, "data": [1, "1"]}}}, "grid.data.1"),
+    ({"type": "deploy", "grid": {"width": "2", "height": 1, "data": [1, 1]}}, "grid.width"),
+    ({"type": "deploy", "target": {"drawing": {"width": 2, "height": 1, "attract": [True, 1]}}}, "drawing.attract.0"),
+    ({"type": "marker", "kind": "ee", "x": "5", "y": 5}, "x"),
+    ({"type": "marker", "kind": "dd", "x": 5, "y": True}, "y"),
+    ({"type": "obstacle", "polygon": [[1, 1], [5, 1], [5, "5"]]}, "polygon.2.1"),
+])
+def test_numbers_that_are_not_numbers_are_refused_over_the_websocket(
+    live: Live, ws: ClientConnection, message: dict[str, Any], names: str
+) -> None:
+    before = (live.target_key(), live.rover.state.markers)
+    ws.send(json.dumps({**message, "id": "strict"}))
+    err = recv_until(ws, "error", id="strict")
+    assert err["status"] == 422 and names in err["reason"] and "valid" in err["reason"], err
+    assert (live.target_key(), live.rover.state.markers) == before
+
+
 def test_commands_markers_and_clear(live: Live, ws: ClientConnection) -> None:
     ws.send(json.dumps({"type": "stop", "id": "s"}))
     assert recv_until(ws, "ack", id="s")["applied"] and live.rover.state.command.kind == "stop"

@@ -321,6 +321,12 @@ MALFORMED: list[str | bytes] = [
     "{\"type\": \"deploy\", \"target\": {\"drawing\": {\"width\": 2, \"height\": 2, \"attract\": [NaN, 1, 1, 1]}}}",
     "{\"type\": \"marker\", \"kind\": \"ee\", \"x\": 1e308, \"y\": -1e308}",
     "{\"type\": \"marker\", \"action\": \"remove\", \"marker_id\": {\"$ne\": 1}}",
+    # Lax numbers: booleans and numeric strings where numbers belong.
+    "{\"type\": \"deploy\", \"target\": {\"grid\": {\"width\": 2, \"height\": 1, \"data\": [true, false]}}}",
+    "{\"type\": \"deploy\", \"target\": {\"grid\": {\"width\": 2, \"height\": 1, \"data\": [\"1\", \"1\"]}}}",
+    "{\"type\": \"deploy\", \"target\": {\"drawing\": {\"width\": \"2\", \"height\": 1, \"attract\": [1, 1]}}}",
+    "{\"type\": \"marker\", \"kind\": \"ee\", \"x\": \"10\", \"y\": true}",
+    "{\"type\": \"obstacle\", \"polygon\": [[\"1\", 1], [5, 1], [5, 5]]}",
     b"\x00\xff binary frame", "x" * (3 * 1024 * 1024),
 ]
 
@@ -461,6 +467,58 @@ def test_websocket_abuse(victim: tuple[LiveDaemon, Any], soak: bool) -> None:
         "tick p99 idle / attack (ms)": f"{figures['idle']['p99_ms']} / {figures['attack']['p99_ms']}",
         "ticks idle / attack": f"{figures['idle']['ticks']} / {figures['attack']['ticks']}",
     })
+
+
+# ----------------------------------------------------------------------------- lax numbers
+
+
+def _grid(data: list[Any], width: Any = 2, height: Any = 1) -> dict[str, Any]:
+    return {"grid": {"width": width, "height": height, "data": data}}
+
+
+# (method, path, body, what the 422 must name): every place an operator or a script sends numbers.
+LAX_NUMBERS: list[tuple[str, str, dict[str, Any], str]] = [
+    ("PUT", "/api/target", _grid([True, False]), "grid.data.0"),
+    ("PUT", "/api/target", _grid([True, True]), "grid.data.0"),
+    ("PUT", "/api/target", _grid([1, "1"]), "grid.data.1"),
+    ("PUT", "/api/target", _grid(["0.5", "0.5"]), "grid.data.0"),
+    ("PUT", "/api/target", _grid([1, 1], width="2"), "grid.width"),
+    ("PUT", "/api/target", _grid([1, 1], height=True), "grid.height"),
+    ("PUT", "/api/target", {"drawing": {"width": 2, "height": 1, "attract": [True, False]}}, "drawing.attract.0"),
+    ("PUT", "/api/target", {"drawing": {"width": 2, "height": 1, "repel": ["1", 0]}}, "drawing.repel.0"),
+    ("POST", "/api/markers", {"kind": "ee", "x": "10", "y": 10}, "x"),
+    ("POST", "/api/markers", {"kind": "dd", "x": 10, "y": True}, "y"),
+    ("POST", "/api/markers", {"kind": "ee", "lat": "40.0805", "lon": -88.2188}, "lat"),
+    ("POST", "/api/markers", {"kind": "ee", "x": 10, "y": 10, "weight": "3"}, "weight"),
+    ("POST", "/api/obstacles", {"polygon": [["1", 1], [5, 1], [5, 5]]}, "polygon.0.0"),
+    ("POST", "/api/obstacles", {"polygon": [[1, 1], [5, False], [5, 5]]}, "polygon.1.1"),
+    ("POST", "/api/detections", {"tag_id": "7", "kind": "ied", "x": 10, "y": 10}, "tag_id"),
+    ("POST", "/api/detections", {"tag_id": True, "kind": "ied", "x": 10, "y": 10}, "tag_id"),
+    ("POST", "/api/detections", {"tag_id": 7, "kind": "ied", "x": 10, "y": "10"}, "y"),
+]
+
+
+def test_booleans_and_numeric_strings_are_not_numbers(victim: tuple[LiveDaemon, Any]) -> None:
+    """Pydantic's lax mode would read ``true`` as 1 and ``"1"`` as 1: a grid of booleans would
+    become the active target. Each is a 422 naming the field, and nothing changes."""
+    d, _ = victim
+
+    def world() -> tuple[Any, ...]:
+        return (d.target_key(), d.http.get("/api/markers").json()["markers"],
+                d.http.get("/api/obstacles").json(), d.http.get("/api/detections").json()["detections"])
+
+    before = world()
+    refused = 0
+    for method, path, body, names in LAX_NUMBERS:
+        r = d.http.request(method, path, json=body, headers=AUTH)
+        assert r.status_code == 422, (method, path, body, r.text)
+        detail = r.json()["detail"]
+        assert detail.startswith(names) or f"; {names}" in detail or f"{names}:" in detail, (body, detail)
+        assert "valid" in detail, detail
+        refused += 1
+    assert world() == before
+    assert d.healthy(), d.daemon.tail()
+    print_table("Lax numbers against a live daemon", {"requests refused with 422": refused})
 
 
 # ----------------------------------------------------------------------------- OpenAPI
