@@ -2,7 +2,8 @@
 
     rover-agent ctl --url http://127.0.0.1:8080 status [--json]
     rover-agent ctl target get [--format json|csv|png] [--out FILE]
-    rover-agent ctl target put FILE [--team T]     # .csv/.txt, .npy, .json (a PUT body) or .png
+    rover-agent ctl target put FILE [--team T]     # a grid as text (commas or whitespace), .npy,
+                                                   # .png (brightness), or a .json PUT body
     rover-agent ctl target clear
     rover-agent ctl marker list | add KIND X Y [--weight W] [--id ID] [--latlon] | rm ID
     rover-agent ctl obstacle list | add [--id ID] (--xy "X,Y X,Y ..." | --latlon "LAT,LON ..." | --file FILE)
@@ -46,7 +47,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     get.add_argument("--format", choices=("json", "csv", "png"), default="json")
     get.add_argument("--out", type=Path, help="write to this file instead of stdout")
     put = target.add_parser("put", help="set the target from a file")
-    put.add_argument("file", type=Path, help=".csv/.txt grid, .npy array, .json PUT body, or .png image")
+    put.add_argument("file", type=Path, help="grid as text (commas or whitespace), .npy array, .png image, or a .json PUT body")
     put.add_argument("--team", help="the team it is for")
     target.add_parser("clear", help="back to uniform exploration (a new, flat target)")
     marker = sub.add_parser("marker", help="list, add or remove markers").add_subparsers(dest="op", required=True)
@@ -76,35 +77,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _grid_body(path: Path, team: str | None) -> tuple[bytes, str, dict[str, str]]:
-    """A file -> (body, content type, query) for ``PUT /api/target``."""
-    suffix = path.suffix.lower()
-    params = {"team": team} if team else {}
+    """A target file -> (body, content type, query) for ``PUT /api/target``.
+
+    Read and checked here with the product's one grid reader (``rover_agent.gridfile``: text
+    with commas or whitespace, NPY, PNG, or a JSON body), so a bad file is a one-line error
+    naming the file and its line before anything is sent.
+    """
+    from rover_agent import gridfile
+
     try:
-        if suffix in (".csv", ".txt", ".tsv"):
-            return path.read_bytes(), "text/csv", params
-        if suffix == ".json":
-            body = json.loads(path.read_text())
-            if team:
-                body["team"] = team
-            return json.dumps(body).encode(), "application/json", {}
-        import numpy as np
-
-        if suffix == ".npy":
-            grid = np.load(path, allow_pickle=False)
-        elif suffix == ".png":
-            import matplotlib.image
-
-            img = np.asarray(matplotlib.image.imread(path), dtype=np.float64)
-            grid = img[..., :3].mean(axis=-1) if img.ndim == 3 else img  # brightness is density
-        else:
-            raise CtlError(f"{path}: unknown file type {suffix!r} (csv, txt, npy, json, png)", 2)
-    except (OSError, ValueError) as exc:
-        raise CtlError(f"{path}: {exc}", 2) from None
-    if grid.ndim != 2:
-        raise CtlError(f"{path}: expected a 2-D grid, got shape {grid.shape}", 2)
-    body = {"grid": {"width": int(grid.shape[1]), "height": int(grid.shape[0]), "data": grid.ravel().tolist()}}
+        body = gridfile.read_target(path)
+    except gridfile.GridFileError as exc:
+        raise CtlError(str(exc), 2) from None
     if team:
-        body["team"] = team
+        body = {**body, "team": team}
     return json.dumps(body).encode(), "application/json", {}
 
 

@@ -3,6 +3,7 @@
 CSV is what a spreadsheet or ``numpy.savetxt`` writes: one row per line, row 0 the field's
 NORTH edge. Cells may be separated by commas, whitespace or both, so either a
 ``savetxt(delimiter=",")`` file or a plain whitespace matrix works; ``#`` starts a comment.
+Reading is ``rover_agent.gridfile``'s, the one grid reader of the product.
 
 The PNG is for situational awareness, not analysis: the density in a colour ramp, a light
 grid every 10 m, the field's outline, markers and rovers on top. It is encoded here with
@@ -14,7 +15,6 @@ from __future__ import annotations
 import io
 import json
 import math
-import re
 import struct
 import zlib
 from collections.abc import Sequence
@@ -23,55 +23,20 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from rover_agent import gridfile
+
 from .models import MAX_GRID_SIDE
 
 FloatArray = NDArray[np.float64]
-_SPLIT = re.compile(r"[,\s;]+")
 
 
 def parse_csv(text: str, *, max_side: int = MAX_GRID_SIDE) -> FloatArray:
-    """A CSV/whitespace grid -> (H, W) floats; ValueError naming the line that is wrong."""
-    rows: list[list[float]] = []
-    width: int | None = None
-    for lineno, raw in enumerate(text.splitlines(), start=1):
-        line = raw.split("#", 1)[0].strip().strip(",;")
-        if not line:
-            continue
-        cells = [c for c in _SPLIT.split(line) if c]
-        try:
-            values = [float(c) for c in cells]
-        except ValueError:
-            bad = next(c for c in cells if not _is_number(c))
-            raise ValueError(f"csv line {lineno}: {bad[:20]!r} is not a number") from None
-        if width is None:
-            width = len(values)
-            if width > max_side:
-                raise ValueError(f"csv line {lineno}: {width} columns exceed the cap of {max_side}")
-        elif len(values) != width:
-            raise ValueError(f"csv line {lineno}: {len(values)} values, the first row has {width}")
-        rows.append(values)
-        if len(rows) > max_side:
-            raise ValueError(f"csv: more than {max_side} rows")
-    if not rows:
-        raise ValueError("csv: no grid rows")
-    grid = np.asarray(rows, dtype=np.float64)
-    if not np.all(np.isfinite(grid)):
-        r, c = np.argwhere(~np.isfinite(grid))[0]
-        raise ValueError(f"csv row {r} column {c}: NaN or infinite value")
-    if np.any(grid < 0):
-        r, c = np.argwhere(grid < 0)[0]
-        raise ValueError(f"csv row {r} column {c}: negative density {grid[r, c]:g}")
-    if not np.any(grid > 0):
-        raise ValueError("csv: grid is all zero; a target needs some positive density")
-    return grid
+    """A CSV/whitespace grid -> (H, W) floats; ValueError naming the line that is wrong.
 
-
-def _is_number(text: str) -> bool:
-    try:
-        float(text)
-    except ValueError:
-        return False
-    return True
+    The product's one text-grid reader, ``rover_agent.gridfile``, which the CLI, the scenario
+    files and the rover's own target files use too.
+    """
+    return gridfile.parse_text(text, "csv", max_side=max_side)
 
 
 def json_with_grid(doc: dict[str, Any], grid: FloatArray | None, key: str | None = None, *,

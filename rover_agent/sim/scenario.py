@@ -16,6 +16,8 @@ import numpy as np
 from matplotlib.path import Path as PolygonPath
 from numpy.typing import NDArray
 
+from rover_agent import gridfile
+
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
@@ -235,11 +237,12 @@ def _target(raw: dict[str, Any], where: str, regions: dict[str, Region], base: P
         raise ScenarioError(f"{where}: unknown keys {sorted(unknown)}")
     smooth = _positive(_get(raw, "smooth_cells", float, where, 1.0), f"{where}.smooth_cells", allow_zero=True)
     if "grid_csv" in raw:
+        # The product's one grid reader: the files `rover-agent target put` takes read here too.
         path = base / _get(raw, "grid_csv", str, where)
         try:
-            values = np.loadtxt(path, delimiter=None if path.suffix != ".csv" else ",", ndmin=2)
-        except (OSError, ValueError) as exc:
-            raise ScenarioError(f"{where}.grid_csv: cannot read {path}: {exc}") from None
+            values = gridfile.read_grid(path)
+        except gridfile.GridFileError as exc:
+            raise ScenarioError(f"{where}.grid_csv: {exc}") from None
         return TargetSpec(grid=values, smooth_cells=smooth)
     names = []
     for key in ("attract", "repel"):

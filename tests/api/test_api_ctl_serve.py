@@ -72,8 +72,16 @@ def test_ctl_errors_are_one_line_and_non_zero(live: Live, tmp_path: Path, capsys
     assert err.count("\n") == 1 and "401" in err
     bad = tmp_path / "bad.csv"
     bad.write_text("1,2\n3\n")
-    assert run_ctl(live, "target", "put", str(bad)) == 1
-    assert "line 2" in capsys.readouterr().err
+    before = live.target_key()
+    assert run_ctl(live, "target", "put", str(bad)) == 2  # read and refused here, nothing sent
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"{bad} line 2" in err
+    assert live.target_key() == before
+    drawing = tmp_path / "drawing.json"
+    drawing.write_text('{"drawing": {"width": 2, "height": 1, "attract": [true, 0]}}')
+    assert run_ctl(live, "target", "put", str(drawing)) == 1  # the rover's strict numbers refuse it
+    assert "drawing.attract.0" in capsys.readouterr().err
+    assert live.target_key() == before
     assert run_ctl(live, "target", "put", str(tmp_path / "missing.csv")) == 2
     capsys.readouterr()
     parser = argparse.ArgumentParser()
