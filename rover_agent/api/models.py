@@ -21,6 +21,8 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from ..vocabulary import MAX_OBSTACLE_VERTICES
+
 MAX_GRID_SIDE = 1024  # the same cap as rover_agent.state.MAX_GRID_SIDE
 
 Side = Annotated[int, Field(strict=True, ge=1, le=MAX_GRID_SIDE, description=f"cells, 1..{MAX_GRID_SIDE}")]
@@ -181,7 +183,7 @@ class MarkersOut(BaseModel):
 
 ObstacleId = Annotated[str, Field(min_length=1, max_length=32, pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]*$")]
 Point = tuple[Number, Number]
-MAX_VERTICES = 64  # as rover_agent.config.MAX_OBSTACLE_VERTICES
+MAX_VERTICES = MAX_OBSTACLE_VERTICES
 
 
 class ObstacleIn(Strict):

@@ -1,8 +1,10 @@
 """The ``inbox`` task: JSON files dropped into ``STATE_DIR/inbox/`` become changes.
 
-A file holds a ``PUT /api/target`` body, ``{"command": "stop" | "recall" | "resume"}``,
+A JSON file holds a ``PUT /api/target`` body, ``{"command": "stop" | "recall" | "resume"}``,
 ``{"clear_target": true}`` (uniform exploration, as ``DELETE /api/target``),
-``{"marker": {"kind", "x", "y", ["id", "weight"]}}`` or ``{"remove_marker": ID}``. Each
+``{"marker": {"kind", "x", "y", ["id", "weight"]}}`` or ``{"remove_marker": ID}``; a ``.csv``,
+``.txt``, ``.npy`` or ``.png`` file is a density grid (``rover_agent.gridfile``, the reader the
+API and the command line use), the paper tablet's whitespace-separated grids included. Each
 file is applied exactly once, even across a kill: its change is saved with the file's stamp
 (``state.InboxStamp``) in one atomic write and the file deleted afterwards; a file that
 still matches the saved stamp is the leftover of a kill between the two and is deleted
@@ -18,6 +20,7 @@ import logging
 import os
 from pathlib import Path
 
+from ..gridfile import target_of_bytes
 from ..state import InboxStamp
 from ..vocabulary import Version
 from .commands import CommandBook
@@ -27,6 +30,7 @@ from .targets import TargetBook
 logger = logging.getLogger("rover_agent.rover")
 
 INBOX_DIR = "inbox"
+INBOX_SUFFIXES = (".json", ".csv", ".txt", ".npy", ".png")
 
 
 class Inbox:
@@ -39,7 +43,7 @@ class Inbox:
     async def run(self) -> None:
         self.path.mkdir(exist_ok=True)
         while True:
-            for path in sorted(self.path.glob("*.json")):
+            for path in sorted(p for p in self.path.iterdir() if p.suffix.lower() in INBOX_SUFFIXES):
                 await self.apply_file(path)
             await asyncio.sleep(0.2)
 
@@ -72,7 +76,7 @@ class Inbox:
                 logger.info("inbox %s: applied before the restart; deleting it", path.name)
                 path.unlink()
                 return
-            body = json.loads(raw)
+            body = json.loads(raw) if path.suffix.lower() == ".json" else target_of_bytes(raw, path.name)
             with applying_inbox(stamp):
                 result = await self._apply(body)
             logger.info("inbox %s: %s", path.name, "applied" if result.applied else f"ignored ({result.reason})")

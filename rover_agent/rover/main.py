@@ -21,6 +21,7 @@ from typing import Any, TextIO
 
 from ..config import FIELD_HELP, FIELD_NAMES, ConfigError, RoverConfig, load_config
 from ..drivers.base import Driver, DriverError
+from ..gridfile import read_target
 from ..state import parse_target
 from .rover import Rover
 
@@ -87,7 +88,8 @@ def lock_state_dir(state_dir: Path) -> int:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", type=Path, help="TOML or YAML config file (see examples/rover.toml)")
-    parser.add_argument("--target-file", type=Path, help="JSON target in the PUT /api/target shape, applied at start")
+    parser.add_argument("--target-file", type=Path, help="target applied at start: a PUT /api/target JSON body, or a "
+                        "density grid as CSV (commas or whitespace), NPY or PNG (row 0 north)")
     parser.add_argument("--print-config", action="store_true", help="print the merged config as JSON (secrets hidden) and exit")
     group = parser.add_argument_group("settings (each also a config key and ROVER_AGENT_<NAME>)")
     for name in FIELD_NAMES:
@@ -119,7 +121,7 @@ def main(args: argparse.Namespace) -> int:
     initial_target = None
     if args.target_file is not None:
         try:
-            initial_target = json.loads(args.target_file.read_text())
+            initial_target = read_target(args.target_file)
             parse_target(initial_target, version=1, origin="target-file")
         except (OSError, ValueError) as exc:
             return _fail(f"--target-file {args.target_file}: {exc}")
