@@ -38,6 +38,7 @@ from pydantic import Field as PydanticField
 from pydantic import SecretStr, ValidationError, field_validator, model_validator
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
 
+from . import maps
 from .control import Field
 
 ENV_PREFIX = "ROVER_AGENT_"
@@ -195,6 +196,10 @@ class RoverConfig(BaseSettings):
     token: SecretStr | None = None
     insecure: bool = False
 
+    # The field's map under the operator's drawing, served by this rover (gossip does not carry it).
+    map_image: Path | None = None
+    map_tiles: Path | None = None
+
     # Files and logs.
     state_dir: Path | None = None
     log_format: Literal["text", "json"] = "text"
@@ -248,6 +253,21 @@ class RoverConfig(BaseSettings):
             if problem is not None:
                 raise ValueError(f"{ob.id}: {problem}")
         return value
+
+    @field_validator("map_image", "map_tiles", mode="before")
+    @classmethod
+    def _unset_map(cls, value: Any) -> Any:
+        return None if isinstance(value, str) and not value.strip() else value
+
+    @field_validator("map_image")
+    @classmethod
+    def _map_image(cls, value: Path | None) -> Path | None:
+        return None if value is None else maps.read_image(value).path
+
+    @field_validator("map_tiles")
+    @classmethod
+    def _map_tiles(cls, value: Path | None) -> Path | None:
+        return None if value is None else maps.check_tiles(value)
 
     @field_validator("swarm_key")
     @classmethod
@@ -556,6 +576,8 @@ FIELD_HELP: dict[str, str] = {
     "swarm_key": "64 hex digits (32 bytes) authenticating swarm messages",
     "token": "bearer token of the operator API (16+ characters)",
     "insecure": "allow running gossip and API without key/token (bench use only)",
+    "map_image": f"the field's map: a PNG or JPEG whose edges are the field's corners (at most {maps.MAP_IMAGE_MAX_BYTES // maps.MiB} MiB)",
+    "map_tiles": f"the field's map as an offline raster tile archive, MBTiles or PMTiles (at most {maps.MAP_TILES_MAX_BYTES // maps.MiB // 1024} GiB)",
     "state_dir": "where state, mission log and status live (default: $XDG_STATE_HOME/rover-agent/ID)",
     "log_format": "text (human-readable) or json (one object per line)",
     "log_level": "debug, info, warning or error",

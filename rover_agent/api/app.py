@@ -34,7 +34,7 @@ from pydantic import ValidationError
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from starlette.websockets import WebSocket
 
-from . import grids
+from . import grids, maps
 from .adapter import RoverLike, RoverView
 from .metrics import CONTENT_TYPE, Metrics
 from .models import (
@@ -351,6 +351,7 @@ def create_app(
                             status_code=422)
 
     _routes(app)
+    app.include_router(maps.router(getattr(rover, "config", None)))
     _document_target_body(app)
     web = settings.web_dir or web_dir()
     if (web / "index.html").is_file():
