@@ -116,10 +116,11 @@ def swarm3(tmp_path_factory: pytest.TempPathFactory) -> Iterator[list[Live]]:
 
 
 def open_app(browser: Browser, live: Live, *, token: str | None = TOKEN, touch: bool = False,
-             size: tuple[int, int] = (1280, 800), url_query: str = "") -> tuple[BrowserContext, Page]:
+             size: tuple[int, int] = (1280, 800), url_query: str = "", mobile: bool = False,
+             scale: float = 1) -> tuple[BrowserContext, Page]:
     """A fresh browser context on the rover's app, token stored as the app stores it."""
     ctx = browser.new_context(viewport={"width": size[0], "height": size[1]}, has_touch=touch,
-                              is_mobile=False, device_scale_factor=1)
+                              is_mobile=mobile, device_scale_factor=scale)
     if token is not None:
         ctx.add_init_script(f"localStorage.setItem('rover-agent.token', {token!r})")
     page = ctx.new_page()
@@ -140,6 +141,34 @@ def app_page(browser: Browser, live: Live, **kw: Any) -> Iterator[Page]:
         assert not page.errors, f"script errors in the app: {page.errors}"  # type: ignore[attr-defined]
     finally:
         ctx.close()
+
+
+def field_box(page: Page) -> dict[str, float]:
+    """Where the field is on the page now (the app keeps ``#field`` over it at every zoom)."""
+    b = page.locator("#field").bounding_box()
+    assert b is not None and b["width"] > 0 and b["height"] > 0, b
+    return b
+
+
+def at_field(page: Page, u: float, v: float) -> tuple[float, float]:
+    """Page pixels of normalized field coordinates (u east from the west edge, v south from the north)."""
+    b = field_box(page)
+    return b["x"] + u * b["width"], b["y"] + v * b["height"]
+
+
+CANVAS_AT = """([id, u, v, half]) => {
+  const c = document.getElementById(id), cr = c.getBoundingClientRect();
+  const f = document.getElementById('field').getBoundingClientRect();
+  const s = c.width / cr.width;
+  const x = Math.round((f.left - cr.left + u * f.width) * s), y = Math.round((f.top - cr.top + v * f.height) * s);
+  return Array.from(c.getContext('2d').getImageData(x - half, y - half, 2 * half + 1, 2 * half + 1).data);
+}"""
+
+
+def canvas_at(page: Page, canvas: str, u: float, v: float, half: int = 0) -> list[tuple[int, int, int, int]]:
+    """RGBA pixels of one of the app's canvases (``base``, ``ink``, ``live``) around field point (u, v)."""
+    data = page.evaluate(CANVAS_AT, [canvas, u, v, half])
+    return [tuple(data[i:i + 4]) for i in range(0, len(data), 4)]  # type: ignore[misc]
 
 
 class Shots:

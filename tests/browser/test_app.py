@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 from playwright.sync_api import Browser, Page, expect
 
-from .conftest import AUTH, SHOTS, TOKEN, Live, Shots, app_page, wait_for
+from .conftest import AUTH, SHOTS, TOKEN, Live, Shots, app_page, field_box, wait_for
 
 INK_EMPTY = ("(() => { const c = document.querySelector('#ink'); return !c.getContext('2d')"
              ".getImageData(0, 0, c.width, c.height).data.some((v, i) => i % 4 === 3 && v > 0); })()")
@@ -21,9 +21,7 @@ def grid_of(doc: dict[str, Any]) -> np.ndarray:
 
 
 def box(page: Page) -> dict[str, float]:
-    b = page.locator("#live").bounding_box()
-    assert b is not None
-    return b
+    return field_box(page)
 
 
 def set_brush(page: Page, value: int) -> None:

@@ -12,7 +12,7 @@ from playwright.sync_api import Browser, Page, expect
 
 from rover_agent.config import DEFAULT_FIELD
 
-from .conftest import Live, Shots, app_page, wait_for
+from .conftest import Live, Shots, app_page, at_field, canvas_at, wait_for
 
 L1, L2 = 200.0, 120.0  # the embedded default field, in metres (close enough for pixels)
 BUILDING_RGB = (185, 169, 138)  # field.js fills buildings with #b9a98a
@@ -35,15 +35,11 @@ def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Live]:
 
 def screen(page: Page, x: float, y: float) -> tuple[float, float]:
     """Page pixels of field metres (x east, y north)."""
-    b = page.locator("#live").bounding_box()
-    assert b is not None
-    return b["x"] + x / L1 * b["width"], b["y"] + (1 - y / L2) * b["height"]
+    return at_field(page, x / L1, 1 - y / L2)
 
 
 def base_pixel(page: Page, x: float, y: float) -> tuple[int, int, int]:
-    js = ("([u, v]) => { const c = document.querySelector('#base'); const d = c.getContext('2d')"
-          ".getImageData(Math.round(u * c.width), Math.round(v * c.height), 1, 1).data; return [d[0], d[1], d[2]]; }")
-    r, g, b = page.evaluate(js, [x / L1, 1 - y / L2])
+    r, g, b, _ = canvas_at(page, "base", x / L1, 1 - y / L2)[0]
     return int(r), int(g), int(b)
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from playwright.sync_api import Browser, expect
 
-from .conftest import AUTH, Live, Shots, app_page, wait_for
+from .conftest import AUTH, Live, Shots, app_page, canvas_at, wait_for
 
 FIELD_M = (200.0, 120.0)  # the daemon's embedded field, which these rovers use
 
@@ -22,16 +22,10 @@ def test_three_rovers_on_the_map_and_a_lost_one_greyed(browser: Browser, swarm3:
         expect(page.locator("#rovers tbody tr")).to_have_count(3, timeout=10000)
         page.wait_for_timeout(1500)  # a few snapshots: stopped rovers have settled
         shots(page, "three-rovers", keep=True)
-        box = page.locator("#live").bounding_box()
-        assert box is not None
         for r in swarm3:
             pos = r.status()["position"]
             u, v = pos["x"] / FIELD_M[0], 1 - pos["y"] / FIELD_M[1]
-            alpha = page.evaluate(
-                """([u, v]) => { const c = document.querySelector('#live');
-                   const x = Math.round(u * c.width), y = Math.round(v * c.height);
-                   return c.getContext('2d').getImageData(x - 3, y - 3, 7, 7).data
-                          .filter((_, i) => i % 4 === 3).reduce((m, a) => Math.max(m, a), 0); }""", [u, v])
+            alpha = max(px[3] for px in canvas_at(page, "live", u, v, half=3))
             assert alpha > 200, f"no rover drawn at {r.rover.config.id}'s place {pos}"
         for rid in ids:
             expect(page.locator(f"#rovers tr[data-rover='{rid}']")).to_be_visible()

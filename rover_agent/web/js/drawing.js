@@ -57,11 +57,14 @@ export class Drawing {
     this.onchange();
   }
 
-  // Draw every stroke onto ctx covering w x h pixels. A later stroke of one kind takes
-  // its cells from the other kind, and erase takes them from both.
-  render(ctx, w, h, strokes = this.strokes) {
-    ctx.clearRect(0, 0, w, h);
-    for (const s of strokes) paintStroke(ctx, s, w, h, s.mode === 'erase' ? null : COLORS[s.mode]);
+  // Draw every stroke onto a canvas of cw x ch pixels, the field where `view` puts it. A
+  // later stroke of one kind takes its cells from the other kind, and erase from both.
+  render(ctx, view, cw, ch, strokes = this.strokes) {
+    ctx.clearRect(0, 0, cw, ch);
+    ctx.save();
+    ctx.translate(view.x, view.y);
+    for (const s of strokes) paintStroke(ctx, s, view.w, view.h, s.mode === 'erase' ? null : COLORS[s.mode]);
+    ctx.restore();
   }
 
   // {width, height, attract: [0/1...], repel: [0/1...]} with row 0 north, column 0 west.

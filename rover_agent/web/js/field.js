@@ -1,35 +1,32 @@
-// The field: its size in metres, its corners, the deploy grid, and the plain map drawn
-// under everything (grid lines, scale bar, north arrow, or a configured map image).
-//
-// Normalized field coordinates are used everywhere in the app: u in [0, 1] from the WEST
-// edge, v in [0, 1] from the NORTH edge, as rows and columns of a grid are.
+// The field: its size in metres, its corners, the deploy grid, and what is drawn of it on
+// the map's base canvas (the plain grid, the buildings) and on an exported picture (scale
+// bar and north arrow). Positions on a canvas always come from a View (view.js).
 
 import { getJSON } from './api.js';
 
 const GRID_LONG_SIDE = 100; // deploy cells along the field's longer side
 const FALLBACK = { L1: 200, L2: 120 }; // the daemon's embedded demonstration field
+const M_PER_DEG = (6371000 * Math.PI) / 180; // the sphere Leaflet measures distances on
 
 export class Field {
-  constructor({ L1, L2, known, corners = null, map = null, obstacles = [], grid = null }) {
+  constructor({ L1, L2, known, corners = null, obstacles = [], grid = null }) {
     this.L1 = L1;
     this.L2 = L2;
     this.known = known;
-    this.corners = corners;
-    this.map = map;
+    // A field told without its corners is put on the equator, so the map still has
+    // places to show it at (and no map of its own: none would line up).
+    this.corners = corners || { sw_lat: 0, sw_lon: 0, ne_lat: L2 / M_PER_DEG, ne_lon: L1 / M_PER_DEG };
+    this.located = Boolean(corners);
     this.obstacles = obstacles; // polygons in metres [[x, y], ...]
     this.grid = grid || gridSize(L1, L2);
-    this.mapImage = null;
+    this.map = null; // GET /api/map, once read
   }
 
   get aspect() { return this.L1 / this.L2; }
 
-  // metres east/north of the SW corner -> normalized (u, v)
-  toUV(x, y) { return [x / this.L1, 1 - y / this.L2]; }
-  fromUV(u, v) { return [u * this.L1, (1 - v) * this.L2]; }
-
   // GPS -> metres (equirectangular about the SW corner: good to centimetres over a field)
   geoToXY(lat, lon) {
-    if (!this.corners) return null;
+    if (!this.located) return null;
     const { sw_lat: lat0, sw_lon: lon0 } = this.corners;
     const R = 6378137;
     const rad = Math.PI / 180;
@@ -43,8 +40,7 @@ function gridSize(L1, L2) {
     : { width: Math.max(1, Math.round((GRID_LONG_SIDE * L1) / L2)), height: GRID_LONG_SIDE };
 }
 
-// What the rover tells about its field. `status.field` (sizes, corners, optional map image
-// and obstacles) is used when the API gives it; otherwise the aspect ratio comes from the
+// What the rover tells about its field. `status.field` (sizes, corners, obstacles) is used when the API gives it; otherwise the aspect ratio comes from the
 // reconstruction grid and the size in metres is assumed to be the embedded default.
 export async function loadField(status) {
   const f = status && status.field;
@@ -52,11 +48,8 @@ export async function loadField(status) {
     const lengths = f.lengths || [f.width_m, f.height_m];
     if (lengths.every((v) => Number.isFinite(v) && v > 0)) {
       const corners = 'sw_lat' in f ? f : f.corners || null;
-      const map = f.map || status.map || null;
-      const field = new Field({ L1: lengths[0], L2: lengths[1], known: true, corners, map,
-                                obstacles: f.obstacles || status.obstacles || [], grid: f.grid || null });
-      await loadMapImage(field);
-      return field;
+      return new Field({ L1: lengths[0], L2: lengths[1], known: true, corners,
+                         obstacles: f.obstacles || status.obstacles || [], grid: f.grid || null });
     }
   }
   let aspect = FALLBACK.L1 / FALLBACK.L2;
@@ -68,17 +61,6 @@ export async function loadField(status) {
   return new Field({ L1, L2: L1 / aspect, known: false, obstacles: status?.obstacles || [] });
 }
 
-function loadMapImage(field) {
-  const url = field.map && (field.map.url || field.map.image);
-  if (!url) return Promise.resolve();
-  return new Promise((resolve) => {
-    const img = new Image();
-    img.onload = () => { field.mapImage = img; resolve(); };
-    img.onerror = () => resolve();
-    img.src = url;
-  });
-}
-
 function niceStep(metres) {
   const target = metres / 12;
   const p = 10 ** Math.floor(Math.log10(target));
@@ -86,27 +68,30 @@ function niceStep(metres) {
   return 10 * p;
 }
 
-// The map under the drawing, on a canvas of w x h CSS pixels (already scaled for DPR).
-export function drawBase(ctx, field, w, h) {
-  ctx.fillStyle = '#eef0e8';
-  ctx.fillRect(0, 0, w, h);
-  if (field.mapImage) {
-    ctx.drawImage(field.mapImage, 0, 0, w, h);
+// The field on the base canvas: a plain ground colour and a grid when the rover serves no
+// map of its own (translucent lines over one), then the buildings. `image` (optional) is
+// the map image, for an exported picture.
+export function drawBase(ctx, view, { plain = true, image = null } = {}) {
+  const { field } = view;
+  const { x, y, w, h } = view;
+  if (plain) {
+    ctx.fillStyle = '#eef0e8';
+    ctx.fillRect(x, y, w, h);
   }
-  const step = niceStep(Math.max(field.L1, field.L2));
-  const sx = w / field.L1;
-  const sy = h / field.L2;
+  if (image) ctx.drawImage(image, x, y, w, h);
+  const step = gridStep(view);
   ctx.lineWidth = 1;
-  ctx.strokeStyle = field.mapImage ? 'rgba(255,255,255,0.35)' : 'rgba(40,50,60,0.14)';
+  ctx.strokeStyle = plain && !image ? 'rgba(40,50,60,0.14)' : 'rgba(255,255,255,0.35)';
   ctx.beginPath();
-  for (let x = step; x < field.L1; x += step) {
-    ctx.moveTo(Math.round(x * sx) + 0.5, 0);
-    ctx.lineTo(Math.round(x * sx) + 0.5, h);
+  for (let m = step; m < field.L1; m += step) {
+    const px = Math.round(view.toPx(m, 0)[0]) + 0.5;
+    ctx.moveTo(px, y);
+    ctx.lineTo(px, y + h);
   }
-  for (let y = step; y < field.L2; y += step) {
-    const py = Math.round(h - y * sy) + 0.5;
-    ctx.moveTo(0, py);
-    ctx.lineTo(w, py);
+  for (let m = step; m < field.L2; m += step) {
+    const py = Math.round(view.toPx(0, m)[1]) + 0.5;
+    ctx.moveTo(x, py);
+    ctx.lineTo(x + w, py);
   }
   ctx.stroke();
   ctx.fillStyle = '#b9a98a';
@@ -114,18 +99,25 @@ export function drawBase(ctx, field, w, h) {
   for (const poly of field.obstacles) {
     if (!poly || poly.length < 3) continue;
     ctx.beginPath();
-    poly.forEach(([x, y], i) => (i ? ctx.lineTo(x * sx, h - y * sy) : ctx.moveTo(x * sx, h - y * sy)));
+    poly.forEach(([mx, my], i) => (i ? ctx.lineTo(...view.toPx(mx, my)) : ctx.moveTo(...view.toPx(mx, my))));
     ctx.closePath();
     ctx.fill();
     ctx.stroke();
   }
   ctx.strokeStyle = '#5a646e';
   ctx.lineWidth = 2;
-  ctx.strokeRect(1, 1, w - 2, h - 2);
+  ctx.strokeRect(x + 1, y + 1, w - 2, h - 2);
 }
 
-// Scale bar and north arrow, drawn above the operator's ink so strokes never hide them.
-export function drawChrome(ctx, field, w, h) {
+// Grid lines some 40-100 px apart whatever the zoom, at a round number of metres.
+function gridStep(view) {
+  return niceStep((80 / view.pxPerMetre) * 12);
+}
+
+// Scale bar and north arrow on an exported picture of the whole field (on screen the map's
+// own scale control and the north mark do this).
+export function drawChrome(ctx, view) {
+  const { field, w, h } = view;
   drawScaleBar(ctx, field, w, h, niceStep(Math.max(field.L1, field.L2)));
   drawNorthArrow(ctx, w);
 }

@@ -5,11 +5,13 @@ import { Drawing, downloadBlob, saveFile } from './drawing.js';
 import { OperatorPosition } from './feedback.js';
 import { drawBase, drawChrome, loadField } from './field.js';
 import { StageInput } from './input.js';
+import { FieldMap } from './map.js';
 import { drawMarkers } from './markers.js';
 import { closesDraft, drawDraft, obstacleAt } from './obstacles.js';
 import { COVERAGE_RGB, TARGET_RGB, drawGrid, gridCanvas } from './overlay.js';
 import { MetricPlot } from './plot.js';
 import { Swarm, drawSwarm, renderRoverTable, teamColor } from './swarm.js';
+import { View } from './view.js';
 import { Link } from './ws.js';
 
 const $ = (sel) => document.querySelector(sel);
@@ -42,43 +44,38 @@ const link = new Link(`${location.protocol === 'https:' ? 'wss' : 'ws'}://${loca
 let operator = null;
 let input = null;
 
-// ------------------------------------------------------------------ canvases
+// ------------------------------------------------------------------ the map and its layers
 
-const canvases = { base: $('#base'), ink: $('#ink'), live: $('#live') };
-let size = { w: 0, h: 0 };
+let fieldMap = null;
+const layers = {}; // base (grid, buildings, target, coverage), ink (the drawing), live (markers, rovers)
+let view = null;
 
-function layout() {
-  if (!state.field) return;
-  const stage = $('#stage');
-  const aw = stage.clientWidth;
-  const ah = stage.clientHeight;
-  const a = state.field.aspect;
-  const w = Math.floor(Math.min(aw, ah * a));
-  const h = Math.floor(w / a);
-  const dpr = window.devicePixelRatio || 1;
-  size = { w, h };
-  for (const c of Object.values(canvases)) {
-    c.style.width = `${w}px`;
-    c.style.height = `${h}px`;
-    c.style.left = `${Math.floor((aw - w) / 2)}px`;
-    c.width = Math.round(w * dpr);
-    c.height = Math.round(h * dpr);
-    c.getContext('2d').setTransform(dpr, 0, 0, dpr, 0, 0);
-  }
+function onView(v) {
+  view = v;
+  const box = $('#field').style;
+  box.left = `${v.x}px`;
+  box.top = `${v.y}px`;
+  box.width = `${v.w}px`;
+  box.height = `${v.h}px`;
+  if (!layers.live) return;
   redrawBase();
-  redrawInk();
+  redrawInk(input ? input.activeStrokes() : []);
   redrawLive();
 }
 
 function redrawBase() {
-  const ctx = canvases.base.getContext('2d');
-  drawBase(ctx, state.field, size.w, size.h);
-  if ($('#show-target').checked && state.target) drawGrid(ctx, state.target.canvas, size.w, size.h);
-  if ($('#show-coverage').checked && state.coverage) drawGrid(ctx, state.coverage, size.w, size.h);
+  const l = layers.base;
+  if (!l || !view) return;
+  l.ctx.clearRect(0, 0, l.w, l.h);
+  drawBase(l.ctx, view, { plain: !fieldMap.hasBaseMap });
+  if ($('#show-target').checked && state.target) drawGrid(l.ctx, state.target.canvas, view);
+  if ($('#show-coverage').checked && state.coverage) drawGrid(l.ctx, state.coverage, view);
 }
 
 function redrawInk(active = []) {
-  drawing.render(canvases.ink.getContext('2d'), size.w, size.h, drawing.strokes.concat(active));
+  const l = layers.ink;
+  if (!l || !view) return;
+  drawing.render(l.ctx, view, l.w, l.h, drawing.strokes.concat(active));
 }
 
 let livePending = false;
@@ -88,22 +85,45 @@ function redrawLive(dragging = state.dragging) {
   livePending = true;
   requestAnimationFrame(() => {
     livePending = false;
-    const ctx = canvases.live.getContext('2d');
-    ctx.clearRect(0, 0, size.w, size.h);
-    drawMarkers(ctx, state.markers, state.field, size.w, size.h, state.dragging);
-    drawDraft(ctx, state.draft, state.field, size.w, size.h);
-    drawSwarm(ctx, swarm, state.field, size.w, size.h, state.team);
-    drawChrome(ctx, state.field, size.w, size.h);
+    const l = layers.live;
+    if (!l || !view) return;
+    const ctx = l.ctx;
+    ctx.clearRect(0, 0, l.w, l.h);
+    drawMarkers(ctx, state.markers, view, state.dragging);
+    drawDraft(ctx, state.draft, view);
+    drawSwarm(ctx, swarm, view, state.team);
     const op = operator && operator.xy;
     if (op) {
-      const [u, v] = state.field.toUV(...op);
       ctx.strokeStyle = '#000';
       ctx.lineWidth = 3;
       ctx.beginPath();
-      ctx.arc(u * size.w, v * size.h, 12, 0, Math.PI * 2);
+      ctx.arc(...view.toPx(...op), 12, 0, Math.PI * 2);
       ctx.stroke();
     }
   });
+}
+
+// On a phone the bars lie over the map: the field is fitted into what they leave free.
+function layout() {
+  if (!fieldMap) return;
+  const stage = $('#stage').getBoundingClientRect();
+  const insets = { top: 0, bottom: 0, left: 0, right: 0 };
+  for (const el of document.querySelectorAll('.over-map')) {
+    if (el.hidden || !['absolute', 'fixed'].includes(getComputedStyle(el).position)) continue;
+    const r = el.getBoundingClientRect();
+    if (!r.height || r.bottom <= stage.top || r.top >= stage.bottom) continue;
+    if (r.top - stage.top < stage.bottom - r.bottom) insets.top = Math.max(insets.top, r.bottom - stage.top);
+    else insets.bottom = Math.max(insets.bottom, stage.bottom - r.top);
+  }
+  // The zoom buttons beside the middle of the map (larger screens) keep the field clear of them.
+  const mb = $('.map-buttons').getBoundingClientRect();
+  const middle = stage.top + stage.height / 2;
+  if (mb.top < middle && mb.bottom > middle) insets.right = stage.right - mb.left;
+  const root = document.documentElement.style;
+  root.setProperty('--inset-top', `${Math.round(insets.top)}px`);
+  root.setProperty('--inset-bottom', `${Math.round(insets.bottom)}px`);
+  fieldMap.map.invalidateSize({ pan: false });
+  fieldMap.setInsets(insets);
 }
 
 // ------------------------------------------------------------------ messages to the operator
@@ -112,12 +132,17 @@ function banner(text, askToken = false) {
   $('#banner').hidden = !text;
   $('#banner-text').textContent = text || '';
   $('#token-form').hidden = !askToken;
+  requestAnimationFrame(layout);
 }
 
+let resultTimer = null;
 function result(text, ok) {
   const el = $('#deploy-result');
   el.textContent = text;
   el.className = ok ? 'ok' : 'error';
+  // On a phone the line is a note over the map: it fades once read.
+  clearTimeout(resultTimer);
+  resultTimer = setTimeout(() => el.classList.add('old'), 8000);
 }
 
 function onLinkState(s, detail) {
@@ -169,7 +194,7 @@ function setObstacles(doc) {
   state.obstaclesKey = key;
   state.obstacles = items;
   state.field.obstacles = items.map((o) => o.polygon);
-  if (size.w) redrawBase();
+  redrawBase();
 }
 
 // A marker the operator just moved or removed stays where the operator left it until the
@@ -350,8 +375,13 @@ const app = {
   get mode() { return state.mode; },
   get kind() { return state.kind; },
   get field() { return state.field; },
+  get map() { return fieldMap; },
+  view: () => view,
   drawing,
-  brushWidth: () => Number($('#brush').value) / 100,
+  // A fraction of the field's width: the slider's share of it when the map is fitted, as
+  // wide on screen whatever the zoom (so zooming in draws finer).
+  brushWidth: () => Number($('#brush').value) / 100 / fieldMap.zoomFactor,
+  touched: () => openSheet(null),
   markers: () => state.markers,
   operatorXY: () => (operator ? operator.xy : null),
   placeMarker: (kind, x, y) => markerChange({ action: 'add', kind, x, y }, ['POST', '/api/markers', { kind, x, y }]),
@@ -377,7 +407,7 @@ const app = {
   },
   obstacleAt: (x, y) => obstacleAt(state.obstacles, [x, y]),
   obstacleTap: (x, y, p, double) => {
-    if ((double && state.draft.length >= 3) || closesDraft(state.draft, state.field, p.w, p.h, p.px, p.py)) {
+    if ((double && state.draft.length >= 3) || closesDraft(state.draft, p.view, p.px, p.py)) {
       finishObstacle();
       return;
     }
@@ -407,6 +437,17 @@ function setMode(mode) {
   input.resetEyesUp();
   app.eyesUpState(mode === 'eyesup' ? 'Double-tap to start a region' : '');
   if (mode === 'eyesup') operator.start();
+  $('#tools-toggle').textContent = document.querySelector(`#modes [data-mode=${mode}]`).textContent;
+  if (mode !== 'markers') openSheet(null);
+}
+
+// Phones: the tools and the panels are sheets over the map, one open at a time (or none).
+function openSheet(name) {
+  if ((document.body.dataset.sheet || '') === (name || '')) return;
+  document.body.dataset.sheet = name || '';
+  $('#tools-toggle').setAttribute('aria-expanded', String(name === 'tools'));
+  $('#panel-toggle').setAttribute('aria-expanded', String(name === 'panels'));
+  if (name === 'panels') plot.draw();
 }
 
 // A dangerous button acts on its second tap within CONFIRM_MS.
@@ -430,21 +471,29 @@ function confirmed(button, action) {
   });
 }
 
+// The whole field as a picture: the map image (tiles are not drawn in), buildings, target,
+// drawing, markers and rovers, with a scale bar and a north arrow.
 function exportPng() {
   const w = 1200;
   const h = Math.round(w / state.field.aspect);
+  const whole = View.whole(state.field, w, h);
   const c = document.createElement('canvas');
   c.width = w;
   c.height = h;
   const ctx = c.getContext('2d');
-  drawBase(ctx, state.field, w, h);
-  if (state.target) drawGrid(ctx, state.target.canvas, w, h);
+  const image = fieldMap.imageElement();
+  drawBase(ctx, whole, { plain: true, image });
+  if (state.target) drawGrid(ctx, state.target.canvas, whole);
+  const ink = document.createElement('canvas');
+  ink.width = w;
+  ink.height = h;
+  drawing.render(ink.getContext('2d'), whole, w, h);
   ctx.globalAlpha = 0.55;
-  ctx.drawImage(canvases.ink, 0, 0, w, h);
+  ctx.drawImage(ink, 0, 0);
   ctx.globalAlpha = 1;
-  drawMarkers(ctx, state.markers, state.field, w, h);
-  drawSwarm(ctx, swarm, state.field, w, h, state.team);
-  drawChrome(ctx, state.field, w, h);
+  drawMarkers(ctx, state.markers, whole);
+  drawSwarm(ctx, swarm, whole, state.team);
+  drawChrome(ctx, whole);
   const version = state.target ? state.target.version : 'none';
   c.toBlob((blob) => downloadBlob(blob, `target-v${version}.png`), 'image/png');
 }
@@ -461,6 +510,12 @@ async function loadDrawing(file) {
 }
 
 function wire() {
+  $('#tools-toggle').addEventListener('click', () => openSheet(document.body.dataset.sheet === 'tools' ? null : 'tools'));
+  $('#panel-toggle').addEventListener('click', () => openSheet(document.body.dataset.sheet === 'panels' ? null : 'panels'));
+  $('#panel-close').addEventListener('click', () => openSheet(null));
+  $('#zoom-in').addEventListener('click', () => fieldMap.zoomBy(1));
+  $('#zoom-out').addEventListener('click', () => fieldMap.zoomBy(-1));
+  $('#zoom-fit').addEventListener('click', () => fieldMap.fit());
   for (const b of document.querySelectorAll('#modes button')) b.addEventListener('click', () => setMode(b.dataset.mode));
   for (const b of document.querySelectorAll('#marker-kinds button')) {
     b.addEventListener('click', () => {
@@ -514,8 +569,8 @@ function wire() {
     link.connect();
   });
   drawing.onchange = () => redrawInk();
-  window.addEventListener('resize', layout);
-  new ResizeObserver(layout).observe($('#stage'));
+  const observer = new ResizeObserver(() => requestAnimationFrame(layout));
+  for (const el of [$('#stage'), $('#top'), $('#toolbar')]) observer.observe(el);
   setInterval(() => {
     // What the map shows is old news once nothing has come from the rover for a while.
     document.body.dataset.stale = String(performance.now() - (state.lastData || 0) > 2500);
@@ -534,6 +589,15 @@ async function start() {
     banner('Disconnected from the rover — reconnecting…');
   }
   state.field = await loadField(status);
+  fieldMap = new FieldMap($('#map'), state.field, onView);
+  layers.base = fieldMap.addCanvas('base', 410, redrawBase);
+  layers.ink = fieldMap.addCanvas('ink', 420, redrawInk);
+  layers.live = fieldMap.addCanvas('live', 430, redrawLive);
+  $('#field-size').textContent = `${Math.round(state.field.L1)} × ${Math.round(state.field.L2)} m`
+    + (state.field.known ? '' : ' (assumed)');
+  layout();
+  fieldMap.changed();
+  if (state.field.located) await fieldMap.loadBaseMap();
   operator = new OperatorPosition(state.field);
   input = new StageInput($('#stage'), app);
   wire();

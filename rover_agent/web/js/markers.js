@@ -3,11 +3,10 @@
 export const MARKER_STYLE = { ee: { fill: '#6a3fb5', label: 'EE' }, dd: { fill: '#333', label: 'DD' } };
 const HIT_PX = 26;
 
-export function drawMarkers(ctx, markers, field, w, h, dragging = null) {
+export function drawMarkers(ctx, markers, view, dragging = null) {
   for (const m of markers) {
     const pos = dragging && dragging.id === m.id ? dragging : m;
-    const x = (pos.x / field.L1) * w;
-    const y = (1 - pos.y / field.L2) * h;
+    const [x, y] = view.toPx(pos.x, pos.y);
     const st = MARKER_STYLE[m.kind] || MARKER_STYLE.ee;
     ctx.save();
     ctx.fillStyle = st.fill;
@@ -34,11 +33,13 @@ export function drawMarkers(ctx, markers, field, w, h, dragging = null) {
   }
 }
 
-export function markerAt(markers, field, w, h, px, py) {
+// The marker drawn under (px, py) canvas pixels, or null.
+export function markerAt(markers, view, px, py) {
   let best = null;
   let bestD = HIT_PX;
   for (const m of markers) {
-    const d = Math.hypot((m.x / field.L1) * w - px, (1 - m.y / field.L2) * h - py);
+    const [x, y] = view.toPx(m.x, m.y);
+    const d = Math.hypot(x - px, y - py);
     if (d < bestD) { best = m; bestD = d; }
   }
   return best;

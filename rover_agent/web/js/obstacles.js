@@ -1,14 +1,14 @@
 // Buildings on the map: the outline being drawn, and which building lies under a finger.
-// The buildings themselves are drawn with the map (field.js drawBase, from field.obstacles).
+// The buildings themselves are drawn on the base canvas (field.js drawBase, from field.obstacles).
 
 import { insidePolygon } from './feedback.js';
 
 export const CLOSE_PX = 22; // a tap this near the first corner closes the outline
 
 // The outline the operator is tapping in, on the live canvas: corners, edges, closing edge.
-export function drawDraft(ctx, draft, field, w, h) {
+export function drawDraft(ctx, draft, view) {
   if (!draft.length) return;
-  const pts = draft.map(([x, y]) => [(x / field.L1) * w, (1 - y / field.L2) * h]);
+  const pts = draft.map(([x, y]) => view.toPx(x, y));
   ctx.save();
   ctx.lineWidth = 2;
   ctx.strokeStyle = '#6b4e16';
@@ -35,11 +35,11 @@ export function drawDraft(ctx, draft, field, w, h) {
   ctx.restore();
 }
 
-// Whether a tap at (px, py) CSS pixels lands on the draft's first corner.
-export function closesDraft(draft, field, w, h, px, py) {
+// Whether a tap at (px, py) canvas pixels lands on the draft's first corner.
+export function closesDraft(draft, view, px, py) {
   if (draft.length < 3) return false;
-  const [x, y] = draft[0];
-  return Math.hypot((x / field.L1) * w - px, (1 - y / field.L2) * h - py) < CLOSE_PX;
+  const [x, y] = view.toPx(...draft[0]);
+  return Math.hypot(x - px, y - py) < CLOSE_PX;
 }
 
 // The building (one of {id, polygon}) containing the point xy in field metres, or null.

@@ -21,10 +21,11 @@ export function gridCanvas(grid, rgb) {
   return c;
 }
 
-export function drawGrid(ctx, gridCanvasEl, w, h, smooth = true) {
+// The grid stretched over the field's rectangle, wherever the view puts it.
+export function drawGrid(ctx, gridCanvasEl, view, smooth = true) {
   ctx.save();
   ctx.imageSmoothingEnabled = smooth;
-  ctx.drawImage(gridCanvasEl, 0, 0, w, h);
+  ctx.drawImage(gridCanvasEl, view.x, view.y, view.w, view.h);
   ctx.restore();
 }
 

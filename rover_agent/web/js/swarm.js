@@ -71,8 +71,8 @@ function headingFromTrail(trail, fallback) {
   return (Math.atan2(b.x - a.x, b.y - a.y) * 180) / Math.PI;
 }
 
-export function drawSwarm(ctx, swarm, field, w, h, team, now = performance.now() / 1000) {
-  const px = (x, y) => [(x / field.L1) * w, (1 - y / field.L2) * h];
+export function drawSwarm(ctx, swarm, view, team, now = performance.now() / 1000) {
+  const px = (x, y) => view.toPx(x, y);
   for (const r of swarm.rovers.values()) {
     const color = r.lost ? LOST : teamColor(r.team);
     ctx.lineWidth = 2.5;
