@@ -201,15 +201,19 @@ export class StageInput {
     if (fresh.size < 2 && !pivot) return;
     fresh.clear();
     if (pivot || Math.abs(d - d0) > PINCH_PX || (ma > MOVED_PX && mb > MOVED_PX && d0 < APART_PX)) {
+      // The map follows the fingers from where they landed: what they did before the
+      // pair was told apart counts too.
       this.pair = null;
+      const r = this.el.getBoundingClientRect();
       this.mapMove = { points: new Map() };
-      for (const g of [a, b]) {
-        clearTimeout(g.timer);
-        this.active.delete(g.id);
-        const r = this.el.getBoundingClientRect();
-        this.mapMove.points.set(g.id, [g.last.px + r.left, g.last.py + r.top]);
+      for (const f of [a, b]) {
+        clearTimeout(f.timer);
+        this.active.delete(f.id);
+        this.mapMove.points.set(f.id, [f.start.px + r.left, f.start.py + r.top]);
       }
       this.reanchor();
+      for (const f of [a, b]) this.mapMove.points.set(f.id, [f.last.px + r.left, f.last.py + r.top]);
+      this.moveMap();
       this.app.redrawInk(this.activeStrokes());
       this.app.redrawLive(null);
     } else if (ma > MOVED_PX && mb > MOVED_PX) {

@@ -75,6 +75,8 @@ export class FieldMap {
       if (this.fitted) this.fit();
       else this.changed();
     });
+    // The wheel and the keys zoom through Leaflet itself: the map is no longer as fitted.
+    for (const ev of ['wheel', 'keydown']) el.addEventListener(ev, () => { this.fitted = false; }, { passive: true });
     this.fit();
   }
 
