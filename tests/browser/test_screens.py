@@ -53,6 +53,13 @@ COVERED = """(pts) => pts.filter(([x, y]) => {
 })"""
 
 
+def on_top(page: Page, selector: str) -> bool:
+    """Whether the element is what a finger at its centre touches (not hidden under a sheet)."""
+    return bool(page.evaluate("""(sel) => { const el = document.querySelector(sel), r = el.getBoundingClientRect();
+        const hit = document.elementFromPoint(r.left + r.width / 2, r.top + r.height / 2);
+        return r.width > 0 && !!hit && (hit === el || el.contains(hit)); }""", selector))
+
+
 def pinch(cdp: Any, centre: tuple[float, float], d0: float, d1: float, steps: int = 10) -> None:
     """Two fingers either side of centre, their spacing going from d0 to d1 pixels."""
     cx, cy = centre
@@ -135,6 +142,7 @@ def test_the_app_on_every_screen(browser: Browser, live: Live, shots: Shots, scr
         assert g[: gh // 2, gw // 2 :].sum() > 0.9, "the target is not where the finger drew"
 
         # STOP ALL: armed by the first tap, sent by the second.
+        assert on_top(page, "#stop-all")
         page.tap("#stop-all")
         expect(page.locator("#stop-all")).to_have_class("danger big armed")
         assert live.status()["command"] == "run"
@@ -163,7 +171,7 @@ def test_phones_open_tools_and_panels_over_the_map(browser: Browser, live: Live,
         page.tap("#panel-toggle")
         expect(page.locator("#rovers tbody tr")).to_have_count(1)
         expect(page.locator("#rovers tbody tr").first).to_be_visible()
-        expect(page.locator("#stop-all")).to_be_visible()  # STOP ALL stays in reach with the panels open
+        assert on_top(page, "#stop-all"), "the panels cover STOP ALL"
         assert page.evaluate("document.documentElement.scrollWidth <= innerWidth && "
                              "document.getElementById('rovers').getBoundingClientRect().right <= innerWidth")
         assert page.evaluate(SMALL_CONTROLS) == []

@@ -79,16 +79,21 @@ export function drawBase(ctx, view, { plain = true, image = null } = {}) {
     ctx.fillRect(x, y, w, h);
   }
   if (image) ctx.drawImage(image, x, y, w, h);
+  // Grid lines only where the canvas shows them: zoomed in, the field is much larger.
   const step = gridStep(view);
+  const cw = ctx.canvas.clientWidth || ctx.canvas.width;
+  const ch = ctx.canvas.clientHeight || ctx.canvas.height;
+  const [west, north] = view.fromPx(0, 0);
+  const [east, south] = view.fromPx(cw, ch);
   ctx.lineWidth = 1;
   ctx.strokeStyle = plain && !image ? 'rgba(40,50,60,0.14)' : 'rgba(255,255,255,0.35)';
   ctx.beginPath();
-  for (let m = step; m < field.L1; m += step) {
+  for (let m = Math.max(1, Math.ceil(west / step)) * step; m < Math.min(field.L1, east); m += step) {
     const px = Math.round(view.toPx(m, 0)[0]) + 0.5;
     ctx.moveTo(px, y);
     ctx.lineTo(px, y + h);
   }
-  for (let m = step; m < field.L2; m += step) {
+  for (let m = Math.max(1, Math.ceil(south / step)) * step; m < Math.min(field.L2, north); m += step) {
     const py = Math.round(view.toPx(0, m)[1]) + 0.5;
     ctx.moveTo(x, py);
     ctx.lineTo(x + w, py);
