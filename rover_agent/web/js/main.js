@@ -3,15 +3,16 @@
 import * as api from './api.js';
 import { Drawing, downloadBlob, saveFile } from './drawing.js';
 import { OperatorPosition } from './feedback.js';
-import { drawBase, drawChrome, loadField } from './field.js';
+import { drawBase, loadField } from './field.js';
 import { StageInput } from './input.js';
+import { mapInsets, openSheet } from './layout.js';
 import { FieldMap } from './map.js';
 import { drawMarkers } from './markers.js';
 import { closesDraft, drawDraft, obstacleAt } from './obstacles.js';
 import { COVERAGE_RGB, TARGET_RGB, drawGrid, gridCanvas } from './overlay.js';
+import { fieldPicture } from './picture.js';
 import { MetricPlot } from './plot.js';
 import { Swarm, drawSwarm, renderRoverTable, teamColor } from './swarm.js';
-import { View } from './view.js';
 import { Link } from './ws.js';
 
 const $ = (sel) => document.querySelector(sel);
@@ -103,25 +104,10 @@ function redrawLive(dragging = state.dragging) {
   });
 }
 
-// On a phone the bars lie over the map: the field is fitted into what they leave free.
+// The field is fitted into what the bars over the map leave free.
 function layout() {
   if (!fieldMap) return;
-  const stage = $('#stage').getBoundingClientRect();
-  const insets = { top: 0, bottom: 0, left: 0, right: 0 };
-  for (const el of document.querySelectorAll('.over-map')) {
-    if (el.hidden || !['absolute', 'fixed'].includes(getComputedStyle(el).position)) continue;
-    const r = el.getBoundingClientRect();
-    if (!r.height || r.bottom <= stage.top || r.top >= stage.bottom) continue;
-    if (r.top - stage.top < stage.bottom - r.bottom) insets.top = Math.max(insets.top, r.bottom - stage.top);
-    else insets.bottom = Math.max(insets.bottom, stage.bottom - r.top);
-  }
-  // The zoom buttons beside the middle of the map (larger screens) keep the field clear of them.
-  const mb = $('.map-buttons').getBoundingClientRect();
-  const middle = stage.top + stage.height / 2;
-  if (mb.top < middle && mb.bottom > middle) insets.right = stage.right - mb.left;
-  const root = document.documentElement.style;
-  root.setProperty('--inset-top', `${Math.round(insets.top)}px`);
-  root.setProperty('--inset-bottom', `${Math.round(insets.bottom)}px`);
+  const insets = mapInsets();
   fieldMap.map.invalidateSize({ pan: false });
   fieldMap.setInsets(insets);
 }
@@ -441,15 +427,6 @@ function setMode(mode) {
   if (mode !== 'markers') openSheet(null);
 }
 
-// Phones: the tools and the panels are sheets over the map, one open at a time (or none).
-function openSheet(name) {
-  if ((document.body.dataset.sheet || '') === (name || '')) return;
-  document.body.dataset.sheet = name || '';
-  $('#tools-toggle').setAttribute('aria-expanded', String(name === 'tools'));
-  $('#panel-toggle').setAttribute('aria-expanded', String(name === 'panels'));
-  if (name === 'panels') plot.draw();
-}
-
 // A dangerous button acts on its second tap within CONFIRM_MS.
 function confirmed(button, action) {
   let timer = null;
@@ -471,29 +448,9 @@ function confirmed(button, action) {
   });
 }
 
-// The whole field as a picture: the map image (tiles are not drawn in), buildings, target,
-// drawing, markers and rovers, with a scale bar and a north arrow.
-function exportPng() {
-  const w = 1200;
-  const h = Math.round(w / state.field.aspect);
-  const whole = View.whole(state.field, w, h);
-  const c = document.createElement('canvas');
-  c.width = w;
-  c.height = h;
-  const ctx = c.getContext('2d');
-  const image = fieldMap.imageElement();
-  drawBase(ctx, whole, { plain: true, image });
-  if (state.target) drawGrid(ctx, state.target.canvas, whole);
-  const ink = document.createElement('canvas');
-  ink.width = w;
-  ink.height = h;
-  drawing.render(ink.getContext('2d'), whole, w, h);
-  ctx.globalAlpha = 0.55;
-  ctx.drawImage(ink, 0, 0);
-  ctx.globalAlpha = 1;
-  drawMarkers(ctx, state.markers, whole);
-  drawSwarm(ctx, swarm, whole, state.team);
-  drawChrome(ctx, whole);
+async function exportPng() {
+  const c = fieldPicture({ field: state.field, image: fieldMap.imageElement(), target: state.target?.canvas,
+                           drawing, markers: state.markers, swarm, team: state.team });
   const version = state.target ? state.target.version : 'none';
   c.toBlob((blob) => downloadBlob(blob, `target-v${version}.png`), 'image/png');
 }
@@ -511,7 +468,8 @@ async function loadDrawing(file) {
 
 function wire() {
   $('#tools-toggle').addEventListener('click', () => openSheet(document.body.dataset.sheet === 'tools' ? null : 'tools'));
-  $('#panel-toggle').addEventListener('click', () => openSheet(document.body.dataset.sheet === 'panels' ? null : 'panels'));
+  $('#panel-toggle').addEventListener('click',
+    () => openSheet(document.body.dataset.sheet === 'panels' ? null : 'panels', () => plot.draw()));
   $('#panel-close').addEventListener('click', () => openSheet(null));
   $('#zoom-in').addEventListener('click', () => fieldMap.zoomBy(1));
   $('#zoom-out').addEventListener('click', () => fieldMap.zoomBy(-1));
