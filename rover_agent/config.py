@@ -38,6 +38,7 @@ from pydantic import Field as PydanticField
 from pydantic import SecretStr, ValidationError, field_validator, model_validator
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
 
+from . import maps
 from .control import Field
 from .vocabulary import MAX_K as MAX_GOSSIP_K
 from .vocabulary import MAX_OBSTACLE_VERTICES, MAX_OBSTACLES, OBSTACLE_ID
@@ -217,6 +218,10 @@ class RoverConfig(BaseSettings):
     allowed_origins: str = ""  # "https://a.example,http://b:8000": browsers allowed on /ws (empty: same host)
     detection_rules: str = ""  # "ied=dd,hvt=ee": a detection of that kind becomes a marker
 
+    # The field's map under the operator's drawing, served by this rover (gossip does not carry it).
+    map_image: Path | None = None
+    map_tiles: Path | None = None
+
     # Files and logs.
     state_dir: Path | None = None
     log_format: Literal["text", "json"] = "text"
@@ -309,6 +314,21 @@ class RoverConfig(BaseSettings):
             if problem is not None:
                 raise ValueError(f"{ob.id}: {problem}")
         return value
+
+    @field_validator("map_image", "map_tiles", mode="before")
+    @classmethod
+    def _unset_map(cls, value: Any) -> Any:
+        return None if isinstance(value, str) and not value.strip() else value
+
+    @field_validator("map_image")
+    @classmethod
+    def _map_image(cls, value: Path | None) -> Path | None:
+        return None if value is None else maps.read_image(value).path
+
+    @field_validator("map_tiles")
+    @classmethod
+    def _map_tiles(cls, value: Path | None) -> Path | None:
+        return None if value is None else maps.check_tiles(value)
 
     @field_validator("swarm_key")
     @classmethod
@@ -622,6 +642,8 @@ FIELD_HELP: dict[str, str] = {
     "tls_key": "PEM private key of tls_cert",
     "allowed_origins": "comma-separated browser origins allowed on the operator websocket, e.g. https://tablet.local:8443 (empty: only pages this rover serves)",
     "detection_rules": "comma-separated KIND=ee|dd: a detection of that kind becomes an easter egg or a disabling device",
+    "map_image": f"the field's map: a PNG or JPEG whose edges are the field's corners (at most {maps.MAP_IMAGE_MAX_BYTES // maps.MiB} MiB)",
+    "map_tiles": f"the field's map as an offline raster tile archive, MBTiles or PMTiles (at most {maps.MAP_TILES_MAX_BYTES // maps.MiB // 1024} GiB)",
     "state_dir": "where state, mission log and status live (default: $XDG_STATE_HOME/rover-agent/ID)",
     "log_format": "text (human-readable) or json (one object per line)",
     "log_level": "debug, info, warning or error",

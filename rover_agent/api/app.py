@@ -35,7 +35,7 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from starlette.websockets import WebSocket
 
 from .. import vocabulary
-from . import grids
+from . import grids, maps
 from .adapter import RoverView
 from .metrics import CONTENT_TYPE, Metrics
 from .models import (
@@ -348,6 +348,7 @@ def create_app(
                             status_code=422)
 
     _routes(app)
+    app.include_router(maps.router(rover.config))
     _document_target_body(app)
     web = settings.web_dir or web_dir()
     if (web / "index.html").is_file():
