@@ -313,7 +313,8 @@ async function command(kind) {
   try {
     const ack = await act(kind, {}, 'POST', `/api/commands/${kind}`);
     result(`${kind.toUpperCase()} sent (version ${ack.version})`, true);
-    setCommand({ stop: 'stop', recall: 'recall', resume: 'run' }[kind]);
+    // Shown at once; the next snapshot confirms it (without the vocabulary, it alone shows it).
+    if (vocabulary) setCommand(vocabulary.command_kind_after[kind]);
   } catch (e) {
     result(`${kind.toUpperCase()} refused: ${e.message}`, false);
   }
@@ -539,7 +540,16 @@ function wire() {
   document.addEventListener('gesturestart', (e) => e.preventDefault());
 }
 
+// The domain's words as the rover defines them (GET /api/schema): what each command word puts
+// in force, marker kinds, limits. The app keeps no copy of its own.
+let vocabulary = null;
+
 async function start() {
+  try {
+    vocabulary = await api.getJSON('/api/schema');
+  } catch {
+    // unreachable for now: snapshots still show every command in force
+  }
   let status = null;
   try {
     status = await api.getJSON('/api/status');
