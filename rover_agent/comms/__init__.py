@@ -1,10 +1,12 @@
 """Swarm communication: the authenticated wire format and the gossip transport.
 
-``wire`` turns messages into datagrams of at most 1,200 bytes and any bytes back into one
-message or one ``Rejected``; ``gossip`` spreads them over UDP multicast (or a unicast peer
+``messages`` are what rovers tell each other; ``wire`` turns them into datagrams of at most
+1,200 bytes and any bytes back into one message or one ``Rejected`` (``errors``), with the
+``replay`` guard refusing any datagram seen before; ``gossip`` spreads them over UDP multicast (or a unicast peer
 list) and talks to the rover only through the ``GossipHost`` protocol, so it owns no state.
 """
 
+from ..vocabulary import next_version
 from .gossip import (
     Gossip,
     GossipConfig,
@@ -14,7 +16,6 @@ from .gossip import (
     PeerTable,
     command_newer,
 )
-from ..vocabulary import next_version
 from .wire import (
     MAX_DATAGRAM,
     PROTOCOL_VERSION,

@@ -24,22 +24,18 @@ at the boundary, so a transport only ever has to catch one exception type.
 
 from __future__ import annotations
 
-import enum
 import math
 import os
 import re
 import struct
-import time
 import zlib
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
-from typing import Any, ClassVar, Final, Literal, TypeAlias
+from typing import Any, Final
 
 from cryptography.exceptions import InvalidTag
 from cryptography.hazmat.primitives.ciphers.aead import ChaCha20Poly1305
 
 from ..vocabulary import (
-    MARKER_KINDS,
     MAX_DATAGRAM,
     MAX_DETECTION_KIND,
     MAX_K,
@@ -48,10 +44,28 @@ from ..vocabulary import (
     MAX_OBSTACLE_ID,
     MAX_OBSTACLE_VERTICES,
     MAX_SHORT,
-    CommandWord,
     MarkerKind,
     Version,
 )
+from .errors import Reason, Rejected, WireError
+from .messages import (
+    AnyMessage,
+    CommandAction,
+    CommandMsg,
+    DetectionMsg,
+    Kind,
+    MarkerAction,
+    MarkerInfo,
+    MarkerMsg,
+    Message,
+    ObstaclePolygon,
+    ObstaclesMsg,
+    StateMsg,
+    TargetMsg,
+    command_action,
+    command_word,
+)
+from .replay import ReplayGuard
 
 MAGIC: Final = b"RA"
 # 2: STATE carries the obstacle set version, and OBSTACLES exists. 3: DETECTION carries
@@ -74,233 +88,8 @@ _F32: Final = struct.Struct(">f")
 _F64: Final = struct.Struct(">d")
 
 
-class Reason(enum.StrEnum):
-    """Why a datagram was refused; the value is the label used in counters and metrics."""
-
-    OVERSIZE = "oversize"
-    TRUNCATED = "truncated"
-    BAD_MAGIC = "bad_magic"
-    BAD_VERSION = "bad_version"
-    BAD_KIND = "bad_kind"
-    BAD_FIELD = "bad_field"
-    BAD_CHECKSUM = "bad_checksum"
-    TRAILING = "trailing_bytes"
-    AUTH_FAILED = "auth_failed"  # tag wrong: wrong key, forged or corrupted
-    UNSEALED = "unsealed"  # plain packet while this rover requires a key
-    NO_KEY = "no_key"  # sealed packet while this rover has no key
-    REPLAY = "replay"
-    STALE_BOOT = "stale_boot"  # a boot id the sender has already left behind
-    BOOT_CONFLICT = "boot_conflict"  # a second boot id while the current one is still talking
-    WRONG_TEAM = "wrong_team"
-    ID_CONFLICT = "id_conflict"  # another process uses this rover's id
-    INTERNAL = "internal"  # a bug in a handler; counted, never raised past the transport
-
-
-class Rejected(Exception):
-    """The one exception ``decode`` (and the replay guard) raise for a datagram they refuse."""
-
-    def __init__(self, reason: Reason, detail: str = "") -> None:
-        super().__init__(f"{reason.value}: {detail}" if detail else reason.value)
-        self.reason = reason
-        self.detail = detail
-
-
-class WireError(ValueError):
-    """Raised by ``encode`` for a message that cannot be sent as it is (too big, bad field)."""
-
-
-class Kind(enum.IntEnum):
-    STATE = 1
-    TARGET = 2
-    MARKER = 3
-    DETECTION = 4
-    COMMAND = 5
-    OBSTACLES = 6
-
-
-class CommandAction(enum.IntEnum):
-    """Operator commands. The value doubles as priority between concurrent commands: see
-    ``CommandMsg.order``."""
-
-    RESUME = 1
-    RECALL = 2
-    STOP = 3
-
-
-def command_action(word: CommandWord) -> CommandAction:
-    """The wire code of an operator's command word."""
-    return CommandAction[word.upper()]
-
-
-def command_word(action: CommandAction) -> CommandWord:
-    """The operator's command word a wire code stands for."""
-    return action.name.lower()  # type: ignore[return-value]  # RESUME/RECALL/STOP are the words
-
-
-class MarkerAction(enum.IntEnum):
-    ADD = 1  # add or move
-    REMOVE = 2
-
-
 _MARKER_KINDS: Final[dict[str, int]] = {"ee": 1, "dd": 2}
 _MARKER_NAMES: Final[dict[int, MarkerKind]] = {1: "ee", 2: "dd"}
-
-
-# ----------------------------------------------------------------------------- messages
-
-
-@dataclass(frozen=True, kw_only=True)
-class Message:
-    """Fields every datagram carries in its header. ``boot_id`` and ``seq`` are filled by the
-    transport; a decoded message has them as sent."""
-
-    KIND: ClassVar[Kind]
-
-    sender: str
-    team: str
-    boot_id: int = 0
-    seq: int = 0
-
-
-@dataclass(frozen=True, kw_only=True)
-class StateMsg(Message):
-    """A rover's periodic heartbeat: where it is, how it is, what it has and its coverage."""
-
-    KIND: ClassVar[Kind] = Kind.STATE
-
-    role: str = "default"
-    send_time: float = 0.0  # the sender's own clock; informational, never compared across rovers
-    x: float = 0.0  # field metres east of the SW corner
-    y: float = 0.0  # field metres north of the SW corner
-    lat: float = 0.0
-    lon: float = 0.0
-    vx: float = 0.0
-    vy: float = 0.0
-    battery: float = -1.0  # fraction 0..1, or -1 when unknown
-    mode: str = "run"
-    target_version: Version = field(default_factory=Version)
-    command_version: Version = field(default_factory=Version)
-    # Fingerprints of the marker and detection sets (``set_digest``), filled by gossip: a
-    # teammate whose fingerprint differs from ours is missing something one of us knows.
-    markers_digest: int = 0
-    detections_digest: int = 0
-    coverage_s: float = 0.0  # how much time the c_k average spans
-    K: int = 0  # 0: no coverage yet
-    ck: tuple[float, ...] = ()  # K*K, row-major in (k1, k2)
-    obstacles_version: Version = field(default_factory=Version)
-
-
-@dataclass(frozen=True, kw_only=True)
-class MarkerInfo:
-    """A marker inside a TARGET message (the markers in force with that target)."""
-
-    id: str
-    kind: MarkerKind
-    x: float
-    y: float
-    weight: float = 1.0
-
-
-@dataclass(frozen=True, kw_only=True)
-class TargetMsg(Message):
-    """An operator target as coefficients, not as a grid: a 450x225 grid would need dozens of
-    datagrams while K*K float32 always fit in one. ``cleared`` means "no target" at this
-    version (phik then empty)."""
-
-    KIND: ClassVar[Kind] = Kind.TARGET
-
-    version: Version
-    K: int
-    lengths: tuple[float, float]  # the field's L1, L2 the coefficients were computed for
-    phik: tuple[float, ...] = ()
-    markers: tuple[MarkerInfo, ...] = ()
-    cleared: bool = False
-
-
-@dataclass(frozen=True, kw_only=True)
-class MarkerMsg(Message):
-    """Add, move or remove one marker; per-marker last-writer-wins by ``version``."""
-
-    KIND: ClassVar[Kind] = Kind.MARKER
-
-    version: Version
-    action: MarkerAction
-    id: str
-    kind: MarkerKind = "ee"
-    x: float = 0.0
-    y: float = 0.0
-    weight: float = 1.0
-
-
-@dataclass(frozen=True, kw_only=True)
-class DetectionMsg(Message):
-    """A rover saw a tag. Keyed by (detector, tag_id); a newer ``version`` updates it.
-
-    ``kind`` is what the detector says it saw (``ied``, ``hvt``, ``ee``, ...); ``marker_kind``
-    the marker the swarm steers by because of it (``ee``/``dd``; None: none). A detection of
-    kind ``ee`` or ``dd`` is that marker kind unless told otherwise.
-    """
-
-    KIND: ClassVar[Kind] = Kind.DETECTION
-
-    version: Version
-    tag_id: int
-    kind: str
-    x: float
-    y: float
-    lat: float = 0.0
-    lon: float = 0.0
-    detector: str = ""
-    marker_kind: MarkerKind | None = None
-
-    def __post_init__(self) -> None:
-        if self.marker_kind is None and self.kind in MARKER_KINDS:
-            object.__setattr__(self, "marker_kind", self.kind)
-
-
-@dataclass(frozen=True, kw_only=True)
-class CommandMsg(Message):
-    """STOP / RECALL / RESUME, versioned like targets."""
-
-    KIND: ClassVar[Kind] = Kind.COMMAND
-
-    version: Version
-    action: CommandAction
-
-    @property
-    def order(self) -> tuple[int, int, str]:
-        """Sort key between commands. Two commands with the same Lamport counter were issued
-        concurrently (neither operator had seen the other's); then the safer one wins (STOP
-        over RECALL over RESUME) whatever the origin ids, so a STOP can never lose a race to a
-        RESUME that did not know about it. A RESUME issued *after* seeing the STOP has a higher
-        counter and wins, as it must."""
-        return (self.version.counter, int(self.action), self.version.origin)
-
-
-@dataclass(frozen=True, kw_only=True)
-class ObstaclePolygon:
-    """One building of an OBSTACLES message: id and outline in field metres (x east, y north)."""
-
-    id: str
-    points: tuple[tuple[float, float], ...]
-
-
-@dataclass(frozen=True, kw_only=True)
-class ObstaclesMsg(Message):
-    """The team's whole obstacle set at one version, replacing the one in force (an empty
-    set clears it). Whole-set, not per-building, so a rover that adopts it holds exactly
-    what the operator drew; a set that does not fit one datagram is refused at ``encode``
-    (16-25 rectangles fit, by the length of ids and names), and the rover refuses the edit that would need it.
-    ``lengths`` is the field the metres refer to, checked as for targets."""
-
-    KIND: ClassVar[Kind] = Kind.OBSTACLES
-
-    version: Version
-    lengths: tuple[float, float]
-    polygons: tuple[ObstaclePolygon, ...] = ()
-
-
-AnyMessage: TypeAlias = StateMsg | TargetMsg | MarkerMsg | DetectionMsg | CommandMsg | ObstaclesMsg
 
 
 # ----------------------------------------------------------------------------- field codecs
@@ -777,115 +566,6 @@ def decode(data: bytes, key: bytes | None, *, team: str | None = None, guard: Re
     return msg
 
 
-# ----------------------------------------------------------------------------- replay guard
-
-
-@dataclass
-class _Boot:
-    boot_id: int
-    highest: int = 0
-    bitmap: int = 0  # bit i set: sequence (highest - i) already seen
-    last_heard: float = 0.0
-
-
-@dataclass
-class _Sender:
-    current: _Boot
-    retired: list[int] = field(default_factory=list)
-
-
-class ReplayGuard:
-    """Refuses a datagram seen before, whatever order datagrams arrive in.
-
-    Per sender it keeps the current boot id with the highest sequence seen and a bitmap of
-    the ``window`` sequences below it (as IPsec's anti-replay window): a reordered datagram
-    inside the window passes once, a repeated one or one older than the window is refused.
-    No clocks of other rovers are used; ``now`` is this rover's monotonic clock.
-
-    Boot ids. A restarted rover draws a new random boot id and starts its sequence again, so
-    a new boot id must be accepted. Only the AEAD makes that safe: the guard must be asked
-    *after* authentication, and without the swarm key nobody can produce a packet with a new
-    boot id (or any packet) that passes. What an insider-free attacker *can* do is record
-    authentic traffic and replay it later. Defences, in order:
-
-    - a boot id the sender has moved away from is remembered (``retired``) and refused
-      forever (``stale_boot``), so a recording of an earlier run cannot be replayed to a
-      rover that saw the sender restart;
-    - a different boot id while the current one was heard within ``reboot_quiet_s`` is
-      refused (``boot_conflict``): a real restart implies silence, so a replay injected
-      while the real rover talks cannot take over its identity (nor can a second process
-      misconfigured with the same id flap the table);
-    - a recording of a run this rover never saw, replayed while the real rover is silent,
-      is accepted once per packet. It can only show stale STATE: targets, commands and
-      markers are Lamport-versioned, so replaying them never rolls anything back. The real
-      rover's next run then retires the replayed boot.
-
-    Memory is bounded: at most ``max_senders`` senders (least recently heard dropped first)
-    and ``max_retired`` retired boot ids per sender.
-    """
-
-    def __init__(self, *, window: int = 256, reboot_quiet_s: float = 2.0, max_senders: int = 4096,
-                 max_retired: int = 16) -> None:
-        self.window = window
-        self.reboot_quiet_s = reboot_quiet_s
-        self.max_senders = max_senders
-        self.max_retired = max_retired
-        self._senders: dict[str, _Sender] = {}
-
-    def check(self, sender: str, boot_id: int, seq: int, now: float | None = None) -> None:
-        """Raise ``Rejected`` if (sender, boot_id, seq) must be refused; records nothing."""
-        self._verdict(sender, boot_id, seq, self._now(now))
-
-    def accept(self, sender: str, boot_id: int, seq: int, now: float | None = None) -> None:
-        """``check`` and, when it passes, record the datagram as seen."""
-        t = self._now(now)
-        self._verdict(sender, boot_id, seq, t)
-        entry = self._senders.get(sender)
-        if entry is None:
-            if len(self._senders) >= self.max_senders:
-                oldest = min(self._senders, key=lambda s: self._senders[s].current.last_heard)
-                del self._senders[oldest]
-            entry = _Sender(_Boot(boot_id))
-            self._senders[sender] = entry
-        elif entry.current.boot_id != boot_id:
-            entry.retired.append(entry.current.boot_id)
-            del entry.retired[: -self.max_retired]
-            entry.current = _Boot(boot_id)
-        b = entry.current
-        b.last_heard = t
-        if seq > b.highest:
-            shift = seq - b.highest
-            b.bitmap = ((b.bitmap << shift) | 1) & ((1 << self.window) - 1) if shift < self.window else 1
-            b.highest = seq
-        else:
-            b.bitmap |= 1 << (b.highest - seq)
-
-    def current_boot(self, sender: str) -> int | None:
-        entry = self._senders.get(sender)
-        return None if entry is None else entry.current.boot_id
-
-    def _verdict(self, sender: str, boot_id: int, seq: int, now: float) -> None:
-        entry = self._senders.get(sender)
-        if entry is None:
-            return
-        b = entry.current
-        if boot_id != b.boot_id:
-            if boot_id in entry.retired:
-                raise Rejected(Reason.STALE_BOOT, sender)
-            if now - b.last_heard < self.reboot_quiet_s:
-                raise Rejected(Reason.BOOT_CONFLICT, sender)
-            return
-        if seq > b.highest:
-            return
-        age = b.highest - seq
-        if age >= self.window or b.bitmap >> age & 1:
-            raise Rejected(Reason.REPLAY, f"{sender} seq {seq}")
-
-    @staticmethod
-    def _now(now: float | None) -> float:
-        return time.monotonic() if now is None else now
-
-
 def set_digest(entries: Iterable[tuple[str, Version]]) -> int:
     """A 32-bit fingerprint of a set of (key, version): equal on two rovers that hold the
     same items at the same versions, whatever order they learnt them in. 0 for an empty set.
@@ -915,3 +595,13 @@ def parse_key(text: str | bytes | None) -> bytes | None:
     if len(key) != KEY_BYTES:
         raise WireError("a swarm key is 64 hex digits")
     return key
+
+
+__all__ = [
+    "CRC_BYTES", "FLAG_SEALED", "KEY_BYTES", "MAGIC", "MAX_DATAGRAM", "MAX_K", "MAX_MARKER_ID", "MAX_NAME",
+    "MAX_OBSTACLE_ID", "MAX_OBSTACLE_VERTICES", "MAX_SHORT", "NONCE_BYTES", "PROTOCOL_VERSION", "TAG_BYTES",
+    "AnyMessage", "Codec", "CommandAction", "CommandMsg", "DetectionMsg", "Kind", "MarkerAction", "MarkerInfo",
+    "MarkerKind", "MarkerMsg", "Message", "ObstaclePolygon", "ObstaclesMsg", "Reason", "Rejected", "ReplayGuard",
+    "StateMsg", "TargetMsg", "Version", "WireError", "command_action", "command_word", "decode", "encode",
+    "new_boot_id", "parse_key", "set_digest",
+]
