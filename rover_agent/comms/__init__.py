@@ -2,8 +2,9 @@
 
 ``messages`` are what rovers tell each other; ``wire`` turns them into datagrams of at most
 1,200 bytes and any bytes back into one message or one ``Rejected`` (``errors``), with the
-``replay`` guard refusing any datagram seen before; ``gossip`` spreads them over UDP multicast (or a unicast peer
-list) and talks to the rover only through the ``GossipHost`` protocol, so it owns no state.
+``replay`` guard refusing any datagram seen before; ``gossip`` spreads them over UDP multicast
+(or a unicast peer list) and talks to the rover only through the ``GossipHost`` protocol, so
+it owns no state.
 """
 
 from ..vocabulary import next_version
