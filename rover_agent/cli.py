@@ -45,7 +45,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
 # Script shortcuts onto ``ctl``: ``rover-agent status --url URL`` is ``rover-agent ctl --url URL
 # status``; ``rover-agent command stop`` is ``ctl stop``. ctl's own options may come anywhere.
 SHORTCUTS = ("status", "target", "marker", "obstacle", "command")
-_CTL_VALUED = ("--url", "--token", "--timeout")
+_CTL_VALUED = ("--url", "--token", "--timeout", "--cacert")
 
 
 def _expand_shortcut(args: list[str]) -> list[str]:

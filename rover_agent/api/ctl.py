@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import ssl
 import sys
 from pathlib import Path
 from typing import Any
@@ -39,6 +40,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--url", default=os.environ.get("ROVER_AGENT_URL", DEFAULT_URL), help="the rover's API")
     parser.add_argument("--token", default=os.environ.get("ROVER_AGENT_TOKEN"), help="bearer token (or ROVER_AGENT_TOKEN)")
     parser.add_argument("--timeout", type=float, default=10.0, help="seconds per request")
+    parser.add_argument("--cacert", type=Path, default=os.environ.get("ROVER_AGENT_CACERT"),
+                        help="for an https:// rover: trust this certificate (a rover's tls-cert.pem, or its CA); "
+                             "default: the system's trusted CAs (or ROVER_AGENT_CACERT)")
     parser.add_argument("--json", action="store_true", help="print the JSON answer as it is")
     sub = parser.add_subparsers(dest="ctl", metavar="ACTION", required=True)
     sub.add_parser("status", help="this rover, its target and its peers")
@@ -235,7 +239,13 @@ def run(args: argparse.Namespace, client: httpx.Client) -> None:
 
 def main(args: argparse.Namespace) -> int:
     try:
-        with httpx.Client(base_url=args.url, timeout=args.timeout) as client:
+        verify: ssl.SSLContext | bool = True
+        if args.cacert is not None:
+            try:
+                verify = ssl.create_default_context(cafile=str(args.cacert))
+            except (OSError, ssl.SSLError) as exc:
+                raise CtlError(f"--cacert {args.cacert}: not a readable PEM certificate ({exc})", 2) from None
+        with httpx.Client(base_url=args.url, timeout=args.timeout, verify=verify) as client:
             run(args, client)
     except CtlError as exc:
         print(f"rover-agent ctl: {exc}", file=sys.stderr)

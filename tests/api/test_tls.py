@@ -96,9 +96,15 @@ def test_self_signed_is_made_once_pinned_and_kept_across_restarts(tmp_path: Path
             ws.send(json.dumps({"type": "auth", "token": TOKEN}))
             kinds = {json.loads(ws.recv(timeout=10))["type"] for _ in range(3)}
             assert "hello" in kinds and "snapshot" in kinds
-        # And the app itself over HTTPS.
+        # And the app itself over HTTPS, and the operator's scripts, pinning the certificate.
         page = httpx.get(url + "/", verify=ctx, timeout=5)
         assert page.status_code == 200 and "<html" in page.text.lower()
+        script = subprocess.run([sys.executable, "-m", "rover_agent.cli", "status", "--url", url, "--cacert", str(cert),
+                                 "--json"], capture_output=True, text=True, env=_env(), timeout=60)
+        assert script.returncode == 0 and json.loads(script.stdout)["id"] == "r1", script.stderr
+        unpinned = subprocess.run([sys.executable, "-m", "rover_agent.cli", "status", "--url", url, "--json"],
+                                  capture_output=True, text=True, env=_env(), timeout=60)
+        assert unpinned.returncode == 2 and "certificate" in unpinned.stderr.lower()
     with daemon(state, "--tls", "self-signed") as (url, _):
         assert _status(url, state / CERT_FILE)["tls"]["fingerprint_sha256"] == fp  # type: ignore[index]
 
