@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from .vocabulary import COMMAND_PRIORITY, COMMAND_WORDS, CommandKind, CommandWord, kind_after
+
 Action = Literal["drive", "hold"]
 
 # How far outside the box still counts as inside: GPS noise must not trigger a recovery.

@@ -127,7 +127,8 @@ class Link(asyncio.DatagramProtocol):
         try:
             transport, _ = await loop.create_datagram_endpoint(lambda: self, local_addr=local, family=socket.AF_INET)
         except OSError as exc:
-            raise LinkUrlError(f"MAVLink URL {self.name!r}: cannot open UDP {local[0]}:{local[1]}: {exc.strerror or exc}") from None
+            reason = exc.strerror or exc
+            raise LinkUrlError(f"MAVLink URL {self.name!r}: cannot open UDP {local[0]}:{local[1]}: {reason}") from None
         self._transport = transport  # type: ignore[assignment]
         if self.url.kind == "udpout":
             self._resolver = asyncio.create_task(self._resolve_forever(), name=f"resolve {self.name}")
@@ -163,7 +164,7 @@ class Link(asyncio.DatagramProtocol):
             self.received += 1
             try:
                 self.on_message(msg, self)
-            except Exception:  # noqa: BLE001 - a malformed request must not stop the vehicle
+            except Exception:  # a malformed request must not stop the vehicle
                 log.exception("%s: handling %s from %d/%d failed", self.name, msg.name, msg.sysid, msg.compid)
 
     def error_received(self, exc: Exception) -> None:

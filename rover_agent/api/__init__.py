@@ -5,9 +5,9 @@
 ``attach(rover)`` does both from the rover's config.
 """
 
+from ..config import parse_detection_rules as parse_rules
 from .app import create_app
 from .server import attach, serve
-from ..config import parse_detection_rules as parse_rules
 from .settings import ApiSettings, check_bind
 
 __all__ = ["ApiSettings", "attach", "check_bind", "create_app", "parse_rules", "serve"]

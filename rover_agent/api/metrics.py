@@ -26,8 +26,8 @@ CONTENT_TYPE = "text/plain; version=0.0.4; charset=utf-8"
 # Ten buckets a decade (steps of about 1.26x) from 0.1 ms to 0.1 s, where a tick's work lies:
 # a p99 taken from the histogram (histogram_quantile over an interval) can then tell a tick
 # that got twice as slow from one that did not, which doubling buckets cannot.
-TICK_BUCKETS = tuple(round(m * 10.0 ** d, 7) for d in (-4, -3, -2)
-                     for m in (1.0, 1.25, 1.6, 2.0, 2.5, 3.15, 4.0, 5.0, 6.3, 8.0)) + (0.1, 0.25, 1.0)
+TICK_BUCKETS = (*(round(m * 10.0 ** d, 7) for d in (-4, -3, -2)
+                  for m in (1.0, 1.25, 1.6, 2.0, 2.5, 3.15, 4.0, 5.0, 6.3, 8.0)), 0.1, 0.25, 1.0)
 
 
 class TickSampler:

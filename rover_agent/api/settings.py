@@ -6,7 +6,6 @@ import ipaddress
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..config import parse_detection_rules as parse_rules
 from .tls import TlsMaterial
 
 MiB = 1024 * 1024

@@ -131,7 +131,7 @@ class Hub:
                     next_recon = now + s.reconstruction_interval_s
                     doc = await asyncio.to_thread(self.view.reconstruction, s.reconstruction_resolution)
                     await self.broadcast(json.dumps({"type": "reconstruction", **doc}, allow_nan=False))
-            except Exception:  # noqa: BLE001 - one bad snapshot must not end the pushes
+            except Exception:  # one bad snapshot must not end the pushes
                 log.exception("websocket push failed")
 
     # ------------------------------------------------------------------ one connection
@@ -191,7 +191,7 @@ class Hub:
     async def _first_message_auth(self, ws: WebSocket) -> bool:
         try:
             text = await asyncio.wait_for(ws.receive_text(), self.settings.ws_auth_timeout_s)
-        except asyncio.TimeoutError:
+        except TimeoutError:
             await self._refuse(ws, "no token: give ?token= or a first message {type: auth, token}")
             return False
         except (WebSocketDisconnect, RuntimeError, KeyError):
@@ -223,7 +223,7 @@ class Hub:
             text = await client.queue.get()
             try:
                 await asyncio.wait_for(client.ws.send_text(text), timeout)
-            except asyncio.TimeoutError:
+            except TimeoutError:
                 self.drop(client, f"too slow: one message took over {timeout:g} s")
                 return
             client.sent += 1
@@ -267,7 +267,7 @@ class Hub:
         except ApiError as exc:
             return json.dumps({"type": "error", "id": mid, "op": msg.type, "reason": exc.detail,
                                "errors": exc.errors, "status": exc.status_code})
-        except Exception as exc:  # noqa: BLE001 - a bug must answer, not kill the connection
+        except Exception as exc:  # a bug must answer, not kill the connection
             log.exception("websocket %s failed", msg.type)
             return _error(mid, f"internal error: {type(exc).__name__}")
         return json.dumps({"type": "ack", "id": mid, "op": msg.type, **doc}, default=_jsonable)

@@ -132,7 +132,8 @@ def cpu_receiving(peers: int = 50, seconds: float = 20.0) -> dict[str, Any]:
         st = rx.stats()
         tx.wait(timeout=30)
         rate = (st["stats"]["packets_in"] - n0) / (t1 - t0)
-        return {"peers": peers, "packets_in_per_s": round(rate, 1), "cpu_percent_of_one_core": round(100 * (c1 - c0) / (t1 - t0), 2),
+        return {"peers": peers, "packets_in_per_s": round(rate, 1),
+                "cpu_percent_of_one_core": round(100 * (c1 - c0) / (t1 - t0), 2),
                 "idle_cpu_percent": round(100 * idle, 2), "peers_listed": len(st["peers"]),
                 "rejected": st["stats"]["rejected"]}
     finally:

@@ -215,7 +215,7 @@ async def _http_worker(host: str, port: int, path: str, due: list[float], counts
                 if b"connection: close" in head.lower():
                     writer.close()
                     writer = None
-            except (OSError, asyncio.IncompleteReadError, asyncio.LimitOverrunError, asyncio.TimeoutError, ValueError):
+            except (TimeoutError, OSError, asyncio.IncompleteReadError, asyncio.LimitOverrunError, ValueError):
                 counts["errors"] += 1
                 if writer is not None:
                     writer.close()
@@ -236,7 +236,7 @@ async def _ws_client(url: str, stop: asyncio.Event, counts: Counter[str], per_cl
                 try:
                     await asyncio.wait_for(ws.recv(), 0.5)
                     n += 1
-                except asyncio.TimeoutError:
+                except TimeoutError:
                     continue
     except Exception:  # noqa: BLE001 - counted; the load goes on
         counts["ws_failures"] += 1

@@ -115,7 +115,8 @@ def swarm_figures(n: int, minutes: float, period_s: float = 30.0, seed: int = 0)
             "rss_mb_per_daemon": {"median": float(np.median(rss)), "max": float(np.max(rss))},
             "cpu_cores_used": cpu / wall,
             "target_propagation_ms": (
-                {"samples": int(prop.size), "median": float(np.median(prop)), "p95": float(np.percentile(prop, 95)), "max": float(prop.max())}
+                {"samples": int(prop.size), "median": float(np.median(prop)), "p95": float(np.percentile(prop, 95)),
+                 "max": float(prop.max())}
                 if prop.size else None
             ),
         }

@@ -555,14 +555,14 @@ class Gossip:
         except Rejected as rej:
             st.rejected[rej.reason.value] += 1
             return
-        except Exception as exc:  # noqa: BLE001 - the last line of defence of the daemon
+        except Exception as exc:  # the last line of defence of the daemon
             st.rejected[Reason.INTERNAL.value] += 1
             log.exception("unexpected error decoding a datagram: %r", exc)
             return
         st.accepted[type(msg).__name__] += 1
         try:
             self._dispatch(msg, addr)
-        except Exception as exc:  # noqa: BLE001
+        except Exception as exc:
             st.host_errors += 1
             log.exception("error handling %s from %s: %r", type(msg).__name__, msg.sender, exc)
 

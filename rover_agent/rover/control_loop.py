@@ -282,7 +282,7 @@ class ControlLoop:
                 late = woke - next_t
             try:
                 decision = self.step(woke)
-            except Exception as exc:  # noqa: BLE001 - a bad tick must not stop the loop
+            except Exception as exc:  # a bad tick must not stop the loop
                 self.loop_stats.errors += 1
                 self._proposal = None
                 decision = Decision("hold", reason=f"control error: {type(exc).__name__}")
@@ -297,7 +297,7 @@ class ControlLoop:
             computed = time.monotonic()
             try:
                 await self._actuate(decision, woke)
-            except (DriverError, asyncio.TimeoutError, OSError) as exc:
+            except (TimeoutError, DriverError, OSError) as exc:
                 self._faults["driver_command"] += 1
                 self._held = False
                 if woke - last_errors_logged > 5.0:

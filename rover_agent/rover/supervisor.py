@@ -50,7 +50,7 @@ class Supervisor:
                 logger.warning("task %s ended; restarting", spec.name)
             except asyncio.CancelledError:
                 raise
-            except Exception as exc:  # noqa: BLE001 - supervised: logged, counted, restarted
+            except Exception as exc:  # supervised: logged, counted, restarted
                 self.faults[f"task:{spec.name}"] += 1
                 if spec.critical:
                     self.down.add(spec.name)
