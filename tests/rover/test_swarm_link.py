@@ -27,7 +27,7 @@ from rover_agent.config import RoverConfig
 from rover_agent.rover import Rover, make_driver
 from rover_agent.safety import CommandState, apply_command
 
-from .test_swarm_daemons import drawing
+from rover_agent.testing import drawing
 
 TEAM = "blue"
 

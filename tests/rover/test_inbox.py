@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from daemon_helpers import Daemons, corner_drawing, field_corners, read_status, wait_for
+from tests.rover.daemon_helpers import Daemons, corner_drawing, field_corners, read_status, wait_for
 
 from rover_agent.comms.wire import Version
 from rover_agent.config import RoverConfig

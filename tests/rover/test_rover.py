@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from daemon_helpers import corner_drawing, field_corners
+from tests.rover.daemon_helpers import corner_drawing, field_corners
 
 from rover_agent.config import RoverConfig
 from rover_agent.vocabulary import Version

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 import pymap3d
 import pytest
-from daemon_helpers import clean_env, field_corners, run_cli
+from tests.rover.daemon_helpers import clean_env, field_corners, run_cli
 
 from rover_agent.comms.wire import Codec, ObstaclesMsg, StateMsg, Version
 from rover_agent.config import ConfigError, RoverConfig, load_config

@@ -10,7 +10,7 @@ import sys
 import textwrap
 from pathlib import Path
 
-from daemon_helpers import run_cli
+from tests.rover.daemon_helpers import run_cli
 
 from rover_agent.missionlog import TABLES, MissionLog
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from daemon_helpers import clean_env, run_cli
+from tests.rover.daemon_helpers import clean_env, run_cli
 
 KEY = "0123456789abcdef" * 4
 
@@ -45,7 +45,7 @@ def test_yaml_file_and_every_contract_flag(tmp_path: Path) -> None:
 
 
 def test_example_config_is_valid() -> None:
-    example = Path(__file__).resolve().parents[2] / "examples" / "rover.toml"
+    example = Path(__file__).resolve().parents[1] / "examples" / "rover.toml"
     res = run_cli("run", "--config", str(example), "--print-config")
     assert res.returncode == 0, res.stderr
     assert json.loads(res.stdout)["id"] == "rover-1"

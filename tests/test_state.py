@@ -6,7 +6,7 @@ import os
 from pathlib import Path
 
 import pytest
-from daemon_helpers import corner_drawing
+from tests.rover.daemon_helpers import corner_drawing
 
 from rover_agent.comms.wire import Version
 from rover_agent.safety import CommandState

@@ -6,7 +6,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from daemon_helpers import Daemons
+from tests.rover.daemon_helpers import Daemons
 
 
 @pytest.fixture

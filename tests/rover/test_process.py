@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from rover_agent.state import StateStore
-from daemon_helpers import Daemons, corner_drawing, field_corners, read_status, wait_for
+from tests.rover.daemon_helpers import Daemons, corner_drawing, field_corners, read_status, wait_for
 
 FIELD_W, FIELD_H = 60.0, 40.0
 

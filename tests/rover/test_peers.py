@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 import pymap3d
 import pytest
-from daemon_helpers import field_corners
+from tests.rover.daemon_helpers import field_corners
 
 from rover_agent.comms.wire import StateMsg
 from rover_agent.config import RoverConfig
