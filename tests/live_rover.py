@@ -13,7 +13,7 @@ import threading
 import time
 from collections.abc import Coroutine
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, ClassVar, TypeVar
 
 import httpx
 
@@ -33,7 +33,7 @@ def free_port() -> int:
 class LiveRover:
     """One rover with its API on a loopback port (a free one unless given), in its own thread."""
 
-    defaults: dict[str, Any] = {}
+    defaults: ClassVar[dict[str, Any]] = {}
 
     def __init__(self, state_dir: Path, *, token: str | None, settings: ApiSettings | None = None,
                  port: int | None = None, **overrides: Any) -> None:
@@ -57,7 +57,7 @@ class LiveRover:
     def _run(self) -> None:
         try:
             asyncio.run(self._main())
-        except BaseException as exc:  # noqa: BLE001 - reported to the test thread
+        except BaseException as exc:
             self._error = exc
             self._ready.set()
 

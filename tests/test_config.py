@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from tests.rover.daemon_helpers import clean_env, run_cli
+from tests.conftest import clean_env, run_cli
 
 KEY = "0123456789abcdef" * 4
 

@@ -10,9 +10,8 @@ import sys
 import textwrap
 from pathlib import Path
 
-from tests.rover.daemon_helpers import run_cli
-
 from rover_agent.missionlog import TABLES, MissionLog
+from tests.conftest import run_cli
 
 WRITER = textwrap.dedent(
     """
@@ -63,7 +62,8 @@ def test_export_writes_every_table(tmp_path: Path) -> None:
     state.mkdir()
     log = MissionLog(state)
     log.record_command(kind="recall", version=1, origin="op", applied=True).result()
-    log.record_detection(action="add", marker_id="m1", kind="ee", x=1.0, y=2.0, lat=40.0, lon=-88.0, weight=1.0, origin="op").result()
+    log.record_detection(action="add", marker_id="m1", kind="ee", x=1.0, y=2.0, lat=40.0, lon=-88.0, weight=1.0,
+                         origin="op").result()
     for i in range(3):
         log.add_metric((float(i), 1, 0.5, 0.25, 1, 1.0, 0.5))
     log.close()

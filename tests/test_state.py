@@ -6,9 +6,7 @@ import os
 from pathlib import Path
 
 import pytest
-from tests.rover.daemon_helpers import corner_drawing
 
-from rover_agent.comms.wire import Version
 from rover_agent.safety import CommandState
 from rover_agent.state import (
     DetectionRecord,
@@ -19,12 +17,14 @@ from rover_agent.state import (
     atomic_write,
     parse_target,
 )
+from rover_agent.testing import drawing
+from rover_agent.vocabulary import Version
 
 
 def test_round_trip(tmp_path: Path) -> None:
     store = StateStore(tmp_path)
     assert store.load() == RoverState()
-    target = parse_target(corner_drawing(), version=3, origin="op", received_at=12.5)
+    target = parse_target(drawing(), version=3, origin="op", received_at=12.5)
     state = RoverState(target=target, target_version=Version(3, "op"),
                        markers=(MarkerRecord("m1", "dd", 3.0, 4.0, 2.0, "op", 2),
                                 MarkerRecord("m0", "ee", 1.0, 1.0, 1.0, "op", 1, removed=True)),
@@ -38,7 +38,8 @@ def test_round_trip(tmp_path: Path) -> None:
 def test_grid_target_and_body() -> None:
     body = {"grid": {"width": 2, "height": 2, "data": [0, 1, 2, 3]}, "team": "blue"}
     rec = parse_target(body, version=1, origin="x")
-    assert rec.kind == "grid" and rec.data is not None and rec.data.tolist() == [[0.0, 1.0], [2.0, 3.0]] and rec.team == "blue"
+    assert rec.kind == "grid" and rec.data is not None
+    assert rec.data.tolist() == [[0.0, 1.0], [2.0, 3.0]] and rec.team == "blue"
     assert rec.body() == {"grid": {"width": 2, "height": 2, "data": [0.0, 1.0, 2.0, 3.0]}, "team": "blue"}
 
 

@@ -9,12 +9,12 @@ from typing import Any
 
 import pymap3d
 import pytest
-from api_helpers import TOKEN, Live
 
 from rover_agent.api import ctl
 from rover_agent.cli import main as cli_main
+from tests.api.conftest import TOKEN, Live
 
-SW = (40.08, -88.22)  # the live rover's south-west corner (``api_helpers.Live``: 60 m x 40 m)
+SW = (40.08, -88.22)  # the live rover's south-west corner (``tests.api.conftest.Live``: 60 m x 40 m)
 
 
 def geo(x: float, y: float) -> tuple[float, float]:

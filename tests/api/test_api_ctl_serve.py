@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import asyncio
 import json
 import socket
 from pathlib import Path
@@ -11,13 +10,13 @@ from typing import Any
 
 import numpy as np
 import pytest
-from api_helpers import TOKEN, Live, field_corners, quarter_drawing
 from fastapi import FastAPI
 
-from rover_agent.api import attach, check_bind, parse_rules, serve
-from rover_agent.api import ctl
-from rover_agent.config import RoverConfig
+from rover_agent.api import attach, check_bind, ctl, parse_rules, serve
 from rover_agent.rover import Rover, make_driver
+from rover_agent.testing import drawing, wait_for
+from tests.api.conftest import TOKEN, Live, Served
+from tests.conftest import RunningRovers
 
 
 def run_ctl(live: Live, *argv: str, token: str | None = TOKEN) -> int:
@@ -45,7 +44,7 @@ def test_ctl_status_target_markers_commands(live: Live, tmp_path: Path, capsys: 
     assert run_ctl(live, "target", "put", str(npy)) == 0
     assert live.rover.state.target.shape == (3, 5)
     body = tmp_path / "d.json"
-    body.write_text(json.dumps(quarter_drawing()))
+    body.write_text(json.dumps(drawing("nw")))
     assert run_ctl(live, "target", "put", str(body)) == 0
     assert live.rover.state.target.kind == "drawing"
     png = tmp_path / "t.png"
@@ -85,15 +84,13 @@ def test_ctl_errors_are_one_line_and_non_zero(live: Live, tmp_path: Path, capsys
     assert capsys.readouterr().err.startswith("rover-agent ctl:")
 
 
-def test_serve_reports_a_taken_port_as_oserror() -> None:
-    async def main() -> None:
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            s.listen()
-            with pytest.raises(OSError, match="could not start"):
-                await serve(FastAPI(), "127.0.0.1", s.getsockname()[1])
-
-    asyncio.run(main())
+@pytest.mark.asyncio
+async def test_serve_reports_a_taken_port_as_oserror() -> None:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        with pytest.raises(OSError, match="could not start"):
+            await serve(FastAPI(), "127.0.0.1", s.getsockname()[1])
 
 
 def test_bind_and_rules_checks() -> None:
@@ -107,44 +104,27 @@ def test_bind_and_rules_checks() -> None:
         parse_rules("ied=boom")
 
 
-def test_attach_wires_the_api_into_the_rovers_task_group(tmp_path: Path) -> None:
+@pytest.mark.asyncio
+async def test_attach_wires_the_api_into_the_rovers_task_group(tmp_path: Path, served: Served,
+                                                              rovers: RunningRovers) -> None:
     """What the daemon does: ``attach(rover)`` then ``rover.run()``; the API answers, and stops with it."""
     import httpx
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    config = RoverConfig(id="r9", team="blue", state_dir=tmp_path, http_port=port, token=TOKEN,
-                         control_rate_hz=20, **field_corners(60, 40))
     (tmp_path / "open").mkdir()
+    config = served.rover.config
     exposed = Rover(config.model_copy(update={"http_host": "0.0.0.0", "token": None}), make_driver(config),
                     tmp_path / "open")
     with pytest.raises(ValueError, match="token"):
         attach(exposed)
     exposed.log.close()
-    rover = Rover(config, make_driver(config), tmp_path)
-    attach(rover)
 
-    async def main() -> dict[str, Any]:
-        task = asyncio.create_task(rover.run())
-        try:
-            async with httpx.AsyncClient(base_url=f"http://127.0.0.1:{port}") as c:
-                for _ in range(100):
-                    try:
-                        if (await c.get("/healthz")).status_code == 200:
-                            break
-                    except httpx.TransportError:
-                        await asyncio.sleep(0.05)
-                r = await c.put("/api/target", json=quarter_drawing(), headers={"Authorization": f"Bearer {TOKEN}"})
-                return r.json()  # type: ignore[no-any-return]
-        finally:
-            rover.request_stop()
-            assert await asyncio.wait_for(task, 5) == 0
-
-    ack = asyncio.run(main())
-    assert ack["applied"] and rover.state.target is not None
+    async with httpx.AsyncClient(base_url=served.url) as c:
+        r = await c.put("/api/target", json=drawing("nw"), headers={"Authorization": f"Bearer {TOKEN}"})
+    ack = r.json()
+    await rovers.stop(served.rover)
+    assert ack["applied"] and served.rover.state.target is not None
     with socket.socket() as s:  # the port is free again once the rover stopped
-        s.bind(("127.0.0.1", port))
+        s.bind(("127.0.0.1", served.port))
 
 
 def _asgi_get(live: Live, app: FastAPI, path: str) -> Any:
@@ -193,7 +173,7 @@ def test_script_shortcuts_reach_ctl(live: Live, capsys: pytest.CaptureFixture[st
     assert cli_main(["status", "--url", live.url, "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["id"] == "r1"
     assert cli_main(["command", "stop", f"--url={live.url}", "--token", TOKEN]) == 0
-    live.wait(lambda: live.rover.status()["command"] == "stop", 5, "stop")
+    wait_for(lambda: live.rover.status()["command"] == "stop", 5, "stop")
     assert cli_main(["command", "resume", "--url", live.url, "--token", TOKEN]) == 0
-    live.wait(lambda: live.rover.status()["command"] == "run", 5, "resume")
+    wait_for(lambda: live.rover.status()["command"] == "run", 5, "resume")
     assert cli_main(["marker", "list", "--url", live.url]) == 0

@@ -10,9 +10,10 @@ import json
 from typing import Any
 
 import httpx
-from api_helpers import AUTH, Live
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+
+from tests.api.conftest import AUTH, Live
 
 FUZZ = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture],
                 derandomize=True)

@@ -9,7 +9,8 @@ from typing import Any
 import httpx
 import pymap3d
 import pytest
-from api_helpers import AUTH, Live
+
+from tests.api.conftest import AUTH, Live
 
 SW = (40.08, -88.22)
 SHED = [[10.0, 10.0], [16.0, 10.0], [16.0, 16.0], [10.0, 16.0]]

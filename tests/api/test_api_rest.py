@@ -9,8 +9,10 @@ from typing import Any
 import httpx
 import numpy as np
 import pytest
-from api_helpers import AUTH, TOKEN, Live, quarter_drawing
 from prometheus_client.parser import text_string_to_metric_families
+
+from rover_agent.testing import drawing, wait_for
+from tests.api.conftest import AUTH, TOKEN, Live
 
 
 def put_target(http: httpx.Client, body: Any, **kw: Any) -> httpx.Response:
@@ -28,7 +30,7 @@ def active_grid(http: httpx.Client) -> np.ndarray:
 
 def test_health_and_readiness_are_open(live: Live, http: httpx.Client) -> None:
     assert http.get("/healthz").json()["ok"] is True
-    live.wait(lambda: http.get("/readyz").status_code == 200, 5, "ready")
+    wait_for(lambda: http.get("/readyz").status_code == 200, 5, "ready")
     doc = http.get("/readyz").json()
     assert doc == {"ready": True, "driver": "up", "control_loop": "running", "detail": ""}
 
@@ -47,7 +49,7 @@ def test_openapi_and_docs(http: httpx.Client) -> None:
 
 
 def test_status_has_the_design_fields(live: Live, http: httpx.Client) -> None:
-    live.wait(lambda: http.get("/api/status").json()["position"] is not None, 5, "a position")
+    wait_for(lambda: http.get("/api/status").json()["position"] is not None, 5, "a position")
     s = http.get("/api/status").json()
     for key in ("id", "team", "role", "position", "heading_deg", "speed", "battery", "mode", "link", "ip",
                 "target", "metric", "command", "peers"):
@@ -78,7 +80,7 @@ def test_put_grid_then_get_it_back_normalised(live: Live, http: httpx.Client) ->
 
 
 def test_drawing_attract_upper_left_puts_the_mass_there(http: httpx.Client) -> None:
-    assert put_target(http, quarter_drawing(20, 12, "nw")).status_code == 200
+    assert put_target(http, drawing("nw")).status_code == 200
     g = active_grid(http)
     assert g.shape == (12, 20)
     assert g.sum() == pytest.approx(1.0)
@@ -104,7 +106,7 @@ def test_csv_in_and_out(live: Live, http: httpx.Client) -> None:
 
 
 def test_png_is_the_target_over_the_field(http: httpx.Client) -> None:
-    assert put_target(http, quarter_drawing()).status_code == 200
+    assert put_target(http, drawing("nw")).status_code == 200
     r = http.get("/api/target", params={"format": "png", "size": 300})
     assert r.status_code == 200 and r.headers["content-type"] == "image/png"
     png = r.content
@@ -114,7 +116,7 @@ def test_png_is_the_target_over_the_field(http: httpx.Client) -> None:
 
 
 def test_delete_target_returns_to_uniform_exploration(live: Live, http: httpx.Client) -> None:
-    assert put_target(http, quarter_drawing()).status_code == 200
+    assert put_target(http, drawing("nw")).status_code == 200
     v = live.rover.state.target_version.counter
     r = http.delete("/api/target", headers=AUTH)
     assert r.status_code == 200 and r.json()["applied"] and r.json()["version"] == v + 1
@@ -123,7 +125,7 @@ def test_delete_target_returns_to_uniform_exploration(live: Live, http: httpx.Cl
     data = doc["grid"]["data"]
     assert max(data) == min(data)  # flat: no place favoured
     assert live.rover.status()["safety"]["reason"] != "no target"
-    assert put_target(http, quarter_drawing()).status_code == 200
+    assert put_target(http, drawing("nw")).status_code == 200
 
 
 def _grid(w: int, h: int, data: Any) -> dict[str, Any]:
@@ -144,7 +146,7 @@ BAD_BODIES: list[tuple[str, bytes, int, str]] = [
     ("mask not 0/1", json.dumps({"drawing": {"width": 2, "height": 1, "attract": [2, 0]}}).encode(), 422,
      "drawing.attract.0"),
     ("no mask", json.dumps({"drawing": {"width": 2, "height": 1}}).encode(), 422, "attract"),
-    ("both kinds", json.dumps({**_grid(1, 1, [1]), **quarter_drawing(2, 2)}).encode(), 422, "exactly one"),
+    ("both kinds", json.dumps({**_grid(1, 1, [1]), **drawing("nw", 2, 2)}).encode(), 422, "exactly one"),
     ("neither kind", b'{"team": "blue"}', 422, "exactly one"),
     ("unknown key", json.dumps({**_grid(1, 1, [1]), "colour": "red"}).encode(), 422, "colour"),
     ("bad team", json.dumps({**_grid(1, 1, [1]), "team": 5}).encode(), 422, "team"),
@@ -185,7 +187,7 @@ def test_body_over_the_limit_is_413(live: Live, http: httpx.Client) -> None:
 
 def test_other_team_target_is_declined(live: Live, http: httpx.Client) -> None:
     before = live.target_key()
-    r = put_target(http, {**quarter_drawing(), "team": "red"})
+    r = put_target(http, {**drawing("nw"), "team": "red"})
     assert r.status_code == 409 and "team" in r.json()["detail"]
     assert live.target_key() == before
 
@@ -194,7 +196,7 @@ def test_other_team_target_is_declined(live: Live, http: httpx.Client) -> None:
 
 
 STATE_CHANGES: list[tuple[str, str, Any]] = [
-    ("PUT", "/api/target", quarter_drawing()),
+    ("PUT", "/api/target", drawing("nw")),
     ("DELETE", "/api/target", None),
     ("POST", "/api/markers", {"kind": "dd", "x": 5, "y": 5}),
     ("DELETE", "/api/markers", None),
@@ -277,16 +279,16 @@ def test_stop_recall_resume(live: Live, http: httpx.Client) -> None:
 
 
 def test_reconstruction_and_metric_history(live: Live, http: httpx.Client) -> None:
-    assert put_target(http, quarter_drawing()).status_code == 200
+    assert put_target(http, drawing("nw")).status_code == 200
     version = live.rover.state.target_version.counter
-    live.wait(lambda: http.get("/api/reconstruction").json()["data"] is not None, 5, "coverage")
+    wait_for(lambda: http.get("/api/reconstruction").json()["data"] is not None, 5, "coverage")
     doc = http.get("/api/reconstruction", params={"resolution": 30}).json()
     assert (doc["width"], doc["height"]) == (30, 20) and len(doc["data"]) == 600
     assert doc["team_size"] == 1 and doc["target_version"] == version
     assert all(np.isfinite(doc["data"]))
     assert http.get("/api/reconstruction", params={"resolution": 0}).status_code == 422
     assert http.get("/api/reconstruction", params={"resolution": 10_000}).status_code == 422
-    live.wait(lambda: len(http.get("/api/metric-history").json()["points"]) >= 3, 6, "metric samples")
+    wait_for(lambda: len(http.get("/api/metric-history").json()["points"]) >= 3, 6, "metric samples")
     hist = http.get("/api/metric-history").json()
     assert hist["target_version"] == version
     ts = [p["t"] for p in hist["points"]]

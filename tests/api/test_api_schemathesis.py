@@ -8,8 +8,9 @@ run through hypothesis directly, which keeps this independent of schemathesis' p
 from __future__ import annotations
 
 import schemathesis
-from api_helpers import TOKEN, Live
 from hypothesis import HealthCheck, given, settings
+
+from tests.api.conftest import TOKEN, Live
 
 EXAMPLES_PER_OPERATION = 8
 

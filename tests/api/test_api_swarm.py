@@ -8,8 +8,10 @@ from pathlib import Path
 
 import httpx
 import pytest
-from api_helpers import AUTH, Live, free_port, quarter_drawing
 from prometheus_client.parser import text_string_to_metric_families
+
+from rover_agent.testing import drawing, wait_for
+from tests.api.conftest import AUTH, Live, free_port
 
 
 @pytest.fixture(scope="module")
@@ -29,10 +31,10 @@ def pair(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Live, Live]
 def test_target_and_command_reach_the_team(pair: tuple[Live, Live]) -> None:
     a, b = pair
     with httpx.Client(base_url=a.url, timeout=10) as ca, httpx.Client(base_url=b.url, timeout=10) as cb:
-        a.wait(lambda: any(p["id"] == "rb" for p in ca.get("/api/status").json()["peers"]), 10, "a hears b")
-        ack = ca.put("/api/target", json=quarter_drawing(), headers=AUTH).json()
+        wait_for(lambda: any(p["id"] == "rb" for p in ca.get("/api/status").json()["peers"]), 10, "a hears b")
+        ack = ca.put("/api/target", json=drawing("nw"), headers=AUTH).json()
         assert ack["applied"]
-        b.wait(lambda: cb.get("/api/target").json()["version"] == ack["version"], 10, "b adopts the target")
+        wait_for(lambda: cb.get("/api/target").json()["version"] == ack["version"], 10, "b adopts the target")
         doc = cb.get("/api/target").json()
         assert doc["origin"] == "ra" and doc["kind"] == "coefficients" and doc["grid"] is not None
         g = doc["grid"]
@@ -42,11 +44,11 @@ def test_target_and_command_reach_the_team(pair: tuple[Live, Live]) -> None:
         grid = np.asarray(g["data"]).reshape(g["height"], g["width"])
         assert grid[: g["height"] // 2, : g["width"] // 2].sum() > 0.6
         assert ca.post("/api/commands/stop", headers=AUTH).json()["applied"]
-        b.wait(lambda: cb.get("/api/status").json()["command"] == "stop", 10, "b stops")
+        wait_for(lambda: cb.get("/api/status").json()["command"] == "stop", 10, "b stops")
         assert ca.post("/api/commands/resume", headers=AUTH).json()["applied"]
-        b.wait(lambda: cb.get("/api/status").json()["command"] == "run", 10, "b resumes")
+        wait_for(lambda: cb.get("/api/status").json()["command"] == "run", 10, "b resumes")
         # Team coverage fuses both rovers once they steer by the same target.
-        a.wait(lambda: ca.get("/api/reconstruction").json()["team_size"] == 2, 10, "team of two")
+        wait_for(lambda: ca.get("/api/reconstruction").json()["team_size"] == 2, 10, "team of two")
         fams = {f.name: f for f in text_string_to_metric_families(ca.get("/metrics").text)}
         assert fams["rover_gossip_packets_in"].samples[0].value > 0
         alive = {s.labels["state"]: s.value for s in fams["rover_peers"].samples}

@@ -11,11 +11,12 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from api_helpers import TOKEN, Live, quarter_drawing
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import ClientConnection, connect
 
 from rover_agent.api import ApiSettings
+from rover_agent.testing import drawing, wait_for
+from tests.api.conftest import TOKEN, Live
 
 
 def recv_until(ws: ClientConnection, kind: str, timeout: float = 5.0, **match: Any) -> dict[str, Any]:
@@ -38,7 +39,7 @@ def ws(live: Live) -> Iterator[ClientConnection]:
 
 
 def test_pushes_snapshots_and_reconstruction(live: Live, ws: ClientConnection) -> None:
-    live.call(live.rover.apply_target(quarter_drawing()))
+    live.call(live.rover.apply_target(drawing("nw")))
     version = live.rover.state.target_version.counter
     snap = recv_until(ws, "snapshot")
     while snap["target"]["version"] != version:  # the one sent on connect may predate the deploy
@@ -55,13 +56,13 @@ def test_pushes_snapshots_and_reconstruction(live: Live, ws: ClientConnection) -
 
 def test_deploy_is_acked_with_the_version_and_applied(live: Live, ws: ClientConnection) -> None:
     before = live.rover.state.target_version.counter
-    ws.send(json.dumps({"type": "deploy", "id": "d1", "target": quarter_drawing(20, 12, "se")}))
+    ws.send(json.dumps({"type": "deploy", "id": "d1", "target": drawing("se")}))
     ack = recv_until(ws, "ack", id="d1")
     assert ack["op"] == "deploy" and ack["applied"] and ack["version"] == before + 1 and ack["origin"] == "r1"
     rec = live.rover.state.target
     assert rec.version == before + 1 and rec.kind == "drawing" and rec.attract[-1, -1]  # SE corner drawn
     # The body's keys inline work too.
-    ws.send(json.dumps({"type": "deploy", "id": "d2", **quarter_drawing()}))
+    ws.send(json.dumps({"type": "deploy", "id": "d2", **drawing("nw")}))
     assert recv_until(ws, "ack", id="d2")["version"] == before + 2
 
 
@@ -99,7 +100,7 @@ def test_commands_markers_and_clear(live: Live, ws: ClientConnection) -> None:
     ack = recv_until(ws, "ack", id="c")
     assert ack["applied"] and live.rover.state.target is not None
     assert live.rover.state.target.shape == (1, 1)  # uniform exploration
-    live.call(live.rover.apply_target(quarter_drawing()))
+    live.call(live.rover.apply_target(drawing("nw")))
 
 
 def test_auth_by_first_message(live: Live) -> None:
@@ -119,7 +120,7 @@ def test_wrong_or_missing_token_is_refused_and_nothing_changes(live: Live, how: 
         if how == "first message":
             conn.send(json.dumps({"type": "auth", "token": "wrong-token-0123456789"}))
         elif how == "no auth":
-            conn.send(json.dumps({"type": "deploy", "target": quarter_drawing(20, 12, "sw")}))
+            conn.send(json.dumps({"type": "deploy", "target": drawing("sw")}))
         # With a wrong ?token= the server refuses at once, before any message.
         err = recv_until(conn, "error")
         assert "unauthorized" in err["reason"]
@@ -173,7 +174,7 @@ def test_slow_client_is_dropped_and_the_loop_keeps_ticking(tmp_path: Path) -> No
                            reconstruction_resolution=160, ws_queue_size=8, ws_send_timeout_s=send_timeout)
     live = Live(tmp_path, settings=settings).start()
     try:
-        live.call(live.rover.apply_target(quarter_drawing()))
+        live.call(live.rover.apply_target(drawing("nw")))
         loop = live.rover.loop_stats
         ticks0 = loop.ticks
         with TickGaps(loop) as gaps:
@@ -182,7 +183,7 @@ def test_slow_client_is_dropped_and_the_loop_keeps_ticking(tmp_path: Path) -> No
             slow = connect(f"{live.ws_url}?token={TOKEN}", sock=sock, open_timeout=5, max_queue=1)
             with connect(f"{live.ws_url}?token={TOKEN}", open_timeout=5) as good:
                 hub = live.services.hub
-                live.wait(lambda: hub.dropped >= 1, 20, "the slow client dropped")
+                wait_for(lambda: hub.dropped >= 1, 20, "the slow client dropped")
                 assert "too slow" in hub.last_drop
                 assert len(hub.clients) == 1  # the good client stays
                 good.send(json.dumps({"type": "ping", "id": "still-here"}))

@@ -16,18 +16,20 @@ import zlib
 from collections import Counter
 from collections.abc import Iterator
 
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from rover_agent.comms import wire
-from rover_agent.comms.testing import MemoryHost
 from rover_agent.comms.gossip import Gossip, GossipConfig
-from rover_agent.comms.wire import Codec, Rejected, StateMsg, Version
+from rover_agent.comms.testing import MemoryHost
+from rover_agent.comms.wire import Codec, Rejected, StateMsg
+from rover_agent.vocabulary import Version
+from tests.conftest import until
 
-from .conftest import free_port, unique_group
+from .conftest import KEY, Net
 from .test_wire import samples
 
-KEY = bytes(range(32))
 N_DATAGRAMS = 100_000
 INTERESTING = (0, 1, 0x7F, 0x80, 0xFF, 0x40, 64, 65, 255, 16, 17)
 
@@ -130,70 +132,55 @@ def test_decoder_only_ever_returns_a_message_or_rejects() -> None:
     assert time.monotonic() - t0 < 40
 
 
-def test_live_endpoint_counts_every_rejection_and_state_never_changes_from_one() -> None:
-    async def main() -> None:
-        group, port = unique_group(), free_port()
-        endpoints = {}
-        for is_sealed in (True, False):
-            host = MemoryHost("fz", "a")
-            cfg = GossipConfig(id="fz", team="a", key=KEY if is_sealed else None, group=group, port=port,
-                               interface="127.0.0.1", state_rate_hz=2.0)
-            g = Gossip(cfg, host)
-            await g.start()
-            endpoints[is_sealed] = (g, host)
-        try:
-            def peer_view(g: Gossip) -> tuple[object, ...]:
-                return tuple((p.id, p.state, p.arrived, p.lost) for p in g.peers)
+@pytest.mark.asyncio
+async def test_live_endpoint_counts_every_rejection_and_state_never_changes_from_one(net: Net) -> None:
+    endpoints = {}
+    for is_sealed in (True, False):
+        host = MemoryHost("fz", "a")
+        cfg = GossipConfig(id="fz", team="a", key=KEY if is_sealed else None, group=net.group, port=net.port,
+                           interface="127.0.0.1", state_rate_hz=2.0)
+        endpoints[is_sealed] = (await net.start(cfg, host), host)
 
-            handled = Counter[bool]()
-            for data, is_sealed in datagrams(N_DATAGRAMS, seed=2):
-                g, host = endpoints[is_sealed]
-                before = (host.snapshot(), peer_view(g), dict(host.peer_states))
-                rejected = sum(g.stats.rejected.values())
-                g.handle_datagram(data, ("127.0.0.1", 9))
-                handled[is_sealed] += 1
-                if sum(g.stats.rejected.values()) > rejected:
-                    assert (host.snapshot(), peer_view(g), dict(host.peer_states)) == before
-            for is_sealed, (g, _) in endpoints.items():
-                st_ = g.stats
-                assert st_.packets_in >= handled[is_sealed]
-                assert st_.host_errors == 0 and st_.rejected["internal"] == 0, st_.snapshot()
-                assert st_.rejected["replay"] > 0
-            # And through the socket itself, paced garbage and replays: the loop keeps going. (UDP
-            # may drop some when a loaded machine starves the loop; that is not the point here.)
-            g, host = endpoints[True]
-            n0 = g.stats.packets_in
-            tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            tx.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton("127.0.0.1"))
-            sent = 0
-            for data, _ in datagrams(3000, seed=3):
-                if data:
-                    tx.sendto(data, (group, port))
-                    sent += 1
-                if sent % 50 == 0:
-                    await asyncio.sleep(0.01)
-            tx.close()
-            deadline = time.monotonic() + 5
-            while g.stats.packets_in - n0 < sent * 0.95 and time.monotonic() < deadline:
-                await asyncio.sleep(0.05)
-            assert g.stats.packets_in - n0 >= sent * 0.5
-            assert g.stats.rejected["internal"] == 0 and g.stats.host_errors == 0
-            # Still a working rover: a real peer is heard and believed.
-            peer = Gossip(GossipConfig(id="friend", team="a", key=KEY, group=group, port=port, interface="127.0.0.1",
-                                       state_rate_hz=10.0), MemoryHost("friend", "a"))
-            await peer.start()
-            try:
-                deadline = time.monotonic() + 3
-                while "friend" not in g.peers and time.monotonic() < deadline:
-                    await asyncio.sleep(0.02)
-                assert "friend" in g.peers
-            finally:
-                await peer.close()
-        finally:
-            for g, _ in endpoints.values():
-                await g.close()
+    def peer_view(g: Gossip) -> tuple[object, ...]:
+        return tuple((p.id, p.state, p.arrived, p.lost) for p in g.peers)
 
-    asyncio.run(main())
+    handled = Counter[bool]()
+    for data, is_sealed in datagrams(N_DATAGRAMS, seed=2):
+        g, host = endpoints[is_sealed]
+        before = (host.snapshot(), peer_view(g), dict(host.peer_states))
+        rejected = sum(g.stats.rejected.values())
+        g.handle_datagram(data, ("127.0.0.1", 9))
+        handled[is_sealed] += 1
+        if sum(g.stats.rejected.values()) > rejected:
+            assert (host.snapshot(), peer_view(g), dict(host.peer_states)) == before
+    for is_sealed, (g, _) in endpoints.items():
+        st_ = g.stats
+        assert st_.packets_in >= handled[is_sealed]
+        assert st_.host_errors == 0 and st_.rejected["internal"] == 0, st_.snapshot()
+        assert st_.rejected["replay"] > 0
+    # And through the socket itself, paced garbage and replays: the loop keeps going. (UDP
+    # may drop some when a loaded machine starves the loop; that is not the point here.)
+    g, host = endpoints[True]
+    n0 = g.stats.packets_in
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    tx.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton("127.0.0.1"))
+    sent = 0
+    for data, _ in datagrams(3000, seed=3):
+        if data:
+            tx.sendto(data, (net.group, net.port))
+            sent += 1
+        if sent % 50 == 0:
+            await asyncio.sleep(0.01)
+    tx.close()
+    deadline = time.monotonic() + 5
+    while g.stats.packets_in - n0 < sent * 0.95 and time.monotonic() < deadline:
+        await asyncio.sleep(0.05)
+    assert g.stats.packets_in - n0 >= sent * 0.5
+    assert g.stats.rejected["internal"] == 0 and g.stats.host_errors == 0
+    # Still a working rover: a real peer is heard and believed.
+    await net.start(GossipConfig(id="friend", team="a", key=KEY, group=net.group, port=net.port,
+                                 interface="127.0.0.1", state_rate_hz=10.0), MemoryHost("friend", "a"))
+    await until(lambda: "friend" in g.peers, 3.0, "the real peer heard")
 
 
 @settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])

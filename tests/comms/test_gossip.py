@@ -4,14 +4,11 @@ from __future__ import annotations
 
 import asyncio
 import socket
-import time
-from collections.abc import Callable, Coroutine
-from typing import Any
 
 import pytest
 
-from rover_agent.comms.testing import MemoryHost
 from rover_agent.comms.gossip import Gossip, GossipConfig, PeerTable
+from rover_agent.comms.testing import MemoryHost
 from rover_agent.comms.wire import (
     CommandAction,
     CommandMsg,
@@ -20,47 +17,14 @@ from rover_agent.comms.wire import (
     MarkerMsg,
     StateMsg,
     TargetMsg,
-    Version,
 )
+from rover_agent.vocabulary import Version
+from tests.conftest import until
 
-from .conftest import free_port, unique_group
+from .conftest import KEY, GossipPair, Net, free_port
 
-KEY = bytes(range(32))
-
-
-def run(coro: Coroutine[Any, Any, None], timeout: float = 20.0) -> None:
-    asyncio.run(asyncio.wait_for(coro, timeout))
-
-
-class Net:
-    """One multicast group and port of its own; endpoints made here are closed at the end."""
-
-    def __init__(self, **defaults: Any) -> None:
-        self.group, self.port = unique_group(), free_port()
-        self.defaults = {"key": KEY, "interface": "127.0.0.1", "state_rate_hz": 10.0, "dropout_s": 5.0,
-                         "rebroadcast_interval_s": 0.05, "resend_interval_s": 0.2, "sweep_interval_s": 0.1, **defaults}
-        self.made: list[Gossip] = []
-
-    async def make(self, rover_id: str, host: Any = None, *, team: str = "a", **cfg: Any) -> tuple[Gossip, Any]:
-        host = host if host is not None else MemoryHost(rover_id, team)
-        g = Gossip(GossipConfig(id=rover_id, team=team, group=self.group, port=self.port, **{**self.defaults, **cfg}), host)
-        await g.start()
-        self.made.append(g)
-        return g, host
-
-    async def close(self) -> None:
-        for g in self.made:
-            await g.close()
-
-
-async def until(pred: Callable[[], bool], timeout: float = 3.0) -> float:
-    """Seconds until ``pred()`` holds; fails the test on timeout."""
-    t0 = time.monotonic()
-    while not pred():
-        if time.monotonic() - t0 > timeout:
-            raise AssertionError(f"condition not met within {timeout} s")
-        await asyncio.sleep(0.01)
-    return time.monotonic() - t0
+# Each test, its endpoints' start and close included, is bounded: a hang fails it, never the run.
+pytestmark = pytest.mark.timeout(20)
 
 
 class Recorder:
@@ -92,136 +56,112 @@ def sender_socket() -> socket.socket:
     return s
 
 
-def test_discovery_target_spread_and_catch_up() -> None:
-    async def main() -> None:
-        net = Net()
-        try:
-            a, ha = await net.make("a1")
-            b, hb = await net.make("b1")
-            await until(lambda: "b1" in a.peers and "a1" in b.peers, 2.0)
-            assert a.peers.get("b1").state.ck == pytest.approx(hb.ck, rel=1e-6)  # type: ignore[union-attr]
-            ha.set_target()
-            a.announce_target()
-            dt = await until(lambda: hb.target is not None and hb.target.version == ha.target.version, 1.0)
-            assert dt < 0.5
-            assert hb.target.phik == pytest.approx(ha.target.phik, rel=1e-6)
-            # A late joiner has never heard the announcement: it catches up from STATE.
-            c, hc = await net.make("c1")
-            await until(lambda: hc.target is not None and hc.target.version == ha.target.version, 2.0)
-            assert b.stats.adopted["target"] == 1 and c.stats.adopted["target"] == 1
-            assert a.stats.own > 0 and not a.stats.rejected
-            assert a.stats.bytes_out > 0 and a.stats.packets_out > 0
-        finally:
-            await net.close()
-
-    run(main())
+@pytest.mark.asyncio
+async def test_discovery_target_spread_and_catch_up(net: Net, gossip_pair: GossipPair) -> None:
+    (a, ha), (b, hb) = gossip_pair  # discovered within 2 s
+    assert a.peers.get("b1").state.ck == pytest.approx(hb.ck, rel=1e-6)  # type: ignore[union-attr]
+    ha.set_target()
+    a.announce_target()
+    dt = await until(lambda: hb.target is not None and hb.target.version == ha.target.version, 1.0)
+    assert dt < 0.5
+    assert hb.target.phik == pytest.approx(ha.target.phik, rel=1e-6)
+    # A late joiner has never heard the announcement: it catches up from STATE.
+    c, hc = await net.make("c1")
+    await until(lambda: hc.target is not None and hc.target.version == ha.target.version, 2.0)
+    assert b.stats.adopted["target"] == 1 and c.stats.adopted["target"] == 1
+    assert a.stats.own > 0 and not a.stats.rejected
+    assert a.stats.bytes_out > 0 and a.stats.packets_out > 0
 
 
-def test_stop_wins_a_race_with_a_concurrent_resume_and_an_older_one() -> None:
-    async def main() -> None:
-        net = Net()
-        try:
-            a, ha = await net.make("a")
-            z, hz = await net.make("z")
-            await until(lambda: "z" in a.peers and "a" in z.peers)
-            # Concurrent: both know nothing, both issue counter 1; "z" > "a" would win a plain
-            # Lamport tie-break, but STOP out-ranks RESUME at the same counter.
-            ha.set_command(CommandAction.STOP)
-            hz.set_command(CommandAction.RESUME)
-            a.announce_command()
-            z.announce_command()
-            await until(lambda: ha.command.action is CommandAction.STOP and hz.command.action is CommandAction.STOP)
-            # An older RESUME, replayed by a confused relay, changes nothing.
-            old = CommandMsg(sender="q", team="a", version=Version(0 + 1, "a"), action=CommandAction.RESUME)
-            assert not hz.on_command(old) and hz.command.action is CommandAction.STOP
-            # A RESUME issued after seeing the STOP does win.
-            hz.set_command(CommandAction.RESUME)
-            z.announce_command()
-            await until(lambda: ha.command.action is CommandAction.RESUME)
-            assert ha.command.version == Version(2, "z")
-        finally:
-            await net.close()
-
-    run(main())
+@pytest.mark.asyncio
+async def test_stop_wins_a_race_with_a_concurrent_resume_and_an_older_one(net: Net) -> None:
+    a, ha = await net.make("a")
+    z, hz = await net.make("z")
+    await until(lambda: "z" in a.peers and "a" in z.peers)
+    # Concurrent: both know nothing, both issue counter 1; "z" > "a" would win a plain
+    # Lamport tie-break, but STOP out-ranks RESUME at the same counter.
+    ha.set_command(CommandAction.STOP)
+    hz.set_command(CommandAction.RESUME)
+    a.announce_command()
+    z.announce_command()
+    await until(lambda: ha.command.action is CommandAction.STOP and hz.command.action is CommandAction.STOP)
+    # An older RESUME, replayed by a confused relay, changes nothing.
+    old = CommandMsg(sender="q", team="a", version=Version(0 + 1, "a"), action=CommandAction.RESUME)
+    assert not hz.on_command(old) and hz.command.action is CommandAction.STOP
+    # A RESUME issued after seeing the STOP does win.
+    hz.set_command(CommandAction.RESUME)
+    z.announce_command()
+    await until(lambda: ha.command.action is CommandAction.RESUME)
+    assert ha.command.version == Version(2, "z")
 
 
-def test_wrong_key_replay_and_other_team_change_nothing_and_are_counted() -> None:
-    async def main() -> None:
-        net = Net()
-        rec = Recorder(net.group, net.port)
-        try:
-            a, ha = await net.make("a1")
-            b, hb = await net.make("b1")
-            await until(lambda: "b1" in a.peers)
-            ha.set_target()
-            a.announce_target()
-            await until(lambda: hb.target is not None)
-            await asyncio.sleep(0.2)
-            captured = rec.drain()
-            assert captured
+@pytest.mark.asyncio
+async def test_wrong_key_replay_and_other_team_change_nothing_and_are_counted(net: Net,
+                                                                             gossip_pair: GossipPair) -> None:
+    rec = Recorder(net.group, net.port)
+    try:
+        (a, ha), (b, hb) = gossip_pair
+        ha.set_target()
+        a.announce_target()
+        await until(lambda: hb.target is not None)
+        await asyncio.sleep(0.2)
+        captured = rec.drain()
+        assert captured
 
-            # A rover with the wrong key: heard, never believed.
-            evil, he = await net.make("evil", key=bytes(32))
-            he.set_target()
-            he.target = TargetMsg(**{**he.target.__dict__, "version": Version(99, "evil")})
-            evil.announce_target()
-            await asyncio.sleep(0.5)
-            assert "evil" not in b.peers and hb.target.version == ha.target.version
-            assert b.stats.rejected["auth_failed"] > 0
-            assert evil.stats.rejected["auth_failed"] > 0  # and it cannot read us either
-            await evil.close()
+        # A rover with the wrong key: heard, never believed.
+        evil, he = await net.make("evil", key=bytes(32))
+        he.set_target()
+        he.target = TargetMsg(**{**he.target.__dict__, "version": Version(99, "evil")})
+        evil.announce_target()
+        await asyncio.sleep(0.5)
+        assert "evil" not in b.peers and hb.target.version == ha.target.version
+        assert b.stats.rejected["auth_failed"] > 0
+        assert evil.stats.rejected["auth_failed"] > 0  # and it cannot read us either
+        await evil.close()
 
-            # Replays, through the real socket: everything b already saw is refused.
-            before = hb.snapshot()
-            rejected0 = b.stats.rejected["replay"]
-            s = sender_socket()
-            for d in captured:
-                s.sendto(d, (net.group, net.port))
-            s.close()
-            await until(lambda: b.stats.rejected["replay"] - rejected0 >= sum(1 for _ in captured) // 2)
-            assert hb.snapshot() == before
+        # Replays, through the real socket: everything b already saw is refused.
+        before = hb.snapshot()
+        rejected0 = b.stats.rejected["replay"]
+        s = sender_socket()
+        for d in captured:
+            s.sendto(d, (net.group, net.port))
+        s.close()
+        await until(lambda: b.stats.rejected["replay"] - rejected0 >= sum(1 for _ in captured) // 2)
+        assert hb.snapshot() == before
 
-            # Another team: listed as a peer, its target refused as wrong_team.
-            other, ho = await net.make("o1", team="beta")
-            await until(lambda: "o1" in b.peers)
-            assert b.peers.get("o1").team == "beta"  # type: ignore[union-attr]
-            ho.set_target()
-            other.announce_target()
-            await until(lambda: b.stats.rejected["wrong_team"] > 0)
-            assert hb.target.version == ha.target.version
-            await until(lambda: "o1" in a.peers and "a1" in other.peers)
-        finally:
-            rec.close()
-            await net.close()
-
-    run(main())
+        # Another team: listed as a peer, its target refused as wrong_team.
+        other, ho = await net.make("o1", team="beta")
+        await until(lambda: "o1" in b.peers)
+        assert b.peers.get("o1").team == "beta"  # type: ignore[union-attr]
+        ho.set_target()
+        other.announce_target()
+        await until(lambda: b.stats.rejected["wrong_team"] > 0)
+        assert hb.target.version == ha.target.version
+        await until(lambda: "o1" in a.peers and "a1" in other.peers)
+    finally:
+        rec.close()
 
 
-def test_lost_after_dropout_and_back_after_restart() -> None:
-    async def main() -> None:
-        net = Net(dropout_s=0.6)
-        try:
-            a, ha = await net.make("a1")
-            b, _ = await net.make("b1")
-            await until(lambda: "b1" in a.peers)
-            assert [p.id for p in a.peers.fresh()] == ["b1"]
-            await b.close()
-            dt = await until(lambda: "b1" in ha.lost, 3.0)
-            assert 0.4 < dt < 2.0
-            assert a.peers.get("b1").lost and not a.peers.fresh()  # type: ignore[union-attr]
-            # Restarted: a new boot id, its sequence from 1 again. Accepted once the old boot
-            # has been silent for the guard's quiet time.
-            b2, _ = await net.make("b1")
-            assert b2.boot_id != b.boot_id
-            await until(lambda: "b1" not in ha.lost and not a.peers.get("b1").lost, 4.0)  # type: ignore[union-attr]
-            assert a.guard.current_boot("b1") == b2.boot_id
-        finally:
-            await net.close()
-
-    run(main())
+@pytest.mark.asyncio
+async def test_lost_after_dropout_and_back_after_restart(net: Net) -> None:
+    a, ha = await net.make("a1", dropout_s=0.6)
+    b, _ = await net.make("b1", dropout_s=0.6)
+    await until(lambda: "b1" in a.peers)
+    assert [p.id for p in a.peers.fresh()] == ["b1"]
+    await b.close()
+    dt = await until(lambda: "b1" in ha.lost, 3.0)
+    assert 0.4 < dt < 2.0
+    assert a.peers.get("b1").lost and not a.peers.fresh()  # type: ignore[union-attr]
+    # Restarted: a new boot id, its sequence from 1 again. Accepted once the old boot
+    # has been silent for the guard's quiet time.
+    b2, _ = await net.make("b1", dropout_s=0.6)
+    assert b2.boot_id != b.boot_id
+    await until(lambda: "b1" not in ha.lost and not a.peers.get("b1").lost, 4.0)  # type: ignore[union-attr]
+    assert a.guard.current_boot("b1") == b2.boot_id
 
 
-def test_async_host_and_host_errors_do_not_break_gossip() -> None:
+@pytest.mark.asyncio
+async def test_async_host_and_host_errors_do_not_break_gossip(net: Net) -> None:
     class SlowHost(MemoryHost):
         async def on_target(self, msg: TargetMsg) -> bool:  # type: ignore[override]
             await asyncio.sleep(0.05)  # as the daemon saves to disk first
@@ -231,46 +171,32 @@ def test_async_host_and_host_errors_do_not_break_gossip() -> None:
             super().on_peer_state(msg, arrived)
             raise RuntimeError("host bug")
 
-    async def main() -> None:
-        net = Net()
-        try:
-            a, ha = await net.make("a1")
-            b, hb = await net.make("b1", SlowHost("b1", "a"))
-            await until(lambda: "a1" in b.peers)
-            ha.set_target()
-            a.announce_target()
-            await until(lambda: hb.target is not None)
-            assert b.stats.host_errors > 0 and b.stats.adopted["target"] == 1
-            await asyncio.sleep(0.3)
-            assert b.stats.adopted["target"] == 1  # rebroadcasts did not re-adopt
-        finally:
-            await net.close()
-
-    run(main())
+    a, ha = await net.make("a1")
+    b, hb = await net.make("b1", SlowHost("b1", "a"))
+    await until(lambda: "a1" in b.peers)
+    ha.set_target()
+    a.announce_target()
+    await until(lambda: hb.target is not None)
+    assert b.stats.host_errors > 0 and b.stats.adopted["target"] == 1
+    await asyncio.sleep(0.3)
+    assert b.stats.adopted["target"] == 1  # rebroadcasts did not re-adopt
 
 
-def test_unicast_peer_list() -> None:
-    async def main() -> None:
-        ports = [free_port() for _ in range(3)]
-        peers = tuple(("127.0.0.1", p) for p in ports)
-        gs, hs = [], []
-        try:
-            for i, p in enumerate(ports):
-                h = MemoryHost(f"u{i}", "a")
-                g = Gossip(GossipConfig(id=f"u{i}", team="a", key=KEY, port=p, peers=peers, bind_host="127.0.0.1",
-                                        state_rate_hz=10.0, rebroadcast_interval_s=0.05), h)
-                await g.start()
-                gs.append(g)
-                hs.append(h)
-            await until(lambda: all(len(g.peers) == 2 for g in gs))
-            hs[0].set_target()
-            gs[0].announce_target()
-            await until(lambda: all(h.target is not None for h in hs), 1.0)
-        finally:
-            for g in gs:
-                await g.close()
-
-    run(main())
+@pytest.mark.asyncio
+async def test_unicast_peer_list(net: Net) -> None:
+    ports = [free_port() for _ in range(3)]
+    peers = tuple(("127.0.0.1", p) for p in ports)
+    gs, hs = [], []
+    for i, p in enumerate(ports):
+        h = MemoryHost(f"u{i}", "a")
+        g = await net.start(GossipConfig(id=f"u{i}", team="a", key=KEY, port=p, peers=peers, bind_host="127.0.0.1",
+                                         state_rate_hz=10.0, rebroadcast_interval_s=0.05), h)
+        gs.append(g)
+        hs.append(h)
+    await until(lambda: all(len(g.peers) == 2 for g in gs))
+    hs[0].set_target()
+    gs[0].announce_target()
+    await until(lambda: all(h.target is not None for h in hs), 1.0)
 
 
 def test_configuration_refuses_no_key_off_loopback() -> None:
@@ -295,68 +221,49 @@ def test_peer_table_fresh_lost_rejoin() -> None:
     assert not t.get("p").lost  # type: ignore[union-attr]
 
 
-
-def test_markers_and_detections_spread_and_catch_up() -> None:
-    async def main() -> None:
-        net = Net()
-        try:
-            a, ha = await net.make("a1", interface="lo")  # an interface named, not addressed
-            b, hb = await net.make("b1")
-            await until(lambda: "b1" in a.peers and "a1" in b.peers)
-            egg = MarkerMsg(sender="a1", team="a", version=Version(1, "a1"), action=MarkerAction.ADD, id="egg-1",
-                            kind="ee", x=3.0, y=4.0, weight=2.0)
-            assert ha.on_marker(egg)
-            a.announce_marker(egg)
-            det = DetectionMsg(sender="a1", team="a", version=Version(1, "a1"), tag_id=42, kind="dd", x=5.0, y=6.0,
-                               detector="a1")
-            assert ha.on_detection(det)
-            a.announce_detection(det)
-            await until(lambda: "egg-1" in hb.markers and ("a1", 42) in hb.detections, 1.0)
-            gone = MarkerMsg(sender="a1", team="a", version=Version(2, "a1"), action=MarkerAction.REMOVE, id="egg-1")
-            assert ha.on_marker(gone)
-            a.announce_marker(gone)
-            await until(lambda: hb.markers["egg-1"].action is MarkerAction.REMOVE, 1.0)
-            # A newcomer gets the marker set (the removal included) from STATE-driven re-sends.
-            _, hc = await net.make("c1")
-            await until(lambda: "egg-1" in hc.markers and hc.markers["egg-1"].action is MarkerAction.REMOVE, 2.0)
-        finally:
-            await net.close()
-
-    run(main())
+@pytest.mark.asyncio
+async def test_markers_and_detections_spread_and_catch_up(net: Net) -> None:
+    a, ha = await net.make("a1", interface="lo")  # an interface named, not addressed
+    b, hb = await net.make("b1")
+    await until(lambda: "b1" in a.peers and "a1" in b.peers)
+    egg = MarkerMsg(sender="a1", team="a", version=Version(1, "a1"), action=MarkerAction.ADD, id="egg-1",
+                    kind="ee", x=3.0, y=4.0, weight=2.0)
+    assert ha.on_marker(egg)
+    a.announce_marker(egg)
+    det = DetectionMsg(sender="a1", team="a", version=Version(1, "a1"), tag_id=42, kind="dd", x=5.0, y=6.0,
+                       detector="a1")
+    assert ha.on_detection(det)
+    a.announce_detection(det)
+    await until(lambda: "egg-1" in hb.markers and ("a1", 42) in hb.detections, 1.0)
+    gone = MarkerMsg(sender="a1", team="a", version=Version(2, "a1"), action=MarkerAction.REMOVE, id="egg-1")
+    assert ha.on_marker(gone)
+    a.announce_marker(gone)
+    await until(lambda: hb.markers["egg-1"].action is MarkerAction.REMOVE, 1.0)
+    # A newcomer gets the marker set (the removal included) from STATE-driven re-sends.
+    _, hc = await net.make("c1")
+    await until(lambda: "egg-1" in hc.markers and hc.markers["egg-1"].action is MarkerAction.REMOVE, 2.0)
 
 
-def test_a_second_process_with_my_id_is_refused() -> None:
-    async def main() -> None:
-        net = Net()
-        try:
-            a, ha = await net.make("twin")
-            b, _ = await net.make("twin")
-            await until(lambda: a.stats.rejected["id_conflict"] > 0 and b.stats.rejected["id_conflict"] > 0)
-            assert "twin" not in a.peers and not ha.peer_states
-        finally:
-            await net.close()
-
-    run(main())
+@pytest.mark.asyncio
+async def test_a_second_process_with_my_id_is_refused(net: Net) -> None:
+    a, ha = await net.make("twin")
+    b, _ = await net.make("twin")
+    await until(lambda: a.stats.rejected["id_conflict"] > 0 and b.stats.rejected["id_conflict"] > 0)
+    assert "twin" not in a.peers and not ha.peer_states
 
 
-def test_marker_sets_converge_on_the_union_even_with_a_newer_item_on_each_side() -> None:
+@pytest.mark.asyncio
+async def test_marker_sets_converge_on_the_union_even_with_a_newer_item_on_each_side(net: Net) -> None:
     """A rover that missed an old marker but holds a newer one is not "up to date"."""
-    async def main() -> None:
-        net = Net()
-        try:
-            ha, hb = MemoryHost("a1", "a"), MemoryHost("b1", "a")
-            ha.on_marker(MarkerMsg(sender="a1", team="a", version=Version(1, "a1"), action=MarkerAction.ADD, id="old",
-                                   kind="ee", x=1.0, y=1.0))
-            hb.on_marker(MarkerMsg(sender="b1", team="a", version=Version(5, "b1"), action=MarkerAction.ADD, id="new",
-                                   kind="dd", x=2.0, y=2.0))
-            hb.on_detection(DetectionMsg(sender="b1", team="a", version=Version(3, "b1"), tag_id=7, kind="ee", x=1.0,
-                                         y=1.0, detector="b1"))
-            a, _ = await net.make("a1", ha)
-            await net.make("b1", hb)
-            await until(lambda: set(ha.markers) == set(hb.markers) == {"old", "new"} and ("b1", 7) in ha.detections, 2.0)
-            await until(lambda: a.peers.get("b1") is not None
-                        and a.peers.get("b1").state.markers_digest == a._markers_digest(), 1.0)  # type: ignore[union-attr]
-        finally:
-            await net.close()
-
-    run(main())
+    ha, hb = MemoryHost("a1", "a"), MemoryHost("b1", "a")
+    ha.on_marker(MarkerMsg(sender="a1", team="a", version=Version(1, "a1"), action=MarkerAction.ADD, id="old",
+                           kind="ee", x=1.0, y=1.0))
+    hb.on_marker(MarkerMsg(sender="b1", team="a", version=Version(5, "b1"), action=MarkerAction.ADD, id="new",
+                           kind="dd", x=2.0, y=2.0))
+    hb.on_detection(DetectionMsg(sender="b1", team="a", version=Version(3, "b1"), tag_id=7, kind="ee", x=1.0,
+                                 y=1.0, detector="b1"))
+    a, _ = await net.make("a1", ha)
+    await net.make("b1", hb)
+    await until(lambda: set(ha.markers) == set(hb.markers) == {"old", "new"} and ("b1", 7) in ha.detections, 2.0)
+    await until(lambda: a.peers.get("b1") is not None
+                and a.peers.get("b1").state.markers_digest == a._markers_digest(), 1.0)  # type: ignore[union-attr]

@@ -3,58 +3,26 @@ change but before it deleted the file."""
 
 from __future__ import annotations
 
-import asyncio
 import json
 import os
 import sqlite3
-import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import pytest
-from tests.rover.daemon_helpers import Daemons, corner_drawing, field_corners, read_status, wait_for
 
-from rover_agent.comms.wire import Version
-from rover_agent.config import RoverConfig
-from rover_agent.rover import Rover, make_driver
+from rover_agent.rover import Rover
 from rover_agent.state import InboxStamp, RoverState, StateStore, parse_target
+from rover_agent.testing import drawing, wait_for
+from rover_agent.vocabulary import Version
+from tests.conftest import RunningRovers, read_status, until
+from tests.rover.conftest import Daemons, MakeRover, drop, field_flags
 
 
-def make_rover(state_dir: Path, **overrides: Any) -> Rover:
-    settings: dict[str, Any] = dict(id="r1", team="blue", state_dir=state_dir, control_rate_hz=20,
-                                    sim_time_scale=4.0, **field_corners(60, 40))
-    settings.update(overrides)
-    config = RoverConfig(**settings)
-    state_dir.mkdir(parents=True, exist_ok=True)
-    return Rover(config, make_driver(config), state_dir)
-
-
-def drop(state_dir: Path, name: str, body: dict[str, Any]) -> Path:
-    """Put a file in the inbox the way a script should: written aside, then renamed in."""
-    inbox = state_dir / "inbox"
-    inbox.mkdir(parents=True, exist_ok=True)
-    tmp = inbox / f".{name}.tmp"
-    tmp.write_text(json.dumps(body))
-    final = inbox / name
-    os.replace(tmp, final)
-    return final
-
-
-def run_until(rover: Rover, done: Callable[[], bool], timeout: float, what: str) -> None:
-    """Run the rover until ``done()`` holds, then stop it the orderly way."""
-    async def main() -> None:
-        task = asyncio.create_task(rover.run())
-        try:
-            deadline = time.monotonic() + timeout
-            while not done():
-                assert time.monotonic() < deadline, f"timed out waiting for {what}"
-                await asyncio.sleep(0.02)
-        finally:
-            rover.request_stop()
-            assert await asyncio.wait_for(task, 5.0) == 0
-
-    asyncio.run(main())
+@pytest.fixture
+def rover_settings(rover_settings: dict[str, Any]) -> dict[str, Any]:
+    return {**rover_settings, "sim_time_scale": 4.0}
 
 
 def killed_before_the_delete(monkeypatch: pytest.MonkeyPatch, rover: Rover) -> list[Path]:
@@ -79,13 +47,16 @@ def applied_targets(state_dir: Path) -> list[tuple[int, str]]:
         return [tuple(r) for r in db.execute("SELECT version, origin FROM targets WHERE applied = 1")]
 
 
-def test_a_target_left_behind_by_a_kill_is_deleted_not_applied_again(tmp_path: Path,
-                                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.mark.asyncio
+async def test_a_target_left_behind_by_a_kill_is_deleted_not_applied_again(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, make_rover: MakeRover, rovers: RunningRovers) -> None:
     st = tmp_path / "st"
     first = make_rover(st)
     kept = killed_before_the_delete(monkeypatch, first)
-    path = drop(st, "draw.json", corner_drawing(corner="ne"))
-    run_until(first, lambda: bool(kept), 10.0, "the inbox file applied")
+    path = drop(st, "draw.json", drawing("ne"))
+    rovers.start(first)
+    await until(lambda: bool(kept), 10.0, "the inbox file applied")
+    await rovers.stop(first)
     monkeypatch.undo()
     assert path.exists(), "the kill left the file behind"
     saved = StateStore(st).load()
@@ -93,35 +64,28 @@ def test_a_target_left_behind_by_a_kill_is_deleted_not_applied_again(tmp_path: P
     assert saved.inbox is not None and saved.inbox.name == "draw.json"  # in the same write as the target
     digest = saved.target.digest
 
-    second = make_rover(st)
-    run_until(second, lambda: not path.exists(), 10.0, "the leftover deleted")
+    second = rovers.start(make_rover(st))
+    await until(lambda: not path.exists(), 10.0, "the leftover deleted")
+    await rovers.stop(second)
     after = StateStore(st).load()
     assert after.target_version == Version(1, "r1") and after.target is not None and after.target.digest == digest
     assert second.status()["target"]["version"] == 1
     assert applied_targets(st) == [(1, "r1")]  # one version of the drawing, one coverage restart
 
 
-def test_the_same_file_dropped_again_later_is_applied(tmp_path: Path) -> None:
+@pytest.mark.asyncio
+async def test_the_same_file_dropped_again_later_is_applied(tmp_path: Path, make_rover: MakeRover,
+                                                            rovers: RunningRovers) -> None:
     """The stamp only recognises the very file left behind: a new drop of the same name and
     the same bytes (a later moment) is a new operator action."""
     st = tmp_path / "st"
-    rover = make_rover(st)
-
-    async def main() -> None:
-        task = asyncio.create_task(rover.run())
-        try:
-            for version in (1, 2):
-                path = drop(st, "draw.json", corner_drawing(corner="sw"))
-                os.utime(path, ns=(version * 10**18, version * 10**18))  # two distinct moments
-                deadline = time.monotonic() + 10.0
-                while path.exists() or rover.state.target_version.counter != version:
-                    assert time.monotonic() < deadline, f"drop {version} not applied"
-                    await asyncio.sleep(0.02)
-        finally:
-            rover.request_stop()
-            assert await asyncio.wait_for(task, 5.0) == 0
-
-    asyncio.run(main())
+    rover = rovers.start(make_rover(st))
+    for version in (1, 2):
+        path = drop(st, "draw.json", drawing("sw"))
+        os.utime(path, ns=(version * 10**18, version * 10**18))  # two distinct moments
+        await until(lambda p=path, v=version: not p.exists() and rover.state.target_version.counter == v,
+                    10.0, f"drop {version} applied")
+    await rovers.stop(rover)
     assert rover.state.target_version == Version(2, "r1")
 
 
@@ -132,18 +96,23 @@ def test_the_same_file_dropped_again_later_is_applied(tmp_path: Path) -> None:
     ({"clear_target": True}, lambda s: s.target is not None and s.target.kind == "grid" and s.target.width == 1
      and s.target_version.counter == 1),
 ])
-def test_every_kind_of_inbox_change_is_exactly_once(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
-                                                    body: dict[str, Any], check: Callable[[RoverState], bool]) -> None:
+@pytest.mark.asyncio
+async def test_every_kind_of_inbox_change_is_exactly_once(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, make_rover: MakeRover, rovers: RunningRovers,
+        body: dict[str, Any], check: Callable[[RoverState], bool]) -> None:
     st = tmp_path / "st"
     first = make_rover(st)
     kept = killed_before_the_delete(monkeypatch, first)
     path = drop(st, "change.json", body)
-    run_until(first, lambda: bool(kept), 10.0, "the inbox file applied")
+    rovers.start(first)
+    await until(lambda: bool(kept), 10.0, "the inbox file applied")
+    await rovers.stop(first)
     monkeypatch.undo()
     assert path.exists() and check(StateStore(st).load())
 
-    second = make_rover(st)
-    run_until(second, lambda: not path.exists(), 10.0, "the leftover deleted")
+    second = rovers.start(make_rover(st))
+    await until(lambda: not path.exists(), 10.0, "the leftover deleted")
+    await rovers.stop(second)
     assert check(StateStore(st).load()), "applied a second time"
 
 
@@ -162,13 +131,12 @@ def test_a_real_daemon_restarted_after_the_kill_deletes_the_leftover(daemons: Da
     """The kill simulated on disk: the state a rover saved for an inbox target, its stamp,
     and the file still in the inbox. ``rover-agent run`` deletes it and keeps version 1."""
     st = tmp_path / "st"
-    path = drop(st, "draw.json", corner_drawing(corner="nw"))
+    path = drop(st, "draw.json", drawing("nw"))
     stat = path.stat()
     target = parse_target(json.loads(path.read_bytes()), version=1, origin="rover-1", source="inbox")
     StateStore(st).save(RoverState(target=target, target_version=Version(1, "rover-1"),
                                    inbox=InboxStamp.of(path.name, path.read_bytes(), stat.st_mtime_ns)))
-    flags = [a for k, v in field_corners(60, 40).items() for a in (f"--{k.replace('_', '-')}", repr(v))]
-    daemons.start("--state-dir", str(st), *flags)
+    daemons.start("--state-dir", str(st), *field_flags())
     wait_for(lambda: not path.exists(), 20, "the leftover deleted")
     after = StateStore(st).load()  # a re-apply would be saved before the delete
     assert after.target_version == Version(1, "rover-1") and after.target is not None

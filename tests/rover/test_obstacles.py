@@ -4,6 +4,7 @@ team's obstacle set on the wire and across a restart."""
 from __future__ import annotations
 
 import asyncio
+import itertools
 import json
 import math
 import time
@@ -13,12 +14,14 @@ from typing import Any
 import numpy as np
 import pymap3d
 import pytest
-from tests.rover.daemon_helpers import clean_env, field_corners, run_cli
 
-from rover_agent.comms.wire import Codec, ObstaclesMsg, StateMsg, Version
-from rover_agent.config import ConfigError, RoverConfig, load_config
-from rover_agent.rover import Rover, make_driver
+from rover_agent.comms.testing import KEY_HEX, free_port, unique_group
+from rover_agent.comms.wire import Codec, ObstaclePolygon, ObstaclesMsg, StateMsg
+from rover_agent.config import ConfigError, load_config
 from rover_agent.rover.obstacles import grow_polygon
+from rover_agent.vocabulary import Version
+from tests.conftest import RunningRovers, clean_env, field_corners, run_cli, until
+from tests.rover.conftest import MakeRover
 
 SW = (40.08, -88.22)
 KEY = bytes(range(32))
@@ -61,7 +64,8 @@ def test_obstacles_from_the_environment_as_json(monkeypatch: pytest.MonkeyPatch)
 @pytest.mark.parametrize(
     ("obstacles", "expect"),
     [
-        ([{"id": "a", "polygon": [geo(1, 1), geo(5, 1)]}], "obstacles (from --obstacles): a: a polygon needs at least 3"),
+        ([{"id": "a", "polygon": [geo(1, 1), geo(5, 1)]}],
+         "obstacles (from --obstacles): a: a polygon needs at least 3"),
         ([{"id": "a", "polygon": [geo(1, 1), geo(5, 5), geo(5, 1), geo(1, 5)]}], "a: the polygon crosses itself"),
         ([{"id": "a", "polygon": [geo(50, 1), geo(70, 1), geo(70, 5)]}], "a: vertex 1 at (70.0, 1.0) m lies outside"),
         ([{"id": "a", "polygon": [geo(1, 1), geo(2, 2), geo(3, 3)]}], "a: the polygon has zero area"),
@@ -105,14 +109,10 @@ def test_grow_polygon_moves_every_wall_out_by_the_margin() -> None:
 # ----------------------------------------------------------------------------- the rover
 
 
-def make_rover(tmp_path: Path, **overrides: Any) -> Rover:
+@pytest.fixture
+def rover_settings(rover_settings: dict[str, Any]) -> dict[str, Any]:
     home = geo(8, 20)  # west of the wall, which covers the field's centre
-    settings: dict[str, Any] = dict(id="r1", team="blue", state_dir=tmp_path, control_rate_hz=20, sim_time_scale=4.0,
-                                    home_lat=home[0], home_lon=home[1], **FIELD)
-    settings.update(overrides)
-    config = RoverConfig(**settings)
-    tmp_path.mkdir(parents=True, exist_ok=True)
-    return Rover(config, make_driver(config), tmp_path)
+    return {**rover_settings, "sim_time_scale": 4.0, "home_lat": home[0], "home_lon": home[1]}
 
 
 def east_strip(width: int = 20, height: int = 12) -> dict[str, Any]:
@@ -134,62 +134,48 @@ def crosses_wall(a: tuple[float, float], b: tuple[float, float]) -> bool:
     return False
 
 
-def test_rover_drives_around_a_building_between_it_and_the_only_attract_region(tmp_path: Path) -> None:
-    rover = make_rover(tmp_path, obstacles=[{"id": "wall", "polygon": building(*WALL)}])
+@pytest.mark.asyncio
+async def test_rover_drives_around_a_building_between_it_and_the_only_attract_region(
+        make_rover: MakeRover, rovers: RunningRovers) -> None:
+    rover = rovers.start(make_rover(obstacles=[{"id": "wall", "polygon": building(*WALL)}]))
     path: list[tuple[float, float]] = []
     states: set[str] = set()
+    await asyncio.sleep(0.2)
+    assert (await rover.apply_target(east_strip())).applied
+    deadline = time.monotonic() + 60.0
+    while time.monotonic() < deadline:
+        m = rover.driver.model  # type: ignore[attr-defined]
+        path.append((m.east, m.north))
+        states.add(rover.status()["planner"]["state"])
+        if m.east > 45.0:
+            break
+        await asyncio.sleep(0.005)
+    await rovers.stop(rover)
 
-    async def main() -> None:
-        task = asyncio.create_task(rover.run())
-        try:
-            await asyncio.sleep(0.2)
-            assert (await rover.apply_target(east_strip())).applied
-            deadline = time.monotonic() + 60.0
-            while time.monotonic() < deadline:
-                m = rover.driver.model  # type: ignore[attr-defined]
-                path.append((m.east, m.north))
-                states.add(rover.status()["planner"]["state"])
-                if m.east > 45.0:
-                    break
-                await asyncio.sleep(0.005)
-        finally:
-            rover.request_stop()
-            assert await asyncio.wait_for(task, 5.0) == 0
-
-    asyncio.run(main())
     assert path[-1][0] > 45.0, f"never got past the building: ended at {path[-1]}"
     assert path[0][0] < WALL[0]
-    for a, b in zip(path, path[1:]):
+    for a, b in itertools.pairwise(path):
         assert not crosses_wall(a, b), f"entered the building between {a} and {b}"
     assert "detouring" in states
     status = rover.status()
     assert status["obstacles"] and status["planner"]["ticks"] > 0
 
 
-def test_alone_in_an_open_field_the_planner_is_not_called(tmp_path: Path) -> None:
-    rover = make_rover(tmp_path)
-
-    async def main() -> None:
-        task = asyncio.create_task(rover.run())
-        try:
-            await rover.apply_target(east_strip())
-            deadline = time.monotonic() + 10.0
-            while rover.loop_stats.ticks < 20 and time.monotonic() < deadline:
-                await asyncio.sleep(0.05)
-        finally:
-            rover.request_stop()
-            assert await asyncio.wait_for(task, 5.0) == 0
-
-    asyncio.run(main())
+@pytest.mark.asyncio
+async def test_alone_in_an_open_field_the_planner_is_not_called(make_rover: MakeRover, rovers: RunningRovers) -> None:
+    rover = rovers.start(make_rover())
+    await rover.apply_target(east_strip())
+    await until(lambda: rover.loop_stats.ticks >= 20, 10.0, "20 control ticks")
+    await rovers.stop(rover)
     assert rover.loop_stats.ticks >= 20
     assert rover.planner_stats.ticks == 0
     assert rover.status()["planner"]["state"] == "clear" and rover.status()["obstacles"] == []
 
 
-def test_a_peer_in_the_way_is_avoided_as_a_disc(tmp_path: Path) -> None:
+def test_a_peer_in_the_way_is_avoided_as_a_disc(make_rover: MakeRover) -> None:
     """One control tick by hand: a teammate parked right ahead changes the command so that
     the rover does not end the tick within the safety radius of it."""
-    rover = make_rover(tmp_path, safety_radius=2.0)
+    rover = make_rover(safety_radius=2.0)
     here = np.array([[20.0, 20.0]])
     plan = np.tile([[[2.0, 0.0]]], (1, rover.controller.config.horizon, 1))
     free = rover.control.local_plan(here, plan, time.monotonic())
@@ -201,39 +187,37 @@ def test_a_peer_in_the_way_is_avoided_as_a_disc(tmp_path: Path) -> None:
     assert math.dist(after, (22.5, 20.0)) >= 2.0
     assert (vx, vy) != (2.0, 0.0) and rover.planner_stats.ticks == 1
     assert rover.status()["planner"]["neighbours"] == 1
-    rover.log.close()
 
 
 # ----------------------------------------------------------------------------- the team's set
 
 
-def test_an_edited_set_travels_one_datagram_and_the_newest_wins(tmp_path: Path) -> None:
+@pytest.mark.asyncio
+async def test_an_edited_set_travels_one_datagram_and_the_newest_wins(tmp_path: Path, make_rover: MakeRover) -> None:
     a = make_rover(tmp_path / "a", id="a", obstacles=[{"id": "wall", "polygon": building(*WALL)}])
     b = make_rover(tmp_path / "b", id="b", obstacles=[{"id": "wall", "polygon": building(*WALL)}])
     other_team = make_rover(tmp_path / "c", id="c", team="red")
     codec = Codec(KEY)
 
-    async def main() -> None:
-        assert a.current_obstacles() is None  # the configured set is not gossiped
-        assert (await a.add_obstacle([[2, 2], [6, 2], [6, 6]], obstacle_id="tent")).applied
-        assert (await a.remove_obstacle("wall")).applied
-        msg = a.current_obstacles()
-        assert msg is not None and msg.version == Version(2, "a")
-        wire = codec.decode(codec.encode(msg))
-        assert isinstance(wire, ObstaclesMsg)
-        assert await b.on_obstacles(wire)
-        assert [o.id for o in b.obstacles] == ["tent"] and b.state.obstacles_version == Version(2, "a")
-        assert b.control.steering.raw.n_polygons == 1
-        assert not await b.on_obstacles(wire)  # not newer
-        assert not await other_team.on_obstacles(wire)
-        # A newer edit on b comes back to a the same way, and its heartbeat says so.
-        assert (await b.add_obstacle([[40, 2], [44, 2], [44, 6]], obstacle_id="shed")).applied
-        state = codec.decode(codec.encode(b.local_state()))
-        assert isinstance(state, StateMsg) and state.obstacles_version == Version(3, "b")
-        assert await a.on_obstacles(codec.decode(codec.encode(b.current_obstacles())))  # type: ignore[arg-type]
-        assert sorted(o.id for o in a.obstacles) == ["shed", "tent"]
+    assert a.current_obstacles() is None  # the configured set is not gossiped
+    assert (await a.add_obstacle([[2, 2], [6, 2], [6, 6]], obstacle_id="tent")).applied
+    assert (await a.remove_obstacle("wall")).applied
+    msg = a.current_obstacles()
+    assert msg is not None and msg.version == Version(2, "a")
+    wire = codec.decode(codec.encode(msg))
+    assert isinstance(wire, ObstaclesMsg)
+    assert await b.on_obstacles(wire)
+    assert [o.id for o in b.obstacles] == ["tent"] and b.state.obstacles_version == Version(2, "a")
+    assert b.control.steering.raw.n_polygons == 1
+    assert not await b.on_obstacles(wire)  # not newer
+    assert not await other_team.on_obstacles(wire)
+    # A newer edit on b comes back to a the same way, and its heartbeat says so.
+    assert (await b.add_obstacle([[40, 2], [44, 2], [44, 6]], obstacle_id="shed")).applied
+    state = codec.decode(codec.encode(b.local_state()))
+    assert isinstance(state, StateMsg) and state.obstacles_version == Version(3, "b")
+    assert await a.on_obstacles(codec.decode(codec.encode(b.current_obstacles())))  # type: ignore[arg-type]
+    assert sorted(o.id for o in a.obstacles) == ["shed", "tent"]
 
-    asyncio.run(main())
     for r in (a, b, other_team):
         r.log.close()
     # Saved: a rover restarted on b's state directory holds the edited set, not its config's.
@@ -241,32 +225,26 @@ def test_an_edited_set_travels_one_datagram_and_the_newest_wins(tmp_path: Path) 
     assert sorted(o.id for o in again.obstacles) == ["shed", "tent"]
     assert again.state.obstacles_version == Version(3, "b")
     assert again.control.steering.raw.n_polygons == 2
-    again.log.close()
 
 
-def test_an_invalid_set_from_a_peer_is_refused_and_counted(tmp_path: Path) -> None:
-    rover = make_rover(tmp_path)
-    from rover_agent.comms.wire import ObstaclePolygon
-
+@pytest.mark.asyncio
+async def test_an_invalid_set_from_a_peer_is_refused_and_counted(make_rover: MakeRover) -> None:
+    rover = make_rover()
     bowtie = ObstaclesMsg(sender="x", team="blue", version=Version(5, "x"), lengths=rover.field.lengths,
                           polygons=(ObstaclePolygon(id="b", points=((1, 1), (5, 5), (5, 1), (1, 5))),))
     wrong_field = ObstaclesMsg(sender="x", team="blue", version=Version(6, "x"), lengths=(10.0, 10.0),
                                polygons=(ObstaclePolygon(id="b", points=((1, 1), (5, 1), (5, 5))),))
 
-    async def main() -> None:
-        assert not await rover.on_obstacles(bowtie)
-        assert not await rover.on_obstacles(wrong_field)
-
-    asyncio.run(main())
+    assert not await rover.on_obstacles(bowtie)
+    assert not await rover.on_obstacles(wrong_field)
     rover.log.close()
     assert rover.state.obstacles is None and rover.state.obstacles_version == Version()
     assert rover.swarm_counts["obstacles_invalid"] == 1 and rover.swarm_counts["obstacles_mismatch"] == 1
 
 
-def test_an_edit_on_one_rover_reaches_a_teammate_over_real_gossip_and_a_late_joiner_catches_up(
-        tmp_path: Path) -> None:
-    from tests.comms.conftest import KEY_HEX, free_port, unique_group
-
+@pytest.mark.asyncio
+async def test_an_edit_on_one_rover_reaches_a_teammate_over_real_gossip_and_a_late_joiner_catches_up(
+        tmp_path: Path, make_rover: MakeRover, rovers: RunningRovers) -> None:
     net = dict(gossip="on", gossip_interface="127.0.0.1", gossip_group=unique_group(), gossip_port=free_port(),
                swarm_key=KEY_HEX, gossip_rate_hz=10.0)
     config_set = [{"id": "wall", "polygon": building(*WALL)}]
@@ -274,38 +252,23 @@ def test_an_edit_on_one_rover_reaches_a_teammate_over_real_gossip_and_a_late_joi
     b = make_rover(tmp_path / "b", id="b", obstacles=config_set, **net)
     late = make_rover(tmp_path / "c", id="c", obstacles=config_set, **net)
 
-    async def wait(predicate: Any, what: str, timeout: float = 15.0) -> None:
-        deadline = time.monotonic() + timeout
-        while not predicate():
-            assert time.monotonic() < deadline, f"timed out waiting for {what}"
-            await asyncio.sleep(0.05)
-
-    async def main() -> None:
-        tasks = [asyncio.create_task(r.run()) for r in (a, b)]
-        late_task = None
-        try:
-            await wait(lambda: "b" in a.peers and "a" in b.peers, "the two rovers to hear each other")
-            assert (await a.add_obstacle([[2, 2], [6, 2], [6, 6]], obstacle_id="tent")).applied
-            await wait(lambda: any(o.id == "tent" for o in b.obstacles), "b to adopt a's edit")
-            assert b.state.obstacles_version == a.state.obstacles_version
-            assert b.status()["obstacle_set"]["source"] == "edited"
-            late_task = asyncio.create_task(late.run())
-            await wait(lambda: any(o.id == "tent" for o in late.obstacles), "the late rover to catch up")
-        finally:
-            for r in (a, b, late):
-                r.request_stop()
-            for t in [*tasks, *([late_task] if late_task else [])]:
-                assert await asyncio.wait_for(t, 5.0) == 0
-
-    asyncio.run(main())
+    rovers.start(a)
+    rovers.start(b)
+    await until(lambda: "b" in a.peers and "a" in b.peers, 15.0, "the two rovers to hear each other")
+    assert (await a.add_obstacle([[2, 2], [6, 2], [6, 6]], obstacle_id="tent")).applied
+    await until(lambda: any(o.id == "tent" for o in b.obstacles), 15.0, "b to adopt a's edit")
+    assert b.state.obstacles_version == a.state.obstacles_version
+    assert b.status()["obstacle_set"]["source"] == "edited"
+    rovers.start(late)
+    await until(lambda: any(o.id == "tent" for o in late.obstacles), 15.0, "the late rover to catch up")
+    await rovers.stop(a, b, late)
 
 
-def test_a_rover_in_the_clearance_band_still_gets_out_and_one_inside_a_building_says_so(tmp_path: Path) -> None:
-    rover = make_rover(tmp_path, obstacles=[{"id": "wall", "polygon": building(*WALL)}], obstacle_clearance=1.0)
+def test_a_rover_in_the_clearance_band_still_gets_out_and_one_inside_a_building_says_so(make_rover: MakeRover) -> None:
+    rover = make_rover(obstacles=[{"id": "wall", "polygon": building(*WALL)}], obstacle_clearance=1.0)
     plan = np.tile([[[-2.0, 0.0]]], (1, rover.controller.config.horizon, 1))  # the controller wants west
     # 0.5 m from the wall: inside the grown outline, outside the real one.
     band = rover.control.local_plan(np.array([[WALL[0] - 0.5, 20.0]]), plan, time.monotonic())
     assert band[0] < 0 and rover.status()["planner"]["state"] != "inside"
     rover.control.local_plan(np.array([[28.0, 20.0]]), plan, time.monotonic())
     assert rover.status()["planner"]["state"] == "inside"
-    rover.log.close()

@@ -3,7 +3,6 @@ report, which are measured from their own field corners."""
 
 from __future__ import annotations
 
-import asyncio
 import math
 import time
 from pathlib import Path
@@ -12,15 +11,12 @@ from typing import Any
 import numpy as np
 import pymap3d
 import pytest
-from tests.rover.daemon_helpers import field_corners
 
 from rover_agent.comms.wire import StateMsg
-from rover_agent.config import RoverConfig
-from rover_agent.control.field import Field
-from rover_agent.control.field import GeoProjector
-from rover_agent.rover import NO_FIX, Rover, make_driver
-
-SW = (40.08, -88.22)  # rover A's south-west corner
+from rover_agent.control.field import Field, GeoProjector
+from rover_agent.rover import NO_FIX
+from tests.conftest import SW, RunningRovers, field_corners, until  # SW: rover A's south-west corner
+from tests.rover.conftest import MakeRover
 
 
 def ground(x: float, y: float) -> tuple[float, float]:
@@ -34,13 +30,9 @@ B_SW = ground(15.0, -8.0)
 B_OFFSET = (15.0, -8.0)
 
 
-def make_rover(state_dir: Path, **overrides: Any) -> Rover:
-    settings: dict[str, Any] = dict(id="a", team="blue", state_dir=state_dir, control_rate_hz=20,
-                                    sim_time_scale=4.0, **field_corners(60, 40, sw=SW))
-    settings.update(overrides)
-    config = RoverConfig(**settings)
-    state_dir.mkdir(parents=True, exist_ok=True)
-    return Rover(config, make_driver(config), state_dir)
+@pytest.fixture
+def rover_settings(rover_settings: dict[str, Any]) -> dict[str, Any]:
+    return {**rover_settings, "id": "a", "sim_time_scale": 4.0}  # A's field: 60 m x 40 m from SW
 
 
 def heartbeat(sender: str, *, ground_xy: tuple[float, float], reported: tuple[float, float],
@@ -51,51 +43,40 @@ def heartbeat(sender: str, *, ground_xy: tuple[float, float], reported: tuple[fl
                     mode="run" if located else NO_FIX)
 
 
-def test_two_rovers_with_different_corners_see_each_other_where_they_really_are(tmp_path: Path) -> None:
+@pytest.mark.asyncio
+async def test_two_rovers_with_different_corners_see_each_other_where_they_really_are(
+        tmp_path: Path, make_rover: MakeRover, rovers: RunningRovers) -> None:
     """Both rovers run; each one's heartbeat reaches the other. Status and the planner's
     neighbour list put the peer at its true ground position in the receiver's field."""
     b_home = ground(30.0, 20.0)  # in A's field; (15, 28) in B's
     a = make_rover(tmp_path / "a", home_lat=ground(10.0, 10.0)[0], home_lon=ground(10.0, 10.0)[1])
     b = make_rover(tmp_path / "b", id="b", home_lat=b_home[0], home_lon=b_home[1],
                    **field_corners(80, 50, sw=B_SW))
-    seen: dict[str, Any] = {}
+    rovers.start(a)
+    rovers.start(b)
+    await until(lambda: a.status()["position"] is not None and b.status()["position"] is not None, 10.0, "a fix")
+    b_says, a_says = b.local_state(), a.local_state()
+    a.on_peer_state(b_says, time.monotonic())
+    b.on_peer_state(a_says, time.monotonic())
+    a_status, b_status = a.status()["peers"], b.status()["peers"]
+    a_neighbours = a.control.neighbours(np.array([[28.0, 20.0]]), time.monotonic())[0]
+    await rovers.stop(a, b)
 
-    async def main() -> None:
-        tasks = [asyncio.create_task(r.run()) for r in (a, b)]
-        try:
-            deadline = time.monotonic() + 10.0
-            while a.status()["position"] is None or b.status()["position"] is None:
-                assert time.monotonic() < deadline, "no fix"
-                await asyncio.sleep(0.02)
-            b_says, a_says = b.local_state(), a.local_state()
-            seen["b_reported"] = (b_says.x, b_says.y)
-            a.on_peer_state(b_says, time.monotonic())
-            b.on_peer_state(a_says, time.monotonic())
-            seen["a_status"] = a.status()["peers"]
-            seen["b_status"] = b.status()["peers"]
-            seen["a_neighbours"] = a.control.neighbours(np.array([[28.0, 20.0]]), time.monotonic())[0]
-        finally:
-            for r in (a, b):
-                r.request_stop()
-            for t in tasks:
-                assert await asyncio.wait_for(t, 5.0) == 0
-
-    asyncio.run(main())
-    assert seen["b_reported"] == pytest.approx((15.0, 28.0), abs=0.05)  # B's own frame
-    [peer_b] = seen["a_status"]
+    assert (b_says.x, b_says.y) == pytest.approx((15.0, 28.0), abs=0.05)  # B's own frame
+    [peer_b] = a_status
     assert peer_b["id"] == "b" and peer_b["placed_by"] == "gps"
     assert (peer_b["position"]["x"], peer_b["position"]["y"]) == pytest.approx((30.0, 20.0), abs=0.05)
     assert peer_b["position"]["lat"] == pytest.approx(b_home[0])
-    [peer_a] = seen["b_status"]  # A at (10, 10) in its field is (-5, 18) in B's
+    [peer_a] = b_status  # A at (10, 10) in its field is (-5, 18) in B's
     assert (peer_a["position"]["x"], peer_a["position"]["y"]) == pytest.approx((-5.0, 18.0), abs=0.05)
-    assert seen["a_neighbours"].shape == (1, 1, 2)
-    np.testing.assert_allclose(seen["a_neighbours"][0, 0], (30.0, 20.0), atol=0.05)
+    assert a_neighbours.shape == (1, 1, 2)
+    np.testing.assert_allclose(a_neighbours[0, 0], (30.0, 20.0), atol=0.05)
 
 
-def test_the_planner_avoids_the_peers_true_position_not_its_reported_one(tmp_path: Path) -> None:
+def test_the_planner_avoids_the_peers_true_position_not_its_reported_one(make_rover: MakeRover) -> None:
     """One tick by hand: the peer stands right ahead on the ground, while the x/y it sends
     (from its own corners) would put it far away. The command keeps clear of where it is."""
-    rover = make_rover(tmp_path, safety_radius=2.0)
+    rover = make_rover(safety_radius=2.0)
     here = np.array([[20.0, 20.0]])
     plan = np.tile([[[2.0, 0.0]]], (1, rover.controller.config.horizon, 1))
     rover.on_peer_state(heartbeat("r2", ground_xy=(22.5, 20.0), reported=(50.0, 2.0)), time.monotonic())
@@ -106,13 +87,13 @@ def test_the_planner_avoids_the_peers_true_position_not_its_reported_one(tmp_pat
     [peer] = rover.status()["peers"]
     assert (peer["position"]["x"], peer["position"]["y"]) == pytest.approx((22.5, 20.0), abs=1e-3)
     assert rover.peers["r2"].reported == (50.0, 2.0)
-    rover.log.close()
 
 
-def test_a_peer_on_a_neighbouring_field_is_kept_but_not_pulled_onto_this_fields_edge(tmp_path: Path) -> None:
+def test_a_peer_on_a_neighbouring_field_is_kept_but_not_pulled_onto_this_fields_edge(
+        make_rover: MakeRover) -> None:
     """A rover 5 km east is listed where it is; it is no disc at this field's east edge,
     where clamping it into the field would have put it, right beside this rover."""
-    rover = make_rover(tmp_path, safety_radius=2.0)
+    rover = make_rover(safety_radius=2.0)
     far = (5060.0, 20.0)
     rover.on_peer_state(heartbeat("far", ground_xy=far, reported=(10.0, 10.0)), time.monotonic())
     rover.peers["far"].velocity = (-1.0, 0.0)  # even heading this way, it is 5 km off
@@ -123,11 +104,10 @@ def test_a_peer_on_a_neighbouring_field_is_kept_but_not_pulled_onto_this_fields_
     [peer] = rover.status()["peers"]
     assert peer["placed_by"] == "gps" and not peer["lost"]
     assert (peer["position"]["x"], peer["position"]["y"]) == pytest.approx(far, abs=0.5)
-    rover.log.close()
 
 
-def test_without_a_fix_or_a_usable_one_the_reported_position_stands(tmp_path: Path) -> None:
-    rover = make_rover(tmp_path)
+def test_without_a_fix_or_a_usable_one_the_reported_position_stands(make_rover: MakeRover) -> None:
+    rover = make_rover()
     rover.on_peer_state(heartbeat("nofix", ground_xy=(5.0, 5.0), reported=(0.0, 0.0), located=False),
                         time.monotonic())
     rover.peer_update("plain", team="blue", ck=None, position=(12.0, 7.0))  # no geo: as reported
@@ -138,7 +118,6 @@ def test_without_a_fix_or_a_usable_one_the_reported_position_stands(tmp_path: Pa
     for pid, xy in (("plain", (12.0, 7.0)), ("bad", (3.0, 4.0)), ("pole", (3.0, 4.0))):
         assert peers[pid]["placed_by"] == "reported"
         assert (peers[pid]["position"]["x"], peers[pid]["position"]["y"]) == xy
-    rover.log.close()
 
 
 def test_the_projection_is_the_fields_own() -> None:

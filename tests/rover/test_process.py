@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import signal
 import sqlite3
 import time
@@ -11,33 +10,19 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from rover_agent.state import StateStore
-from tests.rover.daemon_helpers import Daemons, corner_drawing, field_corners, read_status, wait_for
+from rover_agent.testing import drawing, wait_for
+from tests.conftest import read_status
+from tests.rover.conftest import Daemons, drop, field_flags
 
 FIELD_W, FIELD_H = 60.0, 40.0
-
-
-def field_flags() -> list[str]:
-    out = []
-    for k, v in field_corners(FIELD_W, FIELD_H).items():
-        out += [f"--{k.replace('_', '-')}", repr(v)]
-    return out
-
-
-def drop_in_inbox(state_dir: Path, name: str, body: dict[str, object]) -> Path:
-    inbox = state_dir / "inbox"
-    inbox.mkdir(exist_ok=True)
-    tmp = inbox / f".{name}.tmp"
-    tmp.write_text(json.dumps(body))
-    final = inbox / f"{name}.json"
-    os.replace(tmp, final)
-    return final
 
 
 def test_sigterm_exits_0_within_2_s_with_json_logs(daemons: Daemons, tmp_path: Path) -> None:
     st = tmp_path / "st"
     target = tmp_path / "t.json"
-    target.write_text(json.dumps(corner_drawing()))
+    target.write_text(json.dumps(drawing()))
     proc = daemons.start("--state-dir", str(st), "--target-file", str(target), "--log-format", "json")
     wait_for(lambda: (s := read_status(st)) and s["safety"]["action"] == "drive", 15, "the rover driving")
     t0 = time.monotonic()
@@ -63,10 +48,10 @@ def test_second_daemon_on_the_same_state_dir_is_refused(daemons: Daemons, tmp_pa
 def test_kill_9_right_after_a_target_change_keeps_target_and_version(daemons: Daemons, tmp_path: Path) -> None:
     st = tmp_path / "st"
     first = tmp_path / "first.json"
-    first.write_text(json.dumps(corner_drawing(corner="ne")))
+    first.write_text(json.dumps(drawing("ne")))
     proc = daemons.start("--state-dir", str(st), "--target-file", str(first))
     wait_for(lambda: (s := read_status(st)) and s["target"]["version"] == 1, 15, "first target")
-    dropped = drop_in_inbox(st, "change", {"grid": {"width": 3, "height": 2, "data": [0, 0, 5, 0, 0, 1]}})
+    dropped = drop(st, "change.json", {"grid": {"width": 3, "height": 2, "data": [0, 0, 5, 0, 0, 1]}})
     wait_for(lambda: not dropped.exists(), 10, "the change acknowledged", interval=0.002)
     proc.send_signal(signal.SIGKILL)  # immediately after the acknowledgement
     proc.wait(timeout=5)
@@ -92,9 +77,9 @@ def test_rover_covers_the_drawn_corner_and_stays_in_the_field(daemons: Daemons, 
     """About 80 simulated seconds on a 60 m x 40 m field, run 10x faster than real time."""
     st = tmp_path / "st"
     target = tmp_path / "ne.json"
-    target.write_text(json.dumps(corner_drawing(corner="ne")))
+    target.write_text(json.dumps(drawing("ne")))
     proc = daemons.start(
-        "--state-dir", str(st), "--target-file", str(target), *field_flags(),
+        "--state-dir", str(st), "--target-file", str(target), *field_flags(FIELD_W, FIELD_H),
         "--sim-time-scale", "10", "--control-rate-hz", "20", "--trajectory-hz", "10",
     )
     wait_for(lambda: (s := read_status(st)) and s["safety"]["action"] == "drive", 15, "driving")

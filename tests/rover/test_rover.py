@@ -1,4 +1,4 @@
-"""The daemon's Rover in one process with the real SimDriver: commands, faults, peers, resets."""
+"""The Rover in one process with the real SimDriver: commands, faults, peers, resets."""
 
 from __future__ import annotations
 
@@ -6,216 +6,173 @@ import asyncio
 import json
 import math
 import time
-from collections.abc import Awaitable, Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from tests.rover.daemon_helpers import corner_drawing, field_corners
+import pytest
 
-from rover_agent.config import RoverConfig
+from rover_agent.rover import Rover
+from rover_agent.testing import drawing
 from rover_agent.vocabulary import Version
-from rover_agent.rover import Rover, make_driver
-
-
-def make_rover(tmp_path: Path, **overrides: Any) -> Rover:
-    settings: dict[str, Any] = dict(
-        id="r1", team="blue", state_dir=tmp_path, control_rate_hz=20, sim_time_scale=10.0, **field_corners(60, 40)
-    )
-    settings.update(overrides)
-    config = RoverConfig(**settings)
-    return Rover(config, make_driver(config), tmp_path)
-
-
-async def until(predicate: Callable[[], bool], timeout: float, what: str) -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        await asyncio.sleep(0.02)
-
-
-def with_rover(tmp_path: Path, body: Callable[[Rover], Awaitable[None]], **overrides: Any) -> Rover:
-    rover = make_rover(tmp_path, **overrides)
-
-    async def main() -> None:
-        task = asyncio.create_task(rover.run())
-        try:
-            await body(rover)
-        finally:
-            rover.request_stop()
-            assert await asyncio.wait_for(task, 3.0) == 0
-
-    asyncio.run(main())
-    return rover
+from tests.conftest import RunningRovers, until
+from tests.rover.conftest import MakeRover
 
 
 def reason(rover: Rover) -> str:
     return rover.status()["safety"]["reason"]
 
 
-def test_no_target_holds_then_target_drives(tmp_path: Path) -> None:
-    async def body(rover: Rover) -> None:
-        await until(lambda: reason(rover) == "no target", 2.0, "hold without a target")
-        result = await rover.apply_target(corner_drawing())
-        assert result.applied and result.version == 1
-        await until(lambda: reason(rover) == "following the controller", 2.0, "driving")
-        assert json.loads((tmp_path / "state.json").read_text())["target"]["version"] == 1
-        other = await rover.apply_target({**corner_drawing(), "team": "red"})
-        assert not other.applied and "team" in other.reason
-        old = await rover.apply_target(corner_drawing(corner="sw"), version=Version(1, rover.config.id))
-        assert not old.applied and rover.status()["target"]["version"] == 1
-
-    with_rover(tmp_path, body)
+@pytest.mark.asyncio
+async def test_no_target_holds_then_target_drives(rover: Rover, tmp_path: Path) -> None:
+    await until(lambda: reason(rover) == "no target", 2.0, "hold without a target")
+    result = await rover.apply_target(drawing())
+    assert result.applied and result.version == 1
+    await until(lambda: reason(rover) == "following the controller", 2.0, "driving")
+    assert json.loads((tmp_path / "state.json").read_text())["target"]["version"] == 1
+    other = await rover.apply_target({**drawing(), "team": "red"})
+    assert not other.applied and "team" in other.reason
+    old = await rover.apply_target(drawing("sw"), version=Version(1, rover.config.id))
+    assert not old.applied and rover.status()["target"]["version"] == 1
 
 
-def test_stop_recall_resume(tmp_path: Path) -> None:
-    async def body(rover: Rover) -> None:
-        await rover.apply_target(corner_drawing())
-        await until(lambda: (rover.status()["speed"] or 0) > 1.0, 3.0, "moving")
-        assert (await rover.command("stop")).applied
-        await until(lambda: rover.status()["speed"] < 0.05, 1.0, "stopped")
-        assert rover.status()["command"] == "stop" and reason(rover) == "stopped by operator"
-        assert (await rover.command("recall")).applied
-        home = rover.limits.home
-        await until(lambda: reason(rover) == "recalled: at home", 5.0, "back home")
-        pos = rover.status()["position"]
-        assert math.hypot(pos["x"] - home[0], pos["y"] - home[1]) <= rover.config.home_tolerance_m + 0.5
-        stale = await rover.command("resume", version=Version(1, rover.config.id))
-        assert not stale.applied and rover.status()["command"] == "recall"
-        assert (await rover.command("resume")).applied
-        await until(lambda: reason(rover) == "following the controller", 1.0, "driving again")
-        saved = json.loads((tmp_path / "state.json").read_text())["command"]
-        assert saved["kind"] == "run" and saved["version"] == 3
-
-    with_rover(tmp_path, body)
+@pytest.mark.asyncio
+async def test_stop_recall_resume(rover: Rover, tmp_path: Path) -> None:
+    await rover.apply_target(drawing())
+    await until(lambda: (rover.status()["speed"] or 0) > 1.0, 3.0, "moving")
+    assert (await rover.command("stop")).applied
+    await until(lambda: rover.status()["speed"] < 0.05, 1.0, "stopped")
+    assert rover.status()["command"] == "stop" and reason(rover) == "stopped by operator"
+    assert (await rover.command("recall")).applied
+    home = rover.limits.home
+    await until(lambda: reason(rover) == "recalled: at home", 5.0, "back home")
+    pos = rover.status()["position"]
+    assert math.hypot(pos["x"] - home[0], pos["y"] - home[1]) <= rover.config.home_tolerance_m + 0.5
+    stale = await rover.command("resume", version=Version(1, rover.config.id))
+    assert not stale.applied and rover.status()["command"] == "recall"
+    assert (await rover.command("resume")).applied
+    await until(lambda: reason(rover) == "following the controller", 1.0, "driving again")
+    saved = json.loads((tmp_path / "state.json").read_text())["command"]
+    assert saved["kind"] == "run" and saved["version"] == 3
 
 
-def test_exception_in_a_tick_is_counted_and_holds_then_recovers(tmp_path: Path) -> None:
-    async def body(rover: Rover) -> None:
-        await rover.apply_target(corner_drawing())
-        await until(lambda: reason(rover) == "following the controller", 2.0, "driving")
-        real_plan = rover.controller.plan
-        failures = {"left": 10}
+@pytest.mark.asyncio
+async def test_exception_in_a_tick_is_counted_and_holds_then_recovers(rover: Rover) -> None:
+    await rover.apply_target(drawing())
+    await until(lambda: reason(rover) == "following the controller", 2.0, "driving")
+    real_plan = rover.controller.plan
+    failures = {"left": 10}
 
-        def flaky(*args: Any, **kw: Any) -> Any:
-            if failures["left"] > 0:
-                failures["left"] -= 1
-                raise RuntimeError("injected")
-            return real_plan(*args, **kw)
+    def flaky(*args: Any, **kw: Any) -> Any:
+        if failures["left"] > 0:
+            failures["left"] -= 1
+            raise RuntimeError("injected")
+        return real_plan(*args, **kw)
 
-        rover.controller.plan = flaky  # type: ignore[method-assign]
-        await until(lambda: reason(rover) == "control error: RuntimeError", 1.0, "hold on error")
-        await until(lambda: reason(rover) == "following the controller", 2.0, "recovery")
-        assert rover.status()["loop"]["errors"] == 10
-
-    with_rover(tmp_path, body)
+    rover.controller.plan = flaky  # type: ignore[method-assign]
+    await until(lambda: reason(rover) == "control error: RuntimeError", 1.0, "hold on error")
+    await until(lambda: reason(rover) == "following the controller", 2.0, "recovery")
+    assert rover.status()["loop"]["errors"] == 10
 
 
-def test_stale_telemetry_holds_until_the_driver_is_back(tmp_path: Path) -> None:
-    async def body(rover: Rover) -> None:
-        await rover.apply_target(corner_drawing())
-        await until(lambda: rover.status()["link"] == "up" and reason(rover) == "following the controller", 2.0, "driving")
-        physics = rover.driver._task  # type: ignore[attr-defined]
-        physics.cancel()  # the vehicle goes silent
-        await until(lambda: reason(rover) == "telemetry stale", 2.0, "hold on stale telemetry")
-        assert rover.status()["link"] == "down"
-        await rover.driver.connect()
-        await until(lambda: reason(rover) == "following the controller", 2.0, "recovery")
-
-    with_rover(tmp_path, body)
+@pytest.mark.asyncio
+async def test_stale_telemetry_holds_until_the_driver_is_back(rover: Rover) -> None:
+    await rover.apply_target(drawing())
+    await until(lambda: rover.status()["link"] == "up" and reason(rover) == "following the controller", 2.0, "driving")
+    physics = rover.driver._task  # type: ignore[attr-defined]
+    physics.cancel()  # the vehicle goes silent
+    await until(lambda: reason(rover) == "telemetry stale", 2.0, "hold on stale telemetry")
+    assert rover.status()["link"] == "down"
+    await rover.driver.connect()
+    await until(lambda: reason(rover) == "following the controller", 2.0, "recovery")
 
 
-def test_team_coverage_uses_fresh_teammates_only(tmp_path: Path) -> None:
-    async def body(rover: Rover) -> None:
-        await rover.apply_target(corner_drawing())
-        await until(lambda: rover.control.own_ck() is not None, 2.0, "own coverage")
-        ck = rover.control.own_ck()
-        now = time.monotonic()
-        rover.peer_update("r2", team="blue", ck=ck, target_version=Version(1, ""), position=(10.0, 10.0))
-        rover.peer_update("r3", team="blue", ck=ck, target_version=Version(1, ""), stamp=now - 120.0)  # silent > dropout
-        rover.peer_update("r4", team="red", ck=ck, target_version=Version(1, ""))  # other team
-        rover.peer_update("r5", team="blue", ck=ck, target_version=Version(0, ""))  # older target
-        await until(lambda: rover.status()["team_size"] == 2, 1.0, "team of two")
-        peers = {p["id"]: p for p in rover.status()["peers"]}
-        assert peers["r3"]["lost"] and not peers["r2"]["lost"]
-        assert peers["r2"]["position"]["x"] == 10.0 and "lat" in peers["r2"]["position"]
-
-    with_rover(tmp_path, body, dropout_s=60.0)
-
-
-def test_target_change_resets_coverage_and_metric_max(tmp_path: Path) -> None:
-    async def body(rover: Rover) -> None:
-        await rover.apply_target(corner_drawing())
-        await until(lambda: rover.control.coverage_duration > 5.0, 3.0, "coverage building up")
-        await until(lambda: (rover.status()["metric"]["normalized"] or 1.0) < 0.95, 3.0, "metric falling")
-        await rover.apply_target(corner_drawing(corner="sw"))
-        assert rover.control.coverage_duration == 0.0
-        assert rover.status()["metric"]["normalized"] is None
-        await until(lambda: rover.status()["metric"]["normalized"] is not None, 1.0, "metric restarted")
-        assert rover.control.coverage_duration < 2.0
-
-    with_rover(tmp_path, body)
+@pytest.mark.asyncio
+async def test_team_coverage_uses_fresh_teammates_only(make_rover: MakeRover, rovers: RunningRovers) -> None:
+    rover = rovers.start(make_rover(dropout_s=60.0), stop_within=3.0)
+    await rover.apply_target(drawing())
+    await until(lambda: rover.control.own_ck() is not None, 2.0, "own coverage")
+    ck = rover.control.own_ck()
+    now = time.monotonic()
+    rover.peer_update("r2", team="blue", ck=ck, target_version=Version(1, ""), position=(10.0, 10.0))
+    rover.peer_update("r3", team="blue", ck=ck, target_version=Version(1, ""), stamp=now - 120.0)  # silent > dropout
+    rover.peer_update("r4", team="red", ck=ck, target_version=Version(1, ""))  # other team
+    rover.peer_update("r5", team="blue", ck=ck, target_version=Version(0, ""))  # older target
+    await until(lambda: rover.status()["team_size"] == 2, 1.0, "team of two")
+    peers = {p["id"]: p for p in rover.status()["peers"]}
+    assert peers["r3"]["lost"] and not peers["r2"]["lost"]
+    assert peers["r2"]["position"]["x"] == 10.0 and "lat" in peers["r2"]["position"]
 
 
-def test_markers_persist_and_change_the_target(tmp_path: Path) -> None:
-    async def body(rover: Rover) -> None:
-        await rover.apply_target(corner_drawing())
-        before = np.array(rover.phik)
-        added = await rover.add_marker("dd", 45.0, 30.0, marker_id="dd1")
-        assert added.applied and rover.phik is not None
-        assert not np.allclose(before, rover.phik)
-        assert (await rover.remove_marker("dd1")).applied and rover.phik is not None
-        assert np.allclose(before, rover.phik)
-        await rover.add_marker("ee", 10.0, 10.0, marker_id="ee1")
+@pytest.mark.asyncio
+async def test_target_change_resets_coverage_and_metric_max(rover: Rover) -> None:
+    await rover.apply_target(drawing())
+    await until(lambda: rover.control.coverage_duration > 5.0, 3.0, "coverage building up")
+    await until(lambda: (rover.status()["metric"]["normalized"] or 1.0) < 0.95, 3.0, "metric falling")
+    await rover.apply_target(drawing("sw"))
+    assert rover.control.coverage_duration == 0.0
+    assert rover.status()["metric"]["normalized"] is None
+    await until(lambda: rover.status()["metric"]["normalized"] is not None, 1.0, "metric restarted")
+    assert rover.control.coverage_duration < 2.0
 
-    with_rover(tmp_path, body)
-    again = make_rover(tmp_path)
+
+@pytest.mark.asyncio
+async def test_markers_persist_and_change_the_target(rover: Rover, rovers: RunningRovers,
+                                                     make_rover: MakeRover) -> None:
+    await rover.apply_target(drawing())
+    before = np.array(rover.phik)
+    added = await rover.add_marker("dd", 45.0, 30.0, marker_id="dd1")
+    assert added.applied and rover.phik is not None
+    assert not np.allclose(before, rover.phik)
+    assert (await rover.remove_marker("dd1")).applied and rover.phik is not None
+    assert np.allclose(before, rover.phik)
+    await rover.add_marker("ee", 10.0, 10.0, marker_id="ee1")
+    await rovers.stop(rover)
+
+    again = make_rover()
     assert [m.id for m in again.state.live_markers] == ["ee1"] and again.state.markers_version.counter == 3
     assert [m.id for m in again.state.markers if m.removed] == ["dd1"]  # the removal is kept as a tombstone
-    again.log.close()
 
 
-def test_geofence_holds_a_rover_pushed_at_the_wall(tmp_path: Path) -> None:
+@pytest.mark.asyncio
+async def test_geofence_holds_a_rover_pushed_at_the_wall(rover: Rover, rovers: RunningRovers) -> None:
     """A controller that only ever says 'north-east, full speed' still leaves the rover inside."""
     xs: list[tuple[float, float]] = []
+    H = rover.config.horizon
 
-    async def body(rover: Rover) -> None:
-        H = rover.config.horizon
+    def push(*args: Any, **kw: Any) -> Any:
+        return np.tile(np.array([1.5, 1.5]), (1, H, 1))
 
-        def push(*args: Any, **kw: Any) -> Any:
-            return np.tile(np.array([1.5, 1.5]), (1, H, 1))
+    rover.controller.plan = push  # type: ignore[method-assign]
+    await rover.apply_target(drawing())
+    deadline = time.monotonic() + 4.0  # 40 simulated seconds: ~85 m of driving if unchecked
+    while time.monotonic() < deadline:
+        pos = rover.status()["position"]
+        if pos:
+            xs.append((pos["x"], pos["y"]))
+        await asyncio.sleep(0.02)
+    await rovers.stop(rover)
 
-        rover.controller.plan = push  # type: ignore[method-assign]
-        await rover.apply_target(corner_drawing())
-        deadline = time.monotonic() + 4.0  # 40 simulated seconds: ~85 m of driving if unchecked
-        while time.monotonic() < deadline:
-            pos = rover.status()["position"]
-            if pos:
-                xs.append((pos["x"], pos["y"]))
-            await asyncio.sleep(0.02)
-
-    rover = with_rover(tmp_path, body)
     L1, L2 = rover.field.lengths
     p = np.array(xs)
     assert p[:, 0].max() <= L1 + 0.25 and p[:, 1].max() <= L2 + 0.25
     assert p[-1, 0] > L1 - 1.0 and p[-1, 1] > L2 - 1.0  # it did get pushed into the corner
 
 
-def test_rover_found_outside_is_driven_back_in(tmp_path: Path) -> None:
-    async def body(rover: Rover) -> None:
-        await rover.apply_target(corner_drawing())
-        await until(lambda: reason(rover) == "following the controller", 2.0, "driving")
-        L1, _ = rover.field.lengths
-        rover.driver.model.east = L1 + 8.0  # type: ignore[attr-defined]  # e.g. towed out, or a GPS jump
-        await until(lambda: reason(rover) == "outside the field: returning", 1.0, "recovery mode")
-        await until(lambda: reason(rover) == "following the controller", 4.0, "back inside")
-        assert rover.status()["position"]["x"] <= L1 + 0.25
-
-    with_rover(tmp_path, body)
+@pytest.mark.asyncio
+async def test_rover_found_outside_is_driven_back_in(rover: Rover) -> None:
+    await rover.apply_target(drawing())
+    await until(lambda: reason(rover) == "following the controller", 2.0, "driving")
+    L1, _ = rover.field.lengths
+    rover.driver.model.east = L1 + 8.0  # type: ignore[attr-defined]  # e.g. towed out, or a GPS jump
+    await until(lambda: reason(rover) == "outside the field: returning", 1.0, "recovery mode")
+    await until(lambda: reason(rover) == "following the controller", 4.0, "back inside")
+    assert rover.status()["position"]["x"] <= L1 + 0.25
 
 
-def test_a_failing_critical_task_is_counted_holds_and_is_restarted(tmp_path: Path) -> None:
+@pytest.mark.asyncio
+async def test_a_failing_critical_task_is_counted_holds_and_is_restarted(make_rover: MakeRover,
+                                                                         rovers: RunningRovers) -> None:
     runs = {"n": 0}
 
     async def flaky_link() -> None:
@@ -225,32 +182,24 @@ def test_a_failing_critical_task_is_counted_holds_and_is_restarted(tmp_path: Pat
             raise ConnectionError("injected")
         await asyncio.Event().wait()
 
-    rover = make_rover(tmp_path)
+    rover = make_rover()
     rover.add_task("uplink", flaky_link, critical=True)
-
-    async def main() -> None:
-        task = asyncio.create_task(rover.run())
-        await rover.apply_target(corner_drawing())
-        await until(lambda: reason(rover) == "following the controller", 2.0, "driving")
-        await until(lambda: reason(rover) == "fault: uplink", 2.0, "hold while the task is down")
-        assert rover.status()["faults"] == {"task:uplink": 1}
-        await until(lambda: reason(rover) == "following the controller", 2.0, "recovery after restart")
-        assert runs["n"] == 2
-        rover.request_stop()
-        assert await asyncio.wait_for(task, 3.0) == 0
-
-    asyncio.run(main())
+    rovers.start(rover, stop_within=3.0)
+    await rover.apply_target(drawing())
+    await until(lambda: reason(rover) == "following the controller", 2.0, "driving")
+    await until(lambda: reason(rover) == "fault: uplink", 2.0, "hold while the task is down")
+    assert rover.status()["faults"] == {"task:uplink": 1}
+    await until(lambda: reason(rover) == "following the controller", 2.0, "recovery after restart")
+    assert runs["n"] == 2
 
 
-def test_inbox_applies_commands_and_sets_bad_files_aside(tmp_path: Path) -> None:
-    async def body(rover: Rover) -> None:
-        inbox = tmp_path / "inbox"
-        await until(inbox.exists, 2.0, "inbox created")
-        (inbox / "a.json").write_text(json.dumps({"command": "stop"}))
-        (inbox / "b.json").write_text(json.dumps({"command": "dance"}))
-        (inbox / "c.json").write_text("{broken")
-        await until(lambda: not list(inbox.glob("*.json")), 2.0, "inbox drained")
-        assert rover.status()["command"] == "stop"
-        assert sorted(p.name for p in inbox.iterdir()) == ["b.rejected", "c.rejected"]
-
-    with_rover(tmp_path, body)
+@pytest.mark.asyncio
+async def test_inbox_applies_commands_and_sets_bad_files_aside(rover: Rover, tmp_path: Path) -> None:
+    inbox = tmp_path / "inbox"
+    await until(inbox.exists, 2.0, "inbox created")
+    (inbox / "a.json").write_text(json.dumps({"command": "stop"}))
+    (inbox / "b.json").write_text(json.dumps({"command": "dance"}))
+    (inbox / "c.json").write_text("{broken")
+    await until(lambda: not list(inbox.glob("*.json")), 2.0, "inbox drained")
+    assert rover.status()["command"] == "stop"
+    assert sorted(p.name for p in inbox.iterdir()) == ["b.rejected", "c.rejected"]

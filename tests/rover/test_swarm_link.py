@@ -1,11 +1,8 @@
-"""The Rover as the gossip layer's host, in one process: what it adopts, what it refuses,
+"""The Rover as the gossip layer's host (``rover.link``), in one process: what it adopts, what it refuses,
 what it keeps across a restart, and the one-line refusal of an unauthenticated swarm."""
 
 from __future__ import annotations
 
-import asyncio
-import subprocess
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -21,149 +18,126 @@ from rover_agent.comms.wire import (
     MarkerMsg,
     StateMsg,
     TargetMsg,
-    Version,
 )
-from rover_agent.config import RoverConfig
-from rover_agent.rover import Rover, make_driver
 from rover_agent.safety import CommandState, apply_command
-
 from rover_agent.testing import drawing
+from rover_agent.vocabulary import Version
+from tests.conftest import run_cli
+from tests.rover.conftest import MakeRover
 
 TEAM = "blue"
 
 
-def make_rover(tmp_path: Path, **overrides: Any) -> Rover:
-    settings: dict[str, Any] = dict(id="r1", team=TEAM, state_dir=tmp_path, gossip="off")
-    settings.update(overrides)
-    tmp_path.mkdir(parents=True, exist_ok=True)
-    config = RoverConfig(**settings)
-    return Rover(config, make_driver(config), tmp_path)
-
-
-def run(coro: Any) -> Any:
-    return asyncio.run(coro)
+@pytest.fixture
+def rover_settings() -> dict[str, Any]:
+    """The daemon's defaults (its demonstration field), alone: no gossip endpoint."""
+    return dict(id="r1", team=TEAM, gossip="off")
 
 
 def command(action: CommandAction, counter: int, origin: str) -> CommandMsg:
     return CommandMsg(sender=origin, team=TEAM, version=Version(counter, origin), action=action)
 
 
-def test_stop_is_never_lost_to_a_concurrent_resume(tmp_path: Path) -> None:
-    rover = make_rover(tmp_path)
-    try:
-        assert run(rover.on_command(command(CommandAction.STOP, 4, "a")))
-        # Issued concurrently (same counter) by a rover whose id sorts higher: STOP still wins.
-        assert not run(rover.on_command(command(CommandAction.RESUME, 4, "zz")))
-        assert rover.state.command.kind == "stop"
-        # A RESUME issued after seeing the STOP (higher counter) does resume.
-        assert run(rover.on_command(command(CommandAction.RESUME, 5, "zz")))
-        assert rover.state.command.kind == "run"
-        msg = rover.current_command()
-        assert msg is not None and msg.order == (5, int(CommandAction.RESUME), "zz")
-    finally:
-        rover.log.close()
+@pytest.mark.asyncio
+async def test_stop_is_never_lost_to_a_concurrent_resume(make_rover: MakeRover) -> None:
+    rover = make_rover()
+    assert await rover.on_command(command(CommandAction.STOP, 4, "a"))
+    # Issued concurrently (same counter) by a rover whose id sorts higher: STOP still wins.
+    assert not await rover.on_command(command(CommandAction.RESUME, 4, "zz"))
+    assert rover.state.command.kind == "stop"
+    # A RESUME issued after seeing the STOP (higher counter) does resume.
+    assert await rover.on_command(command(CommandAction.RESUME, 5, "zz"))
+    assert rover.state.command.kind == "run"
+    msg = rover.current_command()
+    assert msg is not None and msg.order == (5, int(CommandAction.RESUME), "zz")
     # The same order in the safety layer, with no messages involved.
     stop = CommandState("stop", 4, "a")
     assert apply_command(stop, "resume", 4, "zz") is None
     assert apply_command(CommandState("run", 4, "zz"), "stop", 4, "a") == stop
 
 
-def test_a_gossiped_target_is_adopted_from_coefficients_and_survives_restart(tmp_path: Path) -> None:
+@pytest.mark.asyncio
+async def test_a_gossiped_target_is_adopted_from_coefficients_and_survives_restart(tmp_path: Path,
+                                                                                 make_rover: MakeRover) -> None:
     origin = make_rover(tmp_path / "origin", id="r0")
     rover = make_rover(tmp_path / "r1")
-    try:
-        result = run(origin.apply_target(drawing("ne")))
-        assert result.applied and (result.version, result.origin) == (1, "r0")
-        msg = origin.current_target()
-        assert msg is not None and msg.version == Version(1, "r0") and len(msg.phik) == 100
-        assert run(rover.on_target(msg))
-        assert rover.state.target is not None and rover.state.target.kind == "coefficients"
-        assert rover.state.target.source == "gossip:r0"
-        assert np.allclose(rover.phik, origin.phik, atol=1e-5)  # float32 on the wire
-        assert not run(rover.on_target(msg))  # not newer: ignored
-        # An operator change on this rover takes the next Lamport version after the adopted one.
-        assert run(rover.apply_target(drawing("sw"))).version == 2
-    finally:
-        origin.log.close()
-        rover.log.close()
+    result = await origin.apply_target(drawing("ne"))
+    assert result.applied and (result.version, result.origin) == (1, "r0")
+    msg = origin.current_target()
+    assert msg is not None and msg.version == Version(1, "r0") and len(msg.phik) == 100
+    assert await rover.on_target(msg)
+    assert rover.state.target is not None and rover.state.target.kind == "coefficients"
+    assert rover.state.target.source == "gossip:r0"
+    assert np.allclose(rover.phik, origin.phik, atol=1e-5)  # float32 on the wire
+    assert not await rover.on_target(msg)  # not newer: ignored
+    # An operator change on this rover takes the next Lamport version after the adopted one.
+    assert (await rover.apply_target(drawing("sw"))).version == 2
+    origin.log.close()
+    rover.log.close()
     again = make_rover(tmp_path / "origin", id="r0")
-    try:
-        assert again.state.target is not None and again.state.target.kind == "drawing"  # the grid as drawn
-        assert again.current_target() == msg
-    finally:
-        again.log.close()
+    assert again.state.target is not None and again.state.target.kind == "drawing"  # the grid as drawn
+    assert again.current_target() == msg
 
 
-def test_targets_for_another_basis_or_field_are_refused(tmp_path: Path) -> None:
-    rover = make_rover(tmp_path)
-    try:
-        L = rover.field.lengths
-        wrong_k = TargetMsg(sender="r0", team=TEAM, version=Version(1, "r0"), K=8, lengths=L, phik=(0.1,) * 64)
-        wrong_field = TargetMsg(sender="r0", team=TEAM, version=Version(1, "r0"), K=10, lengths=(L[0] * 2, L[1]),
-                                phik=(0.1,) * 100)
-        assert not run(rover.on_target(wrong_k)) and not run(rover.on_target(wrong_field))
-        assert rover.state.target is None and rover.status()["gossip"] == {"enabled": False}
-        assert rover.swarm_counts["target_mismatch"] == 2
-        cleared = TargetMsg(sender="r0", team=TEAM, version=Version(3, "r0"), K=10, lengths=L, cleared=True)
-        assert run(rover.on_target(cleared)) and rover.state.target_version == Version(3, "r0")
-        assert rover.current_target() is not None and rover.current_target().cleared  # type: ignore[union-attr]
-    finally:
-        rover.log.close()
+@pytest.mark.asyncio
+async def test_targets_for_another_basis_or_field_are_refused(make_rover: MakeRover) -> None:
+    rover = make_rover()
+    L = rover.field.lengths
+    wrong_k = TargetMsg(sender="r0", team=TEAM, version=Version(1, "r0"), K=8, lengths=L, phik=(0.1,) * 64)
+    wrong_field = TargetMsg(sender="r0", team=TEAM, version=Version(1, "r0"), K=10, lengths=(L[0] * 2, L[1]),
+                            phik=(0.1,) * 100)
+    assert not await rover.on_target(wrong_k) and not await rover.on_target(wrong_field)
+    assert rover.state.target is None and rover.status()["gossip"] == {"enabled": False}
+    assert rover.swarm_counts["target_mismatch"] == 2
+    cleared = TargetMsg(sender="r0", team=TEAM, version=Version(3, "r0"), K=10, lengths=L, cleared=True)
+    assert await rover.on_target(cleared) and rover.state.target_version == Version(3, "r0")
+    assert rover.current_target() is not None and rover.current_target().cleared  # type: ignore[union-attr]
 
 
-def test_marker_tombstones_outrank_older_adds(tmp_path: Path) -> None:
-    rover = make_rover(tmp_path)
-    try:
-        add = MarkerMsg(sender="r0", team=TEAM, version=Version(2, "r0"), action=MarkerAction.ADD, id="m1",
-                        kind="dd", x=20.0, y=20.0)
-        remove = MarkerMsg(sender="r2", team=TEAM, version=Version(3, "r2"), action=MarkerAction.REMOVE, id="m1")
-        assert run(rover.on_marker(remove))  # the removal arrives first
-        assert not run(rover.on_marker(add))  # the older add must not bring it back
-        assert rover.state.live_markers == () and [m.version for m in rover.current_markers()] == [Version(3, "r2")]
-        readd = MarkerMsg(sender="r0", team=TEAM, version=Version(4, "r0"), action=MarkerAction.ADD, id="m1",
-                          kind="ee", x=30.0, y=20.0)
-        assert run(rover.on_marker(readd)) and [m.kind for m in rover.state.live_markers] == ["ee"]
-        # A local marker takes the next version after every marker version known.
-        assert run(rover.add_marker("dd", 10.0, 10.0)).version == 5
-    finally:
-        rover.log.close()
+@pytest.mark.asyncio
+async def test_marker_tombstones_outrank_older_adds(make_rover: MakeRover) -> None:
+    rover = make_rover()
+    add = MarkerMsg(sender="r0", team=TEAM, version=Version(2, "r0"), action=MarkerAction.ADD, id="m1",
+                    kind="dd", x=20.0, y=20.0)
+    remove = MarkerMsg(sender="r2", team=TEAM, version=Version(3, "r2"), action=MarkerAction.REMOVE, id="m1")
+    assert await rover.on_marker(remove)  # the removal arrives first
+    assert not await rover.on_marker(add)  # the older add must not bring it back
+    assert rover.state.live_markers == () and [m.version for m in rover.current_markers()] == [Version(3, "r2")]
+    readd = MarkerMsg(sender="r0", team=TEAM, version=Version(4, "r0"), action=MarkerAction.ADD, id="m1",
+                      kind="ee", x=30.0, y=20.0)
+    assert await rover.on_marker(readd) and [m.kind for m in rover.state.live_markers] == ["ee"]
+    # A local marker takes the next version after every marker version known.
+    assert (await rover.add_marker("dd", 10.0, 10.0)).version == 5
 
 
-def test_peer_states_feed_fusion_forecast_and_status(tmp_path: Path) -> None:
-    rover = make_rover(tmp_path, dropout_s=5.0)
-    try:
-        run(rover.apply_target(drawing("ne")))
-        tv = rover.state.target_version
-        now = time.monotonic()
-        ck = tuple(float(v) for v in np.full(100, 0.01))
-        mate = StateMsg(sender="r2", team=TEAM, role="explorer", x=10.0, y=20.0, lat=40.0801, lon=-88.2199, vx=1.0,
-                        vy=0.0, battery=0.8, mode="drive", target_version=tv, coverage_s=30.0, K=10, ck=ck)
-        other_team = StateMsg(sender="x9", team="red", x=5.0, y=5.0, target_version=tv, K=10, ck=ck)
-        stale_target = StateMsg(sender="r3", team=TEAM, x=5.0, y=5.0, target_version=next_version(tv, "r3"),
-                                K=10, ck=ck)
-        for m in (mate, other_team, stale_target):
-            rover.on_peer_state(m, now)
-        own = np.zeros((10, 10))
+@pytest.mark.asyncio
+async def test_peer_states_feed_fusion_forecast_and_status(make_rover: MakeRover) -> None:
+    rover = make_rover(dropout_s=5.0)
+    await rover.apply_target(drawing("ne"))
+    tv = rover.state.target_version
+    now = time.monotonic()
+    ck = tuple(float(v) for v in np.full(100, 0.01))
+    mate = StateMsg(sender="r2", team=TEAM, role="explorer", x=10.0, y=20.0, lat=40.0801, lon=-88.2199, vx=1.0,
+                    vy=0.0, battery=0.8, mode="drive", target_version=tv, coverage_s=30.0, K=10, ck=ck)
+    other_team = StateMsg(sender="x9", team="red", x=5.0, y=5.0, target_version=tv, K=10, ck=ck)
+    stale_target = StateMsg(sender="r3", team=TEAM, x=5.0, y=5.0, target_version=next_version(tv, "r3"),
+                            K=10, ck=ck)
+    for m in (mate, other_team, stale_target):
+        rover.on_peer_state(m, now)
+    own = np.zeros((10, 10))
 
-        def team_size(at: float) -> int:
-            return int(rover.peers.team_view(own, at, tv).size[0])
+    def team_size(at: float) -> int:
+        return int(rover.peers.team_view(own, at, tv).size[0])
 
-        view = rover.peers.team_view(own, now + 1.0, tv)
-        assert team_size(now + 1.0) == 2 and np.allclose(view.ck[0], np.array(ck).reshape(10, 10) / 2)
-        assert view.forecast is not None and view.forecast[0].shape == (10, 10)
-        assert team_size(now + 10.0) == 1  # silent > dropout: out of fusion
-        rover.on_peer_lost("r2")  # what gossip says once it is silent > dropout
-        assert team_size(now + 1.0) == 1
-        assert {p["id"]: p["lost"] for p in rover.status()["peers"]} == {"r2": True, "r3": False, "x9": False}
-        rover.on_peer_state(mate, now + 10.0)  # heard again: back in
-        assert team_size(now + 10.5) == 2
-    finally:
-        rover.log.close()
-
-
-def _cli(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "rover_agent.cli", "run", *args], capture_output=True, text=True,
-                          timeout=60)
+    view = rover.peers.team_view(own, now + 1.0, tv)
+    assert team_size(now + 1.0) == 2 and np.allclose(view.ck[0], np.array(ck).reshape(10, 10) / 2)
+    assert view.forecast is not None and view.forecast[0].shape == (10, 10)
+    assert team_size(now + 10.0) == 1  # silent > dropout: out of fusion
+    rover.on_peer_lost("r2")  # what gossip says once it is silent > dropout
+    assert team_size(now + 1.0) == 1
+    assert {p["id"]: p["lost"] for p in rover.status()["peers"]} == {"r2": True, "r3": False, "x9": False}
+    rover.on_peer_state(mate, now + 10.0)  # heard again: back in
+    assert team_size(now + 10.5) == 2
 
 
 @pytest.mark.parametrize(
@@ -179,7 +153,7 @@ def _cli(*args: str) -> subprocess.CompletedProcess[str]:
     ],
 )
 def test_a_swarm_without_a_key_off_loopback_is_refused_in_one_line(tmp_path: Path, args: list[str], ok: bool) -> None:
-    res = _cli(*args, "--state-dir", str(tmp_path / "st"), "--print-config")
+    res = run_cli("run", *args, "--state-dir", str(tmp_path / "st"), "--print-config", timeout=60)
     if ok:
         assert res.returncode == 0, res.stderr
         return
@@ -188,17 +162,15 @@ def test_a_swarm_without_a_key_off_loopback_is_refused_in_one_line(tmp_path: Pat
     assert len(lines) == 1 and "swarm_key: required for gossip on a non-loopback network" in lines[0], res.stderr
 
 
-def test_an_operator_change_outranks_versions_teammates_already_hold(tmp_path: Path) -> None:
+@pytest.mark.asyncio
+async def test_an_operator_change_outranks_versions_teammates_already_hold(make_rover: MakeRover) -> None:
     """Lamport: the next version is after the newest this rover knows, heartbeats included, so
     the operator's latest action is not overruled by an older change still on its way."""
-    rover = make_rover(tmp_path)
-    try:
-        held = StateMsg(sender="r2", team=TEAM, target_version=Version(7, "r2"), command_version=Version(4, "r2"))
-        rover.on_peer_state(held, time.monotonic())
-        assert run(rover.apply_target(drawing("ne"))).version == 8
-        assert run(rover.command("stop")).version == 5
-        # Another team's versions are not this team's clock.
-        rover.on_peer_state(StateMsg(sender="x1", team="red", target_version=Version(50, "x1")), time.monotonic())
-        assert run(rover.apply_target(drawing("sw"))).version == 9
-    finally:
-        rover.log.close()
+    rover = make_rover()
+    held = StateMsg(sender="r2", team=TEAM, target_version=Version(7, "r2"), command_version=Version(4, "r2"))
+    rover.on_peer_state(held, time.monotonic())
+    assert (await rover.apply_target(drawing("ne"))).version == 8
+    assert (await rover.command("stop")).version == 5
+    # Another team's versions are not this team's clock.
+    rover.on_peer_state(StateMsg(sender="x1", team="red", target_version=Version(50, "x1")), time.monotonic())
+    assert (await rover.apply_target(drawing("sw"))).version == 9

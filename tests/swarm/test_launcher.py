@@ -2,34 +2,19 @@
 
 from __future__ import annotations
 
-import json
 import os
 import random
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[2]
+from rover_agent.testing import wait_for
+from tests.conftest import read_status
 
-
-def read_status(path: Path) -> dict | None:  # type: ignore[type-arg]
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-
-
-def wait_for(predicate, timeout: float, what: str) -> None:  # type: ignore[no-untyped-def]
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return
-        time.sleep(0.2)
-    raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
+from .conftest import REPO
 
 
 def launch(tmp_path: Path, n: int, *extra: str) -> subprocess.Popen[str]:
@@ -37,7 +22,8 @@ def launch(tmp_path: Path, n: int, *extra: str) -> subprocess.Popen[str]:
     gport = random.randint(40001, 49000)
     return subprocess.Popen(
         [sys.executable, "-m", "rover_agent.cli", "swarm", "-n", str(n), "--state-root", str(tmp_path),
-         "--base-port", str(port), "--gossip-port", str(gport), "--gossip-group", f"239.255.{random.randint(1, 254)}.{random.randint(1, 254)}", *extra],
+         "--base-port", str(port), "--gossip-port", str(gport),
+         "--gossip-group", f"239.255.{random.randint(1, 254)}.{random.randint(1, 254)}", *extra],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=dict(os.environ, PYTHONUNBUFFERED="1"),
     )
 
@@ -51,7 +37,7 @@ def test_swarm_rovers_list_each_other_and_ctrl_c_stops_all(tmp_path: Path, drive
 
         def all_see_all() -> bool:
             for rid in ids:
-                st = read_status(tmp_path / rid / "status.json")
+                st = read_status(tmp_path / rid)
                 if st is None or st.get("link") != "up":
                     return False
                 if {p["id"] for p in st.get("peers", []) if not p.get("lost")} != set(ids) - {rid}:

@@ -107,7 +107,8 @@ def test_four_hosts_link_down_and_catch_up(swarm: Swarm, hosts4: Hosts) -> None:
 
     t_up = time.time()
     hosts4.link(3, up=True)
-    t = wait_for(lambda: rovers[3].adopted_at(second), 5.0, f"h3 adopting {second} within 5 s of link up\n{rovers[3].tail()}")
+    t = wait_for(lambda: rovers[3].adopted_at(second), 5.0,
+                 f"h3 adopting {second} within 5 s of link up\n{rovers[3].tail()}")
     print(f"\nnetns: h3 adopted the target it missed {t - t_up:.2f} s after its link came back")
     assert t - t_up < 5.0
     for d in rovers[:3]:
