@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import signal
 import socket
 import subprocess
@@ -12,18 +11,10 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pymap3d
 import pytest
 
-from rover_agent.config import RoverConfig
-from rover_agent.rover import Rover, make_driver
-
-
-def make_rover(state_dir: Path) -> Rover:
-    ne_lat, ne_lon, _ = pymap3d.enu2geodetic(90.0, 45.0, 0.0, 40.08, -88.22, 0.0)
-    config = RoverConfig(id="r1", team="blue", state_dir=state_dir, sw_lat=40.08, sw_lon=-88.22,
-                         ne_lat=float(ne_lat), ne_lon=float(ne_lon))
-    return Rover(config, make_driver(config), state_dir)
+from tests.conftest import clean_env
+from tests.rover.conftest import MakeRover
 
 
 def tablet_grid(path: Path) -> np.ndarray:
@@ -35,31 +26,29 @@ def tablet_grid(path: Path) -> np.ndarray:
 
 
 @pytest.mark.asyncio
-async def test_a_tablet_grid_dropped_in_the_inbox_becomes_the_target(tmp_path: Path) -> None:
-    rover = make_rover(tmp_path)
-    try:
-        inbox = tmp_path / "inbox"
-        inbox.mkdir()
-        path = inbox / "tablet.csv"
-        tablet_grid(path)
-        await rover.inbox.apply_file(path)
-        rec = rover.state.target
-        assert rec is not None and rec.kind == "grid" and (rec.width, rec.height) == (450, 225)
-        assert rec.source == "inbox" and not path.exists()
-        east = rec.data[:, 225:].sum() / rec.data.sum()  # type: ignore[index,union-attr]
-        assert east > 0.99
-        bad = inbox / "bad.csv"
-        bad.write_text("1 2 3\n4 5\n")  # ragged: refused, nothing changes
-        await rover.inbox.apply_file(bad)
-        assert rover.state.target is rec and (inbox / "bad.rejected").exists()
-    finally:
-        rover.log.close()
+async def test_a_tablet_grid_dropped_in_the_inbox_becomes_the_target(tmp_path: Path,
+                                                                     make_rover: MakeRover) -> None:
+    rover = make_rover()
+    inbox = tmp_path / "inbox"
+    inbox.mkdir()
+    path = inbox / "tablet.csv"
+    tablet_grid(path)
+    await rover.inbox.apply_file(path)
+    rec = rover.state.target
+    assert rec is not None and rec.kind == "grid" and (rec.width, rec.height) == (450, 225)
+    assert rec.source == "inbox" and not path.exists()
+    east = rec.data[:, 225:].sum() / rec.data.sum()  # type: ignore[index,union-attr]
+    assert east > 0.99
+    bad = inbox / "bad.csv"
+    bad.write_text("1 2 3\n4 5\n")  # ragged: refused, nothing changes
+    await rover.inbox.apply_file(bad)
+    assert rover.state.target is rec and (inbox / "bad.rejected").exists()
 
 
 def test_target_file_takes_a_csv_grid(tmp_path: Path) -> None:
     path = tmp_path / "tablet.csv"
     tablet_grid(path)
-    env = {k: v for k, v in os.environ.items() if not k.startswith("ROVER_AGENT_")}
+    env = clean_env()
     with socket.socket() as sock:
         sock.bind(("127.0.0.1", 0))
         port = sock.getsockname()[1]

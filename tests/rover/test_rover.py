@@ -109,9 +109,13 @@ async def test_target_change_resets_coverage_and_metric_max(rover: Rover) -> Non
     await rover.apply_target(drawing())
     await until(lambda: rover.control.coverage_duration > 5.0, 3.0, "coverage building up")
     await until(lambda: (rover.status()["metric"]["normalized"] or 1.0) < 0.95, 3.0, "metric falling")
+    # Held while the target changes, so no control tick can start the new coverage before
+    # the checks (a tick may run while the change's log row is written).
+    assert (await rover.command("stop")).applied
     await rover.apply_target(drawing("sw"))
     assert rover.control.coverage_duration == 0.0
     assert rover.status()["metric"]["normalized"] is None
+    assert (await rover.command("resume")).applied
     await until(lambda: rover.status()["metric"]["normalized"] is not None, 1.0, "metric restarted")
     assert rover.control.coverage_duration < 2.0
 
