@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import ipaddress
 import json
-import math
 import os
 import re
 import tomllib
@@ -38,7 +37,7 @@ from pydantic import Field as PydanticField
 from pydantic import SecretStr, ValidationError, field_validator, model_validator
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
 
-from .control import Field
+from .control import Field, geometry
 
 ENV_PREFIX = "ROVER_AGENT_"
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
@@ -58,64 +57,10 @@ class ConfigError(ValueError):
     """A configuration a rover must not start with; ``str()`` is the one line to show."""
 
 
-def _segments_cross(a: tuple[float, float], b: tuple[float, float], c: tuple[float, float],
-                    d: tuple[float, float]) -> bool:
-    """Whether segments a-b and c-d share a point (touching and collinear overlap included)."""
-    def orient(p: tuple[float, float], q: tuple[float, float], r: tuple[float, float]) -> float:
-        return (q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0])
-
-    def on(p: tuple[float, float], q: tuple[float, float], r: tuple[float, float]) -> bool:
-        return min(p[0], q[0]) - 1e-9 <= r[0] <= max(p[0], q[0]) + 1e-9 and \
-            min(p[1], q[1]) - 1e-9 <= r[1] <= max(p[1], q[1]) + 1e-9
-
-    o1, o2, o3, o4 = orient(a, b, c), orient(a, b, d), orient(c, d, a), orient(c, d, b)
-    if ((o1 > 0 > o2) or (o1 < 0 < o2)) and ((o3 > 0 > o4) or (o3 < 0 < o4)):
-        return True
-    return any(abs(o) <= 1e-12 and on(p, q, r) for o, p, q, r in
-               ((o1, a, b, c), (o2, a, b, d), (o3, c, d, a), (o4, c, d, b)))
-
-
 def polygon_problem(points: Sequence[Sequence[float]], lengths: Sequence[float]) -> str | None:
-    """What makes a building outline unusable in a field of ``lengths`` metres, or None.
-
-    The local planner treats outlines as simple polygons inside the field: one that crosses
-    itself has no inside the planner and an operator would agree on, and corners outside
-    the field would put walls where the geofence already is.
-    """
-    if not isinstance(points, Sequence) or len(points) < 3:
-        return f"a polygon needs at least 3 vertices, got {len(points) if isinstance(points, Sequence) else 0}"
-    if len(points) > MAX_OBSTACLE_VERTICES:
-        return f"a polygon has at most {MAX_OBSTACLE_VERTICES} vertices, got {len(points)}"
-    pts: list[tuple[float, float]] = []
-    for i, p in enumerate(points):
-        if not isinstance(p, Sequence) or len(p) != 2:
-            return f"vertex {i} must be a pair of numbers"
-        try:
-            x, y = float(p[0]), float(p[1])
-        except (TypeError, ValueError):
-            return f"vertex {i} must be a pair of numbers"
-        if not (math.isfinite(x) and math.isfinite(y)):
-            return f"vertex {i} is not finite"
-        pts.append((x, y))
-    L1, L2 = float(lengths[0]), float(lengths[1])
-    tol = 1e-6
-    for i, (x, y) in enumerate(pts):
-        if not (-tol <= x <= L1 + tol and -tol <= y <= L2 + tol):
-            return f"vertex {i} at ({x:.1f}, {y:.1f}) m lies outside the {L1:.0f} x {L2:.0f} m field"
-    n = len(pts)
-    for i in range(n):
-        if math.dist(pts[i], pts[i - 1]) < 1e-6:
-            return f"vertex {i} repeats vertex {(i - 1) % n}"
-    for i in range(n):
-        for j in range(i + 1, n):
-            if j == i + 1 or (i == 0 and j == n - 1):
-                continue  # neighbouring edges share a vertex
-            if _segments_cross(pts[i], pts[(i + 1) % n], pts[j], pts[(j + 1) % n]):
-                return f"the polygon crosses itself (edges {i} and {j})"
-    area2 = sum(pts[i][0] * pts[(i + 1) % n][1] - pts[(i + 1) % n][0] * pts[i][1] for i in range(n))
-    if abs(area2) < 1e-6:
-        return "the polygon has zero area"
-    return None
+    """What makes a building outline unusable in a field of ``lengths`` metres, or None
+    (``control.geometry.polygon_problem`` with the obstacle vertex limit)."""
+    return geometry.polygon_problem(points, lengths, MAX_OBSTACLE_VERTICES)
 
 
 class ObstacleConfig(BaseModel):
@@ -325,7 +270,7 @@ class RoverConfig(BaseSettings):
             raise ValueError("home_lat/home_lon: the home point must lie inside the field")
         home_xy = field.to_local(*self.home)
         for ob, poly in zip(self.obstacles, self.obstacle_polygons):
-            if _inside(home_xy, poly):
+            if bool(geometry.inside_polygon(home_xy, poly)):
                 raise ValueError(f"obstacles: the home point lies inside {ob.id!r} (RECALL could never get there); move home_lat/home_lon")
         if self.gossip_enabled:
             if self.K > MAX_GOSSIP_K:
@@ -416,18 +361,6 @@ class RoverConfig(BaseSettings):
         file_secret_settings: PydanticBaseSettingsSource,
     ) -> tuple[PydanticBaseSettingsSource, ...]:
         return (init_settings, env_settings, _FileSource(settings_cls))
-
-
-def _inside(xy: Sequence[float], poly: Sequence[Sequence[float]]) -> bool:
-    """Crossing-number test of one point against one polygon."""
-    x, y = float(xy[0]), float(xy[1])
-    hit = False
-    n = len(poly)
-    for i in range(n):
-        (ax, ay), (bx, by) = poly[i], poly[(i + 1) % n]
-        if (ay > y) != (by > y) and x < ax + (y - ay) * (bx - ax) / (by - ay):
-            hit = not hit
-    return hit
 
 
 class _FileSource(PydanticBaseSettingsSource):

@@ -4,8 +4,9 @@ Arrays carry a leading agent axis, so one rover's daemon (N = 1) and the batched
 (N in the thousands) run the same code. Read in this order: ``field`` (GPS box -> metres),
 ``basis`` (F_k, Lambda_k), ``targets`` (phi_k from grids, drawings, markers),
 ``ergodic`` (c_k, team fusion, metric), ``controller`` (the receding-horizon law),
-``simulate`` (the closed loop in memory), ``planner`` (buildings and other rovers, between
-the controller and the vehicle).
+``geometry`` (outlines: inside tests, validity, growing), ``planner`` (buildings and other
+rovers, between the controller and the vehicle), ``step`` (one control tick, the same for
+the daemon and every simulator), ``simulate`` (the closed loop in memory).
 """
 
 from .basis import DEFAULT_K, Basis
@@ -26,9 +27,20 @@ from .planner import (
     no_detour,
     obstacle_map,
     plan_velocity,
-    step_team_avoiding,
 )
-from .simulate import CoverageRun, TeamState, run_coverage, start_team, step_team
+from .simulate import CoverageRun, run_coverage, step_team, step_team_avoiding
+from .step import (
+    Avoidance,
+    Decision,
+    HeardTable,
+    PeerTable,
+    TeamState,
+    TrueTeam,
+    decide,
+    start_team,
+    team_step,
+    team_view,
+)
 from .targets import (
     Marker,
     compose,
@@ -42,7 +54,12 @@ from .targets import (
 
 __all__ = [
     "DEFAULT_K",
+    "Avoidance",
     "Basis",
+    "Decision",
+    "HeardTable",
+    "PeerTable",
+    "TrueTeam",
     "ControllerConfig",
     "CoverageRun",
     "CoverageStats",
@@ -55,6 +72,7 @@ __all__ = [
     "advance_stats",
     "compose",
     "coverage_coefficients",
+    "decide",
     "drawing_density",
     "ergodic_metric",
     "grid_coefficients",
@@ -71,6 +89,8 @@ __all__ = [
     "step_team",
     "step_team_avoiding",
     "team_coefficients",
+    "team_step",
+    "team_view",
     "uniform_coefficients",
     "validate_density",
 ]

@@ -105,9 +105,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .controller import ErgodicController, integrate
-from .ergodic import advance_stats, coverage_coefficients
-from .simulate import TeamState
+from .geometry import edge_normals, inside_edges, mitre_offsets, signed_area2
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -208,20 +206,7 @@ def segments_blocked(omap: ObstacleMap, a: ArrayLike, b: ArrayLike) -> BoolArray
 
 def inside(omap: ObstacleMap, points: ArrayLike) -> BoolArray:
     """Which of (..., 2) points lie inside a building (crossing number per polygon) -> (...,)."""
-    p = np.asarray(points, dtype=np.float64)
-    if omap.n_polygons == 0:
-        return np.zeros(p.shape[:-1], dtype=bool)
-    px, py = p[..., 0, None], p[..., 1, None]  # (..., 1)
-    ax, ay = omap.edge_a[:, 0], omap.edge_a[:, 1]
-    bx, by = omap.edge_b[:, 0], omap.edge_b[:, 1]
-    straddle = (ay > py) != (by > py)  # (..., E)
-    dy = np.where(by != ay, by - ay, 1.0)
-    x_cross = ax + (py - ay) * (bx - ax) / dy
-    crossing = straddle & (px < x_cross)
-    onehot = np.zeros((omap.edge_a.shape[0], omap.n_polygons))
-    onehot[np.arange(omap.edge_a.shape[0]), omap.edge_poly] = 1.0
-    counts = crossing.astype(np.float64) @ onehot  # (..., P)
-    return (np.round(counts).astype(np.int64) % 2 == 1).any(axis=-1)
+    return inside_edges(points, omap.edge_a, omap.edge_b, omap.edge_poly, omap.n_polygons)
 
 
 def edge_distance(omap: ObstacleMap, points: ArrayLike) -> FloatArray:
@@ -247,8 +232,8 @@ def obstacle_map(polygons: list[ArrayLike] | tuple[ArrayLike, ...], lengths: Arr
 
     A convex corner p with neighbouring edge normals n1, n2 (pointing out of the building)
     moves to p + clearance (n1 + n2) / (1 + n1 . n2), the corner of the building grown by
-    ``clearance``. Concave corners are never on a shortest path and are dropped, as are
-    corners that land outside the field or inside another building.
+    ``clearance`` (``geometry.mitre_offsets``). Concave corners are never on a shortest path
+    and are dropped, as are corners that land outside the field or inside another building.
     """
     L = np.asarray(lengths, dtype=np.float64)
     edge_a, edge_b, edge_poly, corners = [], [], [], []
@@ -256,21 +241,18 @@ def obstacle_map(polygons: list[ArrayLike] | tuple[ArrayLike, ...], lengths: Arr
         P = np.asarray(poly, dtype=np.float64)
         if P.ndim != 2 or P.shape[1] != 2 or P.shape[0] < 3 or not np.all(np.isfinite(P)):
             raise ValueError(f"obstacle {k}: expected at least three finite [x, y] corners")
-        nxt = np.roll(P, -1, axis=0)
-        area2 = float(np.sum(_cross(P, nxt)))
+        area2 = signed_area2(P)
         if abs(area2) < _EPS:
             raise ValueError(f"obstacle {k}: polygon has zero area")
-        if area2 < 0:  # make it counter-clockwise: outward normal of edge e is (e_y, -e_x)
-            P, nxt = P[::-1].copy(), np.roll(P[::-1], -1, axis=0)
+        if area2 < 0:  # make it counter-clockwise: the edge normals (e_y, -e_x) then point out
+            P = P[::-1].copy()
+        nxt = np.roll(P, -1, axis=0)
         edge_a.append(P)
         edge_b.append(nxt)
         edge_poly.append(np.full(len(P), len(edge_poly)))
         e = nxt - P
-        n = np.stack([e[:, 1], -e[:, 0]], axis=-1) / np.linalg.norm(e, axis=-1, keepdims=True)
-        n_in, n_out = np.roll(n, 1, axis=0), n  # normals of the edges into and out of corner i
         convex = _cross(np.roll(e, 1, axis=0), e) > 0
-        offset = (n_in + n_out) / np.maximum(1.0 + np.sum(n_in * n_out, axis=-1, keepdims=True), 0.25)
-        corners.append((P + clearance * offset)[convex])
+        corners.append((P + clearance * mitre_offsets(edge_normals(P)))[convex])
     if not edge_a:
         return ObstacleMap(L, np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, dtype=np.int64), 0,
                            np.zeros((0, 2)), np.zeros((0, 0)))
@@ -911,53 +893,6 @@ def plan_velocity(
         raise ValueError(f"unknown dynamics {dynamics!r}")
     v_pref, state = preferred_velocity(omap, xa[:, :2], plan, state, horizon_dt, max_speed, reach, ahead, margin)
     return safe_velocity(omap, xa[:, :2], v_pref, neighbour_pos, neighbour_vel, dt, max_speed, cfg), state
-
-
-def step_team_avoiding(
-    ctrl: ErgodicController,
-    team: TeamState,
-    phik: ArrayLike,
-    omap: ObstacleMap,
-    detour: FloatArray,
-    cfg: PlannerConfig | None = None,
-    *,
-    memory_s: float | None = None,
-    teams: ArrayLike | None = None,
-) -> tuple[TeamState, FloatArray]:
-    """``simulate.step_team`` with the planner between controller and integrator.
-
-    Returns the new team state and the planner's detour state (start with ``no_detour``).
-
-    The team shares c_k and forecasts its members (as ``step_team`` with its defaults); each
-    agent's neighbours are its nearest teammates at their last velocities. ``teams`` (N,)
-    integer labels 0..T-1 split the agents into independent teams run side by side (fusion,
-    forecasts and neighbours within a team only), so several runs cost one batched loop.
-    Single integrator or unicycle, as the controller's configuration says.
-    """
-    cfg = cfg or PlannerConfig()
-    basis, config = ctrl.basis, ctrl.config
-    x, stats = team.x, team.stats
-    n = x.shape[0]
-    label = np.zeros(n, dtype=np.int64) if teams is None else np.asarray(teams, dtype=np.int64)
-    onehot = (label[None, :] == np.arange(label.max() + 1)[:, None]).astype(np.float64)  # (T, N)
-    size = onehot.sum(axis=1)[label]  # (N,) members of each agent's team
-    ck = coverage_coefficients(basis, stats)
-    flat = ck.reshape(n, -1)
-    fused = (onehot.T @ (onehot @ flat)).reshape(ck.shape) / size[:, None, None]
-    others = None
-    if n > 1:
-        delta = ctrl.peer_forecast(x[:, :2], team.velocity, ck, stats.duration).reshape(n, -1)
-        others = ((onehot.T @ (onehot @ delta) - delta) / size[:, None]).reshape(ck.shape)
-    plan = ctrl.plan(x, team.plan, stats.integral, stats.duration, fused, size, phik,
-                     own_ck=ck, peers_forecast=others)
-    near_pos, near_vel = nearest_neighbours(x, team.velocity, cfg.neighbours, teams=teams)
-    command, detour = plan_velocity(omap, x, plan, near_pos, near_vel, dt=config.dt, horizon_dt=config.horizon_dt,
-                                    max_speed=config.max_speed, detour=detour, cfg=cfg, dynamics=config.dynamics,
-                                    max_turn_rate=config.max_turn_rate)
-    moved = integrate(x, command, config, basis.lengths)
-    velocity = (moved[:, :2] - x[:, :2]) / config.dt
-    stats = advance_stats(basis, stats, moved[:, :2], config.dt, memory_s)
-    return TeamState(moved, ctrl.shift(plan), stats, velocity), detour
 
 
 def free_mask(omap: ObstacleMap, centres: ArrayLike) -> BoolArray:

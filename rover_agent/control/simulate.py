@@ -1,7 +1,8 @@
-"""A team of agents closing the loop with the controller, in memory: the core of every sim.
+"""A team of agents closing the loop with the controller, in memory.
 
-Pure: arrays in, arrays out, deterministic. The batched scenario simulator adds gossip delay,
-loss and events on top; this loop assumes every agent hears every teammate each tick.
+Pure: arrays in, arrays out, deterministic. Every agent hears every teammate each tick (the
+table is the team's true state, ``step.TrueTeam``); the scenario simulator adds gossip
+delay, loss and events on top. The tick itself is ``step.team_step``.
 """
 
 from __future__ import annotations
@@ -12,26 +13,14 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .basis import Basis
-from .controller import ControllerConfig, ErgodicController, integrate
-from .ergodic import CoverageStats, advance_stats, coverage_coefficients, ergodic_metric, fuse_team, start_stats
+from .controller import ControllerConfig, ErgodicController
+from .ergodic import CoverageStats, coverage_coefficients, ergodic_metric
+from .planner import ObstacleMap, PlannerConfig
+from .step import Avoidance, TeamState, TrueTeam, start_team, team_step
 
 FloatArray = NDArray[np.float64]
 
-
-@dataclass(frozen=True)
-class TeamState:
-    """Everything a team of N agents carries from one tick to the next."""
-
-    x: FloatArray  # (N, 2|3) kinematic state
-    plan: FloatArray  # (N, H, 2) warm-start controls
-    stats: CoverageStats
-    velocity: FloatArray  # (N, 2) east/north velocity over the last tick
-
-
-def start_team(ctrl: ErgodicController, initial_state: ArrayLike) -> TeamState:
-    x = np.array(initial_state, dtype=np.float64, ndmin=2)
-    n = x.shape[0]
-    return TeamState(x, ctrl.initial_plan(n), start_stats(ctrl.basis, x[:, :2]), np.zeros((n, 2)))
+__all__ = ["CoverageRun", "TeamState", "run_coverage", "start_team", "step_team", "step_team_avoiding"]
 
 
 def step_team(
@@ -46,31 +35,42 @@ def step_team(
 ) -> TeamState:
     """One control tick for every agent: fuse c_k, plan, move, integrate the statistics.
 
-    With ``share`` the agents fuse their c_k as one team; without it every agent is a team
-    of one (a rover cut off from its peers). With ``forecast_peers`` each agent also
-    extrapolates its teammates' last velocities over the horizon, as a rover does from its
-    peers' gossiped state. ``stats_dtype=np.float32`` trades the statistics' last digits
-    for speed in simulations of thousands of agents.
+    ``step.team_step`` with the team's true state as the table (``step.TrueTeam``). With
+    ``share`` the agents fuse their c_k as one team; without it every agent is a team of one
+    (a rover cut off from its peers). With ``forecast_peers`` each agent also extrapolates
+    its teammates' last velocities over the horizon, as a rover does from its peers'
+    gossiped state. ``stats_dtype=np.float32`` trades the statistics' last digits for speed
+    in simulations of thousands of agents.
     """
-    basis, config = ctrl.basis, ctrl.config
-    x, stats = team.x, team.stats
-    n = x.shape[0]
-    ck = coverage_coefficients(basis, stats)
-    if share and n > 1:
-        # Every agent hears every other at once, itself included: the table is the team's
-        # current c_k, agent i is its row i, and everyone is fresh.
-        delta = ctrl.peer_forecast(x[:, :2], team.velocity, ck, stats.duration) if forecast_peers else None
-        view = fuse_team(None, ck, own_row=np.arange(n), heard_delta=delta)
-    else:  # a team of one each: the agent's own statistics are the team's
-        view = fuse_team(ck)
-    plan = ctrl.plan(
-        x, team.plan, stats.integral, stats.duration, view.ck, view.size, phik, own_ck=ck,
-        peers_forecast=view.forecast,
-    )
-    moved = integrate(x, plan[:, 0], config, basis.lengths)
-    velocity = (moved[:, :2] - x[:, :2]) / config.dt
-    stats = advance_stats(basis, stats, moved[:, :2], config.dt, memory_s, stats_dtype)
-    return TeamState(moved, ctrl.shift(plan), stats, velocity)
+    mates = TrueTeam(team.velocity if forecast_peers else None) if share else None
+    return team_step(ctrl, team, phik, mates, memory_s=memory_s, stats_dtype=stats_dtype)[0]
+
+
+def step_team_avoiding(
+    ctrl: ErgodicController,
+    team: TeamState,
+    phik: ArrayLike,
+    omap: ObstacleMap,
+    detour: FloatArray,
+    cfg: PlannerConfig | None = None,
+    *,
+    memory_s: float | None = None,
+    teams: ArrayLike | None = None,
+) -> tuple[TeamState, FloatArray]:
+    """``step_team`` with the local planner between controller and integrator.
+
+    Returns the new team state and the planner's detour state (start with ``no_detour``).
+
+    The team shares c_k and forecasts its members (as ``step_team`` with its defaults); each
+    agent's neighbours are its nearest teammates at their last velocities. ``teams`` (N,)
+    integer labels 0..T-1 split the agents into independent teams run side by side (fusion,
+    forecasts and neighbours within a team only), so several runs cost one batched loop.
+    Single integrator or unicycle, as the controller's configuration says.
+    """
+    labels = None if teams is None else np.asarray(teams, dtype=np.int64)
+    new, decision = team_step(ctrl, team, phik, TrueTeam(team.velocity, labels),
+                              Avoidance(omap, cfg or PlannerConfig(), detour), memory_s=memory_s)
+    return new, decision.detour
 
 
 @dataclass(frozen=True)

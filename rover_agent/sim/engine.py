@@ -1,11 +1,12 @@
-"""The batched scenario simulator: N agents in one process, the daemon's control code.
+"""The batched scenario simulator: N agents in one process, the daemon's control step.
 
-Each tick every live agent fuses the c_k it has *heard* (not the truth): agents publish
-their state at the gossip rate with a per-agent phase, each publication arrives after the
-gossip delay or is lost, and a peer silent for longer than the dropout time leaves the
-fusion. Disabled agents stop moving and publishing; their last words age out like a lost
-rover's. Events (target changes, markers, disabling a region's agents) happen at their
-times; a simple range sensor detects tags and markers that must be found.
+Each tick is ``control.step.team_step``, the tick the daemon's ``decide`` is part of. Every
+live agent fuses the c_k it has *heard* (not the truth): agents publish their state at the
+gossip rate with a per-agent phase, each publication arrives after the gossip delay or is
+lost, and a peer silent for longer than the dropout time leaves the fusion. Disabled agents
+stop moving and publishing; their last words age out like a lost rover's. Events (target
+changes, markers, disabling a region's agents) happen at their times; a simple range sensor
+detects tags and markers that must be found.
 
 With obstacles (or ``[planner] enabled``) the local planner (``control.planner``) sits
 between controller and integrator: each agent's plan becomes a velocity that enters no
@@ -33,30 +34,26 @@ from ..control import (
     CoverageStats,
     ErgodicController,
     Marker,
-    advance_stats,
     compose,
     coverage_coefficients,
     drawing_density,
     ergodic_metric,
     grid_coefficients,
-    integrate,
     normalize_metric,
     reconstruct,
     start_stats,
     validate_density,
 )
-from ..control.ergodic import fuse_team
 from ..control.planner import (
     ObstacleMap,
     PlannerConfig,
-    nearest_neighbours,
     no_detour,
     obstacle_map,
-    plan_velocity,
     reachable_mask,
     reachable_target,
 )
 from ..control.planner import inside as inside_obstacle
+from ..control.step import Avoidance, HeardTable, TeamState, team_step
 from .scenario import MarkerSpec, Scenario, TargetSpec
 
 FloatArray = NDArray[np.float64]
@@ -162,8 +159,11 @@ class _Gossip:
         """Arrivals due by ``t`` replace what was heard of their senders.
 
         A sender's forecast (how it will move its c_k over the horizon) is worked out once, on
-        arrival, from where it said it was and how fast it said it moved, as a rover does when
-        a teammate's state comes in -- not again at every control tick.
+        arrival, from where it said it was and how fast it said it moved (``step.HeardTable``),
+        not again at every control tick: one table serves thousands of agents, and a few
+        arrivals per tick cost far less than forecasting every row every tick. A rover forecasts
+        its few teammates at every tick instead, carried on by their age (``step.PeerTable``);
+        ``control.step`` says why each does what it does.
         """
         keep = []
         for item in self.pending:
@@ -335,41 +335,21 @@ def run_scenario(
         if changed:
             apply_target()
 
-        stats = state.stats
-        ck = coverage_coefficients(basis, stats)
         gossip.deliver(t, ctrl)
         # Agent i's own (older) publication is row i of the shared table; fusion swaps it
         # for the agent's current c_k. Forecasts were made on arrival (``_Gossip.deliver``).
-        fresh = gossip.fresh(t) & (gossip.sent > -np.inf)
-        view = fuse_team(ck, gossip.ck, fresh, own_row=agent_rows, heard_delta=gossip.delta)
-
-        plan = ctrl.plan(x, plan, stats.integral, stats.duration, view.ck, view.size, state.phi_agents,
-                         own_ck=ck, peers_forecast=view.forecast)
-        command = plan[:, 0]
-        if omap is not None:
-            near_pos, near_vel = nearest_neighbours(x[:, :2], velocity, pcfg.neighbours)
-            command, detour = plan_velocity(omap, x, plan, near_pos, near_vel, dt=cfg.dt, horizon_dt=cfg.horizon_dt,
-                                            max_speed=cfg.max_speed, detour=detour, cfg=pcfg, dynamics=cfg.dynamics,
-                                            max_turn_rate=cfg.max_turn_rate)
-        moved = integrate(x, command, cfg, L)
-        moved[~alive] = x[~alive]
-        velocity = (moved[:, :2] - x[:, :2]) / cfg.dt
-        x = moved
+        heard = HeardTable(gossip.ck, gossip.fresh(t) & (gossip.sent > -np.inf), agent_rows, gossip.delta)
+        avoidance = None if omap is None else Avoidance(omap, pcfg, detour)
+        team, decision = team_step(ctrl, TeamState(x, plan, state.stats, velocity), state.phi_agents, heard,
+                                   avoidance, alive=alive, stats_dtype=dtype)
+        x, plan, stats, velocity, detour = team.x, team.plan, team.stats, team.velocity, decision.detour
+        state.stats = stats
         if omap is not None:
             if n > 1:
                 gap = np.linalg.norm(x[:, None, :2] - x[None, :, :2], axis=-1)
                 gap[np.arange(n), np.arange(n)] = np.inf
                 min_gap = min(min_gap, float(gap.min()))
             entries += int(inside_obstacle(omap, x[alive, :2]).sum())
-        new_stats = advance_stats(basis, stats, x[:, :2], cfg.dt, None, dtype)
-        # A disabled agent's statistics stop where it stopped.
-        stats = CoverageStats(
-            np.where(alive[:, None, None], new_stats.integral, stats.integral),
-            np.where(alive, new_stats.duration, stats.duration),
-            new_stats.last,
-        )
-        state.stats = stats
-        plan = ctrl.shift(plan)
         gossip.publish(t + cfg.dt, cfg.dt, alive, stats, x[:, :2], velocity)
 
         live_pos = x[alive, :2]

@@ -13,8 +13,9 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-from matplotlib.path import Path as PolygonPath
 from numpy.typing import NDArray
+
+from ..control.geometry import inside_polygon, signed_area2
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -48,12 +49,7 @@ class Region:
                 outer = self.params["radius"] if self.shape == "disc" else self.params["outer"]
                 inner = 0.0 if self.shape == "disc" else self.params["inner"]
                 return (r2 <= outer**2) & (r2 >= inner**2)
-        flat = p.reshape(-1, 2)
-        ok = np.all(np.isfinite(flat), axis=1)
-        out = np.zeros(len(flat), dtype=bool)
-        if ok.any():
-            out[ok] = PolygonPath(np.asarray(self.params["points"])).contains_points(flat[ok])
-        return out.reshape(p.shape[:-1])
+        return inside_polygon(p, self.params["points"])
 
     def polygon(self, sides: int = 24) -> FloatArray:
         """The shape's outline as (P, 2) corners; a disc becomes a regular polygon around it.
@@ -221,8 +217,7 @@ def _obstacle(raw: dict[str, Any], index: int, field_m: tuple[float, float]) -> 
         raise ScenarioError(f"{where}.shape: an obstacle is a rect, disc or polygon, got 'ring'")
     pts = reg.polygon()
     nxt = np.roll(pts, -1, axis=0)
-    area2 = float(np.sum(pts[:, 0] * nxt[:, 1] - pts[:, 1] * nxt[:, 0]))
-    if abs(area2) < 1e-9 or not np.all(np.any(nxt != pts, axis=1)):
+    if abs(signed_area2(pts)) < 1e-9 or not np.all(np.any(nxt != pts, axis=1)):
         raise ScenarioError(f"{where}: the shape has no area or repeats a corner")
     if np.any(pts.max(axis=0) <= 0) or np.any(pts.min(axis=0) >= np.asarray(field_m)):
         raise ScenarioError(f"{where}: the shape lies outside the field")

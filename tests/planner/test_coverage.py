@@ -31,7 +31,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from rover_agent.control import Basis, ControllerConfig, ErgodicController, drawing_density, grid_coefficients, start_team
+from rover_agent.control import (
+    Basis,
+    ControllerConfig,
+    ErgodicController,
+    drawing_density,
+    grid_coefficients,
+    start_team,
+    step_team_avoiding,
+)
 from rover_agent.control.planner import (
     ObstacleMap,
     PlannerConfig,
@@ -40,7 +48,6 @@ from rover_agent.control.planner import (
     obstacle_map,
     reachable_mask,
     reachable_target,
-    step_team_avoiding,
 )
 
 L = 100.0
