@@ -70,6 +70,7 @@ def step_team_avoiding(
     labels = None if teams is None else np.asarray(teams, dtype=np.int64)
     new, decision = team_step(ctrl, team, phik, TrueTeam(team.velocity, labels),
                               Avoidance(omap, cfg or PlannerConfig(), detour), memory_s=memory_s)
+    assert decision.detour is not None  # the planner ran
     return new, decision.detour
 
 

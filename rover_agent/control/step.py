@@ -48,15 +48,15 @@ state). Shapes: N agents, M table rows, H rollout steps, K x K coefficients.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
-from typing import TypeAlias
+from dataclasses import dataclass
+from typing import NamedTuple, TypeAlias
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .controller import ErgodicController, integrate
 from .ergodic import CoverageStats, TeamView, advance_stats, coverage_coefficients, fuse_team, start_stats
-from .planner import ObstacleMap, PlannerConfig, nearest_neighbours, no_detour, plan_velocity
+from .planner import ObstacleMap, PlannerConfig, nearest_neighbours, plan_velocity
 
 FloatArray = NDArray[np.float64]
 
@@ -79,10 +79,12 @@ def start_team(ctrl: ErgodicController, initial_state: ArrayLike) -> TeamState:
 
 
 # ----------------------------------------------------------------------------- teammates
+#
+# The records below are made at every tick (a rover's 20 Hz loop, a simulator's every step),
+# so they are NamedTuples: as immutable as a frozen dataclass at a third of its cost to build.
 
 
-@dataclass(frozen=True)
-class TrueTeam:
+class TrueTeam(NamedTuple):
     """The agents that plan are the whole table, heard without delay, forecast now.
 
     ``velocity`` (N, 2) each agent's velocity over the last tick, None to hold every teammate
@@ -95,8 +97,7 @@ class TrueTeam:
     teams: NDArray[np.int64] | None = None
 
 
-@dataclass(frozen=True)
-class HeardTable:
+class HeardTable(NamedTuple):
     """A table of M publications whose forecasts were made when they arrived.
 
     ``ck`` (M, K, K) h_j; ``fresh`` (M,) f_j, None: all; ``own_row`` (N,) the row of agent i's
@@ -110,8 +111,7 @@ class HeardTable:
     delta: FloatArray | None = None
 
 
-@dataclass(frozen=True)
-class PeerTable:
+class PeerTable(NamedTuple):
     """A rover's teammates (fresh ones only, the rover itself not among them), forecast now.
 
     ``ck`` (M, K, K); ``duration`` (M,) D_j; ``position`` (M, 2) field metres, a NaN row for
@@ -179,8 +179,7 @@ def team_view(ctrl: ErgodicController, x: ArrayLike, ck: FloatArray, duration: F
 # ----------------------------------------------------------------------------- decide
 
 
-@dataclass(frozen=True)
-class Avoidance:
+class Avoidance(NamedTuple):
     """What the local planner needs: buildings, its tuning, detour goals and neighbours.
 
     ``detour`` (N, 2) the goals agents are committed to (``planner.no_detour``; None: none).
@@ -196,20 +195,20 @@ class Avoidance:
     neighbour_vel: FloatArray | None = None
 
 
-@dataclass(frozen=True)
-class Decision:
+class Decision(NamedTuple):
     """What one tick decided for N agents.
 
     ``command`` (N, 2) to apply now; ``plan`` (N, H, 2) the controller's new plan (its first
     control is what the controller alone would command); ``next_plan`` the warm start of the
-    next tick; ``detour`` (N, 2) the planner's state to pass back (``no_detour`` when the
-    planner did not run); ``team`` what each agent steered by.
+    next tick; ``detour`` (N, 2) the planner's state to pass back, None when the planner did
+    not run (nobody is committed to a detour: ``planner.no_detour``); ``team`` what each
+    agent steered by.
     """
 
     command: FloatArray
     plan: FloatArray
     next_plan: FloatArray
-    detour: FloatArray
+    detour: FloatArray | None
     team: TeamView
 
 
@@ -240,8 +239,9 @@ def decide(
     view = team_view(ctrl, x, ck, stats.duration, teammates)
     new_plan = ctrl.plan(x, plan, stats.integral, stats.duration, view.ck, view.size, phik, own_ck=ck,
                          peers_forecast=view.forecast)
+    detour: FloatArray | None = None
     if avoidance is None:
-        command, detour = new_plan[:, 0], no_detour(ck.shape[0])
+        command = new_plan[:, 0]
     else:
         command, detour = avoid(ctrl, x, new_plan, avoidance)
     return Decision(command, new_plan, ctrl.shift(new_plan), detour, view)
@@ -276,7 +276,7 @@ def team_step(
     if avoidance is not None and avoidance.neighbour_pos is None:
         labels = teammates.teams if isinstance(teammates, TrueTeam) else None
         near_pos, near_vel = nearest_neighbours(x, team.velocity, avoidance.config.neighbours, teams=labels)
-        avoidance = replace(avoidance, neighbour_pos=near_pos, neighbour_vel=near_vel)
+        avoidance = avoidance._replace(neighbour_pos=near_pos, neighbour_vel=near_vel)
     d = decide(ctrl, x, team.plan, stats, phik, teammates, avoidance)
     moved = integrate(x, d.command, config, basis.lengths)  # x_i' (N, 2|3)
     if alive is not None:

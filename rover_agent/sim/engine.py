@@ -342,7 +342,9 @@ def run_scenario(
         avoidance = None if omap is None else Avoidance(omap, pcfg, detour)
         team, decision = team_step(ctrl, TeamState(x, plan, state.stats, velocity), state.phi_agents, heard,
                                    avoidance, alive=alive, stats_dtype=dtype)
-        x, plan, stats, velocity, detour = team.x, team.plan, team.stats, team.velocity, decision.detour
+        x, plan, stats, velocity = team.x, team.plan, team.stats, team.velocity
+        if decision.detour is not None:
+            detour = decision.detour
         state.stats = stats
         if omap is not None:
             if n > 1:

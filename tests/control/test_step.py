@@ -129,7 +129,11 @@ def test_daemon_simulator_and_team_step_are_bit_identical_on_exact_inputs(planne
         np.testing.assert_array_equal(other.plan[0], by_truth.plan[0])
         np.testing.assert_array_equal(other.command[0], by_truth.command[0])
         np.testing.assert_array_equal(other.next_plan[0], by_truth.next_plan[0])
-        np.testing.assert_array_equal(other.detour[0], by_truth.detour[0])
+        if planner:
+            assert other.detour is not None and by_truth.detour is not None
+            np.testing.assert_array_equal(other.detour[0], by_truth.detour[0])
+        else:
+            assert other.detour is None and by_truth.detour is None
     np.testing.assert_array_equal(sim.x, truth.x)
     if planner:  # the case is built so that the planner changes the command
         assert not np.array_equal(by_truth.command[0], by_truth.plan[0, 0])
@@ -325,7 +329,7 @@ def old_daemon_tick(ctrl: ErgodicController, here: np.ndarray, warm: np.ndarray,
     plan = ctrl.plan(here, warm, stats.integral, stats.duration, team[None], np.array([float(n)]), phik,
                      own_ck=own[None], peers_forecast=None if fc is None else fc[None])
     if omap is None:
-        command, detour = plan[:, 0], no_detour(1)
+        command, detour = plan[:, 0], no_detour(1)  # the daemon's reset: nobody on a detour
     else:
         c = ctrl.config
         command, detour = plan_velocity(omap, here, plan, npos, nvel, dt=c.dt, horizon_dt=c.horizon_dt,
@@ -354,7 +358,10 @@ def test_the_daemons_tick_gives_what_it_gave(planner: bool, peers: str) -> None:
                                                                     OMAP if planner else None, npos, nvel, detour)
     np.testing.assert_array_equal(got.command, command)
     np.testing.assert_array_equal(got.next_plan, next_plan)
-    np.testing.assert_array_equal(got.detour, new_detour)
+    if planner:
+        np.testing.assert_array_equal(got.detour, new_detour)
+    else:  # the planner did not run: nobody is committed to a detour, as the daemon resets it
+        assert got.detour is None and np.isnan(new_detour).all()
     np.testing.assert_array_equal(got.team.ck[0], team_ck)
     assert int(got.team.size[0]) == size == (1 if peers == "none" else 4)
     if not planner:  # without the planner the command is the controller's first control
