@@ -21,9 +21,10 @@ from numpy.typing import NDArray
 
 from ..config import RoverConfig
 from ..control import Basis, CoverageStats, ErgodicController, advance_stats, coverage_coefficients, start_stats
+from ..control import step as control_step
 from ..control.ergodic import ergodic_metric, normalize_metric
 from ..control.field import Field
-from ..control.planner import ObstacleMap, PlannerConfig, no_detour, obstacle_map, plan_velocity
+from ..control.planner import ObstacleMap, PlannerConfig, no_detour, obstacle_map
 from ..control.planner import inside as inside_obstacle
 from ..drivers.base import Driver, DriverError, Telemetry
 from ..safety import Decision, Inputs, Limits, decide, is_outside
@@ -180,17 +181,14 @@ class ControlLoop:
         else:
             self.stats = advance_stats(basis, self.stats, here, (now - self._segment_t) * self.time_scale)
         self._segment_t = now
-        stats = self.stats
-        own = coverage_coefficients(basis, stats)[0]
-        view = self._peers.team_view(own, now, self._ledger.state.target_version)
-        plan = self.controller.plan(
-            here, self._plan, stats.integral, stats.duration, view.ck, view.size, steering.phik,
-            own_ck=own[None], peers_forecast=view.forecast,
-        )
-        vx, vy = self.local_plan(here, plan, now)
+        table = self._peers.peer_table(now, self._ledger.state.target_version)
+        # The control step every caller shares; the planner runs separately below, timed alone.
+        d = control_step.decide(self.controller, here, self._plan, self.stats, steering.phik, table)
+        view = d.team
+        vx, vy = self.local_plan(here, d.plan, now)
         self._proposal = (vx, vy)
         self._proposal_t = now
-        self._plan = self.controller.shift(plan)
+        self._plan = d.next_plan
         value = float(ergodic_metric(view.ck[0], steering.phik, basis.lam))
         self.metric_norm, self._metric_max = normalize_metric(value, self._metric_max)
         self.metric_value = value
@@ -215,7 +213,7 @@ class ControlLoop:
         steering = self.steering
         grown, raw = steering.grown, steering.raw
         want = (float(plan[0, 0, 0]), float(plan[0, 0, 1]))
-        cfg, c = self.planner_config, self.controller.config
+        cfg = self.planner_config
         npos, nvel = self.neighbours(here, now)
         if grown.empty and npos.shape[1] == 0:
             self.planner = {"state": "clear", "neighbours": 0, "detour_goal": None}
@@ -225,8 +223,8 @@ class ControlLoop:
         # Inside the clearance band (a late tick, a GPS jump, a building drawn close by) the
         # grown outline would forbid every way out; the outline as drawn still holds.
         omap = raw if bool(inside_obstacle(grown, here)[0]) else grown
-        v, self._detour = plan_velocity(omap, here, plan, npos, nvel, dt=c.dt, horizon_dt=c.horizon_dt,
-                                        max_speed=c.max_speed, detour=self._detour, cfg=cfg)
+        avoidance = control_step.Avoidance(omap, cfg, self._detour, npos, nvel)
+        v, self._detour = control_step.avoid(self.controller, here, plan, avoidance)
         self.planner_stats.add(time.perf_counter() - t0, 0.0)
         vx, vy = float(v[0, 0]), float(v[0, 1])
         moving = math.hypot(*want) > 1e-6

@@ -20,6 +20,7 @@ import numpy as np
 from ..comms.wire import ObstaclePolygon, ObstaclesMsg, WireError
 from ..config import RoverConfig, polygon_problem
 from ..control.field import Field
+from ..control.geometry import grow_polygon
 from ..control.planner import ObstacleMap, obstacle_map
 from ..control.planner import inside as inside_obstacle
 from ..state import ObstacleRecord
@@ -31,28 +32,6 @@ from .targets import SIZE_PROBE, same_lengths
 
 logger = logging.getLogger("rover_agent.rover")
 Maps = tuple[ObstacleMap, ObstacleMap]
-
-
-def grow_polygon(points: Sequence[Sequence[float]], margin: float) -> list[tuple[float, float]]:
-    """The outline moved out by ``margin``: each vertex along its corner bisector (a mitre).
-
-    The planner's hard check is on the outline it is given and assumes the vehicle goes
-    where it is told within a tick; a real one turns and brakes at finite rates, so the
-    rover hands it buildings grown by the configured clearance. Vertex p with the
-    outward normals n1, n2 of its edges moves to p + margin (n1 + n2) / (1 + n1 . n2).
-    """
-    P = np.asarray(points, dtype=np.float64)
-    if margin <= 0:
-        return [(float(x), float(y)) for x, y in P]
-    nxt = np.roll(P, -1, axis=0)
-    area2 = float(np.sum(P[:, 0] * nxt[:, 1] - nxt[:, 0] * P[:, 1]))
-    e = nxt - P
-    n = np.stack([e[:, 1], -e[:, 0]], axis=-1) / np.linalg.norm(e, axis=-1, keepdims=True)
-    if area2 < 0:  # clockwise: (e_y, -e_x) points inwards
-        n = -n
-    n_in = np.roll(n, 1, axis=0)
-    offset = (n_in + n) / np.maximum(1.0 + np.sum(n_in * n, axis=-1, keepdims=True), 0.25)
-    return [(float(x), float(y)) for x, y in P + margin * offset]
 
 
 def obstacle_record(obstacle_id: str, points: Sequence[Sequence[float]]) -> ObstacleRecord:

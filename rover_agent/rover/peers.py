@@ -17,8 +17,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..control import ErgodicController
-from ..control.ergodic import TeamView, fuse_team
+from ..control.ergodic import TeamView
 from ..control.field import Field, GeoProjector
+from ..control.step import PeerTable
+from ..control.step import team_view as step_team_view
 from ..vocabulary import Version
 
 logger = logging.getLogger("rover_agent.rover")
@@ -27,6 +29,9 @@ FloatArray = NDArray[np.float64]
 # A peer's last velocity is carried on for at most this long (s); after that it is a disc
 # standing where it was last seen heading, as its heartbeat says nothing newer.
 PEER_MOTION_S = 2.0
+# A peer table's fusion reads neither the agent's position nor its duration.
+_NOWHERE = np.zeros((1, 2))
+_NO_DURATION = np.zeros(1)
 
 
 @dataclass
@@ -184,37 +189,33 @@ class Peers:
             out.append(p)
         return out
 
-    def team_view(self, own: FloatArray, now: float, target_version: Version) -> TeamView:
-        """Team c_k (the mean over this rover and its fresh teammates), the team size, and
-        how the teammates will move it over the horizon (``control.ergodic.fuse_team``), for
-        one agent: ``ck`` (1, K, K), ``size`` (1,), ``forecast`` (1, K, K) or None.
+    def peer_table(self, now: float, target_version: Version) -> PeerTable:
+        """The fresh teammates as the control step takes them (``control.step.PeerTable``).
 
-        The forecast is made at every tick, from the table: each placed teammate is carried
-        on from its last position at its velocity for the time since this rover heard it,
-        then straight on over the horizon (``ErgodicController.peer_forecast`` with
-        ``age_s``). A rover's table changes at the gossip rate while it replans at the
-        control rate, so the age matters; one without a position is held at its c_k.
-        Without the forecast every rover of a team sees the same deficit and all of them
-        chase it together.
+        Their forecast is made at every tick, from this table: each placed teammate is
+        carried on from its last position at its velocity for the time since this rover
+        heard it (``age_s``, on the controller's clock), then straight on over the horizon.
+        A rover's table changes at the gossip rate while it replans at the control rate, so
+        the age matters; one without a position (a NaN row) is held at its c_k. Without the
+        forecast every rover of a team sees the same deficit and all of them chase it together.
         """
         mates = self.teammates(now, target_version)
-        heard = np.array([p.ck for p in mates]) if mates else None
-        placed = [i for i, p in enumerate(mates) if p.position is not None]
-        delta = None
-        if heard is not None and placed:
-            rows = [mates[i] for i in placed]
-            forecast = self.controller.peer_forecast(
-                np.array([p.position for p in rows], dtype=np.float64),
-                np.array([p.velocity for p in rows], dtype=np.float64),
-                heard[placed], np.array([p.duration_s for p in rows]),
-                age_s=np.array([(now - p.stamp) * self.time_scale for p in rows]),
-            )
-            if len(placed) == len(mates):
-                delta = forecast
-            else:  # a teammate without a position changes nothing over the horizon
-                delta = np.zeros_like(heard)
-                delta[placed] = forecast
-        return fuse_team(own[None], heard, heard_delta=delta)
+        K = self.controller.basis.shape[0]
+        return PeerTable(
+            np.array([p.ck for p in mates], dtype=np.float64).reshape(-1, K, K),
+            np.array([p.duration_s for p in mates], dtype=np.float64),
+            np.array([p.position if p.position is not None else (math.nan, math.nan) for p in mates],
+                     dtype=np.float64).reshape(-1, 2),
+            np.array([p.velocity for p in mates], dtype=np.float64).reshape(-1, 2),
+            np.array([(now - p.stamp) * self.time_scale for p in mates], dtype=np.float64),
+        )
+
+    def team_view(self, own: FloatArray, now: float, target_version: Version) -> TeamView:
+        """Team c_k (the mean over this rover and its fresh teammates), the team size, and
+        how the teammates will move it over the horizon, for one agent: ``ck`` (1, K, K),
+        ``size`` (1,), ``forecast`` (1, K, K) or None. The same fusion the control step makes
+        (``control.step.team_view`` with this rover's ``peer_table``)."""
+        return step_team_view(self.controller, _NOWHERE, own[None], _NO_DURATION, self.peer_table(now, target_version))
 
     # ------------------------------------------------------------------ the planner's neighbours
 

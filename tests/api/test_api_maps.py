@@ -14,10 +14,11 @@ from pathlib import Path
 
 import httpx
 import pytest
-from api_helpers import Live, field_corners
 
 from rover_agent import maps
 from rover_agent.config import ConfigError, load_config
+from tests.api.conftest import Live
+from tests.conftest import field_corners
 from tests.map_files import quarters_image, tile_xy, write_mbtiles, write_pmtiles
 
 CORNERS = field_corners(60, 40)

@@ -59,14 +59,14 @@ def test_a_detection_of_any_kind_reaches_every_rovers_panel(pair: tuple[Live, Li
     """Not only ee/dd: an operator on another rover's app sees what this rover's detector saw."""
     a, b = pair
     with httpx.Client(base_url=a.url, timeout=10) as ca, httpx.Client(base_url=b.url, timeout=10) as cb:
-        a.wait(lambda: any(p["id"] == "rb" for p in ca.get("/api/status").json()["peers"]), 10, "a hears b")
+        wait_for(lambda: any(p["id"] == "rb" for p in ca.get("/api/status").json()["peers"]), 10, "a hears b")
         posted = ca.post("/api/detections", json={"tag_id": 41, "kind": "ied", "x": 12.0, "y": 9.0}, headers=AUTH)
         assert posted.status_code == 201 and posted.json()["detection"]["marker_kind"] is None
 
         def seen_on_b() -> list[dict[str, object]]:
             return [d for d in cb.get("/api/detections").json()["detections"] if d["tag_id"] == 41]
 
-        b.wait(lambda: bool(seen_on_b()), 10, "b lists a's detection")
+        wait_for(lambda: bool(seen_on_b()), 10, "b lists a's detection")
         d = seen_on_b()[0]
         assert (d["detector"], d["kind"], d["marker_kind"]) == ("ra", "ied", None)
         assert abs(float(d["x"]) - 12.0) < 0.01 and abs(float(d["y"]) - 9.0) < 0.01  # type: ignore[arg-type]

@@ -9,9 +9,9 @@ from pathlib import Path
 
 import httpx
 import numpy as np
-from api_helpers import AUTH, TOKEN, Live
 
 from rover_agent.api import ctl
+from tests.api.conftest import AUTH, TOKEN, Live
 from tests.tablet_grid import COLS, ROWS, write_tablet_file
 
 

@@ -12,7 +12,6 @@ from rover_agent.control import (
     drawing_density,
     grid_coefficients,
     reconstruct,
-    role_view,
     uniform_coefficients,
 )
 from rover_agent.control.targets import gaussian_coefficients, mass

@@ -40,8 +40,7 @@ from tests.comms.test_fuzz import mutate, reseal_plain, seal_body, valid_packets
 from tests.comms.test_wire import samples
 from tests.swarm.conftest import Recorder
 
-from .live_daemon import (AUTH, HALF_DRAWING, KEY, TEAM, TOKEN, LiveDaemon, check_p99, live_daemon, print_table,
-                          udp_drops)
+from .live_daemon import AUTH, HALF_DRAWING, KEY, TEAM, TOKEN, LiveDaemon, check_p99, live_daemon, print_table, udp_drops
 
 RATE = 5000.0  # datagrams a second: well above any real swarm's, well below a core
 BLOCK_S = 2.5  # one attack block; an idle block of the same length follows each
@@ -347,7 +346,7 @@ async def ws_abuse_round(url: str, rounds_seen: Counter[str]) -> None:
                     await asyncio.wait_for(ws.recv(), 15)
             except ConnectionClosed as exc:
                 return exc.rcvd.code if exc.rcvd else None
-            except asyncio.TimeoutError:
+            except TimeoutError:
                 return None
 
     async def oversized(data: str | bytes) -> int | None:
@@ -359,7 +358,7 @@ async def ws_abuse_round(url: str, rounds_seen: Counter[str]) -> None:
                     await asyncio.wait_for(ws.recv(), 10)
             except ConnectionClosed as exc:
                 return exc.rcvd.code if exc.rcvd else None
-            except asyncio.TimeoutError:
+            except TimeoutError:
                 return None
 
     async def malformed() -> None:

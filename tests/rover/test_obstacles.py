@@ -18,7 +18,6 @@ import pytest
 from rover_agent.comms.testing import KEY_HEX, free_port, unique_group
 from rover_agent.comms.wire import Codec, ObstaclePolygon, ObstaclesMsg, StateMsg
 from rover_agent.config import ConfigError, load_config
-from rover_agent.rover.obstacles import grow_polygon
 from rover_agent.vocabulary import Version
 from tests.conftest import RunningRovers, clean_env, field_corners, run_cli, until
 from tests.rover.conftest import MakeRover
@@ -97,13 +96,6 @@ def test_bad_obstacles_stop_the_cli_with_one_line(tmp_path: Path) -> None:
 def test_negative_radii_are_refused(name: str, value: float) -> None:
     with pytest.raises(ConfigError, match=name):
         load_config(None, {name: value})
-
-
-def test_grow_polygon_moves_every_wall_out_by_the_margin() -> None:
-    square = [(0.0, 0.0), (4.0, 0.0), (4.0, 4.0), (0.0, 4.0)]
-    for poly in (square, square[::-1]):
-        grown = np.array(grow_polygon(poly, 1.0))
-        assert grown.min(axis=0) == pytest.approx([-1.0, -1.0]) and grown.max(axis=0) == pytest.approx([5.0, 5.0])
 
 
 # ----------------------------------------------------------------------------- the rover
