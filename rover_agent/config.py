@@ -43,6 +43,9 @@ from .control import Field
 ENV_PREFIX = "ROVER_AGENT_"
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
 _HEX64 = re.compile(r"^[0-9a-fA-F]{64}$")
+# A DNS name (RFC 1123 labels): in --gossip-peers it stands for every IPv4 address it gives.
+_HOSTNAME = re.compile(r"^(?=.{1,253}\.?$)[A-Za-z0-9](?:[A-Za-z0-9-]{0,61}[A-Za-z0-9])?"
+                       r"(?:\.[A-Za-z0-9](?:[A-Za-z0-9-]{0,61}[A-Za-z0-9])?)*\.?$")
 
 # The embedded demonstration field: 200 m east by 120 m north of farmland in central Illinois.
 MAX_GOSSIP_K = 16  # comms.wire.MAX_K: K * K float32 coefficients must fit one datagram
@@ -189,7 +192,7 @@ class RoverConfig(BaseSettings):
     # 0.0.0.0: the interface the routing table picks for the group (the radio on a rover).
     gossip_interface: str = "0.0.0.0"
     gossip_ttl: int = PydanticField(1, ge=0, le=255)
-    gossip_peers: str = ""  # "HOST:PORT,HOST:PORT": unicast instead of multicast
+    gossip_peers: str = ""  # "HOST:PORT,HOST:PORT": unicast instead of multicast; a name = all its addresses
     gossip_rate_hz: float = PydanticField(2.0, gt=0, le=50)
     swarm_key: SecretStr | None = None
     token: SecretStr | None = None
@@ -299,7 +302,8 @@ class RoverConfig(BaseSettings):
             try:
                 ipaddress.IPv4Address(host)
             except ValueError:
-                raise ValueError(f"{item!r}: HOST must be an IPv4 address") from None
+                if not _HOSTNAME.match(host) or host.replace(".", "").isdigit():
+                    raise ValueError(f"{item!r}: HOST must be an IPv4 address or a DNS name") from None
         return ",".join(items)
 
     @field_validator("mavlink_url")
@@ -397,8 +401,9 @@ class RoverConfig(BaseSettings):
             here = ipaddress.IPv4Address(self.gossip_interface).is_loopback
         except ValueError:
             here = self.gossip_interface == "lo"
-        # In unicast mode the interface address is also what the socket binds.
-        return here and all(ipaddress.IPv4Address(h).is_loopback for h, _ in self.gossip_peer_addresses)
+        # In unicast mode the interface address is also what the socket binds. A name other
+        # than localhost may resolve anywhere, so it counts as the network.
+        return here and all(_loopback_host(h) for h, _ in self.gossip_peer_addresses)
 
     @property
     def swarm_key_bytes(self) -> bytes | None:
@@ -416,6 +421,13 @@ class RoverConfig(BaseSettings):
         file_secret_settings: PydanticBaseSettingsSource,
     ) -> tuple[PydanticBaseSettingsSource, ...]:
         return (init_settings, env_settings, _FileSource(settings_cls))
+
+
+def _loopback_host(host: str) -> bool:
+    try:
+        return ipaddress.IPv4Address(host).is_loopback
+    except ValueError:
+        return host.rstrip(".").lower() == "localhost"
 
 
 def _inside(xy: Sequence[float], poly: Sequence[Sequence[float]]) -> bool:
@@ -551,7 +563,8 @@ FIELD_HELP: dict[str, str] = {
     "gossip_port": "UDP port of the swarm",
     "gossip_interface": "IPv4 address or name of the interface the swarm is on (0.0.0.0: the routed one; 127.0.0.1 for a local swarm)",
     "gossip_ttl": "multicast TTL (1: the local network only)",
-    "gossip_peers": "HOST:PORT,HOST:PORT: unicast to these peers instead of multicast (networks without multicast)",
+    "gossip_peers": "HOST:PORT,HOST:PORT: unicast to these peers instead of multicast (networks without multicast); "
+                    "a DNS name means every address it resolves to, re-resolved every few seconds",
     "gossip_rate_hz": "rate of this rover's state heartbeat to the swarm (Hz)",
     "swarm_key": "64 hex digits (32 bytes) authenticating swarm messages",
     "token": "bearer token of the operator API (16+ characters)",

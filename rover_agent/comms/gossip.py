@@ -1,7 +1,8 @@
 """Gossip transport: every rover tells every teammate what it knows, with no central node.
 
 One UDP socket per rover, on a multicast group (or, where a network has no multicast, a
-list of unicast peers). Each rover
+list of unicast peers, where a name stands for every address it resolves to: see ``peers``).
+Each rover
 
 - sends its STATE at ``state_rate_hz`` with jitter, so rovers started together do not beat;
 - adopts a TARGET / COMMAND for its team that is newer than the one in force, then
@@ -34,6 +35,7 @@ from collections.abc import Awaitable, Callable, Coroutine, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any, Protocol, TypeVar, runtime_checkable
 
+from .peers import DEFAULT_INTERVAL_S, DEFAULT_TIMEOUT_S, PeerResolver, Resolve
 from .wire import (
     AnyMessage,
     Codec,
@@ -208,7 +210,8 @@ class PeerTable:
 class GossipConfig:
     """How one rover talks to the swarm. ``interface`` is the IPv4 address of the interface
     to send on and join the group on (127.0.0.1 for a swarm on one host); ``peers`` switches
-    from multicast to unicast to each listed address."""
+    from multicast to unicast to each listed address, a host name meaning every IPv4
+    address it resolves to, re-resolved every ``resolve_interval_s``."""
 
     id: str
     team: str
@@ -228,6 +231,8 @@ class GossipConfig:
     rebroadcast_interval_s: float = 0.3
     resend_interval_s: float = 1.0  # at most this often per kind (and peer, when unicast)
     sweep_interval_s: float = 0.5
+    resolve_interval_s: float = DEFAULT_INTERVAL_S
+    resolve_timeout_s: float = DEFAULT_TIMEOUT_S
 
     def check(self) -> None:
         """ValueError for a configuration that must not run (e.g. no key on a real network)."""
@@ -238,6 +243,8 @@ class GossipConfig:
             raise ValueError(f"gossip port {self.port} outside 1..65535")
         if self.state_rate_hz <= 0 or self.dropout_s <= 0 or not 0 <= self.jitter < 1:
             raise ValueError("state rate and dropout must be positive, jitter in [0, 1)")
+        if self.resolve_interval_s <= 0 or self.resolve_timeout_s <= 0:
+            raise ValueError("peer resolve interval and timeout must be positive")
         if self.key is None and not self.insecure and not self.loopback_only:
             raise ValueError("a swarm key is required on a non-loopback network (or run insecure)")
 
@@ -270,9 +277,11 @@ class GossipStats:
     accepted: Counter[str] = field(default_factory=Counter)
     adopted: Counter[str] = field(default_factory=Counter)
     rejected: Counter[str] = field(default_factory=Counter)
+    discovery: dict[str, Any] | None = None  # unicast peers by name: PeerResolver.snapshot()
 
     def snapshot(self) -> dict[str, Any]:
-        return {
+        extra = {} if self.discovery is None else {"discovery": self.discovery}
+        return {**extra,
             "packets_in": self.packets_in, "packets_out": self.packets_out,
             "bytes_in": self.bytes_in, "bytes_out": self.bytes_out, "own": self.own,
             "stale": self.stale, "send_errors": self.send_errors, "host_errors": self.host_errors,
@@ -347,7 +356,9 @@ class Gossip:
 
     MAX_SET_RESEND = 32  # markers (or detections) re-sent per catch-up
 
-    def __init__(self, config: GossipConfig, host: GossipHost, *, boot_id: int | None = None) -> None:
+    def __init__(self, config: GossipConfig, host: GossipHost, *, boot_id: int | None = None,
+                 resolve: Resolve | None = None) -> None:
+        """``resolve`` replaces the system resolver for the names in ``config.peers`` (tests)."""
         config.check()
         self.config = config
         self.host = host
@@ -365,6 +376,11 @@ class Gossip:
         self._known: dict[Any, Version] = {}  # marker/detection key -> newest version adopted
         self._rng = random.Random()
         self._closed = False
+        self.resolver = PeerResolver(config.peers, interval_s=config.resolve_interval_s,
+                                     timeout_s=config.resolve_timeout_s, resolve=resolve)
+        # Our own address as the peers see it, learnt from our own datagrams coming back (a
+        # name for every pod includes this one): never sent to again.
+        self._self_addresses: set[Address] = set()
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -379,6 +395,8 @@ class Gossip:
         self._transport = transport
         self._spawn(self._state_loop(), "state")
         self._spawn(self._sweep_loop(), "sweep")
+        if self.resolver.dynamic:
+            self._spawn(self._resolve_loop(), "resolve")
 
     async def close(self) -> None:
         self._closed = True
@@ -388,6 +406,7 @@ class Gossip:
         for t in tasks:
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await t
+        self.resolver.close()
         if self._transport is not None:
             self._transport.close()
             self._transport = None
@@ -431,7 +450,7 @@ class Gossip:
             self.stats.send_errors += 1
             log.error("cannot send %s: %s", type(msg).__name__, exc)
             return False
-        targets = list(to) if to is not None else (list(self.config.peers) or [(self.config.group, self.config.port)])
+        targets = list(to) if to is not None else self.destinations()
         for addr in targets:
             try:
                 self._transport.sendto(data, addr)
@@ -441,6 +460,19 @@ class Gossip:
             self.stats.packets_out += 1
             self.stats.bytes_out += len(data)
         return True
+
+    def destinations(self) -> list[Address]:
+        """Where a datagram for everyone goes: the group, or every unicast peer known now."""
+        if not self.config.peers:
+            return [(self.config.group, self.config.port)]
+        return [a for a in self.resolver.addresses if a not in self._self_addresses]
+
+    async def _resolve_loop(self) -> None:
+        r = self.resolver
+        while True:
+            await r.refresh()
+            self.stats.discovery = r.snapshot()
+            await asyncio.sleep(r.next_delay())
 
     def _markers_digest(self, markers: Sequence[MarkerMsg] | None = None) -> int:
         ms = self.host.current_markers() if markers is None else markers
@@ -552,6 +584,8 @@ class Gossip:
             if msg.sender == self.config.id:
                 if msg.boot_id == self.boot_id:
                     st.own += 1
+                    if self.config.peers and isinstance(addr, tuple) and len(self._self_addresses) < 16:
+                        self._self_addresses.add((str(addr[0]), int(addr[1])))
                     return
                 raise Rejected(Reason.ID_CONFLICT, msg.sender)
             self.guard.accept(msg.sender, msg.boot_id, msg.seq)
