@@ -1,0 +1,286 @@
+"""Writes the Kubernetes manifests of a swarm of N rovers, each a full rover-agent daemon.
+
+    python deploy/kubernetes/make_manifests.py -n 5 > deploy/kubernetes/swarm.yaml
+    python deploy/kubernetes/make_manifests.py -n 200 --vehicle embedded --secret > my-swarm.yaml
+
+One StatefulSet, ``rover``: pod ``rover-i`` runs ``rover-agent run`` with the id ``rover-i``
+and, beside it, its own ``rover-agent vehicle-sim`` speaking MAVLink to it over the pod's
+loopback (a native sidecar, so it starts before the rover and stops after it); with
+``--vehicle embedded`` the daemon's in-process simulated rover instead, one process a pod.
+Each pod keeps its state on a volume of its own, takes the swarm key and the operator token
+from the Secret ``rover-swarm``, and the mission (team, field, gossip) from the ConfigMap
+``rover-swarm``. The rovers find each other through the headless Service ``rover-peers``:
+its name resolves to every pod's address, and gossip sends to all of them, re-resolving as
+pods come and go (no multicast needed). ``rover-operator`` serves the operator app of any
+rover. Scaling the StatefulSet is how rovers are added or removed.
+
+Rally points: the ConfigMap's ``homes`` gives one per ordinal, on a grid over the field,
+for up to ``--max-rovers``; edit it (or the field) for a real site.
+
+Needs PyYAML (a dependency of the package), not the package itself.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import secrets
+import sys
+from typing import Any
+
+import yaml
+
+# The default field of rover_agent.config (SW and NE corners), kept here so the manifests
+# can be rendered without the package installed.
+SW = (40.0800, -88.2200)
+NE = (40.0810807, -88.2176551)
+FIELD_M = (200.0, 120.0)  # its size east x north, metres
+
+NAME = "rover"
+PEERS = "rover-peers"
+OPERATOR = "rover-operator"
+SWARM = "rover-swarm"  # the ConfigMap and the Secret
+GOSSIP_PORT = 47474
+HTTP_PORT = 8000
+MAVLINK_PORT = 14540
+CONFIG_DIR = "/etc/rover-agent"
+STATE_DIR = "/var/lib/rover-agent"
+UID = 10001  # the image's user (docker/Dockerfile)
+LABELS = {"app.kubernetes.io/name": "rover-agent", "app.kubernetes.io/component": "rover"}
+
+# Sized from `python -m tests.deploy.measure_footprint` (docs/deployment.md): one daemon at
+# 10 Hz among 30 used 0.04-0.06 of a core and 100 MB resident; its vehicle simulator about
+# 0.02 of a core and 60 MB. Limits leave room for an operator's websocket and a busy swarm.
+RESOURCES = {
+    "rover": {"requests": {"cpu": "70m", "memory": "128Mi"}, "limits": {"cpu": "500m", "memory": "256Mi"}},
+    "vehicle": {"requests": {"cpu": "25m", "memory": "80Mi"}, "limits": {"cpu": "200m", "memory": "160Mi"}},
+}
+
+START_SH = """\
+# Starts one container of a rover pod at its rally point: the `homes` line of this pod's
+# ordinal (the number ending its name: rover-7 is 7). Both the rover (start.sh run) and its
+# vehicle simulator (start.sh vehicle-sim ...) start through here, so the two agree.
+set -eu
+here=$(dirname "$0")
+ordinal=${ROVER_AGENT_ID##*-}
+case $ordinal in
+  ''|*[!0-9]*) echo "start.sh: ROVER_AGENT_ID=$ROVER_AGENT_ID does not end in an ordinal" >&2; exit 64 ;;
+esac
+count=$(grep -c . "$here/homes")
+want=$((ordinal % count))
+[ "$want" = "$ordinal" ] || echo "start.sh: no home for ordinal $ordinal in homes ($count lines); using line $want" >&2
+lat=; lon=
+while read -r k a b; do
+  if [ "$k" = "$want" ]; then lat=$a; lon=$b; break; fi
+done < "$here/homes"
+[ -n "$lat" ] || { echo "start.sh: homes has no line $want" >&2; exit 65; }
+exec rover-agent "$@" --home-lat "$lat" --home-lon "$lon"
+"""
+
+
+def homes(max_rovers: int) -> str:
+    """``ordinal lat lon`` lines: cell centres of a grid with square-ish cells over the field."""
+    cols = max(1, math.ceil(math.sqrt(max_rovers * FIELD_M[0] / FIELD_M[1])))
+    rows = math.ceil(max_rovers / cols)
+    out = []
+    for i in range(max_rovers):
+        r, c = divmod(i, cols)
+        fx, fy = (c + 0.5) / cols, (r + 0.5) / rows
+        lat = SW[0] + fy * (NE[0] - SW[0])
+        lon = SW[1] + fx * (NE[1] - SW[1])
+        out.append(f"{i} {lat:.7f} {lon:.7f}\n")
+    return "".join(out)
+
+
+def mission(team: str, dropout_s: float) -> str:
+    return f"""\
+# The mission every rover of this swarm shares (a rover-agent config file; see
+# examples/rover.toml for every key). Per-pod settings come from the environment.
+team = "{team}"
+sw_lat = {SW[0]}
+sw_lon = {SW[1]}
+ne_lat = {NE[0]}
+ne_lon = {NE[1]}
+dropout_s = {dropout_s:g}
+control_rate_hz = 10.0
+# No multicast on a pod network: unicast to every address of the headless Service's name,
+# looked up again every few seconds, so pods that come and go are followed.
+gossip_peers = "{PEERS}:{GOSSIP_PORT}"
+gossip_port = {GOSSIP_PORT}
+gossip_rate_hz = 2.0
+log_format = "json"
+"""
+
+
+def _env(name: str, value: str) -> dict[str, Any]:
+    return {"name": name, "value": value}
+
+
+def _secret_env(name: str, key: str) -> dict[str, Any]:
+    return {"name": name, "valueFrom": {"secretKeyRef": {"name": SWARM, "key": key}}}
+
+
+POD_NAME_ENV = {"name": "ROVER_AGENT_ID", "valueFrom": {"fieldRef": {"fieldPath": "metadata.name"}}}
+HARDENED = {"allowPrivilegeEscalation": False, "capabilities": {"drop": ["ALL"]}}
+
+
+def rover_container(image: str, vehicle: str) -> dict[str, Any]:
+    env = [
+        POD_NAME_ENV,
+        _env("ROVER_AGENT_CONFIG", f"{CONFIG_DIR}/rover.toml"),
+        _env("ROVER_AGENT_STATE_DIR", STATE_DIR),
+        _env("ROVER_AGENT_HTTP_HOST", "0.0.0.0"),
+        _env("ROVER_AGENT_HTTP_PORT", str(HTTP_PORT)),
+        _secret_env("ROVER_AGENT_SWARM_KEY", "swarm-key"),
+        _secret_env("ROVER_AGENT_TOKEN", "token"),
+    ]
+    if vehicle == "sidecar":
+        # MAVLink stays on the pod's loopback: the vehicle is this pod's, nobody else's.
+        env += [_env("ROVER_AGENT_DRIVER", "mavsdk"), _env("ROVER_AGENT_MAVLINK_URL", f"udpin://127.0.0.1:{MAVLINK_PORT}")]
+    else:
+        env += [_env("ROVER_AGENT_DRIVER", "sim")]
+    probe = {"httpGet": {"path": "/healthz", "port": "http"}, "timeoutSeconds": 3}
+    return {
+        "name": "rover",
+        "image": image,
+        "imagePullPolicy": "IfNotPresent",
+        "command": ["sh", f"{CONFIG_DIR}/start.sh", "run"],
+        "env": env,
+        "ports": [
+            {"name": "http", "containerPort": HTTP_PORT, "protocol": "TCP"},
+            {"name": "gossip", "containerPort": GOSSIP_PORT, "protocol": "UDP"},
+        ],
+        # Imports and the first plan take a few seconds on a busy node; then liveness is the
+        # event loop answering, readiness the vehicle link up and the control loop ticking.
+        "startupProbe": {**probe, "periodSeconds": 2, "failureThreshold": 60},
+        "livenessProbe": {**probe, "periodSeconds": 10, "failureThreshold": 3},
+        "readinessProbe": {"httpGet": {"path": "/readyz", "port": "http"}, "timeoutSeconds": 3,
+                           "periodSeconds": 5, "failureThreshold": 2},
+        "resources": RESOURCES["rover"],
+        "securityContext": HARDENED,
+        "volumeMounts": [
+            {"name": "config", "mountPath": CONFIG_DIR, "readOnly": True},
+            {"name": "state", "mountPath": STATE_DIR},
+        ],
+    }
+
+
+def vehicle_container(image: str) -> dict[str, Any]:
+    return {
+        "name": "vehicle",
+        "image": image,
+        "imagePullPolicy": "IfNotPresent",
+        "restartPolicy": "Always",  # a native sidecar: up before the rover, down after it
+        "command": ["sh", f"{CONFIG_DIR}/start.sh", "vehicle-sim", "--mavlink-url", f"udpout://127.0.0.1:{MAVLINK_PORT}"],
+        "env": [POD_NAME_ENV],
+        "resources": RESOURCES["vehicle"],
+        "securityContext": HARDENED,
+        "volumeMounts": [{"name": "config", "mountPath": CONFIG_DIR, "readOnly": True}],
+    }
+
+
+def manifests(n: int, *, vehicle: str = "sidecar", image: str = "rover-agent:latest", team: str = "alpha",
+              dropout_s: float = 60.0, max_rovers: int = 512, operator_type: str = "ClusterIP",
+              state_size: str = "1Gi", secret: tuple[str, str] | None = None) -> list[dict[str, Any]]:
+    """The documents, in the order ``kubectl apply -f`` should create them."""
+    docs: list[dict[str, Any]] = []
+
+    def meta(name: str) -> dict[str, Any]:
+        return {"name": name, "labels": dict(LABELS)}
+
+    if secret is not None:
+        docs.append({"apiVersion": "v1", "kind": "Secret", "metadata": meta(SWARM), "type": "Opaque",
+                     "stringData": {"swarm-key": secret[0], "token": secret[1]}})
+    docs.append({"apiVersion": "v1", "kind": "ConfigMap", "metadata": meta(SWARM),
+                 "data": {"rover.toml": mission(team, dropout_s), "homes": homes(max_rovers), "start.sh": START_SH}})
+    docs.append({"apiVersion": "v1", "kind": "Service", "metadata": meta(PEERS), "spec": {
+        # Headless: the name resolves to every pod, ready or not (gossip is how a rover gets
+        # ready to plan with its team, so it must not wait for readiness to be found).
+        "clusterIP": "None", "publishNotReadyAddresses": True, "selector": dict(LABELS),
+        "ports": [{"name": "gossip", "port": GOSSIP_PORT, "targetPort": "gossip", "protocol": "UDP"}],
+    }})
+    docs.append({"apiVersion": "v1", "kind": "Service", "metadata": meta(OPERATOR), "spec": {
+        # Any rover serves the whole team's view; ClientIP affinity keeps one operator's
+        # requests and websocket on one rover.
+        "type": operator_type, "selector": dict(LABELS), "sessionAffinity": "ClientIP",
+        "ports": [{"name": "http", "port": 80, "targetPort": "http", "protocol": "TCP"}],
+    }})
+    pod_spec: dict[str, Any] = {
+        "terminationGracePeriodSeconds": 20,
+        "securityContext": {"runAsNonRoot": True, "runAsUser": UID, "runAsGroup": UID, "fsGroup": UID,
+                            "seccompProfile": {"type": "RuntimeDefault"}},
+        "containers": [rover_container(image, vehicle)],
+        "volumes": [{"name": "config", "configMap": {"name": SWARM, "defaultMode": 0o444}}],
+    }
+    if vehicle == "sidecar":
+        pod_spec["initContainers"] = [vehicle_container(image)]
+    docs.append({"apiVersion": "apps/v1", "kind": "StatefulSet", "metadata": meta(NAME), "spec": {
+        "serviceName": PEERS,
+        "replicas": n,
+        "podManagementPolicy": "Parallel",  # hundreds of rovers start at once, not one by one
+        "selector": {"matchLabels": dict(LABELS)},
+        "persistentVolumeClaimRetentionPolicy": {"whenScaled": "Retain", "whenDeleted": "Retain"},
+        "template": {"metadata": {"labels": dict(LABELS)}, "spec": pod_spec},
+        "volumeClaimTemplates": [{
+            "metadata": {"name": "state", "labels": dict(LABELS)},
+            "spec": {"accessModes": ["ReadWriteOnce"], "resources": {"requests": {"storage": state_size}}},
+        }],
+    }})
+    return docs
+
+
+class _Dumper(yaml.SafeDumper):
+    def ignore_aliases(self, data: Any) -> bool:
+        return True  # every document reads on its own, no &anchors
+
+
+def _str(dumper: yaml.SafeDumper, value: str) -> yaml.ScalarNode:
+    style = "|" if "\n" in value else None
+    return dumper.represent_scalar("tag:yaml.org,2002:str", value, style=style)
+
+
+_Dumper.add_representer(str, _str)
+
+
+def render(docs: list[dict[str, Any]], header: str) -> str:
+    body = yaml.dump_all(docs, Dumper=_Dumper, sort_keys=False, explicit_start=True, width=120)
+    return header + body
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("-n", type=int, default=5, help="number of rovers (replicas; default 5)")
+    parser.add_argument("--vehicle", choices=("sidecar", "embedded"), default="sidecar",
+                        help="sidecar: a vehicle-sim container per pod over MAVLink; embedded: the in-process sim")
+    parser.add_argument("--image", default="rover-agent:latest", help="the image built from docker/Dockerfile")
+    parser.add_argument("--team", default="alpha")
+    parser.add_argument("--dropout-s", type=float, default=60.0, help="a rover silent this long is lost (default 60)")
+    parser.add_argument("--max-rovers", type=int, default=512, help="rally points to lay out (default 512)")
+    parser.add_argument("--operator-service", choices=("ClusterIP", "NodePort", "LoadBalancer"), default="ClusterIP")
+    parser.add_argument("--state-size", default="1Gi", help="each rover's state volume (default 1Gi)")
+    parser.add_argument("--secret", action="store_true",
+                        help="also write the Secret with a fresh swarm key and token (keep that file out of git)")
+    args = parser.parse_args()
+    if not 1 <= args.n <= args.max_rovers:
+        parser.error(f"-n must be within 1..{args.max_rovers} (--max-rovers)")
+    if not 0 < args.dropout_s:
+        parser.error("--dropout-s must be positive")
+    secret = (secrets.token_hex(32), secrets.token_urlsafe(24)) if args.secret else None
+    docs = manifests(args.n, vehicle=args.vehicle, image=args.image, team=args.team, dropout_s=args.dropout_s,
+                     max_rovers=args.max_rovers, operator_type=args.operator_service, state_size=args.state_size,
+                     secret=secret)
+    header = (f"# A swarm of {args.n} rovers ({args.vehicle} vehicles). Generated by deploy/kubernetes/make_manifests.py:\n"
+              f"#   python deploy/kubernetes/make_manifests.py -n {args.n}"
+              + (f" --vehicle {args.vehicle}" if args.vehicle != "sidecar" else "") + "\n"
+              "# Needs the Secret rover-swarm (swarm-key: 64 hex digits, token: 16+ characters), e.g.\n"
+              "#   kubectl create secret generic rover-swarm --from-literal=swarm-key=$(openssl rand -hex 32) \\\n"
+              "#       --from-literal=token=$(openssl rand -hex 24)\n"
+              "# then: kubectl apply -f THIS_FILE; scale: kubectl scale statefulset/rover --replicas=N\n")
+    if secret is not None:
+        header += "# THIS FILE HOLDS THE SWARM'S SECRET KEY AND TOKEN: keep it out of version control.\n"
+    sys.stdout.write(render(docs, header))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
