@@ -178,7 +178,7 @@ class PeerResolver:
         never = [st.consecutive_failures for st in self.names.values() if st.resolved_at is None]
         if not never:
             return self.interval_s
-        return min(self.interval_s, FIRST_RETRY_S * 2 ** (max(1, min(never)) - 1))
+        return float(min(self.interval_s, FIRST_RETRY_S * 2.0 ** (max(1, min(never)) - 1)))
 
     async def run(self) -> None:
         """Refresh forever (until cancelled)."""

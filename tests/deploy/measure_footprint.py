@@ -1,0 +1,236 @@
+"""What one full-stack rover costs, to size a pod: ``python -m tests.deploy.measure_footprint``.
+
+    python -m tests.deploy.measure_footprint --rovers 30 --minutes 1.5 [--ws] [--driver mavsdk]
+        [--env OPENBLAS_NUM_THREADS=1 ...]
+
+Starts N real ``rover-agent run`` daemons on this machine with ``rover-agent swarm``'s
+command lines (10 Hz control, loopback multicast, every rover hearing every other), waits
+until every rover lists every other, then for ``--minutes`` hands a new target to a random
+rover every 30 s and prints one JSON object:
+
+- ``cores``: CPU time of the daemons (and, with ``--driver mavsdk``, of their vehicle
+  simulators) over wall time, so ``rovers_per_core`` is N over the daemons' cores;
+- ``memory_mb``: per daemon at the end, median and max of RSS (every page it maps, shared
+  libraries included: the figure a container's working set approaches), PSS (shared pages
+  split among the processes sharing them) and USS (pages only it has);
+- ``ticks``: missed control ticks and the median over rovers of their tick p99;
+- with ``--ws``, one operator websocket per rover reading every push, from one separate
+  niced process (its CPU is not counted: an operator's client is another machine), and
+  the pushes a client received per second.
+
+``--env K=V`` sets an environment variable for every daemon (to try a setting such as
+``OPENBLAS_NUM_THREADS=1`` or ``MALLOC_ARENA_MAX=2`` before putting it in the manifests).
+Not collected by pytest (no ``test_`` prefix): its numbers are for people, not assertions.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import random
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from rover_agent.swarm import Child, _stop, plan_children
+
+TOKEN = "footprint-token-0123456789"
+RATE_HZ = 10.0  # the daemons' control rate (the default)
+
+
+def read_status(path: Path) -> dict[str, Any] | None:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def cpu_s(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def memory_kb(pid: int) -> dict[str, int]:
+    """Rss, Pss and USS (private clean + dirty) from ``/proc/PID/smaps_rollup``."""
+    vals: dict[str, int] = {}
+    for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines()[1:]:
+        key, _, rest = line.partition(":")
+        parts = rest.split()
+        if parts and parts[-1] == "kB":
+            vals[key] = int(parts[0])
+    return {"rss": vals["Rss"], "pss": vals["Pss"], "uss": vals["Private_Clean"] + vals["Private_Dirty"]}
+
+
+def smaps_by_mapping(pid: int, top: int = 12) -> list[tuple[str, float]]:
+    """Resident MB of one process per mapped file (anonymous memory as ``[anon]``)."""
+    out: dict[str, int] = {}
+    name = "?"
+    for line in Path(f"/proc/{pid}/smaps").read_text().splitlines():
+        head = line.split()
+        if not head:
+            continue
+        if "-" in head[0] and not head[0].endswith(":"):
+            path = head[5] if len(head) > 5 else "[anon]"
+            name = path if path.startswith("[") else _short(path)
+        elif head[0] == "Rss:":
+            out[name] = out.get(name, 0) + int(head[1])
+    return [(k, round(v / 1024, 1)) for k, v in sorted(out.items(), key=lambda kv: -kv[1])[:top]]
+
+
+def _short(path: str) -> str:
+    """A library path by its package: .../site-packages/numpy.libs/libopenblas... -> numpy.libs/libopenblas..."""
+    parts = Path(path).parts
+    if "site-packages" in parts:
+        return "/".join(parts[parts.index("site-packages") + 1:][:2])
+    return Path(path).name
+
+
+def drawing(rng: random.Random, width: int = 40, height: int = 24) -> dict[str, Any]:
+    cx, cy, r = rng.uniform(5, width - 5), rng.uniform(4, height - 4), rng.uniform(3, 6)
+    attract = [int((c - cx) ** 2 + (row - cy) ** 2 < r * r) for row in range(height) for c in range(width)]
+    return {"drawing": {"width": width, "height": height, "attract": attract}}
+
+
+async def ws_clients(urls: list[str]) -> None:
+    """One websocket per URL reading every push until stdin closes; prints counts as JSON."""
+    from websockets.asyncio.client import connect
+
+    counts = [0] * len(urls)
+    stop = asyncio.Event()
+
+    async def one(i: int, url: str) -> None:
+        while not stop.is_set():
+            try:
+                async with connect(url, open_timeout=30, max_size=None, ping_interval=None) as ws:
+                    while not stop.is_set():
+                        try:
+                            await asyncio.wait_for(ws.recv(), 0.5)
+                            counts[i] += 1
+                        except TimeoutError:
+                            continue
+            except Exception:  # noqa: BLE001 - a daemon still starting: try again
+                await asyncio.sleep(0.5)
+
+    loop = asyncio.get_running_loop()
+    tasks = [asyncio.ensure_future(one(i, u)) for i, u in enumerate(urls)]
+    await loop.run_in_executor(None, sys.stdin.read)
+    stop.set()
+    await asyncio.gather(*tasks, return_exceptions=True)
+    print(json.dumps(counts), flush=True)
+
+
+def measure(n: int, minutes: float, *, ws: bool, driver: str, env: dict[str, str], seed: int = 0) -> dict[str, Any]:
+    rng = random.Random(seed)
+    root = Path(tempfile.mkdtemp(prefix="rover-footprint-"))
+    args = argparse.Namespace(
+        n=n, base_port=rng.randint(20000, 30000), http_host="127.0.0.1", driver=driver,
+        mavlink_base_port=rng.randint(50000, 55000), team="alpha",
+        gossip_group=f"239.255.{rng.randint(1, 254)}.{rng.randint(1, 254)}", gossip_port=rng.randint(40000, 49000),
+        swarm_key=None, token=TOKEN, config=None, state_root=root,
+    )
+    children: list[Child] = plan_children(args)
+    rovers = [c for c in children if c.name.startswith("rover-")]
+    vehicles = [c for c in children if c.name.startswith("vehicle-")]
+    ids = [c.name for c in rovers]
+    client: subprocess.Popen[str] | None = None
+    try:
+        for c in children:
+            with open(root / f"{c.name}.log", "wb") as log:
+                c.proc = subprocess.Popen(c.argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                          env={**os.environ, **env})
+        t_start = time.monotonic()
+        while True:
+            st = {r: read_status(root / r / "status.json") for r in ids}
+            if all(s and len([p for p in s.get("peers", []) if not p.get("lost")]) == n - 1 for s in st.values()):
+                break
+            if time.monotonic() - t_start > 90 + 4 * n:
+                raise RuntimeError("the swarm did not form")
+            time.sleep(1.0)
+        formed_s = time.monotonic() - t_start
+        if ws:
+            urls = [f"ws://127.0.0.1:{args.base_port + i}/ws?token={TOKEN}" for i in range(n)]
+            client = subprocess.Popen(["nice", "-n", "10", sys.executable, "-m", "tests.deploy.measure_footprint",
+                                       "--ws-clients", *urls], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+            time.sleep(5.0)  # connected and past the first full snapshots
+        base = {r: (read_status(root / r / "status.json") or {}).get("loop", {}) for r in ids}
+        cpu0 = {c.name: cpu_s(c.proc.pid) for c in children if c.proc}
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < minutes * 60:
+            inbox = root / rng.choice(ids) / "inbox"
+            tmp = inbox / ".next.json.tmp"
+            tmp.write_text(json.dumps(drawing(rng)))
+            tmp.rename(inbox / f"bench-{time.monotonic_ns()}.json")
+            time.sleep(min(30.0, max(1.0, minutes * 60 - (time.monotonic() - t0))))
+        wall = time.monotonic() - t0
+        cpu = {c.name: cpu_s(c.proc.pid) - cpu0[c.name] for c in children if c.proc}
+        mem = [memory_kb(c.proc.pid) for c in rovers if c.proc]
+        end = {r: (read_status(root / r / "status.json") or {}).get("loop", {}) for r in ids}
+        pushes = None
+        if client is not None:
+            out, _ = client.communicate("", timeout=60)
+            counts = json.loads(out.strip().splitlines()[-1])
+            pushes = {"per_client_per_s": round(statistics.median(counts) / (wall + 5.0), 2), "clients": len(counts),
+                      "connected": sum(1 for c in counts if c)}
+            client = None
+        ticks = sum(end[r].get("ticks", 0) - base[r].get("ticks", 0) for r in ids)
+        missed = sum(end[r].get("missed", 0) - base[r].get("missed", 0) for r in ids)
+        p99 = [v for v in (end[r].get("duration_ms", {}).get("p99") for r in ids) if v is not None]
+        daemon_cores = sum(cpu[c.name] for c in rovers) / wall
+        vehicle_cores = sum(cpu[c.name] for c in vehicles) / wall
+
+        def mb(key: str) -> dict[str, float]:
+            vs = [m[key] / 1024 for m in mem]
+            return {"median": round(statistics.median(vs), 1), "max": round(max(vs), 1)}
+
+        result: dict[str, Any] = {
+            "rovers": n, "driver": driver, "ws_client_per_rover": ws, "env": env, "minutes": round(wall / 60, 2),
+            "formed_s": round(formed_s, 1),
+            "cores": {"daemons": round(daemon_cores, 3), "vehicles": round(vehicle_cores, 3),
+                      "per_daemon": round(daemon_cores / n, 4),
+                      "per_vehicle": round(vehicle_cores / n, 4) if vehicles else None},
+            "rovers_per_core": round(n / daemon_cores, 1) if daemon_cores else None,
+            # A starved daemon skips ticks, and a skipped tick costs nothing: scaled to every
+            # tick run (an upper bound, since gossip and API work do not scale with ticks).
+            "cores_per_daemon_at_full_rate": round(daemon_cores / n * min(5.0, n * wall * RATE_HZ / ticks), 4)
+            if ticks else None,
+            "memory_mb": {"rss": mb("rss"), "pss": mb("pss"), "uss": mb("uss")},
+            "ticks": {"count": int(ticks), "missed_pct": round(100.0 * missed / (ticks + missed), 2) if ticks + missed else None,
+                      "p99_ms_median_over_rovers": round(statistics.median(p99), 1) if p99 else None},
+            "websocket_pushes": pushes,
+            "load_average_1m": round(os.getloadavg()[0], 2),
+        }
+        if rovers[0].proc is not None:
+            result["rss_by_mapping_mb_rover_1"] = smaps_by_mapping(rovers[0].proc.pid)
+        if vehicles and vehicles[0].proc is not None:
+            result["memory_mb_vehicle_1"] = {k: round(v / 1024, 1) for k, v in memory_kb(vehicles[0].proc.pid).items()}
+        return result
+    finally:
+        if client is not None:
+            client.kill()
+        _stop(children)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
+    ap.add_argument("--rovers", type=int, default=10)
+    ap.add_argument("--minutes", type=float, default=1.5)
+    ap.add_argument("--ws", action="store_true", help="one operator websocket per rover")
+    ap.add_argument("--driver", choices=("sim", "mavsdk"), default="sim")
+    ap.add_argument("--env", action="append", default=[], metavar="K=V")
+    ap.add_argument("--ws-clients", nargs="+", metavar="URL", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.ws_clients:
+        asyncio.run(ws_clients(args.ws_clients))
+        return
+    env = dict(kv.split("=", 1) for kv in args.env)
+    print(json.dumps(measure(args.rovers, args.minutes, ws=args.ws, driver=args.driver, env=env)))
+
+
+if __name__ == "__main__":
+    main()
