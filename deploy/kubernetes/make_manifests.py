@@ -48,13 +48,25 @@ STATE_DIR = "/var/lib/rover-agent"
 UID = 10001  # the image's user (docker/Dockerfile)
 LABELS = {"app.kubernetes.io/name": "rover-agent", "app.kubernetes.io/component": "rover"}
 
-# Sized from `python -m tests.deploy.measure_footprint` (docs/deployment.md): one daemon at
-# 10 Hz among 30 used 0.04-0.06 of a core and 100 MB resident; its vehicle simulator about
-# 0.02 of a core and 60 MB. Limits leave room for an operator's websocket and a busy swarm.
-RESOURCES = {
-    "rover": {"requests": {"cpu": "70m", "memory": "128Mi"}, "limits": {"cpu": "500m", "memory": "256Mi"}},
-    "vehicle": {"requests": {"cpu": "25m", "memory": "80Mi"}, "limits": {"cpu": "200m", "memory": "160Mi"}},
-}
+# Sized from `python -m tests.deploy.measure_footprint` (docs/deployment.md). A daemon at
+# 10 Hz with the embedded simulated rover used 0.044 of a core among 10 rovers and 0.050 among
+# 30 (scaled to every tick run), with the MAVLink driver 0.064 among 10: a base, plus what
+# each peer's heartbeat costs it (2 a second), which is why the request is sized for the
+# swarm. Memory: 100 MB resident (110 MB with the MAVLink driver); the vehicle simulator
+# 0.031 of a core and 48 MB.
+ROVER_BASE_MILLICORES = {"sidecar": 60.0, "embedded": 45.0}
+ROVER_PER_PEER_MILLICORES = 0.3
+ROVER_MEMORY = {"requests": "128Mi", "limits": "256Mi"}
+VEHICLE = {"requests": {"cpu": "30m", "memory": "64Mi"}, "limits": {"cpu": "200m", "memory": "128Mi"}}
+
+
+def rover_resources(vehicle: str, swarm_size: int) -> dict[str, Any]:
+    """Requests for one rover in a swarm of ``swarm_size`` (CPU rounded up to 5 millicores)."""
+    milli = ROVER_BASE_MILLICORES[vehicle] + ROVER_PER_PEER_MILLICORES * max(0, swarm_size - 1)
+    request = 5 * math.ceil(milli / 5)
+    return {"requests": {"cpu": f"{request}m", "memory": ROVER_MEMORY["requests"]},
+            "limits": {"cpu": f"{max(500, 4 * request)}m", "memory": ROVER_MEMORY["limits"]}}
+
 
 START_SH = """\
 # Starts one container of a rover pod at its rally point: the `homes` line of this pod's
@@ -124,7 +136,7 @@ POD_NAME_ENV = {"name": "ROVER_AGENT_ID", "valueFrom": {"fieldRef": {"fieldPath"
 HARDENED = {"allowPrivilegeEscalation": False, "capabilities": {"drop": ["ALL"]}}
 
 
-def rover_container(image: str, vehicle: str) -> dict[str, Any]:
+def rover_container(image: str, vehicle: str, swarm_size: int) -> dict[str, Any]:
     env = [
         POD_NAME_ENV,
         _env("ROVER_AGENT_CONFIG", f"{CONFIG_DIR}/rover.toml"),
@@ -156,7 +168,7 @@ def rover_container(image: str, vehicle: str) -> dict[str, Any]:
         "livenessProbe": {**probe, "periodSeconds": 10, "failureThreshold": 3},
         "readinessProbe": {"httpGet": {"path": "/readyz", "port": "http"}, "timeoutSeconds": 3,
                            "periodSeconds": 5, "failureThreshold": 2},
-        "resources": RESOURCES["rover"],
+        "resources": rover_resources(vehicle, swarm_size),
         "securityContext": HARDENED,
         "volumeMounts": [
             {"name": "config", "mountPath": CONFIG_DIR, "readOnly": True},
@@ -173,7 +185,7 @@ def vehicle_container(image: str) -> dict[str, Any]:
         "restartPolicy": "Always",  # a native sidecar: up before the rover, down after it
         "command": ["sh", f"{CONFIG_DIR}/start.sh", "vehicle-sim", "--mavlink-url", f"udpout://127.0.0.1:{MAVLINK_PORT}"],
         "env": [POD_NAME_ENV],
-        "resources": RESOURCES["vehicle"],
+        "resources": VEHICLE,
         "securityContext": HARDENED,
         "volumeMounts": [{"name": "config", "mountPath": CONFIG_DIR, "readOnly": True}],
     }
@@ -181,8 +193,10 @@ def vehicle_container(image: str) -> dict[str, Any]:
 
 def manifests(n: int, *, vehicle: str = "sidecar", image: str = "rover-agent:latest", team: str = "alpha",
               dropout_s: float = 60.0, max_rovers: int = 512, operator_type: str = "ClusterIP",
-              state_size: str = "1Gi", secret: tuple[str, str] | None = None) -> list[dict[str, Any]]:
-    """The documents, in the order ``kubectl apply -f`` should create them."""
+              state_size: str = "1Gi", secret: tuple[str, str] | None = None,
+              swarm_size: int | None = None) -> list[dict[str, Any]]:
+    """The documents, in the order ``kubectl apply -f`` should create them; CPU requests are
+    sized for ``swarm_size`` rovers (default ``n``)."""
     docs: list[dict[str, Any]] = []
 
     def meta(name: str) -> dict[str, Any]:
@@ -209,7 +223,7 @@ def manifests(n: int, *, vehicle: str = "sidecar", image: str = "rover-agent:lat
         "terminationGracePeriodSeconds": 20,
         "securityContext": {"runAsNonRoot": True, "runAsUser": UID, "runAsGroup": UID, "fsGroup": UID,
                             "seccompProfile": {"type": "RuntimeDefault"}},
-        "containers": [rover_container(image, vehicle)],
+        "containers": [rover_container(image, vehicle, swarm_size or n)],
         "volumes": [{"name": "config", "configMap": {"name": SWARM, "defaultMode": 0o444}}],
     }
     if vehicle == "sidecar":
@@ -257,18 +271,22 @@ def main() -> int:
     parser.add_argument("--dropout-s", type=float, default=60.0, help="a rover silent this long is lost (default 60)")
     parser.add_argument("--max-rovers", type=int, default=512, help="rally points to lay out (default 512)")
     parser.add_argument("--operator-service", choices=("ClusterIP", "NodePort", "LoadBalancer"), default="ClusterIP")
+    parser.add_argument("--size-for", type=int, metavar="N", help="size CPU requests for a swarm of N (default -n): "
+                        "each rover's cost grows with the peers it hears")
     parser.add_argument("--state-size", default="1Gi", help="each rover's state volume (default 1Gi)")
     parser.add_argument("--secret", action="store_true",
                         help="also write the Secret with a fresh swarm key and token (keep that file out of git)")
     args = parser.parse_args()
     if not 1 <= args.n <= args.max_rovers:
         parser.error(f"-n must be within 1..{args.max_rovers} (--max-rovers)")
+    if args.size_for is not None and not 1 <= args.size_for <= 10000:
+        parser.error("--size-for must be within 1..10000")
     if not 0 < args.dropout_s:
         parser.error("--dropout-s must be positive")
     secret = (secrets.token_hex(32), secrets.token_urlsafe(24)) if args.secret else None
     docs = manifests(args.n, vehicle=args.vehicle, image=args.image, team=args.team, dropout_s=args.dropout_s,
                      max_rovers=args.max_rovers, operator_type=args.operator_service, state_size=args.state_size,
-                     secret=secret)
+                     secret=secret, swarm_size=args.size_for)
     header = (f"# A swarm of {args.n} rovers ({args.vehicle} vehicles). Generated by deploy/kubernetes/make_manifests.py:\n"
               f"#   python deploy/kubernetes/make_manifests.py -n {args.n}"
               + (f" --vehicle {args.vehicle}" if args.vehicle != "sidecar" else "") + "\n"

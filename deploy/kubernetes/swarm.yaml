@@ -697,7 +697,7 @@ spec:
           failureThreshold: 2
         resources:
           requests:
-            cpu: 70m
+            cpu: 65m
             memory: 128Mi
           limits:
             cpu: 500m
@@ -736,11 +736,11 @@ spec:
               fieldPath: metadata.name
         resources:
           requests:
-            cpu: 25m
-            memory: 80Mi
+            cpu: 30m
+            memory: 64Mi
           limits:
             cpu: 200m
-            memory: 160Mi
+            memory: 128Mi
         securityContext:
           allowPrivilegeEscalation: false
           capabilities:

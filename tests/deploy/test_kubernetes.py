@@ -98,6 +98,13 @@ def test_the_pieces_fit_together() -> None:
     assert all(mission["sw_lat"] < float(h[1]) < mission["ne_lat"] and mission["sw_lon"] < float(h[2]) < mission["ne_lon"]
                for h in homes)
     assert len({(h[1], h[2]) for h in homes}) == 512
+    # CPU requests grow with the swarm a rover must hear (and can be sized ahead of a scale-up).
+    def cpu(*args: str) -> int:
+        res = load(render(*args))["StatefulSet/rover"]["spec"]["template"]["spec"]["containers"][0]["resources"]
+        assert res["requests"]["memory"] == "128Mi"
+        return int(res["requests"]["cpu"].removesuffix("m"))
+
+    assert cpu("-n", "5") < cpu("-n", "100") < cpu("-n", "5", "--size-for", "500") == cpu("-n", "500")
 
 
 @pytest.fixture
