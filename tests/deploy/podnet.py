@@ -61,9 +61,9 @@ class PodNetwork:
         """Make every host resolve each name to exactly these addresses (in place)."""
         text = "127.0.0.1 localhost\n" + "".join(f"{a} {name}\n" for name, addrs in table.items() for a in addrs)
         for d in self._etc:
-            with open(d / "hosts", "r+") as f:
-                f.write(text)
-                f.truncate()
+            # Truncate and write the same inode (a rename would leave the bind on the old
+            # file); a lookup in between finds the name missing, which the resolver rides out.
+            (d / "hosts").write_text(text)
 
     def multicast_dropped(self) -> int:
         """Packets the bridge's no-multicast rule has dropped so far."""
