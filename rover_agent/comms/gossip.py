@@ -470,8 +470,12 @@ class Gossip:
     async def _resolve_loop(self) -> None:
         r = self.resolver
         while True:
-            await r.refresh()
-            self.stats.discovery = r.snapshot()
+            try:
+                await r.refresh()
+                self.stats.discovery = r.snapshot()
+            except Exception as exc:  # noqa: BLE001 - discovery must outlive any one failure
+                self.stats.host_errors += 1
+                log.error("resolving gossip peers failed: %r", exc)
             await asyncio.sleep(r.next_delay())
 
     def _markers_digest(self, markers: Sequence[MarkerMsg] | None = None) -> int:
