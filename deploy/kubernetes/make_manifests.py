@@ -49,12 +49,12 @@ UID = 10001  # the image's user (docker/Dockerfile)
 LABELS = {"app.kubernetes.io/name": "rover-agent", "app.kubernetes.io/component": "rover"}
 
 # Sized from `python -m tests.deploy.measure_footprint` (docs/deployment.md). A daemon at
-# 10 Hz with the embedded simulated rover used 0.044 of a core among 10 rovers and 0.050 among
-# 30 (scaled to every tick run), with the MAVLink driver 0.064 among 10: a base, plus what
-# each peer's heartbeat costs it (2 a second), which is why the request is sized for the
-# swarm. Memory: 100 MB resident (110 MB with the MAVLink driver); the vehicle simulator
-# 0.031 of a core and 48 MB.
-ROVER_BASE_MILLICORES = {"sidecar": 60.0, "embedded": 45.0}
+# 10 Hz used 0.060 of a core with its neighbours close (0.043-0.050 once the swarm spread
+# out), 0.064 with the MAVLink driver: a base, plus what each peer's heartbeat costs it (2 a
+# second, about 0.3 millicores), which is why the request is sized for the swarm. Memory:
+# 100 MB resident (110 MB with the MAVLink driver); the vehicle simulator 0.031 of a core
+# and 48 MB.
+ROVER_BASE_MILLICORES = {"sidecar": 65.0, "embedded": 60.0}
 ROVER_PER_PEER_MILLICORES = 0.3
 ROVER_MEMORY = {"requests": "128Mi", "limits": "256Mi"}
 VEHICLE = {"requests": {"cpu": "30m", "memory": "64Mi"}, "limits": {"cpu": "200m", "memory": "128Mi"}}
@@ -208,8 +208,8 @@ def manifests(n: int, *, vehicle: str = "sidecar", image: str = "rover-agent:lat
     docs.append({"apiVersion": "v1", "kind": "ConfigMap", "metadata": meta(SWARM),
                  "data": {"rover.toml": mission(team, dropout_s), "homes": homes(max_rovers), "start.sh": START_SH}})
     docs.append({"apiVersion": "v1", "kind": "Service", "metadata": meta(PEERS), "spec": {
-        # Headless: the name resolves to every pod, ready or not (gossip is how a rover gets
-        # ready to plan with its team, so it must not wait for readiness to be found).
+        # Headless: the name resolves to every pod, ready or not. A rover whose vehicle link is
+        # down is not ready, yet it still gossips and relays targets: its teammates must keep it.
         "clusterIP": "None", "publishNotReadyAddresses": True, "selector": dict(LABELS),
         "ports": [{"name": "gossip", "port": GOSSIP_PORT, "targetPort": "gossip", "protocol": "UDP"}],
     }})

@@ -697,7 +697,7 @@ spec:
           failureThreshold: 2
         resources:
           requests:
-            cpu: 65m
+            cpu: 70m
             memory: 128Mi
           limits:
             cpu: 500m
