@@ -189,7 +189,7 @@ async def run(args: argparse.Namespace) -> None:
     cfg = GossipConfig(
         id=args.id, team=args.team, key=parse_key(args.key), group=args.group, port=args.port,
         interface=args.interface, ttl=args.ttl, peers=peers, bind_host=args.bind, insecure=args.insecure,
-        state_rate_hz=args.rate, dropout_s=args.dropout,
+        state_rate_hz=args.rate, dropout_s=args.dropout, resolve_interval_s=args.resolve_interval,
     )
     gossip = Gossip(cfg, host)
     await gossip.start()
@@ -247,7 +247,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     ap.add_argument("--port", type=int, default=47474)
     ap.add_argument("--interface", default="127.0.0.1")
     ap.add_argument("--ttl", type=int, default=1)
-    ap.add_argument("--peer", action="append", default=[], help="HOST:PORT (unicast mode)")
+    ap.add_argument("--peer", action="append", default=[], help="HOST:PORT (unicast mode; a name = all its addresses)")
+    ap.add_argument("--resolve-interval", type=float, default=5.0, help="seconds between lookups of peer names")
     ap.add_argument("--bind", default="0.0.0.0")
     ap.add_argument("--insecure", action="store_true")
     ap.add_argument("--rate", type=float, default=2.0)
