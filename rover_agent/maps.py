@@ -248,7 +248,7 @@ class PMTiles(TileArchive):
     def _directory(self, offset: int, length: int) -> list[Any]:
         from pmtiles.tile import deserialize_directory
 
-        return deserialize_directory(self._map[offset:offset + length])  # type: ignore[no-any-return]
+        return deserialize_directory(self._map[offset:offset + length])
 
     def tile(self, z: int, x: int, y: int) -> bytes | None:
         from pmtiles.tile import find_tile, zxy_to_tileid

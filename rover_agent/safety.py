@@ -63,7 +63,7 @@ def apply_command(current: CommandState, kind: str, version: int, origin: str = 
         raise ValueError(f"unknown command {kind!r}; expected {', '.join(COMMAND_WORDS)}")
     if not isinstance(version, int) or isinstance(version, bool) or version < 1:
         raise ValueError(f"command version must be a positive integer, got {version!r}")
-    word: CommandWord = kind  # type: ignore[assignment]  # checked against COMMAND_WORDS above
+    word: CommandWord = kind
     new = CommandState(kind_after(word), version, origin)
     if new.order <= current.order:
         return None

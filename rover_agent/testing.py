@@ -22,6 +22,7 @@ The gossip alone, without daemons, has its own reference host in ``rover_agent.c
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import re
@@ -41,6 +42,10 @@ __all__ = ["ADOPTED", "KEY_HEX", "Daemon", "Swarm", "drawing", "free_port", "giv
            "propagation", "unique_group", "wait_for"]
 
 ADOPTED = re.compile(r"^target (v\d+@\S+) .*\bactive\b")
+
+
+def _up_or_gone(d: Daemon) -> bool:
+    return d.status() is not None or not d.alive()
 
 
 def wait_for(predicate: Callable[[], Any], timeout: float, what: str, interval: float = 0.05) -> Any:
@@ -163,7 +168,7 @@ class Swarm:
 
     def wait_up(self, daemons: Sequence[Daemon], timeout: float = 30.0) -> None:
         for d in daemons:
-            wait_for(lambda d=d: d.status() is not None or not d.alive(), timeout, f"{d.id} up")
+            wait_for(functools.partial(_up_or_gone, d), timeout, f"{d.id} up")
             if not d.alive():
                 raise AssertionError(f"{d.id} exited:\n{d.tail()}")
 
@@ -211,6 +216,6 @@ def propagation(version: str, origin: Daemon, others: list[Daemon], timeout: flo
     t0 = wait_for(lambda: origin.adopted_at(version), 3.0, f"{origin.id} logging {version}")
     out = []
     for d in others:
-        t = wait_for(lambda d=d: d.adopted_at(version), timeout, f"{d.id} adopting {version}\n{d.tail()}")
+        t = wait_for(functools.partial(d.adopted_at, version), timeout, f"{d.id} adopting {version}\n{d.tail()}")
         out.append(t - t0)
     return out

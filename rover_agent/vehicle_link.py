@@ -129,7 +129,7 @@ class Link(asyncio.DatagramProtocol):
         except OSError as exc:
             reason = exc.strerror or exc
             raise LinkUrlError(f"MAVLink URL {self.name!r}: cannot open UDP {local[0]}:{local[1]}: {reason}") from None
-        self._transport = transport  # type: ignore[assignment]
+        self._transport = transport
         if self.url.kind == "udpout":
             self._resolver = asyncio.create_task(self._resolve_forever(), name=f"resolve {self.name}")
 
@@ -154,7 +154,7 @@ class Link(asyncio.DatagramProtocol):
                     log.info("%s: %s not resolvable yet (%s)", self.name, self.url.host, exc)
             await asyncio.sleep(RESOLVE_EVERY_S)
 
-    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:  # type: ignore[override]
+    def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
         now = time.monotonic()
         if self.url.kind == "udpin":
             self.peers[(addr[0], addr[1])] = now

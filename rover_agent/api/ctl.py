@@ -229,8 +229,8 @@ def run(args: argparse.Namespace, client: httpx.Client) -> None:
         return
     if args.op == "add":
         place = {"lat": args.a, "lon": args.b} if args.latlon else {"x": args.a, "y": args.b}
-        body = {"kind": args.kind, **place, "weight": args.weight, **({"id": args.id} if args.id else {})}
-        doc = _check(client.post("/api/markers", json=body, headers=auth)).json()
+        marker = {"kind": args.kind, **place, "weight": args.weight, **({"id": args.id} if args.id else {})}
+        doc = _check(client.post("/api/markers", json=marker, headers=auth)).json()
         print(json.dumps(doc) if args.json else doc["marker_id"])
         return
     doc = _check(client.delete(f"/api/markers/{args.id}", headers=auth)).json()

@@ -12,6 +12,7 @@ It takes about two minutes; its numbers are for people, not assertions.
 
 from __future__ import annotations
 
+import functools
 import os
 import statistics
 import subprocess
@@ -39,6 +40,14 @@ def _start(n: int, *extra: str) -> list[Child]:
     return kids
 
 
+def _originated(origin: Child, after: int, e: dict[str, Any]) -> bool:
+    return bool(e["ev"] == "originated" and origin.events.index(e) >= after)
+
+
+def _adopted(version: Any, e: dict[str, Any]) -> bool:
+    return bool(e["ev"] == "target" and e["version"] == version)
+
+
 def _expect(kid: Child, pred: Callable[[dict[str, Any]], bool], timeout: float, what: str) -> dict[str, Any]:
     ev = kid.wait_for(pred, timeout)
     if ev is None:
@@ -54,13 +63,11 @@ def propagation(n: int, repeats: int = 10) -> dict[str, Any]:
             origin = kids[rep % n]
             m = len(origin.events)
             origin.send(op="target")
-            ev = _expect(origin, lambda e, o=origin, m=m: e["ev"] == "originated" and o.events.index(e) >= m, 5,
-                         "originating a target")
+            ev = _expect(origin, functools.partial(_originated, origin, m), 5, "originating a target")
             version, t0 = ev["version"], ev["t"]
             for k in kids:
                 if k is not origin:
-                    got = _expect(k, lambda e, v=version: e["ev"] == "target" and e["version"] == v, 5,
-                                  f"adopting {version}")
+                    got = _expect(k, functools.partial(_adopted, version), 5, f"adopting {version}")
                     delays.append(got["t"] - t0)
             time.sleep(0.3)
         return {"rovers": n, "samples": len(delays), "median_ms": round(statistics.median(delays) * 1e3, 2),

@@ -39,7 +39,7 @@ import subprocess
 import sys
 import tempfile
 import time
-from collections import Counter
+from collections import Counter, defaultdict
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -135,8 +135,8 @@ class Phases:
         self.url = url
         self.cpu = cpu
         self.windows: dict[str, TickWindow] = {}
-        self.seconds: Counter[str] = Counter()
-        self.cpu_s: Counter[str] = Counter()
+        self.seconds: defaultdict[str, float] = defaultdict(float)
+        self.cpu_s: defaultdict[str, float] = defaultdict(float)
         self.restart()
 
     def restart(self) -> None:

@@ -8,6 +8,7 @@ Not a test: on a shared two-core machine the figure depends on what else runs.
 
 from __future__ import annotations
 
+import functools
 import statistics
 import tempfile
 import time
@@ -29,7 +30,7 @@ def figures(n: int = 20, rounds: int = 3, control_rate_hz: float = 2.0,
             t0 = time.monotonic()
             swarm.wait_up(rovers, timeout=180.0)
             for d in rovers:
-                wait_for(lambda d=d: lists_all(d, [i for i in ids if i != d.id]), 30.0, f"{d.id} listing all")
+                wait_for(functools.partial(lists_all, d, [i for i in ids if i != d.id]), 30.0, f"{d.id} listing all")
             up_s = time.monotonic() - t0
             say(f"{n} daemons up and listing each other after {up_s:.1f} s")
             delays: list[float] = []

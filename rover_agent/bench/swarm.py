@@ -29,7 +29,8 @@ from ..swarm import _stop, plan_children
 
 def _status(path: Path) -> dict[str, Any] | None:
     try:
-        return json.loads(path.read_text())
+        doc: dict[str, Any] = json.loads(path.read_text())
+        return doc
     except (OSError, ValueError):
         return None
 
@@ -95,8 +96,8 @@ def swarm_figures(n: int, minutes: float, period_s: float = 30.0, seed: int = 0)
             times = [s["target"].get("adopted_at") for s in st.values() if s and s.get("target")]
             versions = {json.dumps(s["target"].get("version")) for s in st.values() if s}
             if len(versions) == 1 and all(isinstance(t, (int, float)) for t in times):
-                first = min(times)  # type: ignore[type-var]
-                propagation += [t - first for t in times if t != first]  # type: ignore[operator]
+                first = min(times)
+                propagation += [t - first for t in times if t != first]
         wall = time.monotonic() - t0
         cpu = sum(_cpu_s(c.proc.pid) for c in children if c.proc) - cpu0
         rss = [_rss_mb(c.proc.pid) for c in children if c.proc and c.name.startswith("rover-")]

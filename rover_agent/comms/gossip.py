@@ -655,7 +655,7 @@ class Gossip:
                 if kind in ("target", "command", "obstacles"):
                     current = {"target": self.host.current_target, "command": self.host.current_command,
                                "obstacles": self._current_obstacles}[kind]
-                    self._burst(kind, self._safe(current),  # type: ignore[arg-type]
+                    self._burst(kind, self._safe(current),
                                 first_delay=self._rng.uniform(0, self.config.rebroadcast_interval_s))
                 else:
                     if len(self._known) > 65536:

@@ -390,14 +390,14 @@ def _decode_body(kind: Kind, r: _Reader, sender: str, team: str, boot_id: int, s
             raise Rejected(Reason.BAD_FIELD, "detection version 0")
         tag = r.u32()
         code = r.u8()
-        mk = None if code == 0 else _marker_kind(code)
+        marker = None if code == 0 else _marker_kind(code)
         what = r.name(MAX_DETECTION_KIND)
         x, y = r.f32(-_COORD, _COORD), r.f32(-_COORD, _COORD)
         lat, lon = r.f64(-90.0, 90.0), r.f64(-180.0, 180.0)
         detector = r.name()
         r.done()
         return DetectionMsg(**common, version=version, tag_id=tag, kind=what, x=x, y=y, lat=lat, lon=lon,
-                            detector=detector, marker_kind=mk)
+                            detector=detector, marker_kind=marker)
     if kind is Kind.COMMAND:
         version = r.version()
         if version.counter == 0:

@@ -99,7 +99,7 @@ corners in either winding order.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -201,7 +201,7 @@ def segments_blocked(omap: ObstacleMap, a: ArrayLike, b: ArrayLike) -> BoolArray
     t = _cross(ca, s) / safe
     w = _cross(ca, r) / safe
     hit = ok & (t >= 0.0) & (t <= 1.0) & (w >= 0.0) & (w <= 1.0)
-    return hit.any(axis=-1)
+    return np.asarray(hit.any(axis=-1), dtype=np.bool_)
 
 
 def inside(omap: ObstacleMap, points: ArrayLike) -> BoolArray:
@@ -227,7 +227,7 @@ def _in_box(points: FloatArray, lengths: FloatArray) -> BoolArray:
     return np.all((points >= 0.0) & (points <= lengths), axis=-1)
 
 
-def obstacle_map(polygons: list[ArrayLike] | tuple[ArrayLike, ...], lengths: ArrayLike, clearance: float = 1.0) -> ObstacleMap:
+def obstacle_map(polygons: Sequence[ArrayLike], lengths: ArrayLike, clearance: float = 1.0) -> ObstacleMap:
     """Edges, graph corners and all-pairs corner distances for a list of (P_i, 2) polygons.
 
     A convex corner p with neighbouring edge normals n1, n2 (pointing out of the building)
@@ -236,7 +236,10 @@ def obstacle_map(polygons: list[ArrayLike] | tuple[ArrayLike, ...], lengths: Arr
     and are dropped, as are corners that land outside the field or inside another building.
     """
     L = np.asarray(lengths, dtype=np.float64)
-    edge_a, edge_b, edge_poly, corners = [], [], [], []
+    edge_a: list[FloatArray] = []
+    edge_b: list[FloatArray] = []
+    edge_poly: list[NDArray[np.int64]] = []
+    corners: list[FloatArray] = []
     for k, poly in enumerate(polygons):
         P = np.asarray(poly, dtype=np.float64)
         if P.ndim != 2 or P.shape[1] != 2 or P.shape[0] < 3 or not np.all(np.isfinite(P)):
@@ -306,7 +309,7 @@ def local_goal(omap: ObstacleMap, path: FloatArray, ray_step: float | None = Non
     N, H1, _ = path.shape
     la = H1 - 1 if look_ahead is None else max(1, min(int(look_ahead), H1 - 1))
     seg_hit = segments_blocked(omap, path[:, :la], path[:, 1:la + 1])  # (N, la)
-    blocked = seg_hit.any(axis=1)
+    blocked = np.asarray(seg_hit.any(axis=1), dtype=np.bool_)
     goal = path[:, -1].copy()
     if not blocked.any():
         return goal, blocked

@@ -205,7 +205,7 @@ def _region(raw: dict[str, Any], index: int, section: str = "regions") -> Region
         params = {"points": [_pair(p, f"{where}.points") for p in pts]}
     else:
         raise ScenarioError(f"{where}.shape: expected rect, disc, ring or polygon, got {shape!r}")
-    return Region(name, shape, params)  # type: ignore[arg-type]
+    return Region(name, shape, params)
 
 
 def _obstacle(raw: dict[str, Any], index: int, field_m: tuple[float, float]) -> Region:
@@ -256,7 +256,7 @@ def _marker(raw: dict[str, Any], where: str) -> MarkerSpec:
         raise ScenarioError(f"{where}.kind: expected 'ee' or 'dd', got {kind!r}")
     x, y = _pair([raw.get("x"), raw.get("y")], f"{where}.x/y")
     return MarkerSpec(
-        kind,  # type: ignore[arg-type]
+        kind,
         x,
         y,
         _positive(_get(raw, "weight", float, where, 1.0), f"{where}.weight"),
@@ -350,7 +350,7 @@ def parse_scenario(text: str, *, name: str = "scenario", base: Path = Path("."))
         start_x=start_x,
         start_y=start_y,
         max_speed=_positive(_get(ag, "max_speed", float, "agents", 2.0), "agents.max_speed"),
-        dynamics=dynamics,  # type: ignore[arg-type]
+        dynamics=dynamics,
         dd_blockers=int(_get(ag, "dd_blockers", int, "agents", 0)),
         horizon=int(_get(ctl, "horizon", int, "control", 15)),
         horizon_dt=_positive(_get(ctl, "horizon_dt", float, "control", 1.0), "control.horizon_dt"),
