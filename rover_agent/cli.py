@@ -15,7 +15,9 @@ from collections.abc import Sequence
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("rover_agent.demo", "run a short simulated coverage mission and write its plots"),
     "sim": ("rover_agent.sim", "batched simulation of a scenario file (scenarios/)"),
-    "bench": ("rover_agent.bench", "benchmarks: micro (default), --swarm, --load, --gossip, --planner-tick, --propagation (--json for one JSON object)"),
+    "bench": ("rover_agent.bench",
+              "benchmarks: micro (default), --swarm, --load, --gossip, --planner-tick, --propagation "
+              "(--json for one JSON object)"),
     "run": ("rover_agent.rover.main", "run one rover daemon"),
     "swarm": ("rover_agent.swarm", "a local swarm of N rover daemons (and vehicle simulators)"),
     "vehicle-sim": ("rover_agent.vehicle_sim", "a simulated rover speaking MAVLink"),

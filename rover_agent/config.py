@@ -32,9 +32,8 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, ValidationInfo
+from pydantic import BaseModel, ConfigDict, SecretStr, ValidationError, ValidationInfo, field_validator, model_validator
 from pydantic import Field as PydanticField
-from pydantic import SecretStr, ValidationError, field_validator, model_validator
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
 
 from . import maps
@@ -356,7 +355,8 @@ class RoverConfig(BaseSettings):
         home_xy = field.to_local(*self.home)
         for ob, poly in zip(self.obstacles, self.obstacle_polygons):
             if bool(geometry.inside_polygon(home_xy, poly)):
-                raise ValueError(f"obstacles: the home point lies inside {ob.id!r} (RECALL could never get there); move home_lat/home_lon")
+                raise ValueError(f"obstacles: the home point lies inside {ob.id!r} (RECALL could never get there); "
+                                 "move home_lat/home_lon")
         if self.gossip_enabled:
             if self.K > MAX_GOSSIP_K:
                 raise ValueError(f"K: the swarm's messages carry at most K = {MAX_GOSSIP_K} (or set gossip = off)")
@@ -575,7 +575,8 @@ FIELD_HELP: dict[str, str] = {
     "gossip": "join the swarm: on, off, or auto (when a key, insecure or a gossip network is configured)",
     "gossip_group": "UDP multicast group of the swarm",
     "gossip_port": "UDP port of the swarm",
-    "gossip_interface": "IPv4 address or name of the interface the swarm is on (0.0.0.0: the routed one; 127.0.0.1 for a local swarm)",
+    "gossip_interface": ("IPv4 address or name of the interface the swarm is on (0.0.0.0: the routed one; "
+                         "127.0.0.1 for a local swarm)"),
     "gossip_ttl": "multicast TTL (1: the local network only)",
     "gossip_peers": "HOST:PORT,HOST:PORT: unicast to these peers instead of multicast (networks without multicast); "
                     "a DNS name means every address it resolves to, re-resolved every few seconds",
@@ -586,10 +587,13 @@ FIELD_HELP: dict[str, str] = {
     "tls": "off, or self-signed: serve HTTPS/WSS with a key and certificate made in state_dir on first start",
     "tls_cert": "PEM certificate (chain) to serve the operator API over HTTPS/WSS (with tls_key)",
     "tls_key": "PEM private key of tls_cert",
-    "allowed_origins": "comma-separated browser origins allowed on the operator websocket, e.g. https://tablet.local:8443 (empty: only pages this rover serves)",
+    "allowed_origins": ("comma-separated browser origins allowed on the operator websocket, e.g. https://tablet.local:8443 "
+                        "(empty: only pages this rover serves)"),
     "detection_rules": "comma-separated KIND=ee|dd: a detection of that kind becomes an easter egg or a disabling device",
-    "map_image": f"the field's map: a PNG or JPEG whose edges are the field's corners (at most {maps.MAP_IMAGE_MAX_BYTES // maps.MiB} MiB)",
-    "map_tiles": f"the field's map as an offline raster tile archive, MBTiles or PMTiles (at most {maps.MAP_TILES_MAX_BYTES // maps.MiB // 1024} GiB)",
+    "map_image": ("the field's map: a PNG or JPEG whose edges are the field's corners "
+                  f"(at most {maps.MAP_IMAGE_MAX_BYTES // maps.MiB} MiB)"),
+    "map_tiles": ("the field's map as an offline raster tile archive, MBTiles or PMTiles "
+                  f"(at most {maps.MAP_TILES_MAX_BYTES // maps.MiB // 1024} GiB)"),
     "state_dir": "where state, mission log and status live (default: $XDG_STATE_HOME/rover-agent/ID)",
     "log_format": "text (human-readable) or json (one object per line)",
     "log_level": "debug, info, warning or error",

@@ -93,17 +93,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-n", type=int, default=5, help="number of rovers (default 5)")
     parser.add_argument("--base-port", type=int, default=8000, help="HTTP port of rover 1; rover i uses base + i - 1")
     parser.add_argument("--http-host", default="127.0.0.1", help="where the daemons listen (default 127.0.0.1)")
-    parser.add_argument("--driver", choices=["sim", "mavsdk"], default="sim", help="sim (in-process) or mavsdk (one vehicle-sim each)")
+    parser.add_argument("--driver", choices=["sim", "mavsdk"], default="sim",
+                        help="sim (in-process) or mavsdk (one vehicle-sim each)")
     parser.add_argument("--mavlink-base-port", type=int, default=MAVLINK_BASE_PORT, help="UDP port of vehicle 1's MAVLink link")
     parser.add_argument("--gcs-port", type=int, default=GCS_PORT,
-                        help=f"UDP port on 127.0.0.1 every vehicle-sim also streams to, for a ground station (default {GCS_PORT}; 0: none)")
+                        help=f"UDP port on 127.0.0.1 every vehicle-sim also streams to, for a ground station "
+                             f"(default {GCS_PORT}; 0: none)")
     parser.add_argument("--team", default="alpha", help="team of every rover (default alpha)")
     parser.add_argument("--gossip-group", default="239.255.42.99", help="multicast group")
     parser.add_argument("--gossip-port", type=int, default=47999, help="multicast port")
     parser.add_argument("--swarm-key", default=None, help="64 hex digits; default: a fresh key for this launch")
     parser.add_argument("--token", default=None, help="operator API token for every rover")
     parser.add_argument("--config", type=Path, default=None, help="a config file every rover reads first")
-    parser.add_argument("--state-root", type=Path, default=Path("out/swarm"), help="state directories go below this (default out/swarm)")
+    parser.add_argument("--state-root", type=Path, default=Path("out/swarm"),
+                        help="state directories go below this (default out/swarm)")
 
 
 def _stop(children: list[Child], grace_s: float = 5.0) -> None:
@@ -136,7 +139,8 @@ def main(args: argparse.Namespace) -> int:
     if not 0 <= args.gcs_port <= 65535:
         print("rover-agent swarm: --gcs-port must be within 0..65535", file=sys.stderr)
         return 2
-    if args.swarm_key is not None and (len(args.swarm_key) != 64 or any(c not in "0123456789abcdefABCDEF" for c in args.swarm_key)):
+    hex_digits = "0123456789abcdefABCDEF"
+    if args.swarm_key is not None and (len(args.swarm_key) != 64 or any(c not in hex_digits for c in args.swarm_key)):
         print("rover-agent swarm: --swarm-key must be 64 hex digits", file=sys.stderr)
         return 2
     children = plan_children(args)

@@ -57,7 +57,7 @@ class LiveRover:
     def _run(self) -> None:
         try:
             asyncio.run(self._main())
-        except BaseException as exc:
+        except BaseException as exc:  # noqa: BLE001 - handed to the test thread, which raises it
             self._error = exc
             self._ready.set()
 

@@ -69,7 +69,8 @@ from .wire import (
 class MemoryHost:
     """Keeps target, command, markers, detections and peers in memory; adopts only newer."""
 
-    def __init__(self, rover_id: str, team: str, *, K: int = 10, on_event: Callable[[dict[str, Any]], None] | None = None) -> None:
+    def __init__(self, rover_id: str, team: str, *, K: int = 10,
+                 on_event: Callable[[dict[str, Any]], None] | None = None) -> None:
         self.id = rover_id
         self.team = team
         self.K = K

@@ -54,7 +54,8 @@ Method, in two layers, both batched over a leading agent axis:
        cost(a, b) = |x - c_a| + D_ab + |c_b - g|,  c_a seen from x, c_b seen from g
    (or |x - g| when g is in sight). The agent's own sight lines must pass the buildings'
    corners 0.9 of a clearance away (less where the agent itself is closer), so that one
-   standing inside the clearance band does not aim along a line grazing the building. The goal g comes from the controller's rollout:
+   standing inside the clearance band does not aim along a line grazing the building. The goal g
+   comes from the controller's rollout:
    its first free point past the first blocked segment or, when the rollout ends inside a
    building, the first free point further along its last direction. The planner acts only
    when the rollout meets a building within ``look_ahead_s`` (one rollout step by default):
@@ -306,7 +307,7 @@ def local_goal(omap: ObstacleMap, path: FloatArray, ray_step: float | None = Non
     last direction; failing that (the ray leaves the field inside a building), the graph
     corner nearest the rollout's end.
     """
-    N, H1, _ = path.shape
+    _, H1, _ = path.shape
     la = H1 - 1 if look_ahead is None else max(1, min(int(look_ahead), H1 - 1))
     seg_hit = segments_blocked(omap, path[:, :la], path[:, 1:la + 1])  # (N, la)
     blocked = np.asarray(seg_hit.any(axis=1), dtype=np.bool_)
@@ -800,8 +801,10 @@ def unicycle_sweep(x: FloatArray, controls: FloatArray, dt: float, samples: int 
     phi = th[..., None] + w[..., None] * s  # (N, C, S)
     small = np.abs(w) < 1e-9
     ws = np.where(small, 1.0, w)[..., None]
-    arc_x = np.where(small[..., None], v[..., None] * s * np.cos(th[..., None]), v[..., None] * (np.sin(phi) - np.sin(th[..., None])) / ws)
-    arc_y = np.where(small[..., None], v[..., None] * s * np.sin(th[..., None]), v[..., None] * (np.cos(th[..., None]) - np.cos(phi)) / ws)
+    arc_x = np.where(small[..., None], v[..., None] * s * np.cos(th[..., None]),
+                     v[..., None] * (np.sin(phi) - np.sin(th[..., None])) / ws)
+    arc_y = np.where(small[..., None], v[..., None] * s * np.sin(th[..., None]),
+                     v[..., None] * (np.cos(th[..., None]) - np.cos(phi)) / ws)
     arc = x[:, None, None, :2] + np.stack([arc_x, arc_y], axis=-1)  # (N, C, S, 2)
     step = (v * dt)[..., None] * np.stack([np.cos(th), np.sin(th)], axis=-1)
     sweep = np.concatenate([arc, (x[:, None, :2] + step)[:, :, None, :]], axis=2)

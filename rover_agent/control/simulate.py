@@ -100,7 +100,7 @@ def run_coverage(
     ctrl = ErgodicController(basis, config)
     phi = np.asarray(phik, dtype=np.float64)
     team = start_team(ctrl, initial_state)
-    steps = int(round(duration_s / config.dt))
+    steps = round(duration_s / config.dt)
     ts, xs, es = [], [], []
     for step in range(steps):
         team = step_team(ctrl, team, phi, share=share, forecast_peers=forecast_peers, memory_s=memory_s)

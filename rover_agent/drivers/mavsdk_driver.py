@@ -416,7 +416,8 @@ class MavsdkDriver(Driver):
         t, latest = s.telemetry, self._latest
         if name == "position":
             async for p in t.subscribe_position():
-                if math.isfinite(p.latitude_deg) and math.isfinite(p.longitude_deg) and (p.latitude_deg, p.longitude_deg) != (0.0, 0.0):
+                fixed = (p.latitude_deg, p.longitude_deg) != (0.0, 0.0)
+                if math.isfinite(p.latitude_deg) and math.isfinite(p.longitude_deg) and fixed:
                     latest.lat, latest.lon = p.latitude_deg, p.longitude_deg
                     latest.position_stamp = time.monotonic()
         elif name == "velocity":

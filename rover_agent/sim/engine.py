@@ -236,7 +236,7 @@ def run_scenario(
     tags = np.zeros((0, 2))
     if scn.tags_count:
         L = np.asarray(scn.field_m)
-        inside_n = int(round(scn.tags_inside * scn.tags_count)) if scn.tags_region else 0
+        inside_n = round(scn.tags_inside * scn.tags_count) if scn.tags_region else 0
         pts = [rng.uniform(0, 1, (scn.tags_count - inside_n, 2)) * L]
         if inside_n:
             reg = scn.regions[scn.tags_region]  # type: ignore[index]
@@ -281,8 +281,8 @@ def run_scenario(
     apply_target()
     phi_start = state.phi.copy()
 
-    steps = int(round(duration / cfg.dt))
-    sample_every = max(1, int(round(1.0 / cfg.dt)))
+    steps = round(duration / cfg.dt)
+    sample_every = max(1, round(1.0 / cfg.dt))
     L = np.asarray(scn.field_m)
     names = list(scn.regions)
     ts, xs, es, ns, dets = [], [], [], [], []

@@ -165,7 +165,7 @@ def _get(table: dict[str, Any], key: str, kind: type | tuple[type, ...], where: 
     value = table[key]
     if kind is float and isinstance(value, int) and not isinstance(value, bool):
         value = float(value)
-    if not isinstance(value, kind) or isinstance(value, bool) and kind is not bool:
+    if not isinstance(value, kind) or (isinstance(value, bool) and kind is not bool):
         raise ScenarioError(f"{where}.{key}: expected {getattr(kind, '__name__', kind)}, got {value!r}")
     return value
 
@@ -322,7 +322,8 @@ def parse_scenario(text: str, *, name: str = "scenario", base: Path = Path("."))
         elif action == "add_marker":
             events.append(Event(at, "add_marker", marker=_marker(ev.get("marker", {}), f"{where}.marker")))
         else:
-            raise ScenarioError(f"{where}.action: expected set_target, invert_target, disable_agents or add_marker, got {action!r}")
+            raise ScenarioError(f"{where}.action: expected set_target, invert_target, disable_agents or add_marker, "
+                                f"got {action!r}")
 
     gs = raw.get("gossip", {})
     ctl = raw.get("control", {})

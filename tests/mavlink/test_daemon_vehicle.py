@@ -77,8 +77,8 @@ def test_daemon_drives_the_mavlink_vehicle_and_survives_its_restart(
         return log_path.read_text()[-3000:]
 
     try:
-        s = wait_until(lambda: (s := read_status(st)) and s["link"] == "up" and s["mode"] == "offboard"
-                       and s["safety"]["action"] == "drive" and s, 30, "the daemon driving in offboard")
+        wait_until(lambda: (s := read_status(st)) and s["link"] == "up" and s["mode"] == "offboard"
+                   and s["safety"]["action"] == "drive" and s, 30, "the daemon driving in offboard")
         v = sim.latest()
         assert v is not None and v["armed"] and v["mode"] == "offboard"
 

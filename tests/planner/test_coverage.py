@@ -75,7 +75,7 @@ def run(ctrl: ErgodicController, phik: np.ndarray, omap: ObstacleMap, x0: np.nda
     """Samples (T, N, 2) of every team's positions after the start-up."""
     team, detour = start_team(ctrl, x0), no_detour(len(x0))
     samples = []
-    for step in range(int(round(DURATION_S / ctrl.config.dt))):
+    for step in range(round(DURATION_S / ctrl.config.dt)):
         team, detour = step_team_avoiding(ctrl, team, phik, omap, detour, cfg, teams=teams)
         if (step + 1) % SAMPLE_EVERY == 0 and (step + 1) * ctrl.config.dt > SETTLE_S:
             samples.append(team.x[:, :2].copy())
@@ -86,7 +86,7 @@ def total_variations(seeds: tuple[int, ...] = SEEDS, *, verbose: bool = True) ->
     """TV(obstacle run, obstacle-free run) per start seed, all seeds' teams in one batched loop."""
     basis = Basis((L, L), K=10)
     omap = obstacle_map(BUILDINGS, (L, L), clearance=1.0)
-    W = H = 64
+    W = 64
     c = (np.arange(W) + 0.5) * L / W
     X, Y = np.meshgrid(c, L - c)  # row 0 north
     centres = np.stack([X, Y], axis=-1)

@@ -187,7 +187,7 @@ def test_vehicle_sim_killed_and_restarted(mav_swarm: NetSwarm, soak: bool) -> No
     down_s: list[float] = []
     again_s: list[float] = []
     gaps: list[float] = []
-    for rnd in range(rounds):
+    for _ in range(rounds):
         before = tick_counts(swarm, [0, 1, 2])
         t_kill = swarm.kill_vehicle(0)
         wait_for(lambda: (s := r.status()) and s["link"] == "down", 5.0, "link down after the vehicle died")
