@@ -24,8 +24,8 @@ from ..control import Basis, CoverageStats, ErgodicController, advance_stats, co
 from ..control import step as control_step
 from ..control.ergodic import ergodic_metric, normalize_metric
 from ..control.field import Field
+from ..control.obstacle_map import inside as inside_obstacle
 from ..control.planner import ObstacleMap, PlannerConfig, no_detour, obstacle_map
-from ..control.planner import inside as inside_obstacle
 from ..drivers.base import Driver, DriverError, Telemetry
 from ..safety import Decision, Inputs, Limits, decide, is_outside
 from .ledger import Ledger

@@ -21,8 +21,8 @@ from ..comms.wire import ObstaclePolygon, ObstaclesMsg, WireError
 from ..config import RoverConfig, polygon_problem
 from ..control.field import Field
 from ..control.geometry import grow_polygon
-from ..control.planner import ObstacleMap, obstacle_map
-from ..control.planner import inside as inside_obstacle
+from ..control.obstacle_map import ObstacleMap, obstacle_map
+from ..control.obstacle_map import inside as inside_obstacle
 from ..state import ObstacleRecord
 from ..vocabulary import MAX_OBSTACLE_ID, MAX_OBSTACLES, OBSTACLE_ID, Version, next_version
 from .control_loop import ControlLoop

@@ -1,0 +1,337 @@
+"""The dynamic window of the local planner: one safe command per agent and tick.
+
+Candidates around the preferred command (a ring of headings at a few speeds and standing still
+for a single integrator; (speed, turn rate) pairs for a unicycle) are scored against the
+buildings (exact segment tests) and the neighbouring rovers as velocity obstacles, in the
+tiers the planner's docstring (``control.planner``) states and proves; the best admissible one
+is the command. Pure numpy, batched over agents and candidates.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .obstacle_map import _EPS, ObstacleMap, PlannerConfig, _in_box, edge_distance, inside, segments_blocked
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+
+
+
+def nearest_neighbours(positions: ArrayLike, velocities: ArrayLike, k: int,
+                       valid: ArrayLike | None = None, *,
+                       teams: ArrayLike | None = None) -> tuple[FloatArray, FloatArray]:
+    """For each of N team members its k nearest others -> positions, velocities (N, k, 2).
+
+    Absent slots (fewer than k others, or invalid ones such as disabled rovers) are NaN.
+    ``teams`` (N,) labels, if given, keep each agent to its own team's members (several
+    independent teams simulated in one batch).
+    """
+    p = np.asarray(positions, dtype=np.float64)[:, :2]
+    v = np.asarray(velocities, dtype=np.float64)
+    N = p.shape[0]
+    ok = np.ones(N, dtype=bool) if valid is None else np.asarray(valid, dtype=bool)
+    k = min(k, N - 1)
+    if k <= 0:
+        return np.full((N, 0, 2), np.nan), np.full((N, 0, 2), np.nan)
+    d2 = np.sum((p[:, None, :] - p[None, :, :]) ** 2, axis=-1)
+    d2[np.arange(N), np.arange(N)] = np.inf
+    d2[:, ~ok] = np.inf
+    if teams is not None:
+        label = np.asarray(teams)
+        d2[label[:, None] != label[None, :]] = np.inf
+    d2 = np.where(np.isnan(d2), np.inf, d2)
+    nearest = np.argpartition(d2, k - 1, axis=1)[:, :k] if k < N - 1 else np.argsort(d2, axis=1)[:, :k]
+    absent = ~np.isfinite(np.take_along_axis(d2, nearest, axis=1))
+    pos = np.where(absent[..., None], np.nan, p[nearest])
+    vel = np.where(absent[..., None], np.nan, v[nearest])
+    return pos, vel
+
+
+def candidate_velocities(v_pref: FloatArray, max_speed: float, cfg: PlannerConfig) -> FloatArray:
+    """(N, C, 2): the preferred velocity, a ring of headings (aligned with it) at each speed, 0."""
+    N = v_pref.shape[0]
+    heading = np.arctan2(v_pref[:, 1], v_pref[:, 0])  # (N,)
+    angles = heading[:, None] + 2.0 * np.pi * np.arange(cfg.headings)[None, :] / cfg.headings  # (N, A)
+    unit = np.stack([np.cos(angles), np.sin(angles)], axis=-1)  # (N, A, 2)
+    speeds = max_speed * np.asarray(cfg.speeds)
+    ring = (speeds[None, :, None, None] * unit[:, None]).reshape(N, -1, 2)
+    return np.concatenate([v_pref[:, None], ring, np.zeros((N, 1, 2))], axis=1)
+
+
+def closest_approach(rel_pos: FloatArray, rel_vel: FloatArray, dt: float) -> FloatArray:
+    """min_{t in [0, dt]} |d + w t| for (..., 2) relative positions d and velocities w -> (...,).
+
+    t* = clip(-d . w / |w|^2, 0, dt).
+    """
+    ww = np.sum(rel_vel * rel_vel, axis=-1)
+    t = np.clip(-np.sum(rel_pos * rel_vel, axis=-1) / np.maximum(ww, _EPS), 0.0, dt)
+    return np.linalg.norm(rel_pos + rel_vel * t[..., None], axis=-1)
+
+
+def time_to_collision(rel_pos: FloatArray, rel_vel: FloatArray, radius: float) -> FloatArray:
+    """First t >= 0 with |d + w t| = radius (inf if never; 0 if already closer) -> (...,).
+
+    |w|^2 t^2 + 2 (d . w) t + |d|^2 - radius^2 = 0, smaller root.
+    """
+    a = np.sum(rel_vel * rel_vel, axis=-1)
+    b = np.sum(rel_pos * rel_vel, axis=-1)
+    c = np.sum(rel_pos * rel_pos, axis=-1) - radius**2
+    disc = b * b - a * c
+    approaching = (b < 0) & (disc > 0) & (a > _EPS)
+    t = (-b - np.sqrt(np.maximum(disc, 0.0))) / np.maximum(a, _EPS)
+    return np.where(c <= 0, 0.0, np.where(approaching, t, np.inf))
+
+
+def _scores(
+    omap: ObstacleMap,
+    x: FloatArray,
+    step: FloatArray,
+    sweep: FloatArray,
+    cost: FloatArray,
+    still: BoolArray,
+    P: FloatArray,
+    V: FloatArray,
+    dt: float,
+    max_speed: float,
+    cfg: PlannerConfig,
+    slack: float,
+) -> FloatArray:
+    """Score (n, C) of candidate ticks (lower wins, inf inadmissible): tier * 1e12 + cost.
+
+    x (n, 2); step (n, C, 2) each candidate's displacement over the tick, as straight as the
+    vehicle drives it; sweep (n, C, S, 2) the points it passes after x (its end included),
+    checked against the buildings as a polyline; cost (n, C) distance from the preference;
+    still (n, C) or (C,) the candidates that stay put (always admissible: turning on the
+    spot enters nothing); P, V (n, M, 2) neighbours.
+    ``slack`` is how far the driven path may stray from the straight step (0 for a single
+    integrator): it is added to the safety radius.
+    """
+    pts = np.concatenate([np.broadcast_to(x[:, None, None, :], (*sweep.shape[:2], 1, 2)), sweep], axis=2)
+    wall_ok = np.all(_in_box(sweep, omap.lengths), axis=-1)
+    # Only agents within one step of an edge can reach one.
+    near = np.flatnonzero(edge_distance(omap, x) <= max_speed * dt * (1.0 + 1e-6) + slack + 1e-9)
+    if near.size:
+        q = pts[near]
+        wall_ok[near] &= ~segments_blocked(omap, q[:, :, :-1], q[:, :, 1:]).any(axis=-1) & ~inside(omap, q[:, :, -1])
+    wall_ok |= still  # standing still enters nothing
+    tier = np.zeros(cost.shape)
+    cost = cost.copy()
+    U = step / dt
+    # Either of two rovers may stray from its straight step by ``slack``.
+    r_safe = cfg.safety_radius + 2.0 * slack
+    r_plan = r_safe + 2.0 * max_speed * dt
+    if P.size:
+        # Only rovers that could meet within the look-ahead matter: |d| <= r + (v + |v_j|) tau.
+        present = np.all(np.isfinite(P), axis=-1) & np.all(np.isfinite(V), axis=-1)  # (n, M)
+        reach = r_plan + (max_speed + np.linalg.norm(np.nan_to_num(V), axis=-1)) * cfg.time_horizon
+        present &= np.linalg.norm(np.nan_to_num(P - x[:, None, :], nan=1e9), axis=-1) <= reach
+        busy = np.flatnonzero(present.any(axis=1))
+        if busy.size:
+            pr = present[busy]
+            d = np.where(pr[..., None], P[busy] - x[busy, None, :], 1e9)[:, None]  # (b, 1, M, 2)
+            w = np.where(pr[..., None], V[busy], 0.0)[:, None] - U[busy][:, :, None, :]  # (b, C, M, 2)
+            approach = closest_approach(d, w, dt).min(axis=-1)  # (b, C)
+            # Whatever a neighbour does within its top speed, it ends the tick within
+            # max_speed dt of where it is now: |x + u dt - p_j| - max_speed dt is the worst gap.
+            worst = (np.linalg.norm(d - step[busy][:, :, None, :], axis=-1) - max_speed * dt).min(axis=-1)
+            ttc = time_to_collision(d, w, r_plan)
+            urgency = np.clip(1.0 - ttc / cfg.time_horizon, 0.0, 1.0)
+            # Already inside the planning radius every candidate "collides" at t = 0; rank
+            # them by closing speed instead, so moving apart costs nothing and the two
+            # rovers do not hold each other in place.
+            dist = np.linalg.norm(d, axis=-1)
+            closing = -np.sum(d * w, axis=-1) / np.maximum(dist, _EPS) / (2.0 * max_speed)
+            urgency = np.where(dist <= r_plan, np.clip(closing, 0.0, 1.0), urgency)
+            c = cost[busy] + cfg.avoid_weight * max_speed**2 * np.sum(urgency**2, axis=-1)
+            r = r_safe
+            # Closer than r_plan no step keeps worst >= r for sure (a unicycle cannot even
+            # back straight off); there a step that does not close in on the neighbour's
+            # current position (step . d_j <= 0) is what a team can rely on: if both of two
+            # rovers take such steps, |d + s_j - s_i|^2 = |d|^2 + 2 d . (s_j - s_i) + ... >= |d|^2
+            # all through the tick, so a pair never closes below where it stands.
+            receding = np.all((dist[:, 0] > r_plan)[:, None, :]
+                              | (np.sum(step[busy][:, :, None, :] * d, axis=-1) <= 0.0), axis=-1)  # (b, C)
+            t = np.where(approach >= r, np.where(worst >= r, 0.0, np.where(receding, 1.0, 3.0)),
+                         np.where(receding, 2.0, 4.0))
+            # Where the neighbours' known velocities already bring them too close: the
+            # largest closest approach (receding steps first; then whatever the preference).
+            cost[busy] = np.where(t == 2.0, -approach, np.where(t == 4.0, -np.minimum(approach, worst), c))
+            tier[busy] = t
+    return np.where(wall_ok, tier * 1e12 + cost, np.inf)
+
+
+def _choose(score_fn: Callable[[NDArray[np.int64], NDArray[np.int64]], FloatArray], n: int,
+            n_candidates: int) -> NDArray[np.int64]:
+    """argmin of ``score_fn(agents, candidates)`` per agent, trying candidate 0 alone first.
+
+    Candidate 0 is the preference (cost 0). Where it is admissible at tier 0 with no
+    collision penalty its score is 0, the least any candidate can have, so it wins and
+    the other candidates need not be scored: most ticks of most agents end here.
+    """
+    best = np.zeros(n, dtype=np.int64)
+    first = score_fn(np.arange(n), np.arange(1))[:, 0]
+    rest = np.flatnonzero(~(first <= 0.0))
+    if rest.size:
+        best[rest] = np.argmin(score_fn(rest, np.arange(n_candidates)), axis=1)
+    return best
+
+
+def keep_right(x: FloatArray, v_pref: FloatArray, neighbour_pos: FloatArray, radius: float) -> FloatArray:
+    """Preferences aimed into a close neighbour's disc, turned to pass it on the right -> (N, 2).
+
+    For the nearest neighbour within 2 ``radius`` at d = p_j - x, with psi the angle from the
+    preference to d and beta = asin(min(1, radius / |d|)) the half-angle the disc subtends:
+    if |psi| < beta the preference turns to the heading angle(d) - beta, same speed. Two
+    rovers meeting head-on each turn right and pass; scoring candidates by closeness to the
+    preference alone leaves both standing still, each its own best option while the other
+    blocks the way (measured: two rovers held at a building's corner for good).
+    """
+    P = np.asarray(neighbour_pos, dtype=np.float64)
+    if P.size == 0:
+        return v_pref
+    d = P - x[:, None, :]
+    dist = np.linalg.norm(d, axis=-1)
+    dist = np.where(np.isfinite(dist), dist, np.inf)
+    j = np.argmin(dist, axis=1)
+    rows = np.arange(x.shape[0])
+    dj, rj = d[rows, j], dist[rows, j]
+    speed = np.linalg.norm(v_pref, axis=-1)
+    ang_d = np.arctan2(dj[:, 1], dj[:, 0])
+    psi = np.angle(np.exp(1j * (ang_d - np.arctan2(v_pref[:, 1], v_pref[:, 0]))))
+    beta = np.arcsin(np.minimum(1.0, radius / np.maximum(rj, _EPS)))
+    turn = (rj <= 2.0 * radius) & (np.abs(psi) < beta) & (speed > _EPS)
+    heading = ang_d - beta
+    turned = speed[:, None] * np.stack([np.cos(heading), np.sin(heading)], axis=-1)
+    return np.where(turn[:, None], turned, v_pref)
+
+
+def safe_velocity(
+    omap: ObstacleMap,
+    x: ArrayLike,
+    v_pref: ArrayLike,
+    neighbour_pos: ArrayLike,
+    neighbour_vel: ArrayLike,
+    dt: float,
+    max_speed: float,
+    cfg: PlannerConfig,
+) -> FloatArray:
+    """The admissible candidate nearest the preferred velocity -> (N, 2) (see the module notes).
+
+    x (N, 2); v_pref (N, 2); neighbour_pos, neighbour_vel (N, M, 2), NaN rows absent.
+    """
+    xa = np.asarray(x, dtype=np.float64)[:, :2]
+    vp = np.asarray(v_pref, dtype=np.float64)
+    speed = np.linalg.norm(vp, axis=-1, keepdims=True)
+    vp = vp * np.minimum(1.0, max_speed / np.maximum(speed, _EPS))
+    P = np.asarray(neighbour_pos, dtype=np.float64)
+    vp = keep_right(xa, vp, P, cfg.safety_radius + 2.0 * max_speed * dt)
+    U = candidate_velocities(vp, max_speed, cfg)  # (N, C, 2)
+    V = np.asarray(neighbour_vel, dtype=np.float64)
+    C = U.shape[1]
+
+    def score(agents: NDArray[np.int64], cands: NDArray[np.int64]) -> FloatArray:
+        u = U[agents][:, cands]
+        still = cands == C - 1
+        cost = np.sum((u - vp[agents, None, :]) ** 2, axis=-1)
+        return _scores(omap, xa[agents], u * dt, xa[agents, None, None, :] + u[:, :, None, :] * dt, cost, still,
+                       P[agents], V[agents], dt, max_speed, cfg, 0.0)
+
+    best = _choose(score, xa.shape[0], C)
+    return U[np.arange(U.shape[0]), best]
+
+
+def candidate_controls(u_pref: FloatArray, max_speed: float, max_turn_rate: float, cfg: PlannerConfig) -> FloatArray:
+    """(N, C, 2) unicycle candidates (speed, turn rate): the preference, then a grid.
+
+    Speeds: the ring speeds forward, half the slowest in reverse, and 0; turn rates:
+    ``headings // 2 + 1`` values evenly over [-w_max, w_max] (0 included for an odd count).
+    Every speed-0 candidate turns on the spot and so enters nothing.
+    """
+    N = u_pref.shape[0]
+    speeds = max_speed * np.concatenate([np.asarray(cfg.speeds), [-0.5 * min(cfg.speeds), 0.0]])
+    turns = np.linspace(-max_turn_rate, max_turn_rate, cfg.headings // 2 + 1)
+    grid = np.stack(np.meshgrid(speeds, turns, indexing="ij"), axis=-1).reshape(-1, 2)
+    return np.concatenate([u_pref[:, None], np.broadcast_to(grid, (N, *grid.shape))], axis=1)
+
+
+def unicycle_sweep(x: FloatArray, controls: FloatArray, dt: float, samples: int = 4) -> tuple[FloatArray, FloatArray, float]:
+    """What a unicycle drives in one tick -> (step (..., 2), sweep (..., samples + 1, 2), slack).
+
+    x (N, 3); controls (N, C, 2). Two paths count as driven: the simulator's integrator
+    moves straight along the current heading, x + v dt (cos th, sin th), and a vehicle
+    holding (v, w) drives the arc x(s) = x + (v / w) (sin(th + w s) - sin th,
+    cos th - cos(th + w s)). ``sweep`` holds the arc at ``samples`` points (its end last
+    but one) and the straight end last, so the polyline x -> arc -> straight end covers
+    both; ``step`` is the straight one. ``slack`` bounds how far either strays from the
+    straight step: |v| dt sin(|w| dt) <= v_max dt min(1, w_max dt), added to the safety radius.
+    """
+    v, w = controls[..., 0], controls[..., 1]
+    th = x[:, None, 2]
+    s = dt * np.arange(1, samples + 1) / samples  # (S,)
+    phi = th[..., None] + w[..., None] * s  # (N, C, S)
+    small = np.abs(w) < 1e-9
+    ws = np.where(small, 1.0, w)[..., None]
+    arc_x = np.where(small[..., None], v[..., None] * s * np.cos(th[..., None]),
+                     v[..., None] * (np.sin(phi) - np.sin(th[..., None])) / ws)
+    arc_y = np.where(small[..., None], v[..., None] * s * np.sin(th[..., None]),
+                     v[..., None] * (np.cos(th[..., None]) - np.cos(phi)) / ws)
+    arc = x[:, None, None, :2] + np.stack([arc_x, arc_y], axis=-1)  # (N, C, S, 2)
+    step = (v * dt)[..., None] * np.stack([np.cos(th), np.sin(th)], axis=-1)
+    sweep = np.concatenate([arc, (x[:, None, :2] + step)[:, :, None, :]], axis=2)
+    slack = float(np.max(np.abs(v), initial=0.0) * dt * min(1.0, float(np.max(np.abs(w), initial=0.0)) * dt))
+    return step, sweep, slack
+
+
+def safe_controls(
+    omap: ObstacleMap,
+    x: ArrayLike,
+    u_pref: ArrayLike,
+    neighbour_pos: ArrayLike,
+    neighbour_vel: ArrayLike,
+    dt: float,
+    max_speed: float,
+    max_turn_rate: float,
+    cfg: PlannerConfig,
+) -> FloatArray:
+    """``safe_velocity`` for unicycle agents: admissible (speed, turn rate) nearest u_pref -> (N, 2).
+
+    x (N, 3). The candidates are controls; each is checked on the path the vehicle drives
+    with it (``unicycle_sweep``), against buildings and neighbours alike; the preference
+    distance is ((v - v_p) / v_max)^2 + ((w - w_p) / w_max)^2, times v_max^2 so the
+    collision penalty weighs as for the single integrator.
+    """
+    xa = np.asarray(x, dtype=np.float64)
+    up = np.asarray(u_pref, dtype=np.float64).copy()
+    up[:, 0] = np.clip(up[:, 0], -max_speed, max_speed)
+    up[:, 1] = np.clip(up[:, 1], -max_turn_rate, max_turn_rate)
+    P = np.asarray(neighbour_pos, dtype=np.float64)
+    V = np.asarray(neighbour_vel, dtype=np.float64)
+    scale = np.array([1.0, max_speed / max_turn_rate])
+    _, _, slack = unicycle_sweep(xa[:1], np.array([[[max_speed, max_turn_rate]]]), dt)
+    # Keep right, as the single integrator does, on the direction the preference drives:
+    # turn towards the kept-right direction (forwards, or backwards when reversing).
+    th = xa[:, 2]
+    motion = up[:, :1] * np.stack([np.cos(th), np.sin(th)], axis=-1)
+    kept = keep_right(xa[:, :2], motion, P, cfg.safety_radius + 2.0 * slack + 2.0 * max_speed * dt)
+    moved = np.any(kept != motion, axis=-1)
+    if moved.any():
+        face = np.arctan2(kept[:, 1], kept[:, 0]) + np.where(up[:, 0] < 0, np.pi, 0.0)
+        e = np.angle(np.exp(1j * (face - th)))
+        up = np.where(moved[:, None], np.stack([up[:, 0] * np.maximum(np.cos(e), 0.0),
+                                                np.clip(e / dt, -max_turn_rate, max_turn_rate)], axis=-1), up)
+    U = candidate_controls(up, max_speed, max_turn_rate, cfg)
+
+    def score(agents: NDArray[np.int64], cands: NDArray[np.int64]) -> FloatArray:
+        u = U[agents][:, cands]
+        step, sweep, _ = unicycle_sweep(xa[agents], u, dt)
+        cost = np.sum(((u - up[agents, None, :]) * scale) ** 2, axis=-1)
+        return _scores(omap, xa[agents, :2], step, sweep, cost, u[..., 0] == 0.0, P[agents], V[agents], dt,
+                       max_speed, cfg, slack)
+
+    best = _choose(score, xa.shape[0], U.shape[1])
+    return U[np.arange(U.shape[0]), best]
