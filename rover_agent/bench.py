@@ -13,7 +13,8 @@ other; ``batched_step_ms_1000_f32_stats`` the same with single-precision statist
 neighbours, a rollout through a building; ``planner_tick_ms_unicycle`` the same for a unicycle),
 and unless ``--skip-coverage``,
 ``coverage``: the bimodal coverage run of the test suite for 1 and 5 agents, its E at 2,000 s
-beside the mean E of as many i.i.d. draws from the target as the run has seconds x agents.
+beside the mean E of as many i.i.d. draws from the target as the run has seconds x agents
+and ``E_smc``, the classic SMC feedback law's E on the same case (``control.smc``).
 
 ``--swarm N [--minutes M]`` instead runs N real daemons on this machine (``swarm_bench``):
 missed ticks, memory per daemon, CPU, and target propagation to every rover.
@@ -50,6 +51,7 @@ from .control import (
     step_team,
 )
 from .control.planner import benchmark_case, plan_velocity
+from .control.smc import run_smc
 
 FloatArray = NDArray[np.float64]
 
@@ -171,10 +173,13 @@ def coverage_figures(duration_s: float = 2000.0) -> dict[str, object]:
         wall = time.perf_counter() - t0
         e_end = float(run.metric[-1])
         e_iid = case.iid_metric(int(duration_s) * n)
+        e_smc = float(run_smc(case.basis, cfg, case.phik, start, duration_s, record_every=10).metric[-1])
         figures[f"agents_{n}"] = {
             "E_end": e_end,
             "E_iid": e_iid,
             "E_end_over_iid": e_end / e_iid,
+            "E_smc": e_smc,
+            "E_smc_over_iid": e_smc / e_iid,
             "E_first_over_end": float(run.metric[0] / e_end),
             "time_fractions": case.time_fractions(run.states[..., :2]).tolist(),
             "target_mass": case.mode_mass.tolist(),
@@ -223,7 +228,7 @@ def main(args: argparse.Namespace) -> int:
     for name, fig in coverage.items():
         print(
             f"coverage {name}: E(2000 s) {fig['E_end']:.3e} vs i.i.d. {fig['E_iid']:.3e} "
-            f"(x{fig['E_end_over_iid']:.2f}); E fell x{fig['E_first_over_end']:.0f}; "
+            f"(x{fig['E_end_over_iid']:.2f}), SMC law {fig['E_smc']:.3e} (x{fig['E_smc_over_iid']:.2f}); E fell x{fig['E_first_over_end']:.0f}; "
             f"time fractions {np.round(fig['time_fractions'], 3).tolist()} vs mass {np.round(fig['target_mass'], 3).tolist()}"
         )
     return 0

@@ -43,7 +43,7 @@ class _Progress:
 
 
 def main(args: argparse.Namespace) -> int:
-    from .report import write_outputs
+    from .report import run_tv, write_outputs
 
     try:
         scn = load_scenario(args.scenario)
@@ -69,6 +69,8 @@ def main(args: argparse.Namespace) -> int:
         print(f"{scn.name}: {n} agents, {r.t[-1] if len(r.t) else 0:.0f} s simulated in {r.wall_s:.1f} s "
               f"({speed:.0f}x real time, {n * (r.t[-1] / scn.dt) / max(r.wall_s, 1e-9):.0f} agent-steps/s); "
               f"normalized metric at end {r.normalized[-1] if len(r.normalized) else float('nan'):.3f}")
+        tv = run_tv(r)
+        print(f"{scn.name}: {n} agents, TV(visits, target) 8x8 {tv['8x8']:.3f}, 16x16 {tv['16x16']:.3f}")
         results.append(r)
     out = args.out or Path("out/sim") / scn.name
     files = write_outputs(results, out)

@@ -89,6 +89,7 @@ class SimResult:
     obstacle_entries: int = 0  # agent-ticks that ended inside a building (planner runs only)
     obstacles: list[FloatArray] = field(default_factory=list)  # building outlines (P_i, 2), field metres
     unreachable: NDArray[np.bool_] | None = None  # (H, W) target cells no agent can reach (None: all can)
+    target_since_s: float = 0.0  # when the final target came into force
 
 
 def _drawing_grid(scn: Scenario, spec: TargetSpec) -> FloatArray:
@@ -190,6 +191,7 @@ class _Active:
     phi_agents: FloatArray = field(default_factory=lambda: np.zeros((1, 1, 1)))
     stats: CoverageStats = field(default_factory=lambda: CoverageStats(np.zeros((0, 1, 1)), np.zeros(0), np.zeros((0, 2))))
     top: float | None = None
+    since: float = 0.0
 
 
 def run_scenario(
@@ -334,6 +336,7 @@ def run_scenario(
                     changed = True
         if changed:
             apply_target()
+            state.since = t
 
         stats = state.stats
         ck = coverage_coefficients(basis, stats)
@@ -430,4 +433,5 @@ def run_scenario(
         obstacle_entries=entries,
         obstacles=[o.polygon() for o in scn.obstacles],
         unreachable=None if reachable is None else ~reachable,
+        target_since_s=state.since,
     )

@@ -10,7 +10,19 @@ from typing import Any
 import numpy as np
 
 from ..control import Basis, reconstruct
+from .coverage import tv_figures
 from .engine import SimResult
+
+
+def run_tv(r: SimResult) -> dict[str, float]:
+    """TV (8x8, 16x16) of the explorers' 1 Hz visits since the final target came into force.
+
+    DD-blockers steer by another target, so their visits are left out.
+    """
+    since = r.t > r.target_since_s + 1e-9
+    explorers = np.array([role != "dd_blocker" for role in r.roles], dtype=bool)
+    visits = r.positions[since][:, explorers] if r.positions.size else r.positions
+    return tv_figures(visits, r.target_grid, r.field_m)
 
 
 def _run_json(r: SimResult) -> dict[str, object]:
@@ -24,6 +36,7 @@ def _run_json(r: SimResult) -> dict[str, object]:
         "region_fractions": {k: v.round(5).tolist() for k, v in r.region_fractions.items()},
         "time_fractions": r.time_fractions,
         "region_mass": r.region_mass,
+        "tv": run_tv(r),
         "detections": r.detections.tolist(),
         "events": r.events,
     }
