@@ -19,6 +19,9 @@ and ``E_smc``, the classic SMC feedback law's E on the same case (``control.smc`
 ``--swarm N [--minutes M]`` instead runs N real daemons on this machine (``swarm_bench``):
 missed ticks, memory per daemon, CPU, and target propagation to every rover.
 
+``--coverage-suite`` instead prints TV (8x8, 16x16) over the drawn shapes of
+``scenarios/coverage/`` for 1, 5 and 25 agents (``rover_agent.sim.coverage_suite``).
+
 ``--load`` instead loads one real daemon's operator API (``rover_agent.api.loadbench``):
 ``--clients`` websockets (default 200) and ``--rate`` ``GET /api/status`` a second (default
 1,000) for ``--load-seconds`` (default 60) in blocks alternating with idle ones; it reports
@@ -198,9 +201,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from .api.loadbench import add_options as add_load_options
 
     add_load_options(load, duration_flag="--load-seconds")
+    from .sim.coverage_suite import add_options as add_suite_options
+
+    add_suite_options(parser.add_argument_group("--coverage-suite: TV over drawn shapes (rover_agent.sim.coverage_suite)"))
 
 
 def main(args: argparse.Namespace) -> int:
+    if args.coverage_suite:
+        from .sim.coverage_suite import main as suite_main
+
+        return suite_main(args)
     if args.load:
         from .api.loadbench import benchmark, report_text
 
