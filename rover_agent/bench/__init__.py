@@ -28,12 +28,13 @@ import sys
 
 __all__ = ["add_arguments", "main"]
 
-BENCHES = ("swarm", "load", "gossip", "planner_tick", "propagation")
+BENCHES = ("swarm", "load", "gossip", "planner_tick", "propagation", "coverage_suite")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.description = ("Benchmarks: figures to compare across changes, never pass/fail. One bench a run: "
-                          "micro (the default), --swarm, --load, --gossip, --planner-tick or --propagation.")
+                          "micro (the default), --swarm, --load, --gossip, --planner-tick, --propagation or "
+                          "--coverage-suite.")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     micro = parser.add_argument_group("micro (the default): the control core in this process (rover_agent.bench.micro)")
     micro.add_argument("--skip-coverage", action="store_true", help="timings only (skips ~20 s of coverage runs)")
@@ -60,6 +61,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     prop.add_argument("--rounds", type=int, default=3, help="targets given in the --propagation run (default 3)")
     prop.add_argument("--control-rate-hz", type=float, default=2.0,
                       help="the --propagation daemons' control rate (default 2)")
+    from ..sim.coverage_suite import add_options as add_suite_options
+
+    add_suite_options(parser.add_argument_group("--coverage-suite: TV over the drawn shapes of scenarios/coverage "
+                                                "(rover_agent.sim.coverage_suite)"))
 
 
 def _chosen(args: argparse.Namespace) -> list[str]:
@@ -89,6 +94,10 @@ def main(args: argparse.Namespace) -> int:
         print(f"rover-agent bench: {error}", file=sys.stderr)
         return 2
     indent = None if args.json else 2
+    if args.coverage_suite:
+        from ..sim.coverage_suite import main as suite_main
+
+        return suite_main(args)
     if args.load:
         from .load import benchmark, report_text
 

@@ -10,7 +10,19 @@ from typing import Any
 import numpy as np
 
 from ..control import Basis, reconstruct
+from .coverage import tv_figures
 from .engine import SimResult
+
+
+def run_tv(r: SimResult) -> dict[str, float]:
+    """TV (8x8, 16x16) of the explorers' 1 Hz visits since the final target came into force.
+
+    DD-blockers steer by another target, so their visits are left out.
+    """
+    since = r.t > r.target_since_s + 1e-9
+    explorers = np.array([role != "dd_blocker" for role in r.roles], dtype=bool)
+    visits = r.positions[since][:, explorers] if r.positions.size else r.positions
+    return tv_figures(visits, r.target_grid, r.field_m)
 
 
 def _run_json(r: SimResult) -> dict[str, object]:
@@ -24,6 +36,7 @@ def _run_json(r: SimResult) -> dict[str, object]:
         "region_fractions": {k: v.round(5).tolist() for k, v in r.region_fractions.items()},
         "time_fractions": r.time_fractions,
         "region_mass": r.region_mass,
+        "tv": run_tv(r),
         "detections": r.detections.tolist(),
         "events": r.events,
     }
@@ -76,14 +89,16 @@ def write_outputs(results: Sequence[SimResult], out: Path) -> list[Path]:
     _draw_buildings(ax, main, filled=True)
     step = max(1, main.n_agents // 40)
     for j in range(0, main.n_agents, step):
-        ax.plot(main.positions[:, j, 0], main.positions[:, j, 1], lw=0.5, color="tab:red" if main.roles[j] == "dd_blocker" else None)
-    ax.set(title=f"{main.scenario}: trajectories over the target ({main.n_agents} agents)", xlabel="east (m)", ylabel="north (m)", xlim=(0, L1), ylim=(0, L2))
+        color = "tab:red" if main.roles[j] == "dd_blocker" else None
+        ax.plot(main.positions[:, j, 0], main.positions[:, j, 1], lw=0.5, color=color)
+    ax.set(title=f"{main.scenario}: trajectories over the target ({main.n_agents} agents)", xlabel="east (m)",
+           ylabel="north (m)", xlim=(0, L1), ylim=(0, L2))
     fig.savefig(out / "trajectories.png", dpi=90, bbox_inches="tight")
     plt.close(fig)
 
     basis = Basis(main.field_m, K=main.phik_end.shape[0])
     W = 120
-    H = max(8, int(round(W * L2 / L1)))
+    H = max(8, round(W * L2 / L1))
     fig, axes = plt.subplots(2, 2, figsize=(10, 10 * L2 / L1 + 1))
     panels = [(main.phik_start, "target at start"), (main.coverage_start, "coverage at start"),
               (main.phik_end, "target at end"), (main.coverage_end, "coverage at end")]
@@ -100,7 +115,8 @@ def write_outputs(results: Sequence[SimResult], out: Path) -> list[Path]:
         ax.plot(r.t, r.normalized, label=f"{r.n_agents} agents")
     for ev in main.events:
         ax.axvline(float(ev["t"]), color="grey", lw=0.5, ls="--")  # type: ignore[arg-type]
-    ax.set(title=f"{main.scenario}: normalized ergodic metric", xlabel="time (s)", ylabel="E / max E since last change", yscale="log")
+    ax.set(title=f"{main.scenario}: normalized ergodic metric", xlabel="time (s)", ylabel="E / max E since last change",
+           yscale="log")
     ax.legend()
     fig.savefig(out / "metric.png", dpi=90, bbox_inches="tight")
     plt.close(fig)
