@@ -139,7 +139,10 @@ def test_tiles_are_requested_and_drawn(browser: Browser, tiled: Live, shots: Sho
         pinch(cdp, at_field(page, 0.5, 0.5), 60, 260)
         wait_for(lambda: max(z for z, _ in tile_requests(page)) > max(zooms), 10, "tiles of a deeper zoom")
         deeper = max(z for z, _ in tile_requests(page))
-        assert all(status == 200 for _, status in tile_requests(page))
+        # Status 0: a tile the browser itself cancelled mid-zoom (Leaflet drops loads it no
+        # longer needs); every tile the server answered was served.
+        assert all(status in (0, 200) for _, status in tile_requests(page)), tile_requests(page)
+        assert any(z == deeper and status == 200 for z, status in tile_requests(page))
         page.wait_for_timeout(500)
         assert near(screen_rgb(page, 0.5, 0.45), zoom_colour(deeper), 12)
         shots(page, "tiles-zoomed", keep=True)
