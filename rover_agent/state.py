@@ -34,6 +34,7 @@ from numpy.typing import NDArray
 
 from .comms.wire import Version
 from .safety import CommandState
+from .vocabulary import marker_kind_of
 
 log = logging.getLogger(__name__)
 
@@ -287,8 +288,7 @@ class DetectionRecord:
     seen_at: float = 0.0
 
     def __post_init__(self) -> None:
-        if self.marker_kind is None and self.kind in ("ee", "dd"):
-            object.__setattr__(self, "marker_kind", self.kind)
+        object.__setattr__(self, "marker_kind", marker_kind_of(self.kind, self.marker_kind))
 
     @property
     def lamport(self) -> Version:

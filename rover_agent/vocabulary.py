@@ -64,6 +64,11 @@ def word_for(kind: CommandKind) -> CommandWord:
 MarkerKind: TypeAlias = Literal["ee", "dd"]  # easter egg (attract), disabling device (repel)
 MARKER_KINDS: Final[tuple[MarkerKind, ...]] = ("ee", "dd")
 
+
+def marker_kind_of(kind: str, marker_kind: str | None) -> str | None:
+    """The marker a detection makes: the one it names, else its own kind when that is ee or dd."""
+    return marker_kind if marker_kind is not None or kind not in MARKER_KINDS else kind
+
 # ----------------------------------------------------------------------------- names and limits
 
 MAX_NAME: Final = 64  # rover ids and team names

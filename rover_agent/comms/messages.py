@@ -11,7 +11,7 @@ import enum
 from dataclasses import dataclass, field
 from typing import ClassVar, TypeAlias
 
-from ..vocabulary import MARKER_KINDS, CommandWord, MarkerKind, Version
+from ..vocabulary import CommandWord, MarkerKind, Version, marker_kind_of
 
 
 class Kind(enum.IntEnum):
@@ -152,8 +152,7 @@ class DetectionMsg(Message):
     marker_kind: MarkerKind | None = None
 
     def __post_init__(self) -> None:
-        if self.marker_kind is None and self.kind in MARKER_KINDS:
-            object.__setattr__(self, "marker_kind", self.kind)
+        object.__setattr__(self, "marker_kind", marker_kind_of(self.kind, self.marker_kind))
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -11,7 +11,6 @@ from __future__ import annotations
 import os
 import secrets
 import shutil
-import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -46,17 +45,6 @@ def home_at(x: float, y: float) -> dict[str, float]:
     """home_lat/home_lon (where a sim rover starts) x m east, y m north of the field's SW corner."""
     lat, lon, _ = pymap3d.enu2geodetic(x, y, 0.0, DEFAULT_FIELD["sw_lat"], DEFAULT_FIELD["sw_lon"], 0.0)
     return {"home_lat": float(lat), "home_lon": float(lon)}
-
-
-def wait_for(predicate: Any, timeout: float, what: str) -> Any:
-    deadline = time.monotonic() + timeout
-    while True:
-        value = predicate()
-        if value:
-            return value
-        if time.monotonic() > deadline:
-            raise AssertionError(f"timed out waiting for {what}")
-        time.sleep(0.05)
 
 
 class Live(LiveRover):

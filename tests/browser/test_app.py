@@ -9,7 +9,9 @@ from typing import Any
 import numpy as np
 from playwright.sync_api import Browser, Page, expect
 
-from .conftest import AUTH, SHOTS, TOKEN, Live, Shots, app_page, wait_for
+from rover_agent.testing import wait_for
+
+from .conftest import AUTH, SHOTS, TOKEN, Live, Shots, app_page
 from .helpers import INK_EMPTY, box, finger_paths, grid_of, set_brush, zigzag
 
 

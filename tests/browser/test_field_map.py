@@ -16,9 +16,10 @@ from PIL import Image
 from playwright.sync_api import Browser, Page, expect
 
 from rover_agent.config import DEFAULT_FIELD
+from rover_agent.testing import wait_for
 from tests.map_files import QUARTERS, quarters_image, write_mbtiles, zoom_colour
 
-from .conftest import AUTH, Live, Shots, app_page, at_field, field_box, wait_for
+from .conftest import AUTH, Live, Shots, app_page, at_field, field_box
 from .helpers import finger_paths, set_brush
 from .test_screens import SCREENS, pinch, settle
 

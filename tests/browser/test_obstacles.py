@@ -11,8 +11,9 @@ import pytest
 from playwright.sync_api import Browser, Page, expect
 
 from rover_agent.config import DEFAULT_FIELD
+from rover_agent.testing import wait_for
 
-from .conftest import Live, Shots, app_page, at_field, canvas_at, wait_for
+from .conftest import Live, Shots, app_page, at_field, canvas_at
 
 L1, L2 = 200.0, 120.0  # the embedded default field, in metres (close enough for pixels)
 BUILDING_RGB = (185, 169, 138)  # field.js fills buildings with #b9a98a

@@ -16,7 +16,9 @@ from typing import Any
 import pytest
 from playwright.sync_api import Browser, Page, expect
 
-from .conftest import Live, Shots, app_page, at_field, canvas_at, field_box, wait_for
+from rover_agent.testing import wait_for
+
+from .conftest import Live, Shots, app_page, at_field, canvas_at, field_box
 from .helpers import INK_EMPTY, finger_paths, grid_of, set_brush, touch, zigzag
 
 SCREENS = {  # name: (size, a phone)

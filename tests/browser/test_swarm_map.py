@@ -4,7 +4,9 @@ from __future__ import annotations
 
 from playwright.sync_api import Browser, expect
 
-from .conftest import AUTH, Live, Shots, app_page, canvas_at, wait_for
+from rover_agent.testing import wait_for
+
+from .conftest import AUTH, Live, Shots, app_page, canvas_at
 
 FIELD_M = (200.0, 120.0)  # the daemon's embedded field, which these rovers use
 

@@ -32,6 +32,7 @@ from typing import Any
 
 from rover_agent.config import RoverConfig
 from rover_agent.swarm import rover_homes
+from rover_agent.testing import drawing
 from tests.comms.conftest import KEY_HEX, unique_group
 from tests.netns import Hosts, run
 from tests.swarm.conftest import ADOPTED, Daemon, wait_for
@@ -56,17 +57,6 @@ def field_lengths() -> tuple[float, float]:
     """The default field's size in metres (every rover of these tests runs on it)."""
     lengths = RoverConfig().field.lengths
     return float(lengths[0]), float(lengths[1])
-
-
-def drawing(corner: str, width: int = 20, height: int = 12) -> dict[str, Any]:
-    """A ``PUT /api/target`` body attracting one quarter ("ne", "sw", ...) of the field."""
-    attract = [0] * (width * height)
-    rows = range(height // 2) if corner[0] == "n" else range(height // 2, height)
-    cols = range(width // 2, width) if corner[1] == "e" else range(width // 2)
-    for r in rows:
-        for c in cols:
-            attract[r * width + c] = 1
-    return {"drawing": {"width": width, "height": height, "attract": attract}}
 
 
 def pct(values: Sequence[float], q: float) -> float:
