@@ -14,6 +14,7 @@ from __future__ import annotations
 import asyncio
 import hmac
 import uuid
+from collections.abc import Callable
 from typing import Any
 
 from pydantic import ValidationError
@@ -76,10 +77,10 @@ class Operations:
 
     # ------------------------------------------------------------------ target
 
-    async def _validated(self, fn: Any, arg: Any, size: int) -> TargetBody:
+    async def _validated(self, fn: Callable[[Any], TargetBody], arg: Any, size: int) -> TargetBody:
         try:
             if size <= INLINE_BYTES:
-                return fn(arg)  # type: ignore[no-any-return]
+                return fn(arg)
             return await asyncio.to_thread(fn, arg)
         except ValidationError as exc:
             raise validation_error(exc) from None

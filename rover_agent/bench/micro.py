@@ -14,7 +14,8 @@ neighbours, a rollout through a building; ``planner_tick_ms_unicycle`` the same 
 and unless ``--skip-coverage``,
 ``coverage``: the bimodal coverage run of the test suite for 1 and 5 agents, its E at 2,000 s
 beside the mean E of as many i.i.d. draws from the target as the run has seconds x agents
-and ``E_smc``, the classic SMC feedback law's E on the same case (``control.smc``).
+and ``E_smc``, the classic SMC feedback law's E on the same case (``control.smc``); both
+also from 8 start draws in all, with ``E_over_iid_median`` and ``E_smc_over_iid_median``.
 """
 
 from __future__ import annotations
@@ -39,7 +40,6 @@ from ..control import (
     step_team,
 )
 from ..control.planner import benchmark_case, plan_velocity
-from ..control.smc import run_smc
 
 FloatArray = NDArray[np.float64]
 
@@ -149,27 +149,40 @@ def measure(skip_coverage: bool = False) -> dict[str, object]:
     return out
 
 
-def coverage_figures(duration_s: float = 2000.0) -> dict[str, object]:
-    """E at the end of the bimodal run next to i.i.d. sampling at 1 Hz, for 1 and 5 agents."""
+def coverage_figures(duration_s: float = 2000.0, starts: int = 8) -> dict[str, object]:
+    """E at the end of the bimodal run next to i.i.d. sampling at 1 Hz and the SMC law, for 1 and 5 agents.
+
+    Each swarm size runs from ``starts`` start draws in one batch (independent teams side by
+    side). The first is the case this bench always reported (``E_end``, ``E_smc``); the
+    medians over all of them are the figures to compare laws by, since one start's E at one
+    instant swings by a factor of two or more from start to start.
+    """
     case = bimodal_case()
     cfg = ControllerConfig(dt=0.1, horizon=15, max_speed=1.0)
     figures: dict[str, object] = {}
     for n in (1, 5):
-        start = np.random.default_rng(n).uniform(40.0, 60.0, size=(n, 2))
+        start = np.concatenate([np.random.default_rng(n if t == 0 else 1000 * n + t).uniform(40.0, 60.0, size=(n, 2))
+                                for t in range(starts)])
+        labels = np.repeat(np.arange(starts), n)
         t0 = time.perf_counter()
-        run = run_coverage(case.basis, cfg, case.phik, start, duration_s, record_every=10)
+        run = run_coverage(case.basis, cfg, case.phik, start, duration_s, record_every=10, teams=labels)
         wall = time.perf_counter() - t0
-        e_end = float(run.metric[-1])
+        smc = run_coverage(case.basis, cfg, case.phik, start, duration_s, record_every=10, teams=labels, law="smc")
         e_iid = case.iid_metric(int(duration_s) * n)
-        e_smc = float(run_smc(case.basis, cfg, case.phik, start, duration_s, record_every=10).metric[-1])
+        ours, theirs = run.metric[-1] / e_iid, smc.metric[-1] / e_iid  # (starts,)
         figures[f"agents_{n}"] = {
-            "E_end": e_end,
+            "E_end": float(run.metric[-1, 0]),
             "E_iid": e_iid,
-            "E_end_over_iid": e_end / e_iid,
-            "E_smc": e_smc,
-            "E_smc_over_iid": e_smc / e_iid,
-            "E_first_over_end": float(run.metric[0] / e_end),
-            "time_fractions": case.time_fractions(run.states[..., :2]).tolist(),
+            "E_end_over_iid": float(ours[0]),
+            "E_smc": float(smc.metric[-1, 0]),
+            "E_smc_over_iid": float(theirs[0]),
+            "starts": starts,
+            "E_over_iid_median": float(np.median(ours)),
+            "E_smc_over_iid_median": float(np.median(theirs)),
+            "E_over_iid_each": [round(float(v), 3) for v in ours],
+            "E_smc_over_iid_each": [round(float(v), 3) for v in theirs],
+            "E_first_over_end": float(run.metric[0, 0] / run.metric[-1, 0]),
+            "time_fractions": case.time_fractions(run.states[:, :n, :2]).tolist(),
             "target_mass": case.mode_mass.tolist(),
             "wall_s": wall,
         }
@@ -190,6 +203,7 @@ def report_text(result: dict[str, object]) -> str:
         lines.append(
             f"coverage {name}: E(2000 s) {fig['E_end']:.3e} vs i.i.d. {fig['E_iid']:.3e} "
             f"(x{fig['E_end_over_iid']:.2f}), SMC law {fig['E_smc']:.3e} (x{fig['E_smc_over_iid']:.2f}); "
+            f"median over {fig['starts']} starts x{fig['E_over_iid_median']:.2f} vs SMC x{fig['E_smc_over_iid_median']:.2f}; "
             f"E fell x{fig['E_first_over_end']:.0f}; "
             f"time fractions {np.round(fig['time_fractions'], 3).tolist()} vs mass {np.round(fig['target_mass'], 3).tolist()}"
         )

@@ -15,15 +15,27 @@ Each tick, for every agent j (independently: the law needs only what the team sh
    every agent sees the same deficit and all of them chase it together.
 3. Running cost along the rollout: the ergodic term's gradient
        l_x(x_h) ~ sum_k Lambda_k (c_k^pred - phi_k) dF_k/dx(x_h)
-   scaled to unit size over the horizon, plus a boundary barrier Phi that grows from 0 to
-   ``barrier_weight`` across a margin inside each wall. The cosine basis has dF_k/dx_i = 0 on
-   the walls (x_i = 0 or L_i), so the ergodic term alone cannot pull an agent off a wall it
-   slides along; the barrier can.
+   scaled to unit size over the horizon. Walls (``walls``):
+   - "reflect" (single integrator): the rollout is not clipped. F_k is even about each wall
+     and 2 L_i periodic, so F_k at an unclipped point x equals F_k at its mirror image
+     fold(x) inside the box: the prediction is that of an agent bouncing off the walls, and
+     the chain rule turns the gradient's normal part over as the bounce does. Nothing keeps
+     agents off the walls, so the strip along a wall is covered like the rest of the field.
+     The returned plan is folded to match (step 6).
+   - "barrier" (unicycle, which cannot bounce on the spot): the rollout is clipped to the
+     box and a barrier Phi grows from 0 to ``barrier_weight`` across a margin inside each
+     wall. The cosine basis has dF_k/dx_i = 0 on the walls, so the ergodic term alone cannot
+     pull an agent off a wall it slides along; the barrier can.
 4. Co-state, integrated backwards from rho_H = 0 (the discrete adjoint of the rollout):
        rho_h = rho_{h+1} + l_x(x_{h+1}) + (df/dx)^T rho_{h+1} dt_h
 5. Control: u_h = -R^-1 h(x_h)^T rho_h, saturated to the vehicle's limits. R is set per tick
    so the strongest control over the horizon is exactly the top speed: the law is then the
    same whatever the field size, the elapsed time or the metric's scale.
+
+6. Fold (reflecting walls): an agent whose first control would carry it out of the box within
+   one control period turns that axis of its whole plan over. By the symmetry of step 3 the
+   folded plan has the same cost, and the command it starts with points back into the field:
+   the agent bounces as its rollout did, and no command leaves the box.
 
 The first control is applied for one control period; the sequence, advanced by that period,
 warm-starts the next tick.
@@ -45,6 +57,7 @@ from .basis import Basis
 
 FloatArray = NDArray[np.float64]
 Dynamics = Literal["single_integrator", "unicycle"]
+Walls = Literal["reflect", "barrier"]
 
 
 @dataclass(frozen=True)
@@ -57,7 +70,8 @@ class ControllerConfig:
     max_speed: float = 1.0
     max_turn_rate: float = 1.5  # rad/s, unicycle only
     dynamics: Dynamics = "single_integrator"
-    barrier_margin: float = 0.04  # fraction of the shorter side where the barrier acts
+    walls: Walls | None = None  # None: "reflect" for the single integrator, "barrier" for the unicycle
+    barrier_margin: float = 0.04  # fraction of the shorter side where the barrier acts ("barrier" only)
     barrier_weight: float = 3.0  # barrier gradient at the wall, in units of the ergodic one
 
     def __post_init__(self) -> None:
@@ -73,6 +87,10 @@ class ControllerConfig:
             raise ValueError(f"max_turn_rate must be positive, got {self.max_turn_rate}")
         if self.dynamics not in ("single_integrator", "unicycle"):
             raise ValueError(f"unknown dynamics {self.dynamics!r}")
+        if self.walls not in (None, "reflect", "barrier"):
+            raise ValueError(f"walls must be 'reflect' or 'barrier', got {self.walls!r}")
+        if self.walls == "reflect" and self.dynamics != "single_integrator":
+            raise ValueError("reflecting walls need single-integrator dynamics (a unicycle cannot bounce on the spot)")
         if not 0 < self.barrier_margin < 0.5:
             raise ValueError(f"barrier_margin must lie in (0, 0.5), got {self.barrier_margin}")
         if not self.barrier_weight >= 0:
@@ -81,6 +99,13 @@ class ControllerConfig:
     @property
     def horizon_s(self) -> float:
         return self.horizon * self.horizon_dt
+
+    @property
+    def wall_law(self) -> Walls:
+        """The wall handling in force: ``walls``, or the dynamics' default."""
+        if self.walls is not None:
+            return self.walls
+        return "reflect" if self.dynamics == "single_integrator" else "barrier"
 
     @property
     def state_dim(self) -> int:
@@ -119,6 +144,7 @@ class ErgodicController:
         self._far_wall = L - self._margin
         self._omega32 = basis.omega.astype(np.float32)
         self._lam_over_h = basis.lam * basis.inv_h
+        self._reflect = self.config.wall_law == "reflect"
 
     def initial_plan(self, n_agents: int) -> FloatArray:
         """A zero plan (N, H, 2): the first tick's rollout stands still and plans from there."""
@@ -161,7 +187,8 @@ class ErgodicController:
         dt, H = cfg.horizon_dt, cfg.horizon
 
         p, theta = _positions_along(x0, u, cfg)
-        p = np.clip(p, 0.0, self._lengths)
+        if not self._reflect:
+            p = np.clip(p, 0.0, self._lengths)
 
         # cos / sin of omega_i x_i at every rollout point: (N, H, axis, K). Single precision:
         # a prediction needs no more, and it makes the trigonometry about ten times faster.
@@ -190,14 +217,23 @@ class ErgodicController:
         along *= self._omega32
         g = -along.sum(axis=-1, dtype=np.float64)  # (N, H, 2)
         top = np.sqrt((g * g).sum(axis=-1).max(axis=1))  # (N,)
-        g = g / np.maximum(top, 1e-300)[:, None, None] + self.barrier_gradient(p)
+        g = g / np.maximum(top, 1e-300)[:, None, None]
+        if not self._reflect:
+            g = g + self.barrier_gradient(p)
 
         # Backward pass: rho_h sums the running-cost gradient at x_{h+1} .. x_H.
         rho_p = np.cumsum(g[:, ::-1], axis=1)[:, ::-1]  # (N, H, 2)
         if cfg.dynamics == "single_integrator":
-            return self._saturate_velocity(-rho_p)
+            new_plan = self._saturate_velocity(-rho_p)
+            return self.fold(x0, new_plan) if self._reflect else new_plan
         assert theta is not None  # the unicycle rollout always has headings
         return self._unicycle_controls(u, theta, rho_p)
+
+    def fold(self, state: FloatArray, plan: FloatArray) -> FloatArray:
+        """The plan turned over on every axis its first control would leave the box by within dt."""
+        nxt = state[:, :2] + plan[:, 0] * self.config.dt  # (N, 2)
+        leaving = (nxt < 0.0) | (nxt > self._lengths)
+        return np.where(leaving[:, None, :], -plan, plan)
 
     def _saturate_velocity(self, direction: FloatArray) -> FloatArray:
         """-R^-1 rho with R chosen so the largest |u| over the horizon is the top speed."""
@@ -245,8 +281,9 @@ class ErgodicController:
     ) -> FloatArray:
         """How much each of M agents will move its own c_k over the horizon -> (M, K, K).
 
-        A teammate is assumed to keep its velocity (straight line, kept in the box):
-            x_j'    = clip(x_j + v_j a_j, 0, L)     (only with ``age_s``)
+        A teammate is assumed to keep its velocity (a straight line that bounces off the walls
+        under "reflect", F_k being even about them, or stops at them under "barrier"):
+            x_j'    = x_j + v_j a_j     (only with ``age_s``)
             delta_j = (dt_h sum_h F(x_j' + v_j t_h) - H dt_h c_j) / (D_j + H dt_h)
         ``age_s`` (M,) or scalar: seconds the reported positions are old, to carry them on to
         now before the horizon starts (a rover forecasting at every tick from a table); None
@@ -261,9 +298,13 @@ class ErgodicController:
         D = np.asarray(durations, dtype=np.float64)
         hdt, H = cfg.horizon_dt, cfg.horizon
         if age_s is not None:
-            x = np.clip(x + v * np.asarray(age_s, dtype=np.float64)[..., None], 0.0, self._lengths)
+            x = x + v * np.asarray(age_s, dtype=np.float64)[..., None]
+            if not self._reflect:
+                x = np.clip(x, 0.0, self._lengths)
         t = np.arange(1, H + 1) * hdt
-        path = np.clip(x[:, None, :] + v[:, None, :] * t[None, :, None], 0.0, self._lengths)
+        path = x[:, None, :] + v[:, None, :] * t[None, :, None]
+        if not self._reflect:
+            path = np.clip(path, 0.0, self._lengths)
         cos = np.cos((path[..., None] * basis.omega).astype(np.float32))  # (M, H, 2, K)
         visited = np.matmul(cos[:, :, 0].transpose(0, 2, 1), cos[:, :, 1]) * basis.inv_h
         return (hdt * visited - H * hdt * c) / (D + H * hdt)[:, None, None]

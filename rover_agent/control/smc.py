@@ -9,8 +9,8 @@ speed down the gradient of the accumulated coverage deficit:
 
 No look-ahead and no forecast of teammates: every agent of a team follows the same S_k, so
 agents that meet keep moving together (they herd), while a lone agent does well. The
-benchmark reports it beside the receding-horizon law on the same case (``E_smc``); the
-rovers never run it.
+benchmark reports it beside the receding-horizon law on the same cases (``E_smc``,
+``simulate.run_coverage(law="smc")``); the rovers never run it.
 """
 
 from __future__ import annotations
@@ -19,55 +19,33 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .basis import Basis
-from .controller import ControllerConfig, integrate
-from .ergodic import CoverageStats, advance_stats, coverage_coefficients, ergodic_metric, start_stats
-from .simulate import CoverageRun
+from .ergodic import CoverageStats
+from .step import team_sums
 
 FloatArray = NDArray[np.float64]
 
 
 def smc_velocity(
-    basis: Basis, positions: ArrayLike, stats: CoverageStats, phik: ArrayLike, max_speed: float, *, share: bool = True
+    basis: Basis,
+    positions: ArrayLike,
+    stats: CoverageStats,
+    phik: ArrayLike,
+    max_speed: float,
+    *,
+    share: bool = True,
+    teams: NDArray[np.int64] | None = None,
 ) -> FloatArray:
     """The SMC command (N, 2) for N single-integrator agents with running sums ``stats``.
 
-    ``share``: the agents form one team and follow its S_k; otherwise each follows its own.
-    An agent with B = 0 (the first instant, or a perfect match) stands still.
+    ``share``: the agents form one team (or the teams of ``teams``, labels 0..T-1) and follow
+    its S_k; otherwise each follows its own. An agent with B = 0 (the first instant, or a
+    perfect match) stands still.
     """
     p = np.asarray(positions, dtype=np.float64)[:, :2]
     phi = np.asarray(phik, dtype=np.float64)
     S = stats.integral - stats.duration[:, None, None] * phi  # (N, K, K) each agent's own part
     if share:
-        S = np.broadcast_to(S.sum(axis=0), S.shape)
+        S = np.broadcast_to(S.sum(axis=0), S.shape) if teams is None else team_sums(teams, S)
     B = basis.weighted_gradient(p, basis.lam * S)  # (N, 2)
     norm = np.sqrt((B * B).sum(axis=-1, keepdims=True))
     return np.where(norm > 0, -max_speed * B / np.where(norm > 0, norm, 1.0), 0.0)
-
-
-def run_smc(
-    basis: Basis,
-    config: ControllerConfig,
-    phik: ArrayLike,
-    initial_state: ArrayLike,
-    duration_s: float,
-    *,
-    share: bool = True,
-    record_every: int = 1,
-) -> CoverageRun:
-    """``simulate.run_coverage`` with the SMC law in place of the receding-horizon one."""
-    if config.dynamics != "single_integrator":
-        raise ValueError("the SMC law here is for single-integrator agents")
-    phi = np.asarray(phik, dtype=np.float64)
-    x = np.array(initial_state, dtype=np.float64, ndmin=2)[:, :2]
-    stats = start_stats(basis, x)
-    steps = round(duration_s / config.dt)
-    ts, xs, es = [], [], []
-    for step in range(steps):
-        u = smc_velocity(basis, x, stats, phi, config.max_speed, share=share)
-        x = integrate(x, u, config, basis.lengths)
-        stats = advance_stats(basis, stats, x, config.dt)
-        if (step + 1) % record_every == 0:
-            ts.append((step + 1) * config.dt)
-            xs.append(x.copy())
-            es.append(float(ergodic_metric(coverage_coefficients(basis, stats).mean(axis=0), phi, basis.lam)))
-    return CoverageRun(np.array(ts), np.array(xs), np.array(es), stats)

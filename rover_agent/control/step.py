@@ -135,6 +135,13 @@ def _team_sums(onehot: FloatArray, a: FloatArray) -> FloatArray:
     return (onehot.T @ (onehot @ flat)).reshape(a.shape)
 
 
+def team_sums(teams: ArrayLike, a: ArrayLike) -> FloatArray:
+    """sum_{j: g_j = g_i} a_j for every agent i, teams g (N,) labels 0..T-1 -> the shape of ``a``."""
+    g = np.asarray(teams, dtype=np.int64)
+    onehot = (g[None, :] == np.arange(g.max() + 1)[:, None]).astype(np.float64)  # (T, N)
+    return _team_sums(onehot, np.asarray(a, dtype=np.float64))
+
+
 def team_view(ctrl: ErgodicController, x: ArrayLike, ck: FloatArray, duration: FloatArray,
               teammates: Teammates) -> TeamView:
     """Step 2: what each of N agents steers by, its team c_k, team size and forecast.

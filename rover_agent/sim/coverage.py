@@ -86,3 +86,18 @@ def wall_strip_time(positions: ArrayLike, field_m: ArrayLike, width_m: float) ->
     if p.shape[0] == 0:
         return 0.0
     return float(np.mean(np.min(np.minimum(p, L - p), axis=1) < width_m))
+
+
+def edge_ring(bins: int) -> NDArray[np.bool_]:
+    """(bins, bins): the cells of a bins x bins grid that touch a wall."""
+    ring = np.zeros((bins, bins), dtype=bool)
+    ring[[0, -1], :] = True
+    ring[:, [0, -1]] = True
+    return ring
+
+
+def wall_cells_share(positions: ArrayLike, grid: ArrayLike, field_m: ArrayLike, bins: int = 8) -> tuple[float, float]:
+    """(share of the visits, share of the target's mass) in the cells of the b x b grid that
+    touch a wall: the wall coverage at the resolution TV is read on."""
+    ring = edge_ring(bins)
+    return float(visit_histogram(positions, field_m, bins)[ring].sum()), float(target_mass(grid, bins)[ring].sum())

@@ -18,7 +18,6 @@ from rover_agent.control import (
     run_coverage,
     start_stats,
     team_coefficients,
-    uniform_coefficients,
 )
 
 CASE = bimodal_case()
@@ -55,17 +54,17 @@ def corner_target(basis: Basis) -> np.ndarray:
     return grid_coefficients(grid, basis)
 
 
-@pytest.mark.parametrize("dynamics", ["single_integrator", "unicycle"])
-@pytest.mark.parametrize("target", ["corner", "uniform", "random"])
-def test_commands_never_leave_the_box(dynamics: str, target: str) -> None:
-    """Unclipped moves stay inside: the barrier, not the integrator's clip, keeps agents in."""
+def _drive_near_walls(dynamics: str, target: str, steps: int = 3000) -> tuple[np.ndarray, np.ndarray, Basis]:
+    """12 agents started beside two corners; every command checked to stay in the box -> (positions (T, N, 2), grid, basis)."""
     basis = Basis((100.0, 60.0), K=10)
-    phik = {
-        "corner": corner_target(basis),
-        "uniform": uniform_coefficients(basis),
-        "random": grid_coefficients(np.random.default_rng(3).random((30, 50)) ** 4, basis),
-    }[target]
-    cfg = ControllerConfig(dt=0.1, horizon=15, max_speed=2.0, max_turn_rate=1.5, dynamics=dynamics)
+    grids = {
+        "corner": None,
+        "uniform": np.ones((30, 50)),
+        "random": np.random.default_rng(3).random((30, 50)) ** 4,
+    }
+    grid = grids[target]
+    phik = corner_target(basis) if grid is None else grid_coefficients(grid, basis)
+    cfg = ControllerConfig(dt=0.1, horizon=15, max_speed=2.0, max_turn_rate=1.5, dynamics=dynamics)  # type: ignore[arg-type]
     ctrl = ErgodicController(basis, cfg)
     rng = np.random.default_rng(11)
     n = 12
@@ -74,8 +73,8 @@ def test_commands_never_leave_the_box(dynamics: str, target: str) -> None:
     stats = start_stats(basis, pos)
     plan = ctrl.initial_plan(n)
     L = np.asarray(basis.lengths)
-    near_wall = 0
-    for _ in range(3000):
+    seen = []
+    for _ in range(steps):
         ck = coverage_coefficients(basis, stats)
         team = np.broadcast_to(ck.mean(axis=0), ck.shape)
         plan = ctrl.plan(x, plan, stats.integral, stats.duration, team, np.full(n, float(n)), phik)
@@ -87,12 +86,49 @@ def test_commands_never_leave_the_box(dynamics: str, target: str) -> None:
             pos = x[:, :2] + (u[:, 0] * cfg.dt)[:, None] * np.stack([np.cos(x[:, 2]), np.sin(x[:, 2])], -1)
             nxt = np.concatenate([pos, (x[:, 2] + u[:, 1] * cfg.dt)[:, None]], axis=1)
         assert np.all(pos >= 0.0) and np.all(pos <= L), "a command would leave the box"
-        near_wall += int(np.sum(np.min(np.concatenate([pos, L - pos], axis=1), axis=1) < 0.5))
+        seen.append(pos.copy())
         x = nxt
         stats = advance_stats(basis, stats, pos, cfg.dt)
         plan = ctrl.shift(plan)
-    # Nobody slides along a wall: under 2% of agent-ticks within 0.5 m of one.
-    assert near_wall / (3000 * n) < 0.02
+    fine = np.ones((300, 500)) if grid is None else np.kron(grid, np.ones((10, 10)))
+    if grid is None:
+        fine[:] = 1e-4
+        fine[-18:, :30] = 1.0
+    return np.array(seen), fine, basis
+
+
+@pytest.mark.parametrize("dynamics", ["single_integrator", "unicycle"])
+@pytest.mark.parametrize("target", ["corner", "uniform", "random"])
+def test_commands_never_leave_the_box(dynamics: str, target: str) -> None:
+    """Unclipped moves stay inside: the controller's own commands keep agents in (the fold of
+    reflecting walls, the unicycle's barrier), not the integrator's clip."""
+    seen, _, _ = _drive_near_walls(dynamics, target)
+    assert np.isfinite(seen).all()
+
+
+@pytest.mark.parametrize("target", ["uniform", "random"])
+def test_nobody_rides_the_walls(target: str) -> None:
+    """With no mass at the walls, the time spent within 1 m of one is about the mass there
+    (reflecting walls bounce agents off; they do not slide along)."""
+    seen, fine, basis = _drive_near_walls("single_integrator", target)
+    L = np.asarray(basis.lengths)
+    near = np.minimum(seen, L - seen).min(axis=-1) < 1.0
+    rows, cols = fine.shape
+    ys = (np.arange(rows)[::-1] + 0.5) * L[1] / rows
+    xs = (np.arange(cols) + 0.5) * L[0] / cols
+    X, Y = np.meshgrid(xs, ys)
+    mass_near = fine[np.minimum.reduce([X, L[0] - X, Y, L[1] - Y]) < 1.0].sum() / fine.sum()
+    print(f"{target}: time within 1 m of a wall {near.mean():.3f}, target mass there {mass_near:.3f}")
+    assert near.mean() < 2.0 * mass_near
+
+
+def test_a_corner_target_is_served_in_the_corner() -> None:
+    """Mass in a corner is reached and held: agents spend most of their time in the corner's
+    cell, and every command stays in the box on the way."""
+    seen, _, _ = _drive_near_walls("single_integrator", "corner")
+    in_corner = (seen[..., 0] < 12.0) & (seen[..., 1] < 8.0)
+    print(f"corner: share of agent-time in the corner cell over the last half {in_corner[1500:].mean():.3f}")
+    assert in_corner[1500:].mean() > 0.8
 
 
 def test_controller_is_deterministic() -> None:

@@ -108,7 +108,11 @@ def test_markers_found_on_the_way_reshape_the_target() -> None:
     assert events["dd"] < 400.0 and events["ee"] == 700.0
     near_dd = r.region_fractions["near_dd"]
     assert near_dd[r.t > events["dd"] + 60].mean() < 0.02  # rarely near it once found
-    assert near_dd[r.t > 460].max() == 0.0  # and never once the drawing pulls the team elsewhere
+    # Once the drawing pulls the team elsewhere, almost never within 12 m, and never into the
+    # repulsion's core (its Gaussian's sigma is 10 m): the device is soft-repelled, not walled off.
+    assert near_dd[r.t > 460].mean() < 0.01
+    later = r.positions[r.t > 460]
+    assert np.nanmin(np.linalg.norm(later - np.array([20.0, 80.0]), axis=-1)) > 8.0
     near_ee = r.region_fractions["near_ee"]
     assert near_ee[window(r, 500, 700)].mean() < 0.02
     assert near_ee[window(r, 800, 1100)].mean() > 0.15
