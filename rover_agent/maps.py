@@ -16,14 +16,14 @@ from __future__ import annotations
 import gzip
 import json
 import mmap
-import sqlite3
 import threading
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
-from PIL import Image, UnidentifiedImageError
+# Pillow and sqlite3 are imported where a map file is read, not here: most rovers have no
+# map file, and this module's limits are read by every daemon's config (3 MB resident saved).
 
 MiB = 1024 * 1024
 MAP_IMAGE_MAX_BYTES = 32 * MiB
@@ -74,6 +74,8 @@ def read_image(path: Path | str) -> MapImage:
     Pillow reads the header and checks the chunk structure without decoding the pixels, so
     a large image costs nothing at start.
     """
+    from PIL import Image, UnidentifiedImageError
+
     p, size = _regular_file(path, MAP_IMAGE_MAX_BYTES, "map image")
     try:
         with Image.open(p) as img:
@@ -150,6 +152,8 @@ class MBTiles(TileArchive):
     kind = "mbtiles"
 
     def __init__(self, path: Path) -> None:
+        import sqlite3
+
         self.path = path
         self._lock = threading.Lock()
         try:

@@ -3,6 +3,11 @@
 The box is ``[0, L1] x [0, L2]`` with x pointing east and y pointing north, measured in an
 east/north/up tangent plane whose origin is the field's south-west corner. Both axes stay in
 metres, so the box keeps the field's real aspect ratio; nothing is squashed onto a unit square.
+
+The conversions are the WGS84 ellipsoid's geodetic <-> ECEF <-> ENU formulas written here in
+numpy (what pymap3d's ``geodetic2enu`` and ``enu2geodetic`` compute, to well under a
+millimetre): a rover converts its own fix every control tick and its simulated vehicle
+every physics step, and for one point pymap3d's general code costs about 150 us a call.
 """
 
 from __future__ import annotations
@@ -12,7 +17,6 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
-import pymap3d
 from numpy.typing import ArrayLike, NDArray
 
 FloatArray = NDArray[np.float64]
@@ -20,6 +24,35 @@ FloatArray = NDArray[np.float64]
 # A field larger than this is not a place a ground swarm covers with one tangent plane;
 # refusing it early beats silently distorted coverage.
 MAX_FIELD_SIDE_M = 50_000.0
+
+
+_A = 6378137.0  # WGS84 semi-major axis, m
+_F = 1.0 / 298.257223563  # WGS84 flattening
+_E2 = _F * (2.0 - _F)  # first eccentricity squared
+# Fixed-point steps of the geodetic latitude from ECEF (Bowring's iteration). Each one
+# shrinks the error by about e^2 h / a; for points within metres of the ellipsoid, as a
+# tangent-plane field's are (50 km out the plane is 200 m up), three reach float precision.
+_LAT_STEPS = 4
+
+
+def _ecef(lat_deg: FloatArray, lon_deg: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Geodetic (degrees, on the ellipsoid: h = 0) -> ECEF x, y, z metres."""
+    phi, lam = np.radians(lat_deg), np.radians(lon_deg)
+    s = np.sin(phi)
+    n = _A / np.sqrt(1.0 - _E2 * s * s)
+    c = np.cos(phi)
+    return n * c * np.cos(lam), n * c * np.sin(lam), n * (1.0 - _E2) * s
+
+
+def _geodetic(x: FloatArray, y: FloatArray, z: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """ECEF metres -> geodetic latitude, longitude in degrees (the height is dropped)."""
+    p = np.hypot(x, y)
+    phi = np.arctan2(z, p * (1.0 - _E2))
+    for _ in range(_LAT_STEPS):
+        s = np.sin(phi)
+        n = _A / np.sqrt(1.0 - _E2 * s * s)
+        phi = np.arctan2(z + _E2 * n * s, p)
+    return np.degrees(phi), np.degrees(np.arctan2(y, x))
 
 
 def _check_lat_lon(name: str, lat: float, lon: float) -> None:
@@ -60,26 +93,41 @@ class Field:
             )
 
     @cached_property
+    def _frame(self) -> tuple[FloatArray, FloatArray]:
+        """The tangent plane at the south-west corner: its ECEF origin (3,) and the rotation
+        (3, 3) whose rows are the east, north and up unit vectors in ECEF."""
+        origin = np.array(_ecef(np.float64(self.sw_lat), np.float64(self.sw_lon)), dtype=np.float64)
+        phi, lam = math.radians(self.sw_lat), math.radians(self.sw_lon)
+        sp, cp, sl, cl = math.sin(phi), math.cos(phi), math.sin(lam), math.cos(lam)
+        rot = np.array([[-sl, cl, 0.0], [-sp * cl, -sp * sl, cp], [cp * cl, cp * sl, sp]])
+        return origin, rot
+
+    @cached_property
     def lengths(self) -> tuple[float, float]:
         """(L1, L2) in metres: east extent along the south edge, north extent along the west edge."""
-        e, _, _ = pymap3d.geodetic2enu(self.sw_lat, self.ne_lon, 0.0, self.sw_lat, self.sw_lon, 0.0)
-        _, n, _ = pymap3d.geodetic2enu(self.ne_lat, self.sw_lon, 0.0, self.sw_lat, self.sw_lon, 0.0)
+        e = self.to_local(self.sw_lat, self.ne_lon)[0]
+        n = self.to_local(self.ne_lat, self.sw_lon)[1]
         return float(e), float(n)
 
     def to_local(self, lat: ArrayLike, lon: ArrayLike) -> FloatArray:
         """GPS positions -> (..., 2) east/north metres from the south-west corner."""
-        lat_a = np.asarray(lat, dtype=np.float64)
-        lon_a = np.asarray(lon, dtype=np.float64)
-        e, n, _ = pymap3d.geodetic2enu(lat_a, lon_a, 0.0, self.sw_lat, self.sw_lon, 0.0)
-        return np.stack([np.asarray(e, dtype=np.float64), np.asarray(n, dtype=np.float64)], axis=-1)
+        lat_a, lon_a = np.broadcast_arrays(np.asarray(lat, dtype=np.float64), np.asarray(lon, dtype=np.float64))
+        origin, rot = self._frame
+        x, y, z = _ecef(lat_a, lon_a)
+        d = np.stack([x - origin[0], y - origin[1], z - origin[2]], axis=-1)  # (..., 3)
+        return d @ rot[:2].T
 
     def to_geodetic(self, xy: ArrayLike) -> FloatArray:
-        """(..., 2) east/north metres -> (..., 2) latitude/longitude in degrees."""
+        """(..., 2) east/north metres -> (..., 2) latitude/longitude in degrees.
+
+        The point of the tangent plane (up = 0) straight below or above which the answer
+        lies, as pymap3d's ``enu2geodetic`` with up 0 gives it.
+        """
         xy_a = np.asarray(xy, dtype=np.float64)
-        lat, lon, _ = pymap3d.enu2geodetic(
-            xy_a[..., 0], xy_a[..., 1], 0.0, self.sw_lat, self.sw_lon, 0.0
-        )
-        return np.stack([np.asarray(lat, dtype=np.float64), np.asarray(lon, dtype=np.float64)], axis=-1)
+        origin, rot = self._frame
+        ecef = origin + xy_a @ rot[:2]  # (..., 3)
+        lat, lon = _geodetic(ecef[..., 0], ecef[..., 1], ecef[..., 2])
+        return np.stack([lat, lon], axis=-1)
 
     def contains(self, xy: ArrayLike) -> NDArray[np.bool_]:
         """Which of (..., 2) local points lie inside the box (edges included)."""
@@ -97,8 +145,8 @@ class GeoProjector:
     event loop. The same formulas in plain floats cost a few microseconds.
     """
 
-    _A = 6378137.0  # WGS84 semi-major axis, m
-    _E2 = (1.0 / 298.257223563) * (2.0 - 1.0 / 298.257223563)  # first eccentricity squared
+    _A = _A
+    _E2 = _E2
 
     def __init__(self, origin_lat: float, origin_lon: float) -> None:
         phi, lam = math.radians(origin_lat), math.radians(origin_lon)
