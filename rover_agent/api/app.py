@@ -109,7 +109,7 @@ class MetricHistory:
             self.points.clear()
             self._t0 = time.monotonic()
             self.since = rec.received_at if rec is not None else time.time()
-        m = self.view.rover.status()["metric"]
+        m = self.view.rover.metric()  # twice a second: not the whole status document
         if rec is None and m.get("value") is None:
             return
         self.points.append((time.monotonic() - self._t0, m.get("value"), m.get("normalized")))

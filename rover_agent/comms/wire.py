@@ -205,6 +205,14 @@ def _bounded(v: float, lo: float, hi: float) -> float:
     return float(v)
 
 
+def _too_large(coefficients: tuple[float, ...]) -> bool:
+    """Whether any coefficient exceeds ``_COEF_LIMIT`` in magnitude (they are finite here).
+
+    max and min run in C; a generator over the 100 coefficients of every STATE heard was a
+    fifth of the decoding time."""
+    return bool(coefficients) and (max(coefficients) > _COEF_LIMIT or min(coefficients) < -_COEF_LIMIT)
+
+
 def _marker_kind(code: int) -> MarkerKind:
     try:
         return _MARKER_NAMES[code]
@@ -337,7 +345,7 @@ def _decode_body(kind: Kind, r: _Reader, sender: str, team: str, boot_id: int, s
         if K > MAX_K:
             raise Rejected(Reason.BAD_FIELD, f"K={K}")
         ck = r.f32s(K * K)
-        if any(abs(c) > _COEF_LIMIT for c in ck):
+        if _too_large(ck):
             raise Rejected(Reason.BAD_FIELD, "coefficient magnitude")
         ov = r.version()
         r.done()
@@ -360,7 +368,7 @@ def _decode_body(kind: Kind, r: _Reader, sender: str, team: str, boot_id: int, s
             raise Rejected(Reason.BAD_FIELD, f"K={K}")
         lengths = (r.f32(1e-3, _COORD), r.f32(1e-3, _COORD))
         phik = () if cleared else r.f32s(K * K)
-        if any(abs(c) > _COEF_LIMIT for c in phik):
+        if _too_large(phik):
             raise Rejected(Reason.BAD_FIELD, "coefficient magnitude")
         markers = []
         for _ in range(r.u8()):

@@ -20,6 +20,28 @@ FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
 
+def could_meet(rel_pos: ArrayLike, rel_vel: ArrayLike, radius: float, speed: float, horizon: float) -> BoolArray:
+    """Whether a neighbour at d = p_j - x moving at v_j can come within ``radius`` of an agent
+    that moves at any velocity up to ``speed``, within ``horizon`` seconds -> (...,).
+
+    That is: some t in [0, horizon] has |d + v_j t| <= radius + speed t (the agent can close
+    at most ``speed`` t of the gap by then). With g(t) = |d + v t|^2 - (r + s t)^2
+    = a t^2 + 2 b t + c, a = |v|^2 - s^2, b = d . v - r s, c = |d|^2 - r^2 (both sides of the
+    inequality are non-negative, so squaring keeps it), the minimum of g over the interval
+    is at an end or, for a > 0, at t* = -b / a. A neighbour for which this is False can
+    change no candidate's score in the dynamic window: its distance stays above r + s t, so
+    no candidate step gets within the safety radius, no time to collision falls inside the
+    velocity-obstacle look-ahead, and it is beyond the radius where steps must recede.
+    """
+    d = np.asarray(rel_pos, dtype=np.float64)
+    v = np.asarray(rel_vel, dtype=np.float64)
+    r = radius * (1.0 + 1e-9) + 1e-9  # on the boundary counts as meeting
+    a = np.sum(v * v, axis=-1) - speed * speed
+    b = np.sum(d * v, axis=-1) - r * speed
+    c = np.sum(d * d, axis=-1) - r * r
+    end = a * horizon * horizon + 2.0 * b * horizon + c
+    inner = (a > 0.0) & (b < 0.0) & (-b < a * horizon) & (a * c <= b * b)
+    return np.asarray((c <= 0.0) | (end <= 0.0) | inner, dtype=np.bool_)
 
 
 def nearest_neighbours(positions: ArrayLike, velocities: ArrayLike, k: int,
@@ -126,10 +148,11 @@ def _scores(
     r_safe = cfg.safety_radius + 2.0 * slack
     r_plan = r_safe + 2.0 * max_speed * dt
     if P.size:
-        # Only rovers that could meet within the look-ahead matter: |d| <= r + (v + |v_j|) tau.
+        # Only rovers that could come within r_plan during the look-ahead (or this tick)
+        # change a score (``could_meet`` says why); an agent with none skips the rest.
         present = np.all(np.isfinite(P), axis=-1) & np.all(np.isfinite(V), axis=-1)  # (n, M)
-        reach = r_plan + (max_speed + np.linalg.norm(np.nan_to_num(V), axis=-1)) * cfg.time_horizon
-        present &= np.linalg.norm(np.nan_to_num(P - x[:, None, :], nan=1e9), axis=-1) <= reach
+        present &= could_meet(np.nan_to_num(P - x[:, None, :], nan=1e9), np.nan_to_num(V), r_plan, max_speed,
+                              max(cfg.time_horizon, dt))
         busy = np.flatnonzero(present.any(axis=1))
         if busy.size:
             pr = present[busy]

@@ -96,7 +96,7 @@ class Field:
     def _frame(self) -> tuple[FloatArray, FloatArray]:
         """The tangent plane at the south-west corner: its ECEF origin (3,) and the rotation
         (3, 3) whose rows are the east, north and up unit vectors in ECEF."""
-        origin = np.array(_ecef(np.float64(self.sw_lat), np.float64(self.sw_lon)), dtype=np.float64)
+        origin = np.array(_ecef(np.array(self.sw_lat), np.array(self.sw_lon)), dtype=np.float64)
         phi, lam = math.radians(self.sw_lat), math.radians(self.sw_lon)
         sp, cp, sl, cl = math.sin(phi), math.cos(phi), math.sin(lam), math.cos(lam)
         rot = np.array([[-sl, cl, 0.0], [-sp * cl, -sp * sl, cp], [cp * cl, cp * sl, sp]])

@@ -107,6 +107,7 @@ from .dynamic_window import (
     candidate_controls,
     candidate_velocities,
     closest_approach,
+    could_meet,
     keep_right,
     nearest_neighbours,
     safe_controls,
@@ -515,6 +516,7 @@ def benchmark_case(n_neighbours: int = 8, seed: int = 0) -> dict[str, object]:
 
 __all__ = [
     "ObstacleMap", "PlannerConfig", "benchmark_case", "candidate_controls", "candidate_velocities", "closest_approach",
+    "could_meet",
     "detour_guidance", "edge_distance", "first_waypoint", "free_mask", "in_sight", "inside", "keep_right", "local_goal",
     "nearest_neighbours", "no_detour", "obstacle_map", "plan_velocity", "preferred_controls", "preferred_velocity",
     "reachable_mask", "reachable_target", "rollout_path", "safe_controls", "safe_velocity", "segments_blocked",

@@ -6,15 +6,25 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
+
+def _quantile(ordered: list[float], q: float) -> float:
+    """The q-quantile of sorted values, interpolated linearly between the two nearest
+    (numpy's default ``percentile`` method)."""
+    pos = q * (len(ordered) - 1)
+    lo = int(pos)
+    hi = min(lo + 1, len(ordered) - 1)
+    return ordered[lo] + (ordered[hi] - ordered[lo]) * (pos - lo)
 
 
 def percentiles_ms(q: deque[float]) -> dict[str, float | None]:
-    """p50, p99 and max of a window of seconds, in milliseconds (None while empty)."""
+    """p50, p99 and max of a window of seconds, in milliseconds (None while empty).
+
+    One sort of the window in plain Python: the status document asks for this on every
+    build, and numpy's percentile on a 600-value window cost 20 times more."""
     if not q:
         return {"p50": None, "p99": None, "max": None}
-    a = np.fromiter(q, dtype=np.float64) * 1e3
-    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
+    ordered = sorted(q)
+    return {"p50": _quantile(ordered, 0.5) * 1e3, "p99": _quantile(ordered, 0.99) * 1e3, "max": ordered[-1] * 1e3}
 
 
 @dataclass

@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 from ..control import ErgodicController
 from ..control.ergodic import TeamView
 from ..control.field import Field, GeoProjector
+from ..control.planner import could_meet
 from ..control.step import PeerTable
 from ..control.step import team_view as step_team_view
 from ..vocabulary import Version
@@ -226,28 +227,36 @@ class Peers:
         Every rover heard, of any team (a disc is a disc), carried on at its last velocity
         for the time since it was heard, but only as far as its velocity still means
         something (``PEER_MOTION_S``). Only those that could come within the planner's
-        reach during its look-ahead (``reach_base`` + closing speed x ``time_horizon``), and
-        at most the ``k`` nearest, are kept.
+        reach ``reach_base`` during its look-ahead, this rover driving anywhere at up to
+        ``max_speed`` and the peer keeping its velocity (``planner.could_meet``: the others
+        change nothing the planner decides), or that are within twice that reach (where
+        the planner turns a preference to pass on the right), and at most the ``k``
+        nearest, are kept. With none kept the planner is not called at all.
         """
-        lengths = np.asarray(self.field.lengths)
-        pos, vel = [], []
+        # Plain floats, one peer at a time, and one array for the test: this runs every
+        # control tick over every rover heard, and numpy calls on 2-vectors per peer made
+        # it the largest part of a tick among 20 rovers.
+        L1, L2 = self.field.lengths
+        rows: list[tuple[float, float, float, float]] = []  # (x, y, vx, vy)
         for p in self._table.values():
             age = now - p.stamp
             if p.position is None or p.lost or age > self.dropout_s:
                 continue
-            v = np.asarray(p.velocity, dtype=np.float64) if age <= PEER_MOTION_S else np.zeros(2)
+            vx, vy = (float(p.velocity[0]), float(p.velocity[1])) if age <= PEER_MOTION_S else (0.0, 0.0)
+            carry = min(age, PEER_MOTION_S) * self.time_scale
             # The carried-on position stays in the field (a rover does not drive through its
             # fence), but one already outside it (on a neighbouring field) is not pulled in
             # onto this field's edge, where it would be a disc that is not there.
-            base = np.asarray(p.position, dtype=np.float64)
-            pos.append(np.clip(base + v * min(age, PEER_MOTION_S) * self.time_scale,
-                               np.minimum(base, 0.0), np.maximum(base, lengths)))
-            vel.append(v)
-        if not pos:
+            bx, by = p.position
+            x = min(max(bx + vx * carry, min(bx, 0.0)), max(bx, L1))
+            y = min(max(by + vy * carry, min(by, 0.0)), max(by, L2))
+            rows.append((x, y, vx, vy))
+        if not rows:
             return np.zeros((1, 0, 2)), np.zeros((1, 0, 2))
-        P, V = np.array(pos), np.array(vel)
-        dist = np.linalg.norm(P - here[0], axis=-1)
-        reach = reach_base + (max_speed + np.linalg.norm(V, axis=-1)) * time_horizon
-        near = np.flatnonzero(dist <= reach)
-        near = near[np.argsort(dist[near])][:k]
-        return P[near][None], V[near][None]
+        a = np.array(rows, dtype=np.float64)  # (M, 4)
+        pos, v = a[:, :2], a[:, 2:]
+        d = pos - here[0]
+        dist = np.hypot(d[:, 0], d[:, 1])
+        near = np.flatnonzero((dist <= 2.0 * reach_base) | could_meet(d, v, reach_base, max_speed, time_horizon))
+        near = near[np.argsort(dist[near], kind="stable")][:k]
+        return pos[near][None], v[near][None]

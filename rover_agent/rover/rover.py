@@ -180,6 +180,11 @@ class Rover:
             uptime_s=now - self._started, now=now,
         ))
 
+    def metric(self) -> dict[str, float | None]:
+        """The coverage metric now, ``value`` and ``normalized``: the status document's
+        ``metric``, without building the rest of the document."""
+        return {"value": self.control.metric_value, "normalized": self.control.metric_norm}
+
     # ------------------------------------------------------------------ changes (the books)
 
     async def apply_target(self, spec: Mapping[str, Any], *, version: Version | None = None,
