@@ -2,6 +2,10 @@
 
 The ``/api/status`` document on disk, as a debugging aid for people and tests that cannot
 reach the API. Not durable (no fsync): it is a view, not state.
+
+One line of JSON (``python -m json.tool status.json`` to read it): an indented document goes
+through json's pure-Python encoder, three to four times the cost of the C one (measured with
+30 peers listed), and encoding it was 2 % of a daemon's CPU time among 20 rovers.
 """
 
 from __future__ import annotations
@@ -23,10 +27,10 @@ class StatusFile:
         self._document = document
 
     def write(self) -> None:
-        atomic_write(self.path, json.dumps(self._document(), indent=1).encode(), durable=False)
+        atomic_write(self.path, json.dumps(self._document()).encode(), durable=False)
 
     async def run(self) -> None:
         while True:
-            doc = json.dumps(self._document(), indent=1).encode()
+            doc = json.dumps(self._document()).encode()
             await asyncio.to_thread(atomic_write, self.path, doc, durable=False)
             await asyncio.sleep(1.0)

@@ -14,6 +14,9 @@ rover every 30 s and prints one JSON object:
   libraries included: the figure a container's working set approaches), PSS (shared pages
   split among the processes sharing them) and USS (pages only it has);
 - ``ticks``: missed control ticks and the median over rovers of their tick p99;
+- ``gossip``: per rover (median over rovers), bytes and datagrams received and sent per
+  second over the measured time, from each rover's gossip counters (loopback multicast: a
+  rover also hears its own datagrams, counted as received too);
 - with ``--ws``, one operator websocket per rover reading every push, from one separate
   niced process (its CPU is not counted: an operator's client is another machine), and
   the pushes a client received per second.
@@ -158,7 +161,9 @@ def measure(n: int, minutes: float, *, ws: bool, driver: str, env: dict[str, str
             client = subprocess.Popen(["nice", "-n", "10", sys.executable, "-m", "tests.deploy.measure_footprint",
                                        "--ws-clients", *urls], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
             time.sleep(5.0)  # connected and past the first full snapshots
-        base = {r: (read_status(root / r / "status.json") or {}).get("loop", {}) for r in ids}
+        first = {r: read_status(root / r / "status.json") or {} for r in ids}
+        base = {r: first[r].get("loop", {}) for r in ids}
+        gossip0 = {r: first[r].get("gossip") or {} for r in ids}
         cpu0 = {c.name: cpu_s(c.proc.pid) for c in children if c.proc}
         t0 = time.monotonic()
         while time.monotonic() - t0 < minutes * 60:
@@ -170,7 +175,9 @@ def measure(n: int, minutes: float, *, ws: bool, driver: str, env: dict[str, str
         wall = time.monotonic() - t0
         cpu = {c.name: cpu_s(c.proc.pid) - cpu0[c.name] for c in children if c.proc}
         mem = [memory_kb(c.proc.pid) for c in rovers if c.proc]
-        end = {r: (read_status(root / r / "status.json") or {}).get("loop", {}) for r in ids}
+        last = {r: read_status(root / r / "status.json") or {} for r in ids}
+        end = {r: last[r].get("loop", {}) for r in ids}
+        gossip1 = {r: last[r].get("gossip") or {} for r in ids}
         pushes = None
         if client is not None:
             out, _ = client.communicate("", timeout=60)
@@ -188,6 +195,10 @@ def measure(n: int, minutes: float, *, ws: bool, driver: str, env: dict[str, str
             vs = [m[key] / 1024 for m in mem]
             return {"median": round(statistics.median(vs), 1), "max": round(max(vs), 1)}
 
+        def per_s(key: str) -> float | None:
+            vs = [(gossip1[r].get(key, 0) - gossip0[r].get(key, 0)) / wall for r in ids if key in gossip1[r]]
+            return round(statistics.median(vs), 1) if vs else None
+
         result: dict[str, Any] = {
             "rovers": n, "driver": driver, "ws_client_per_rover": ws, "env": env, "minutes": round(wall / 60, 2),
             "formed_s": round(formed_s, 1),
@@ -203,6 +214,8 @@ def measure(n: int, minutes: float, *, ws: bool, driver: str, env: dict[str, str
             "ticks": {"count": int(ticks), "missed_pct": round(100.0 * missed / (ticks + missed), 2) if ticks + missed else None,
                       "p99_ms_median_over_rovers": round(statistics.median(p99), 1) if p99 else None},
             "websocket_pushes": pushes,
+            "gossip": {"bytes_in_per_s": per_s("bytes_in"), "bytes_out_per_s": per_s("bytes_out"),
+                       "packets_in_per_s": per_s("packets_in"), "packets_out_per_s": per_s("packets_out")},
             "load_average_1m": round(os.getloadavg()[0], 2),
         }
         if rovers[0].proc is not None:
