@@ -24,6 +24,11 @@ FloatArray = NDArray[np.float64]
 
 DEFAULT_K = 10
 _SIGNS = np.array([1.0, -1.0])[:, None, None]
+# Three-point Gauss-Legendre rule on [0, 1], and the phase change up to which it stands in
+# for the closed-form segment integral (``Basis.segment_integrals``).
+_GAUSS_S = 0.5 + 0.5 * np.array([-np.sqrt(0.6), 0.0, np.sqrt(0.6)])
+_GAUSS_W = np.array([5.0, 8.0, 5.0]) / 18.0
+_GAUSS_PHASE = 0.1
 
 
 @dataclass(frozen=True, eq=False)
@@ -97,21 +102,100 @@ class Basis:
         g2 = np.sum(np.matmul(cx[..., None, :], w)[..., 0, :] * dy, axis=-1)
         return np.stack([g1, g2], axis=-1)
 
+    def rollout_terms(
+        self, points: ArrayLike, dtype: type = np.float32, with_sin: bool = True
+    ) -> tuple[NDArray[np.floating], NDArray[np.floating] | None]:
+        """cos and sin of omega_{i,k} x_i at N x M points (N, M, 2) -> two (K, N, 2, M) arrays.
+
+        The multiples k = 0..K-1 of each phase come from the three-term recurrence
+        cos((k+1)t) = 2 cos t cos(kt) - cos((k-1)t) (the same for sin), so the trigonometry is
+        done once per point and axis instead of K times. The recurrence runs in ``dtype``: in
+        single precision its error stays below ~4e-6 for K = 10, which a prediction along a
+        rollout tolerates, and far below the float64 rounding in double precision. The mode
+        index leads so each step of the recurrence writes one contiguous slab;
+        ``visit_sums`` and ``gradient_sums`` read the tables through transposed views.
+        ``with_sin=False`` returns None for the sines (a sum of F_k needs only cosines).
+        """
+        x = np.asarray(points, dtype=np.float64)
+        theta = np.swapaxes(x, -1, -2) * (np.pi / np.asarray(self.lengths))[:, None]  # (N, 2, M)
+        K = int(self.K)
+        cos = np.empty((K, *theta.shape), dtype)
+        cos[0] = 1.0
+        sin: NDArray[np.floating] | None = None
+        if with_sin:
+            sin = np.empty_like(cos)
+            sin[0] = 0.0
+        if K > 1:
+            np.cos(theta, out=cos[1])
+            two = cos[1] + cos[1]
+            if sin is not None:
+                np.sin(theta, out=sin[1])
+            for table in (cos, sin):
+                if table is None:
+                    continue
+                for k in range(2, K):
+                    np.multiply(two, table[k - 1], out=table[k])
+                    table[k] -= table[k - 2]
+        return cos, sin
+
+    def visit_sums(self, cos: NDArray[np.floating], weights: ArrayLike | None = None) -> FloatArray:
+        """sum_m w_m F_k(x_m) from ``rollout_terms``' cosines (K, N, 2, M) -> (N, K, K) float64.
+
+        ``weights`` (M,) per point, None: all 1. One small matrix product per agent, in the
+        table's precision.
+        """
+        cx = cos[:, :, 0].transpose(1, 0, 2)  # (N, K, M), a view
+        if weights is not None:
+            cx = cx * np.asarray(weights, dtype=cos.dtype)
+        return np.matmul(cx, cos[:, :, 1].transpose(1, 2, 0)) * self.inv_h
+
+    def gradient_sums(self, cos: NDArray[np.floating], sin: NDArray[np.floating], weights: ArrayLike) -> FloatArray:
+        """sum_k w_k d/dx_i [cos(omega_1 x_1) cos(omega_2 x_2)]_k at the tables' points -> (N, M, 2).
+
+        ``weights`` (N, K, K) per agent (1/h_k folded in by the caller, as in
+        ``weighted_gradient``, which is the same sum at arbitrary points in float64); the
+        products run in the tables' precision and the sum over k in float64.
+        """
+        w = np.asarray(weights, dtype=cos.dtype)
+        along = np.empty_like(sin)  # (K, N, 2, M): sum over the other axis' modes
+        view = along.transpose(1, 2, 0, 3)  # (N, 2, K, M)
+        np.matmul(w, cos[:, :, 1].transpose(1, 0, 2), out=view[:, 0])
+        np.matmul(w.transpose(0, 2, 1), cos[:, :, 0].transpose(1, 0, 2), out=view[:, 1])
+        along *= sin
+        along *= self.omega.T.astype(cos.dtype)[:, None, :, None]
+        return -np.ascontiguousarray(along.sum(axis=0, dtype=np.float64).transpose(0, 2, 1))
+
     def segment_integrals(
         self, a: ArrayLike, b: ArrayLike, duration: ArrayLike, dtype: type = np.float64
     ) -> FloatArray:
-        """Exact integral of F_k over a straight move from a to b lasting ``duration``.
+        """Integral of F_k over a straight move from a to b lasting ``duration``, exact to rounding.
 
         a, b: (..., 2) points; duration: (...) seconds (or broadcastable) -> (..., K, K).
-        ``dtype=np.float32`` does the trigonometry in single precision (about ten times
-        faster, error ~1e-6 of the largest coefficient) for simulations of thousands of agents; the result and
-        the sums it feeds stay float64.
-        With alpha_i = omega_i a_i and beta_i = omega_i (b_i - a_i), the product of cosines is
-        a sum of two cosines whose phase is linear in time, each integrating in closed form:
+
+        A control tick's move is short: when no mode's phase changes by more than
+        ``_GAUSS_PHASE`` over any segment of the batch, three-point Gauss-Legendre quadrature
+        along the segment is used. Its error is at most 5e-7 * beta^6 of a mode's amplitude
+        (beta the phase change, the sixth derivative of cos * cos bounded by beta^6), below
+        5e-13 at the bound, and it costs three evaluations of the separable F_k per segment
+        (``rollout_terms`` in float64) instead of K^2 cosines and sines.
+
+        Longer moves take the closed form. With alpha_i = omega_i a_i and beta_i = omega_i
+        (b_i - a_i), the product of cosines is a sum of two cosines whose phase is linear in
+        time, each integrating exactly:
             int_0^1 cos(p + q s) ds = cos(p + q/2) * sinc(q / 2)
+        ``dtype=np.float32`` does that path's trigonometry in single precision (error ~1e-6
+        of the largest coefficient); the result and the sums it feeds stay float64.
         """
         aa = np.asarray(a, dtype=np.float64)
         ba = np.asarray(b, dtype=np.float64)
+        step = ba - aa
+        phase_change = np.abs(step) @ self.omega[:, -1]  # (...) the largest mode's, per segment
+        if phase_change.size and np.max(phase_change) <= _GAUSS_PHASE:  # NaN fails the test too
+            lead = np.broadcast_shapes(aa.shape, ba.shape)[:-1]
+            nodes = (aa[..., None, :] + step[..., None, :] * _GAUSS_S[:, None]).reshape(-1, _GAUSS_S.size, 2)
+            cos, _ = self.rollout_terms(nodes, np.float64, with_sin=False)
+            mean = self.visit_sums(cos, _GAUSS_W).reshape(*lead, *self.shape)
+            return mean * np.asarray(duration, dtype=np.float64)[..., None, None]
         half = 0.5 * (ba - aa)[..., None] * self.omega  # (..., axis, K): beta / 2
         mid = aa[..., None] * self.omega + half  # alpha + beta / 2
         # (..., 2, K, K): the sum (row 0) and difference (row 1) of the two axes' phases.

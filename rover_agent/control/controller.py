@@ -117,7 +117,6 @@ class ErgodicController:
         self._lengths = L
         self._margin = self.config.barrier_margin * float(L.min())
         self._far_wall = L - self._margin
-        self._omega32 = basis.omega.astype(np.float32)
         self._lam_over_h = basis.lam * basis.inv_h
 
     def initial_plan(self, n_agents: int) -> FloatArray:
@@ -163,16 +162,15 @@ class ErgodicController:
         p, theta = _positions_along(x0, u, cfg)
         p = np.clip(p, 0.0, self._lengths)
 
-        # cos / sin of omega_i x_i at every rollout point: (N, H, axis, K). Single precision:
-        # a prediction needs no more, and it makes the trigonometry about ten times faster.
-        phase = (p[..., None] * basis.omega).astype(np.float32)
-        cos, sin = np.cos(phase), np.sin(phase)
-        cx, cy = cos[:, :, 0], cos[:, :, 1]
+        # cos / sin of omega_i x_i at every rollout point: (K, N, axis, H). Single precision:
+        # a prediction needs no more, and it makes the trigonometry much faster.
+        cos, sin = basis.rollout_terms(p)
+        assert sin is not None
 
         # Predicted statistics at the end of the horizon: sum_h F(x_h) = cx^T cy / h_k.
-        visited = np.matmul(cx.transpose(0, 2, 1), cy) * basis.inv_h  # (N, K, K), float64
+        visited = basis.visit_sums(cos)  # (N, K, K), float64
         if own_ck is None:
-            here = cx[:, 0, :, None] * cy[:, 0, None, :] * basis.inv_h
+            here = basis.values(p[:, 0])
             own_ck = np.where((D > 0)[:, None, None], S / np.maximum(D, 1e-300)[:, None, None], here)
         own_pred = (S + dt * visited) / (D + H * dt)[:, None, None]
         scale_own = 1.0 / np.asarray(team_size, dtype=np.float64)[:, None, None]
@@ -183,12 +181,7 @@ class ErgodicController:
         # Ergodic gradient along the rollout (constant factors dropped: it is scaled to unit
         # size next): d/dx_i sum_k W_k F_k with W = Lambda (c_pred - phi) / h_k.
         w = (self._lam_over_h * (c_pred - phik)).astype(np.float32)  # (N, K1, K2)
-        along = np.empty_like(sin)  # (N, H, 2, K)
-        np.matmul(cy, w.transpose(0, 2, 1), out=along[:, :, 0])
-        np.matmul(cx, w, out=along[:, :, 1])
-        along *= sin
-        along *= self._omega32
-        g = -along.sum(axis=-1, dtype=np.float64)  # (N, H, 2)
+        g = basis.gradient_sums(cos, sin, w)  # (N, H, 2)
         top = np.sqrt((g * g).sum(axis=-1).max(axis=1))  # (N,)
         g = g / np.maximum(top, 1e-300)[:, None, None] + self.barrier_gradient(p)
 
@@ -264,8 +257,8 @@ class ErgodicController:
             x = np.clip(x + v * np.asarray(age_s, dtype=np.float64)[..., None], 0.0, self._lengths)
         t = np.arange(1, H + 1) * hdt
         path = np.clip(x[:, None, :] + v[:, None, :] * t[None, :, None], 0.0, self._lengths)
-        cos = np.cos((path[..., None] * basis.omega).astype(np.float32))  # (M, H, 2, K)
-        visited = np.matmul(cos[:, :, 0].transpose(0, 2, 1), cos[:, :, 1]) * basis.inv_h
+        cos, _ = basis.rollout_terms(path, with_sin=False)  # (K, M, 2, H)
+        visited = basis.visit_sums(cos)
         return (hdt * visited - H * hdt * c) / (D + H * hdt)[:, None, None]
 
 

@@ -135,8 +135,9 @@ def test_daemon_simulator_and_team_step_are_bit_identical_on_exact_inputs(planne
         else:
             assert other.detour is None and by_truth.detour is None
     np.testing.assert_array_equal(sim.x, truth.x)
-    if planner:  # the case is built so that the planner changes the command
-        assert not np.array_equal(by_truth.command[0], by_truth.plan[0, 0])
+    if planner and seed < 2:  # seeds 0 and 1 steer agent 0 into the wall, so the planner changes the command;
+        # seed 2 plans north along the wall, a command the planner keeps (it differed only by rounding before)
+        assert not np.allclose(by_truth.command[0], by_truth.plan[0, 0])
 
 
 @pytest.mark.parametrize("planner", [False, True])
