@@ -29,6 +29,10 @@ _SIGNS = np.array([1.0, -1.0])[:, None, None]
 _GAUSS_S = 0.5 + 0.5 * np.array([-np.sqrt(0.6), 0.0, np.sqrt(0.6)])
 _GAUSS_W = np.array([5.0, 8.0, 5.0]) / 18.0
 _GAUSS_PHASE = 0.1
+_GAUSS_SEGMENTS = 16  # fewer segments (a rover's own) cost less in the closed form's few calls
+# Up to this many table entries ``Basis.rollout_terms`` evaluates every multiple directly (a
+# rover's own tick); above it the recurrence's few calls over large slabs are faster.
+_DIRECT_TERMS = 4096
 
 
 @dataclass(frozen=True, eq=False)
@@ -41,6 +45,8 @@ class Basis:
     omega: FloatArray = field(init=False, repr=False)  # (2, K): k pi / L_i per axis
     inv_h: FloatArray = field(init=False, repr=False)  # (K, K): 1 / h_k
     lam: FloatArray = field(init=False, repr=False)  # (K, K): Lambda_k
+    _omega_modes: FloatArray = field(init=False, repr=False)  # (K, 1, 2, 1): omega mode first, for the tables
+    _neg_omega32: NDArray[np.float32] = field(init=False, repr=False)  # (2, K): -omega in float32
 
     def __post_init__(self) -> None:
         L = np.asarray(self.lengths, dtype=np.float64)
@@ -56,7 +62,9 @@ class Basis:
         kappa1 = k[:, None] * L.max() / L[0]
         kappa2 = k[None, :] * L.max() / L[1]
         lam = (1.0 + kappa1**2 + kappa2**2) ** -1.5
-        for name, value in (("omega", omega), ("inv_h", 1.0 / np.sqrt(h2)), ("lam", lam)):
+        modes = np.ascontiguousarray(omega.T[:, None, :, None])
+        for name, value in (("omega", omega), ("inv_h", 1.0 / np.sqrt(h2)), ("lam", lam), ("_omega_modes", modes),
+                            ("_neg_omega32", (-omega).astype(np.float32))):
             value.setflags(write=False)
             object.__setattr__(self, name, value)
 
@@ -116,26 +124,28 @@ class Basis:
         ``visit_sums`` and ``gradient_sums`` read the tables through transposed views.
         ``with_sin=False`` returns None for the sines (a sum of F_k needs only cosines).
         """
-        x = np.asarray(points, dtype=np.float64)
-        theta = np.swapaxes(x, -1, -2) * (np.pi / np.asarray(self.lengths))[:, None]  # (N, 2, M)
+        x = np.asarray(points, dtype=np.float64).transpose(0, 2, 1)  # (N, 2, M)
         K = int(self.K)
+        if K == 1 or K * x.size <= _DIRECT_TERMS:  # a few agents: K evaluations beat the recurrence's many steps
+            phase = (self._omega_modes * x).astype(dtype, copy=False)
+            return np.cos(phase), (np.sin(phase) if with_sin else None)
+        theta = (x * self.omega[:, 1:2]).astype(dtype, copy=False)  # (N, 2, M): the first mode's phase, in [0, pi]
         cos = np.empty((K, *theta.shape), dtype)
         cos[0] = 1.0
         sin: NDArray[np.floating] | None = None
         if with_sin:
             sin = np.empty_like(cos)
             sin[0] = 0.0
-        if K > 1:
-            np.cos(theta, out=cos[1])
-            two = cos[1] + cos[1]
-            if sin is not None:
-                np.sin(theta, out=sin[1])
-            for table in (cos, sin):
-                if table is None:
-                    continue
-                for k in range(2, K):
-                    np.multiply(two, table[k - 1], out=table[k])
-                    table[k] -= table[k - 2]
+        np.cos(theta, out=cos[1])
+        two = cos[1] + cos[1]
+        if sin is not None:
+            np.sin(theta, out=sin[1])
+        for table in (cos, sin):
+            if table is None:
+                continue
+            for k in range(2, K):
+                np.multiply(two, table[k - 1], out=table[k])
+                table[k] -= table[k - 2]
         return cos, sin
 
     def visit_sums(self, cos: NDArray[np.floating], weights: ArrayLike | None = None) -> FloatArray:
@@ -154,16 +164,18 @@ class Basis:
 
         ``weights`` (N, K, K) per agent (1/h_k folded in by the caller, as in
         ``weighted_gradient``, which is the same sum at arbitrary points in float64); the
-        products run in the tables' precision and the sum over k in float64.
+        arithmetic runs in the tables' precision, the result is float64. d/dx cos(omega x) =
+        -omega sin(omega x): the -omega of the differentiated axis is folded into the weights
+        (rows for east, columns for north), so the large table is multiplied only once.
         """
         w = np.asarray(weights, dtype=cos.dtype)
+        neg = self._neg_omega32 if cos.dtype == np.float32 else -self.omega  # (2, K)
         along = np.empty_like(sin)  # (K, N, 2, M): sum over the other axis' modes
         view = along.transpose(1, 2, 0, 3)  # (N, 2, K, M)
-        np.matmul(w, cos[:, :, 1].transpose(1, 0, 2), out=view[:, 0])
-        np.matmul(w.transpose(0, 2, 1), cos[:, :, 0].transpose(1, 0, 2), out=view[:, 1])
+        np.matmul(w * neg[0][:, None], cos[:, :, 1].transpose(1, 0, 2), out=view[:, 0])
+        np.matmul((w * neg[1]).transpose(0, 2, 1), cos[:, :, 0].transpose(1, 0, 2), out=view[:, 1])
         along *= sin
-        along *= self.omega.T.astype(cos.dtype)[:, None, :, None]
-        return -np.ascontiguousarray(along.sum(axis=0, dtype=np.float64).transpose(0, 2, 1))
+        return along.sum(axis=0).astype(np.float64).transpose(0, 2, 1)  # (N, M, 2), a view
 
     def segment_integrals(
         self, a: ArrayLike, b: ArrayLike, duration: ArrayLike, dtype: type = np.float64
@@ -172,8 +184,8 @@ class Basis:
 
         a, b: (..., 2) points; duration: (...) seconds (or broadcastable) -> (..., K, K).
 
-        A control tick's move is short: when no mode's phase changes by more than
-        ``_GAUSS_PHASE`` over any segment of the batch, three-point Gauss-Legendre quadrature
+        A control tick's move is short: for a batch of many segments in none of which a mode's
+        phase changes by more than ``_GAUSS_PHASE``, three-point Gauss-Legendre quadrature
         along the segment is used. Its error is at most 5e-7 * beta^6 of a mode's amplitude
         (beta the phase change, the sixth derivative of cos * cos bounded by beta^6), below
         5e-13 at the bound, and it costs three evaluations of the separable F_k per segment
@@ -189,12 +201,11 @@ class Basis:
         aa = np.asarray(a, dtype=np.float64)
         ba = np.asarray(b, dtype=np.float64)
         step = ba - aa
-        phase_change = np.abs(step) @ self.omega[:, -1]  # (...) the largest mode's, per segment
-        if phase_change.size and np.max(phase_change) <= _GAUSS_PHASE:  # NaN fails the test too
-            lead = np.broadcast_shapes(aa.shape, ba.shape)[:-1]
+        if step.size >= 2 * _GAUSS_SEGMENTS and np.max(np.abs(step) @ self.omega[:, -1]) <= _GAUSS_PHASE:
+            # (the largest mode's phase change over each segment; NaN fails the test too)
             nodes = (aa[..., None, :] + step[..., None, :] * _GAUSS_S[:, None]).reshape(-1, _GAUSS_S.size, 2)
             cos, _ = self.rollout_terms(nodes, np.float64, with_sin=False)
-            mean = self.visit_sums(cos, _GAUSS_W).reshape(*lead, *self.shape)
+            mean = self.visit_sums(cos, _GAUSS_W).reshape(*step.shape[:-1], *self.shape)
             return mean * np.asarray(duration, dtype=np.float64)[..., None, None]
         half = 0.5 * (ba - aa)[..., None] * self.omega  # (..., axis, K): beta / 2
         mid = aa[..., None] * self.omega + half  # alpha + beta / 2

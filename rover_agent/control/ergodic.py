@@ -157,8 +157,12 @@ def fuse_team(
     f = None if fresh is None else np.asarray(fresh, dtype=np.bool_)  # f_j (M,); None: all 1
     n_fresh = h.shape[0] if f is None else int(f.sum())  # sum_j f_j
 
-    def fresh_sum(a: FloatArray) -> FloatArray:  # sum_j f_j a_j -> (K, K)
-        return a.sum(axis=0) if f is None else a[f].sum(axis=0)
+    weight = None if f is None else f.astype(np.float64)
+
+    def fresh_sum(a: FloatArray) -> FloatArray:  # sum_j f_j a_j -> (K, K), one pass over the table
+        if weight is None:
+            return a.sum(axis=0)
+        return (weight @ a.reshape(a.shape[0], -1)).reshape(a.shape[1:])
 
     own_part: Callable[[FloatArray], FloatArray] | None = None  # a -> s_i a_{r_i} (N, K, K)
     every = False  # s_i = 1 for every agent
@@ -172,9 +176,11 @@ def fuse_team(
         # Agent i at row i (a team's own table) needs no gather.
         row_is_agent = r.shape[0] == h.shape[0] and np.array_equal(r, np.arange(h.shape[0]))
 
+        s_weight = s_i.astype(np.float64)[:, None, None]
+
         def own_part(a: FloatArray) -> FloatArray:
             mine = a if row_is_agent else a[row]
-            return mine if every else s_i.astype(np.float64)[:, None, None] * mine
+            return mine if every else s_weight * mine
 
     # per: n_i shaped to divide (N, K, K); a plain number when every agent's team is as
     # large, since dividing by a broadcast (N, 1, 1) array costs three times as much.
@@ -195,14 +201,19 @@ def fuse_team(
             team = (c + fresh_sum(h)) / per  # c_i^T = (c_i + sum_j f_j h_j) / n_i
         else:
             size = 1.0 + n_fresh - s_i.astype(np.float64)  # n_i = 1 + sum_j f_j - s_i
-            per = size[:, None, None]
-            team = (c + fresh_sum(h) - own_part(h)) / per  # c_i^T
+            per = float(n_fresh) if every else size[:, None, None]
+            # c_i^T, in place: the tables are large in a simulator, and c_i - h_{r_i} is small
+            team = np.subtract(c, own_part(h))
+            team += fresh_sum(h)
+            team /= per
     if heard_delta is None:
         return TeamView(team, size, None)
     d = np.asarray(heard_delta, dtype=np.float64)  # d_j (M, K, K)
     if own_part is None:  # the same teammates for every agent
         return TeamView(team, size, np.broadcast_to(fresh_sum(d) / per, team.shape))  # o_i
-    return TeamView(team, size, (fresh_sum(d) - own_part(d)) / per)  # o_i
+    forecast = np.subtract(fresh_sum(d), own_part(d))  # o_i
+    forecast /= per
+    return TeamView(team, size, forecast)
 
 
 def ergodic_metric(ck: ArrayLike, phik: ArrayLike, lam: ArrayLike) -> FloatArray:

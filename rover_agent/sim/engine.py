@@ -119,6 +119,34 @@ def _inverted(spec: TargetSpec, grid: FloatArray) -> TargetSpec:
     return TargetSpec(grid=flipped, smooth_cells=spec.smooth_cells)
 
 
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3  # glibc mallopt parameters
+_memory_kept = False
+
+
+def _keep_freed_memory() -> None:
+    """Let the C allocator keep freed blocks of up to 32 MB instead of returning them at once.
+
+    Every tick makes the same few dozen temporaries of about a megabyte (a thousand agents'
+    K x K tables, the rollout's trigonometry). By default glibc serves blocks that large
+    from fresh mappings, or trims them off the heap when freed, so each tick pays for page
+    faults on memory it had a moment before; at 1,000 agents that was about a seventh of
+    the run. Kept, the blocks are reused. A process setting, done once; nothing happens
+    where the C library has no ``mallopt``.
+    """
+    global _memory_kept
+    if _memory_kept:
+        return
+    _memory_kept = True
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None)
+        libc.mallopt(_M_MMAP_THRESHOLD, 32 << 20)
+        libc.mallopt(_M_TRIM_THRESHOLD, 256 << 20)
+    except (OSError, AttributeError):  # not glibc
+        pass
+
+
 class _Gossip:
     """The heard table every live agent shares: the last arrived state of each agent."""
 
@@ -206,6 +234,7 @@ def run_scenario(
     import time
 
     wall0 = time.perf_counter()
+    _keep_freed_memory()
     duration = scn.duration_s if duration_s is None else duration_s
     rng = np.random.default_rng(scn.seed)
     basis = Basis(scn.field_m, K=scn.K)
@@ -344,7 +373,7 @@ def run_scenario(
         heard = HeardTable(gossip.ck, gossip.fresh(t) & (gossip.sent > -np.inf), agent_rows, gossip.delta)
         avoidance = None if omap is None else Avoidance(omap, pcfg, detour)
         team, decision = team_step(ctrl, TeamState(x, plan, state.stats, velocity), state.phi_agents, heard,
-                                   avoidance, alive=alive, stats_dtype=dtype)
+                                   avoidance, alive=None if alive.all() else alive, stats_dtype=dtype)
         x, plan, stats, velocity = team.x, team.plan, team.stats, team.velocity
         if decision.detour is not None:
             detour = decision.detour
