@@ -15,7 +15,10 @@ Tests assert behaviour; benchmarks print numbers. One entry point runs one bench
 - ``--planner-tick`` (``planner_tick``): what the local planner adds to a rover's control tick,
   an in-process rover with no buildings and with six;
 - ``--propagation [N]`` (``propagation``): target propagation across N real daemons, timed from
-  their logs.
+  their logs;
+- ``--sim-speed`` (``sim_speed``): the batched simulator's real-time factor and agent-steps/s
+  for 1,000 agents of a scenario (``--sim-agents``, ``--sim-seconds``, ``--sim-runs``,
+  ``--sim-scenario``).
 
 ``--json`` prints one JSON object for any of them.
 """
@@ -28,13 +31,13 @@ import sys
 
 __all__ = ["add_arguments", "main"]
 
-BENCHES = ("swarm", "load", "gossip", "planner_tick", "propagation", "coverage_suite")
+BENCHES = ("swarm", "load", "gossip", "planner_tick", "propagation", "coverage_suite", "sim_speed")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.description = ("Benchmarks: figures to compare across changes, never pass/fail. One bench a run: "
-                          "micro (the default), --swarm, --load, --gossip, --planner-tick, --propagation or "
-                          "--coverage-suite.")
+                          "micro (the default), --swarm, --load, --gossip, --planner-tick, --propagation, "
+                          "--coverage-suite or --sim-speed.")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     micro = parser.add_argument_group("micro (the default): the control core in this process (rover_agent.bench.micro)")
     micro.add_argument("--skip-coverage", action="store_true", help="timings only (skips ~20 s of coverage runs)")
@@ -61,6 +64,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     prop.add_argument("--rounds", type=int, default=3, help="targets given in the --propagation run (default 3)")
     prop.add_argument("--control-rate-hz", type=float, default=2.0,
                       help="the --propagation daemons' control rate (default 2)")
+    speed = parser.add_argument_group("--sim-speed: the batched simulator's speed (rover_agent.bench.sim_speed)")
+    speed.add_argument("--sim-speed", action="store_true",
+                       help="instead: run a scenario with 1,000 agents a few times; real-time factor, agent-steps/s")
+    speed.add_argument("--sim-agents", type=int, default=1000, metavar="N", help="agents in the --sim-speed runs (default 1000)")
+    speed.add_argument("--sim-seconds", type=float, default=120.0, metavar="S",
+                       help="simulated seconds per --sim-speed run (default 120)")
+    speed.add_argument("--sim-runs", type=int, default=3, metavar="R", help="--sim-speed runs, median taken (default 3)")
+    speed.add_argument("--sim-scenario", default="emp", metavar="NAME",
+                       help="the --sim-speed scenario: a name from scenarios/ or a path (default emp)")
     from ..sim.coverage_suite import add_options as add_suite_options
 
     add_suite_options(parser.add_argument_group("--coverage-suite: TV over the drawn shapes of scenarios/coverage "
@@ -81,8 +93,10 @@ def _usage_error(args: argparse.Namespace) -> str | None:
         return f"--propagation needs N >= 2 daemons, not {args.propagation}"
     if args.rounds < 1:
         return f"--rounds needs at least 1, not {args.rounds}"
+    if args.sim_agents < 1 or args.sim_runs < 1:
+        return f"--sim-agents and --sim-runs need at least 1, not {args.sim_agents} and {args.sim_runs}"
     for flag, value in (("--minutes", args.minutes), ("--planner-seconds", args.planner_seconds),
-                        ("--control-rate-hz", args.control_rate_hz)):
+                        ("--control-rate-hz", args.control_rate_hz), ("--sim-seconds", args.sim_seconds)):
         if not value > 0:
             return f"{flag} must be positive, not {value:g}"
     return None
@@ -94,6 +108,17 @@ def main(args: argparse.Namespace) -> int:
         print(f"rover-agent bench: {error}", file=sys.stderr)
         return 2
     indent = None if args.json else 2
+    if args.sim_speed:
+        from ..sim.scenario import ScenarioError
+        from . import sim_speed
+
+        try:
+            fig = sim_speed.figures(args.sim_scenario, args.sim_agents, args.sim_seconds, args.sim_runs)
+        except ScenarioError as exc:
+            print(f"rover-agent bench: {exc}", file=sys.stderr)
+            return 2
+        print(json.dumps(fig, indent=indent) if args.json else sim_speed.report_text(fig))
+        return 0
     if args.coverage_suite:
         from ..sim.coverage_suite import main as suite_main
 

@@ -27,7 +27,7 @@ DESIGN_KEYS: dict[str, tuple[str, ...]] = {
     "batched_step_ms_1000": (),
     "planner_tick_ms": ("median", "p95"),
 }
-BENCH_FLAGS = ("--skip-coverage", "--swarm", "--load", "--gossip", "--planner-tick", "--propagation")
+BENCH_FLAGS = ("--skip-coverage", "--swarm", "--load", "--gossip", "--planner-tick", "--propagation", "--sim-speed")
 
 
 def bench(*args: str, timeout: float = 300.0, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
@@ -61,7 +61,7 @@ def test_help_lists_every_bench() -> None:
     assert done.returncode == 0, done.stderr
     for flag in BENCH_FLAGS:
         assert flag in done.stdout, f"{flag} not in bench --help"
-    for module in ("micro", "swarm", "load", "gossip", "planner_tick", "propagation"):
+    for module in ("micro", "swarm", "load", "gossip", "planner_tick", "propagation", "sim_speed"):
         assert f"rover_agent.bench.{module}" in done.stdout, f"rover_agent.bench.{module} not named in --help"
 
 
@@ -70,6 +70,9 @@ def test_help_lists_every_bench() -> None:
     (("--propagation", "1"), "--propagation needs N >= 2"),
     (("--swarm", "0"), "--swarm needs N >= 1"),
     (("--planner-tick", "--planner-seconds", "-1"), "--planner-seconds must be positive"),
+    (("--sim-speed", "--sim-seconds", "0"), "--sim-seconds must be positive"),
+    (("--sim-speed", "--sim-runs", "0"), "--sim-agents and --sim-runs need at least 1"),
+    (("--sim-speed", "--sim-scenario", "no-such-scenario"), "no scenario file 'no-such-scenario'"),
 ])
 def test_bad_flags_one_line_and_nothing_run(args: tuple[str, ...], says: str) -> None:
     done = bench(*args, timeout=60)
@@ -84,7 +87,8 @@ def test_the_package_and_testing_modules_never_import_tests(tmp_path: Path) -> N
     code = ("import importlib, sys\n"
             "for m in ('rover_agent.bench', 'rover_agent.bench.micro', 'rover_agent.bench.swarm',"
             " 'rover_agent.bench.load', 'rover_agent.bench.gossip', 'rover_agent.bench.planner_tick',"
-            " 'rover_agent.bench.propagation', 'rover_agent.testing', 'rover_agent.comms.testing'):\n"
+            " 'rover_agent.bench.propagation', 'rover_agent.bench.sim_speed', 'rover_agent.testing',"
+            " 'rover_agent.comms.testing'):\n"
             "    importlib.import_module(m)\n"
             "assert not [m for m in sys.modules if m == 'tests' or m.startswith('tests.')]\n")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, timeout=120)
@@ -101,6 +105,22 @@ def test_gossip_bench_parts_measure_real_processes() -> None:
     sent = gossip.bytes_per_second(n=2, seconds=1.5)
     assert sent["rovers"] == 2 and sent["udp_payload_bytes_per_s"] > 0
     assert sent["with_ip_udp_headers"] > sent["udp_payload_bytes_per_s"]
+
+
+def test_sim_speed_bench_reports_each_run_and_the_median() -> None:
+    done = bench("--sim-speed", "--sim-agents", "12", "--sim-seconds", "1", "--sim-runs", "2", "--json")
+    assert done.returncode == 0, done.stderr
+    out = json.loads(done.stdout)
+    assert set(out) == {"scenario", "agents", "simulated_s", "dt", "runs", "wall_s", "real_time_factor",
+                        "agent_steps_per_s", "load_average"}
+    assert out["scenario"] == "emp" and out["agents"] == 12 and out["runs"] == 2
+    assert out["simulated_s"] == pytest.approx(1.0) and len(out["wall_s"]) == 2
+    rtf = out["real_time_factor"]
+    assert all(finite(rtf[k]) and rtf[k] > 0 for k in ("median", "min", "max")) and rtf["min"] <= rtf["median"] <= rtf["max"]
+    assert finite(out["agent_steps_per_s"]["median"]) and out["agent_steps_per_s"]["median"] > 0
+    text = bench("--sim-speed", "--sim-agents", "12", "--sim-seconds", "1", "--sim-runs", "1")
+    assert text.returncode == 0, text.stderr
+    assert "real-time factor: median" in text.stdout and "agent-steps/s: median" in text.stdout
 
 
 @pytest.mark.slow
