@@ -21,6 +21,7 @@ from typing import Any
 
 from ..sim import load_scenario, run_scenario
 
+
 def _load_average() -> float | None:
     try:
         return float(os.getloadavg()[0])

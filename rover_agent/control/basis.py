@@ -16,6 +16,7 @@ weighs a mode by the spatial frequency it really has, not by its index.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -112,7 +113,7 @@ class Basis:
 
     def rollout_terms(
         self, points: ArrayLike, dtype: type = np.float32, with_sin: bool = True
-    ) -> tuple[NDArray[np.floating], NDArray[np.floating] | None]:
+    ) -> tuple[NDArray[Any], NDArray[Any] | None]:
         """cos and sin of omega_{i,k} x_i at N x M points (N, M, 2) -> two (K, N, 2, M) arrays.
 
         The multiples k = 0..K-1 of each phase come from the three-term recurrence
@@ -127,12 +128,12 @@ class Basis:
         x = np.asarray(points, dtype=np.float64).transpose(0, 2, 1)  # (N, 2, M)
         K = int(self.K)
         if K == 1 or K * x.size <= _DIRECT_TERMS:  # a few agents: K evaluations beat the recurrence's many steps
-            phase = (self._omega_modes * x).astype(dtype, copy=False)
+            phase: NDArray[Any] = (self._omega_modes * x).astype(dtype, copy=False)
             return np.cos(phase), (np.sin(phase) if with_sin else None)
-        theta = (x * self.omega[:, 1:2]).astype(dtype, copy=False)  # (N, 2, M): the first mode's phase, in [0, pi]
-        cos = np.empty((K, *theta.shape), dtype)
+        theta: NDArray[Any] = (x * self.omega[:, 1:2]).astype(dtype, copy=False)  # (N, 2, M): the first mode's phase, in [0, pi]
+        cos: NDArray[Any] = np.empty((K, *theta.shape), dtype)
         cos[0] = 1.0
-        sin: NDArray[np.floating] | None = None
+        sin: NDArray[Any] | None = None
         if with_sin:
             sin = np.empty_like(cos)
             sin[0] = 0.0
@@ -148,8 +149,8 @@ class Basis:
                 table[k] -= table[k - 2]
         return cos, sin
 
-    def visit_sums(self, cos: NDArray[np.floating], weights: ArrayLike | None = None) -> FloatArray:
-        """sum_m w_m F_k(x_m) from ``rollout_terms``' cosines (K, N, 2, M) -> (N, K, K) float64.
+    def visit_sums(self, cos: NDArray[Any], weights: ArrayLike | None = None) -> NDArray[Any]:
+        """sum_m w_m F_k(x_m) from ``rollout_terms``' cosines (K, N, 2, M) -> (N, K, K), float64.
 
         ``weights`` (M,) per point, None: all 1. One small matrix product per agent, in the
         table's precision.
@@ -159,7 +160,7 @@ class Basis:
             cx = cx * np.asarray(weights, dtype=cos.dtype)
         return np.matmul(cx, cos[:, :, 1].transpose(1, 2, 0)) * self.inv_h
 
-    def gradient_sums(self, cos: NDArray[np.floating], sin: NDArray[np.floating], weights: ArrayLike) -> FloatArray:
+    def gradient_sums(self, cos: NDArray[Any], sin: NDArray[Any], weights: ArrayLike) -> FloatArray:
         """sum_k w_k d/dx_i [cos(omega_1 x_1) cos(omega_2 x_2)]_k at the tables' points -> (N, M, 2).
 
         ``weights`` (N, K, K) per agent (1/h_k folded in by the caller, as in
