@@ -223,6 +223,31 @@ def avoid(ctrl: ErgodicController, x: ArrayLike, plan: FloatArray,
                          cfg=avoidance.config, dynamics=c.dynamics, max_turn_rate=c.max_turn_rate)
 
 
+# Agents per controller call. Each agent's plan is independent of the others', so a large team
+# is planned in blocks: a block's rollout tables (K x 2 x H floats per agent, about 300 kB for
+# 256 agents) stay in the processor's cache between the steps that read them, where one table
+# for thousands of agents would go out to memory at every step. The result is the same, up to
+# the float32 rounding of a small last block's trigonometry (``Basis.rollout_terms``).
+PLAN_BLOCK = 256
+
+
+def _plan_in_blocks(ctrl: ErgodicController, x: ArrayLike, plan: ArrayLike, stats: CoverageStats, view: TeamView,
+                    phik: ArrayLike, ck: FloatArray) -> FloatArray:
+    """Step 3 (``ErgodicController.plan``) for N agents, PLAN_BLOCK agents at a time."""
+    n = ck.shape[0]
+    if n <= PLAN_BLOCK:
+        return ctrl.plan(x, plan, stats.integral, stats.duration, view.ck, view.size, phik, own_ck=ck,
+                         peers_forecast=view.forecast)
+    xa, pa, phi = np.asarray(x), np.asarray(plan), np.asarray(phik)
+    blocks = []
+    for i in range(0, n, PLAN_BLOCK):
+        b = slice(i, i + PLAN_BLOCK)
+        blocks.append(ctrl.plan(xa[b], pa[b], stats.integral[b], stats.duration[b], view.ck[b], view.size[b],
+                                phi[b] if phi.ndim == 3 else phi, own_ck=ck[b],
+                                peers_forecast=None if view.forecast is None else view.forecast[b]))
+    return np.concatenate(blocks)
+
+
 def decide(
     ctrl: ErgodicController,
     x: ArrayLike,
@@ -237,8 +262,7 @@ def decide(
     before it decides."""
     ck = coverage_coefficients(ctrl.basis, stats)  # c_i (N, K, K)
     view = team_view(ctrl, x, ck, stats.duration, teammates)
-    new_plan = ctrl.plan(x, plan, stats.integral, stats.duration, view.ck, view.size, phik, own_ck=ck,
-                         peers_forecast=view.forecast)
+    new_plan = _plan_in_blocks(ctrl, x, plan, stats, view, phik, ck)
     detour: FloatArray | None = None
     if avoidance is None:
         command = new_plan[:, 0]

@@ -112,3 +112,41 @@ def test_single_precision_segments_stay_close_to_exact() -> None:
     fast = basis.segment_integrals(a, b, 0.1, np.float32)
     assert fast.dtype == np.float64
     assert np.max(np.abs(fast - exact)) <= 5e-6 * np.max(np.abs(exact))  # phases up to ~30 rad in float32
+
+
+def test_short_moves_by_quadrature_match_the_closed_form() -> None:
+    """A batch of short moves (a control tick's) is integrated by quadrature; long ones by the closed form."""
+    from rover_agent.control import basis as basis_module
+
+    basis = Basis((200.0, 150.0), K=10)
+    rng = np.random.default_rng(8)
+    a = rng.uniform(0, 150, (400, 2))
+    b = a + rng.normal(scale=0.1, size=(400, 2))
+    b[:5] = a[:5]  # standing agents
+    dt = rng.uniform(0.05, 0.2, 400)
+    quadrature = basis.segment_integrals(a, b, dt)
+    try:
+        basis_module._GAUSS_PHASE = -1.0  # every batch takes the closed form
+        closed = basis.segment_integrals(a, b, dt)
+    finally:
+        basis_module._GAUSS_PHASE = 0.1
+    np.testing.assert_allclose(quadrature, closed, rtol=0, atol=1e-13 * np.max(np.abs(closed)))
+
+
+@pytest.mark.parametrize("n", [1, 300])  # a rover's few points (direct) and a simulator's many (recurrence)
+@pytest.mark.parametrize("dtype, tol", [(np.float64, 1e-12), (np.float32, 1e-5)])
+def test_rollout_terms_are_the_cosines_and_sines_of_every_mode(n: int, dtype: type, tol: float) -> None:
+    basis = Basis((100.0, 60.0), K=10)
+    points = np.random.default_rng(2).uniform(0, 60, (n, 7, 2))
+    cos, sin = basis.rollout_terms(points, dtype)
+    assert sin is not None and cos.shape == sin.shape == (10, n, 2, 7) and cos.dtype == dtype
+    phase = points[:, :, :, None] * basis.omega  # (N, M, axis, K)
+    np.testing.assert_allclose(cos, np.cos(phase).transpose(3, 0, 2, 1), rtol=0, atol=tol)
+    np.testing.assert_allclose(sin, np.sin(phase).transpose(3, 0, 2, 1), rtol=0, atol=tol)
+    np.testing.assert_allclose(basis.visit_sums(cos), basis.values(points).sum(axis=1), rtol=0, atol=50 * tol)
+    # gradient_sums takes the weights with 1/h_k folded in; weighted_gradient folds it in itself
+    w = np.random.default_rng(3).normal(size=(n, 10, 10))
+    expected = basis.weighted_gradient(points, w[:, None])  # (N, M, 2)
+    got = basis.gradient_sums(cos, sin, w * basis.inv_h)
+    assert got.shape == expected.shape and got.dtype == np.float64
+    np.testing.assert_allclose(got, expected, rtol=0, atol=100 * tol * np.max(np.abs(expected)))

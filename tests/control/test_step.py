@@ -374,3 +374,27 @@ def test_decide_refuses_a_planner_without_neighbours() -> None:
     team = a_team(0, n=1, dyadic=False)
     with pytest.raises(ValueError, match="neighbours"):
         decide(ctrl, team.x, team.plan, team.stats, PHIK, None, Avoidance(OMAP, PCFG))
+
+
+def test_a_large_team_is_planned_in_blocks_with_the_one_call_result() -> None:
+    """``decide`` plans more than ``step.PLAN_BLOCK`` agents a block at a time: the same plans, to the float32
+    rounding of the rollout's trigonometry (a small last block evaluates it directly, not by recurrence)."""
+    from rover_agent.control.step import PLAN_BLOCK
+
+    ctrl = controller()
+    rng = np.random.default_rng(11)
+    n = 2 * PLAN_BLOCK + 7
+    x = rng.uniform(1.0, L - 1.0, (n, 2))
+    plan = rng.normal(0.0, 0.5, (n, 10, 2))
+    duration = rng.uniform(5.0, 50.0, n)
+    stats = CoverageStats(rng.normal(0.0, 0.002, (n, K, K)) * duration[:, None, None], duration, x.copy())
+    phik = np.broadcast_to(PHIK, (n, K, K)).copy()
+    phik[::3] *= 0.5  # per-agent targets are sliced with their agents
+    ck = coverage_coefficients(BASIS, stats)
+    heard = HeardTable(ck + 1e-4, rng.random(n) > 0.1, np.arange(n), rng.normal(0.0, 1e-4, (n, K, K)))
+    got = decide(ctrl, x, plan, stats, phik, heard)
+    view = got.team
+    whole = ctrl.plan(x, plan, stats.integral, stats.duration, view.ck, view.size, phik, own_ck=ck,
+                      peers_forecast=view.forecast)
+    np.testing.assert_allclose(got.plan, whole, rtol=0, atol=1e-6)
+    np.testing.assert_array_equal(got.plan[:PLAN_BLOCK], whole[:PLAN_BLOCK])  # full blocks: bit for bit
