@@ -30,7 +30,6 @@ _SIGNS = np.array([1.0, -1.0])[:, None, None]
 _GAUSS_S = 0.5 + 0.5 * np.array([-np.sqrt(0.6), 0.0, np.sqrt(0.6)])
 _GAUSS_W = np.array([5.0, 8.0, 5.0]) / 18.0
 _GAUSS_PHASE = 0.1
-_GAUSS_SEGMENTS = 16  # fewer segments (a rover's own) cost less in the closed form's few calls
 # Up to this many table entries ``Basis.rollout_terms`` evaluates every multiple directly (a
 # rover's own tick); above it the recurrence's few calls over large slabs are faster.
 _DIRECT_TERMS = 4096
@@ -46,8 +45,10 @@ class Basis:
     omega: FloatArray = field(init=False, repr=False)  # (2, K): k pi / L_i per axis
     inv_h: FloatArray = field(init=False, repr=False)  # (K, K): 1 / h_k
     lam: FloatArray = field(init=False, repr=False)  # (K, K): Lambda_k
-    _omega_modes: FloatArray = field(init=False, repr=False)  # (K, 1, 2, 1): omega mode first, for the tables
-    _neg_omega32: NDArray[np.float32] = field(init=False, repr=False)  # (2, K): -omega in float32
+    _omega_axes: FloatArray = field(init=False, repr=False)  # (1, 2, K, 1): omega laid out for small tables
+    # -omega of each axis shaped to scale the rows (east) or columns (north) of a weight table,
+    # in float32 and float64, for ``gradient_sums``.
+    _neg_omega_scales: dict[type, tuple[NDArray[Any], NDArray[Any]]] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         L = np.asarray(self.lengths, dtype=np.float64)
@@ -63,11 +64,13 @@ class Basis:
         kappa1 = k[:, None] * L.max() / L[0]
         kappa2 = k[None, :] * L.max() / L[1]
         lam = (1.0 + kappa1**2 + kappa2**2) ** -1.5
-        modes = np.ascontiguousarray(omega.T[:, None, :, None])
-        for name, value in (("omega", omega), ("inv_h", 1.0 / np.sqrt(h2)), ("lam", lam), ("_omega_modes", modes),
-                            ("_neg_omega32", (-omega).astype(np.float32))):
+        for name, value in (("omega", omega), ("inv_h", 1.0 / np.sqrt(h2)), ("lam", lam),
+                            ("_omega_axes", np.ascontiguousarray(omega[None, :, :, None])),
+                            ):
             value.setflags(write=False)
             object.__setattr__(self, name, value)
+        scales = {t: ((-omega[0]).astype(t)[:, None], (-omega[1]).astype(t)) for t in (np.float32, np.float64)}
+        object.__setattr__(self, "_neg_omega_scales", scales)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -128,8 +131,10 @@ class Basis:
         x = np.asarray(points, dtype=np.float64).transpose(0, 2, 1)  # (N, 2, M)
         K = int(self.K)
         if K == 1 or K * x.size <= _DIRECT_TERMS:  # a few agents: K evaluations beat the recurrence's many steps
-            phase: NDArray[Any] = (self._omega_modes * x).astype(dtype, copy=False)
-            return np.cos(phase), (np.sin(phase) if with_sin else None)
+            # Stored agent-first (N, 2, K, M) and returned as mode-first views: a rover's tiny
+            # matrices are then contiguous for the products that read them.
+            phase: NDArray[Any] = (self._omega_axes * x[:, :, None, :]).astype(dtype, copy=False)
+            return np.cos(phase).transpose(2, 0, 1, 3), (np.sin(phase).transpose(2, 0, 1, 3) if with_sin else None)
         theta: NDArray[Any] = (x * self.omega[:, 1:2]).astype(dtype, copy=False)  # (N, 2, M): the first mode's phase, in [0, pi]
         cos: NDArray[Any] = np.empty((K, *theta.shape), dtype)
         cos[0] = 1.0
@@ -170,11 +175,12 @@ class Basis:
         (rows for east, columns for north), so the large table is multiplied only once.
         """
         w = np.asarray(weights, dtype=cos.dtype)
-        neg = self._neg_omega32 if cos.dtype == np.float32 else -self.omega  # (2, K)
+        rows, cols = self._neg_omega_scales[cos.dtype.type]  # -omega_1 (K, 1), -omega_2 (K,)
         along = np.empty_like(sin)  # (K, N, 2, M): sum over the other axis' modes
         view = along.transpose(1, 2, 0, 3)  # (N, 2, K, M)
-        np.matmul(w * neg[0][:, None], cos[:, :, 1].transpose(1, 0, 2), out=view[:, 0])
-        np.matmul((w * neg[1]).transpose(0, 2, 1), cos[:, :, 0].transpose(1, 0, 2), out=view[:, 1])
+        tables = cos.transpose(1, 2, 0, 3)  # (N, 2, K, M)
+        np.matmul(w * rows, tables[:, 1], out=view[:, 0])
+        np.matmul((w * cols).transpose(0, 2, 1), tables[:, 0], out=view[:, 1])
         along *= sin
         return along.sum(axis=0).astype(np.float64).transpose(0, 2, 1)  # (N, M, 2), a view
 
@@ -185,7 +191,7 @@ class Basis:
 
         a, b: (..., 2) points; duration: (...) seconds (or broadcastable) -> (..., K, K).
 
-        A control tick's move is short: for a batch of many segments in none of which a mode's
+        A control tick's move is short: for a batch of segments in none of which a mode's
         phase changes by more than ``_GAUSS_PHASE``, three-point Gauss-Legendre quadrature
         along the segment is used. Its error is at most 5e-7 * beta^6 of a mode's amplitude
         (beta the phase change, the sixth derivative of cos * cos bounded by beta^6), below
@@ -202,7 +208,7 @@ class Basis:
         aa = np.asarray(a, dtype=np.float64)
         ba = np.asarray(b, dtype=np.float64)
         step = ba - aa
-        if step.size >= 2 * _GAUSS_SEGMENTS and np.max(np.abs(step) @ self.omega[:, -1]) <= _GAUSS_PHASE:
+        if step.size and np.max(np.abs(step) @ self.omega[:, -1]) <= _GAUSS_PHASE:
             # (the largest mode's phase change over each segment; NaN fails the test too)
             nodes = (aa[..., None, :] + step[..., None, :] * _GAUSS_S[:, None]).reshape(-1, _GAUSS_S.size, 2)
             cos, _ = self.rollout_terms(nodes, np.float64, with_sin=False)

@@ -233,11 +233,8 @@ PLAN_BLOCK = 256
 
 def _plan_in_blocks(ctrl: ErgodicController, x: ArrayLike, plan: ArrayLike, stats: CoverageStats, view: TeamView,
                     phik: ArrayLike, ck: FloatArray) -> FloatArray:
-    """Step 3 (``ErgodicController.plan``) for N agents, PLAN_BLOCK agents at a time."""
+    """Step 3 (``ErgodicController.plan``) for N > PLAN_BLOCK agents, PLAN_BLOCK agents at a time."""
     n = ck.shape[0]
-    if n <= PLAN_BLOCK:
-        return ctrl.plan(x, plan, stats.integral, stats.duration, view.ck, view.size, phik, own_ck=ck,
-                         peers_forecast=view.forecast)
     xa, pa, phi = np.asarray(x), np.asarray(plan), np.asarray(phik)
     blocks = []
     for i in range(0, n, PLAN_BLOCK):
@@ -262,7 +259,11 @@ def decide(
     before it decides."""
     ck = coverage_coefficients(ctrl.basis, stats)  # c_i (N, K, K)
     view = team_view(ctrl, x, ck, stats.duration, teammates)
-    new_plan = _plan_in_blocks(ctrl, x, plan, stats, view, phik, ck)
+    if ck.shape[0] <= PLAN_BLOCK:
+        new_plan = ctrl.plan(x, plan, stats.integral, stats.duration, view.ck, view.size, phik, own_ck=ck,
+                             peers_forecast=view.forecast)
+    else:
+        new_plan = _plan_in_blocks(ctrl, x, plan, stats, view, phik, ck)
     detour: FloatArray | None = None
     if avoidance is None:
         command = new_plan[:, 0]
