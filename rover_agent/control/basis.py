@@ -16,6 +16,7 @@ weighs a mode by the spatial frequency it really has, not by its index.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -24,6 +25,14 @@ FloatArray = NDArray[np.float64]
 
 DEFAULT_K = 10
 _SIGNS = np.array([1.0, -1.0])[:, None, None]
+# Three-point Gauss-Legendre rule on [0, 1], and the phase change up to which it stands in
+# for the closed-form segment integral (``Basis.segment_integrals``).
+_GAUSS_S = 0.5 + 0.5 * np.array([-np.sqrt(0.6), 0.0, np.sqrt(0.6)])
+_GAUSS_W = np.array([5.0, 8.0, 5.0]) / 18.0
+_GAUSS_PHASE = 0.1
+# Up to this many table entries ``Basis.rollout_terms`` evaluates every multiple directly (a
+# rover's own tick); above it the recurrence's few calls over large slabs are faster.
+_DIRECT_TERMS = 4096
 
 
 @dataclass(frozen=True, eq=False)
@@ -36,6 +45,10 @@ class Basis:
     omega: FloatArray = field(init=False, repr=False)  # (2, K): k pi / L_i per axis
     inv_h: FloatArray = field(init=False, repr=False)  # (K, K): 1 / h_k
     lam: FloatArray = field(init=False, repr=False)  # (K, K): Lambda_k
+    _omega_axes: FloatArray = field(init=False, repr=False)  # (1, 2, K, 1): omega laid out for small tables
+    # -omega of each axis shaped to scale the rows (east) or columns (north) of a weight table,
+    # in float32 and float64, for ``gradient_sums``.
+    _neg_omega_scales: dict[type, tuple[NDArray[Any], NDArray[Any]]] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         L = np.asarray(self.lengths, dtype=np.float64)
@@ -51,9 +64,13 @@ class Basis:
         kappa1 = k[:, None] * L.max() / L[0]
         kappa2 = k[None, :] * L.max() / L[1]
         lam = (1.0 + kappa1**2 + kappa2**2) ** -1.5
-        for name, value in (("omega", omega), ("inv_h", 1.0 / np.sqrt(h2)), ("lam", lam)):
+        for name, value in (("omega", omega), ("inv_h", 1.0 / np.sqrt(h2)), ("lam", lam),
+                            ("_omega_axes", np.ascontiguousarray(omega[None, :, :, None])),
+                            ):
             value.setflags(write=False)
             object.__setattr__(self, name, value)
+        scales = {t: ((-omega[0]).astype(t)[:, None], (-omega[1]).astype(t)) for t in (np.float32, np.float64)}
+        object.__setattr__(self, "_neg_omega_scales", scales)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -97,21 +114,106 @@ class Basis:
         g2 = np.sum(np.matmul(cx[..., None, :], w)[..., 0, :] * dy, axis=-1)
         return np.stack([g1, g2], axis=-1)
 
+    def rollout_terms(
+        self, points: ArrayLike, dtype: type = np.float32, with_sin: bool = True
+    ) -> tuple[NDArray[Any], NDArray[Any] | None]:
+        """cos and sin of omega_{i,k} x_i at N x M points (N, M, 2) -> two (K, N, 2, M) arrays.
+
+        The multiples k = 0..K-1 of each phase come from the three-term recurrence
+        cos((k+1)t) = 2 cos t cos(kt) - cos((k-1)t) (the same for sin), so the trigonometry is
+        done once per point and axis instead of K times. The recurrence runs in ``dtype``: in
+        single precision its error stays below ~4e-6 for K = 10, which a prediction along a
+        rollout tolerates, and far below the float64 rounding in double precision. The mode
+        index leads so each step of the recurrence writes one contiguous slab;
+        ``visit_sums`` and ``gradient_sums`` read the tables through transposed views.
+        ``with_sin=False`` returns None for the sines (a sum of F_k needs only cosines).
+        """
+        x = np.asarray(points, dtype=np.float64).transpose(0, 2, 1)  # (N, 2, M)
+        K = int(self.K)
+        if K == 1 or K * x.size <= _DIRECT_TERMS:  # a few agents: K evaluations beat the recurrence's many steps
+            # Stored agent-first (N, 2, K, M) and returned as mode-first views: a rover's tiny
+            # matrices are then contiguous for the products that read them.
+            phase: NDArray[Any] = (self._omega_axes * x[:, :, None, :]).astype(dtype, copy=False)
+            return np.cos(phase).transpose(2, 0, 1, 3), (np.sin(phase).transpose(2, 0, 1, 3) if with_sin else None)
+        theta: NDArray[Any] = (x * self.omega[:, 1:2]).astype(dtype, copy=False)  # (N, 2, M): the first mode's phase, in [0, pi]
+        cos: NDArray[Any] = np.empty((K, *theta.shape), dtype)
+        cos[0] = 1.0
+        sin: NDArray[Any] | None = None
+        if with_sin:
+            sin = np.empty_like(cos)
+            sin[0] = 0.0
+        np.cos(theta, out=cos[1])
+        two = cos[1] + cos[1]
+        if sin is not None:
+            np.sin(theta, out=sin[1])
+        for table in (cos, sin):
+            if table is None:
+                continue
+            for k in range(2, K):
+                np.multiply(two, table[k - 1], out=table[k])
+                table[k] -= table[k - 2]
+        return cos, sin
+
+    def visit_sums(self, cos: NDArray[Any], weights: ArrayLike | None = None) -> NDArray[Any]:
+        """sum_m w_m F_k(x_m) from ``rollout_terms``' cosines (K, N, 2, M) -> (N, K, K), float64.
+
+        ``weights`` (M,) per point, None: all 1. One small matrix product per agent, in the
+        table's precision.
+        """
+        cx = cos[:, :, 0].transpose(1, 0, 2)  # (N, K, M), a view
+        if weights is not None:
+            cx = cx * np.asarray(weights, dtype=cos.dtype)
+        return np.matmul(cx, cos[:, :, 1].transpose(1, 2, 0)) * self.inv_h
+
+    def gradient_sums(self, cos: NDArray[Any], sin: NDArray[Any], weights: ArrayLike) -> FloatArray:
+        """sum_k w_k d/dx_i [cos(omega_1 x_1) cos(omega_2 x_2)]_k at the tables' points -> (N, M, 2).
+
+        ``weights`` (N, K, K) per agent (1/h_k folded in by the caller, as in
+        ``weighted_gradient``, which is the same sum at arbitrary points in float64); the
+        arithmetic runs in the tables' precision, the result is float64. d/dx cos(omega x) =
+        -omega sin(omega x): the -omega of the differentiated axis is folded into the weights
+        (rows for east, columns for north), so the large table is multiplied only once.
+        """
+        w = np.asarray(weights, dtype=cos.dtype)
+        rows, cols = self._neg_omega_scales[cos.dtype.type]  # -omega_1 (K, 1), -omega_2 (K,)
+        along = np.empty_like(sin)  # (K, N, 2, M): sum over the other axis' modes
+        view = along.transpose(1, 2, 0, 3)  # (N, 2, K, M)
+        tables = cos.transpose(1, 2, 0, 3)  # (N, 2, K, M)
+        np.matmul(w * rows, tables[:, 1], out=view[:, 0])
+        np.matmul((w * cols).transpose(0, 2, 1), tables[:, 0], out=view[:, 1])
+        along *= sin
+        return along.sum(axis=0).astype(np.float64).transpose(0, 2, 1)  # (N, M, 2), a view
+
     def segment_integrals(
         self, a: ArrayLike, b: ArrayLike, duration: ArrayLike, dtype: type = np.float64
     ) -> FloatArray:
-        """Exact integral of F_k over a straight move from a to b lasting ``duration``.
+        """Integral of F_k over a straight move from a to b lasting ``duration``, exact to rounding.
 
         a, b: (..., 2) points; duration: (...) seconds (or broadcastable) -> (..., K, K).
-        ``dtype=np.float32`` does the trigonometry in single precision (about ten times
-        faster, error ~1e-6 of the largest coefficient) for simulations of thousands of agents; the result and
-        the sums it feeds stay float64.
-        With alpha_i = omega_i a_i and beta_i = omega_i (b_i - a_i), the product of cosines is
-        a sum of two cosines whose phase is linear in time, each integrating in closed form:
+
+        A control tick's move is short: for a batch of segments in none of which a mode's
+        phase changes by more than ``_GAUSS_PHASE``, three-point Gauss-Legendre quadrature
+        along the segment is used. Its error is at most 5e-7 * beta^6 of a mode's amplitude
+        (beta the phase change, the sixth derivative of cos * cos bounded by beta^6), below
+        5e-13 at the bound, and it costs three evaluations of the separable F_k per segment
+        (``rollout_terms`` in float64) instead of K^2 cosines and sines.
+
+        Longer moves take the closed form. With alpha_i = omega_i a_i and beta_i = omega_i
+        (b_i - a_i), the product of cosines is a sum of two cosines whose phase is linear in
+        time, each integrating exactly:
             int_0^1 cos(p + q s) ds = cos(p + q/2) * sinc(q / 2)
+        ``dtype=np.float32`` does that path's trigonometry in single precision (error ~1e-6
+        of the largest coefficient); the result and the sums it feeds stay float64.
         """
         aa = np.asarray(a, dtype=np.float64)
         ba = np.asarray(b, dtype=np.float64)
+        step = ba - aa
+        if step.size and np.max(np.abs(step) @ self.omega[:, -1]) <= _GAUSS_PHASE:
+            # (the largest mode's phase change over each segment; NaN fails the test too)
+            nodes = (aa[..., None, :] + step[..., None, :] * _GAUSS_S[:, None]).reshape(-1, _GAUSS_S.size, 2)
+            cos, _ = self.rollout_terms(nodes, np.float64, with_sin=False)
+            mean = self.visit_sums(cos, _GAUSS_W).reshape(*step.shape[:-1], *self.shape)
+            return mean * np.asarray(duration, dtype=np.float64)[..., None, None]
         half = 0.5 * (ba - aa)[..., None] * self.omega  # (..., axis, K): beta / 2
         mid = aa[..., None] * self.omega + half  # alpha + beta / 2
         # (..., 2, K, K): the sum (row 0) and difference (row 1) of the two axes' phases.
