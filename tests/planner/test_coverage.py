@@ -15,16 +15,18 @@ Definitions (all on the field's 8 x 8 grid of cells, each 12.5 m square):
 
 The obstacle-free run is the controller alone (five agents, no buildings, nothing between
 controller and vehicle); the obstacle run is the same team from the same starts with the
-planner (buildings and rover-rover avoidance) in the loop. Both last 3,600 s. The issue
-asks TV <= 0.1. Measured over start seeds 1-8 (``SEEDS`` below are the first four, run in
-one batched loop; ``total_variations(seeds)`` runs any others): 0.084, 0.081, 0.062, 0.083,
+planner (buildings and rover-rover avoidance) in the loop. Both last 1,800 s (3,600 s with
+``--soak``). The issue asks TV <= 0.1. With reflecting walls, seeds 1-4 at 1,800 s: 0.061,
+0.076, 0.076, 0.081. Before them (the wall barrier), at 3,600 s, measured over start seeds
+1-8 (``SEEDS`` below are the first four, run in one batched loop; ``total_variations(seeds)``
+runs any others): 0.084, 0.081, 0.062, 0.083,
 0.052, 0.059, 0.046, 0.052; the same runs cut at 1,800 s: 0.098, 0.095, 0.066, 0.064,
 0.069, 0.079, 0.072, 0.055. While the planner acted on the whole rollout (and its sight
 lines could graze a corner) the 1,800 s figures were 0.119, 0.144, 0.078, 0.085, 0.134,
 0.107, 0.067, 0.086: agents beside a building zig-zagged in the attract region, and now
 and then two rovers held each other at a corner for good. Two obstacle-free runs from
 different starts differ by 0.04-0.08 at 1,800 s: what is left is mostly how differently
-two chaotic runs cover, and it shrinks with the length of the run, hence 3,600 s.
+two chaotic runs cover, and it shrinks with the length of the run.
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ from rover_agent.control import (
     drawing_density,
     grid_coefficients,
     start_team,
+    step_team,
     step_team_avoiding,
 )
 from rover_agent.control.planner import (
@@ -59,7 +62,7 @@ BUILDINGS = [
 ]
 SEEDS = (1, 2, 3, 4)
 AGENTS = 5
-DURATION_S, SETTLE_S, SAMPLE_EVERY = 3600.0, 60.0, 5
+DURATION_S, SOAK_S, SETTLE_S, SAMPLE_EVERY = 1800.0, 3600.0, 60.0, 5
 ALONE = PlannerConfig(neighbours=0)  # no rover-rover avoidance: with no buildings, the controller alone
 AVOIDING = PlannerConfig(safety_radius=1.0, clearance=1.0)
 
@@ -70,19 +73,22 @@ def coverage8(points: np.ndarray, weights: np.ndarray | None = None) -> np.ndarr
     return h / h.sum()
 
 
-def run(ctrl: ErgodicController, phik: np.ndarray, omap: ObstacleMap, x0: np.ndarray, teams: np.ndarray,
-        cfg: PlannerConfig) -> np.ndarray:
-    """Samples (T, N, 2) of every team's positions after the start-up."""
+def run(ctrl: ErgodicController, phik: np.ndarray, omap: ObstacleMap | None, x0: np.ndarray, teams: np.ndarray,
+        cfg: PlannerConfig, duration_s: float) -> np.ndarray:
+    """Samples (T, N, 2) of every team's positions after the start-up; ``omap`` None: the controller alone."""
     team, detour = start_team(ctrl, x0), no_detour(len(x0))
     samples = []
-    for step in range(round(DURATION_S / ctrl.config.dt)):
-        team, detour = step_team_avoiding(ctrl, team, phik, omap, detour, cfg, teams=teams)
+    for step in range(round(duration_s / ctrl.config.dt)):
+        if omap is None:
+            team = step_team(ctrl, team, phik, teams=teams)
+        else:
+            team, detour = step_team_avoiding(ctrl, team, phik, omap, detour, cfg, teams=teams)
         if (step + 1) % SAMPLE_EVERY == 0 and (step + 1) * ctrl.config.dt > SETTLE_S:
             samples.append(team.x[:, :2].copy())
     return np.stack(samples)
 
 
-def total_variations(seeds: tuple[int, ...] = SEEDS, *, verbose: bool = True) -> list[float]:
+def total_variations(seeds: tuple[int, ...] = SEEDS, *, verbose: bool = True, duration_s: float = DURATION_S) -> list[float]:
     """TV(obstacle run, obstacle-free run) per start seed, all seeds' teams in one batched loop."""
     basis = Basis((L, L), K=10)
     omap = obstacle_map(BUILDINGS, (L, L), clearance=1.0)
@@ -104,8 +110,8 @@ def total_variations(seeds: tuple[int, ...] = SEEDS, *, verbose: bool = True) ->
     phik, phik_reachable = grid_coefficients(grid, basis), grid_coefficients(reachable_target(grid, reach), basis)
 
     ctrl = ErgodicController(basis, ControllerConfig(dt=0.1, horizon=15, max_speed=2.0))
-    free_run = run(ctrl, phik, obstacle_map([], (L, L)), x0, teams, ALONE)
-    obstacle_run = run(ctrl, phik_reachable, omap, x0, teams, AVOIDING)
+    free_run = run(ctrl, phik, None, x0, teams, ALONE, duration_s)
+    obstacle_run = run(ctrl, phik_reachable, omap, x0, teams, AVOIDING, duration_s)
     assert not inside(omap, obstacle_run.reshape(-1, 2)).any()
 
     target8 = coverage8(centres.reshape(-1, 2), reachable_target(grid, reach).ravel())
@@ -123,9 +129,9 @@ def total_variations(seeds: tuple[int, ...] = SEEDS, *, verbose: bool = True) ->
     return tvs
 
 
-def test_coverage_of_the_reachable_target_matches_the_obstacle_free_run() -> None:
+def test_coverage_of_the_reachable_target_matches_the_obstacle_free_run(soak: bool) -> None:
     omap = obstacle_map(BUILDINGS, (L, L), clearance=1.0)
     probe = np.random.default_rng(0).uniform(0, L, (200_000, 2))
     assert abs(inside(omap, probe).mean() - 0.15) < 0.005
-    tvs = total_variations(SEEDS)
+    tvs = total_variations(SEEDS, duration_s=SOAK_S if soak else DURATION_S)
     assert max(tvs) <= 0.1, f"total variations {np.round(tvs, 3).tolist()}"
