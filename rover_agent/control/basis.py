@@ -135,7 +135,7 @@ class Basis:
             # matrices are then contiguous for the products that read them.
             phase: NDArray[Any] = (self._omega_axes * x[:, :, None, :]).astype(dtype, copy=False)
             return np.cos(phase).transpose(2, 0, 1, 3), (np.sin(phase).transpose(2, 0, 1, 3) if with_sin else None)
-        theta: NDArray[Any] = (x * self.omega[:, 1:2]).astype(dtype, copy=False)  # (N, 2, M): the first mode's phase, in [0, pi]
+        theta: NDArray[Any] = (x * self.omega[:, 1:2]).astype(dtype, copy=False)  # (N, 2, M): the first mode's phase, any angle
         cos: NDArray[Any] = np.empty((K, *theta.shape), dtype)
         cos[0] = 1.0
         sin: NDArray[Any] | None = None

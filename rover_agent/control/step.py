@@ -129,17 +129,13 @@ class PeerTable(NamedTuple):
 Teammates: TypeAlias = TrueTeam | HeardTable | PeerTable | None
 
 
-def _team_sums(onehot: FloatArray, a: FloatArray) -> FloatArray:
-    """sum_{j: g_j = g_i} a_j for every agent i -> the shape of ``a`` (N, ...); onehot (T, N)."""
-    flat = a.reshape(a.shape[0], -1)
-    return (onehot.T @ (onehot @ flat)).reshape(a.shape)
-
-
 def team_sums(teams: ArrayLike, a: ArrayLike) -> FloatArray:
     """sum_{j: g_j = g_i} a_j for every agent i, teams g (N,) labels 0..T-1 -> the shape of ``a``."""
     g = np.asarray(teams, dtype=np.int64)
     onehot = (g[None, :] == np.arange(g.max() + 1)[:, None]).astype(np.float64)  # (T, N)
-    return _team_sums(onehot, np.asarray(a, dtype=np.float64))
+    av = np.asarray(a, dtype=np.float64)
+    flat = av.reshape(av.shape[0], -1)
+    return (onehot.T @ (onehot @ flat)).reshape(av.shape)
 
 
 def team_view(ctrl: ErgodicController, x: ArrayLike, ck: FloatArray, duration: FloatArray,
@@ -177,10 +173,9 @@ def team_view(ctrl: ErgodicController, x: ArrayLike, ck: FloatArray, duration: F
     if teammates.teams is None:  # one team hearing itself: row i is agent i, all fresh
         return fuse_team(None, ck, own_row=np.arange(n), heard_delta=d)
     g = np.asarray(teammates.teams, dtype=np.int64)  # g_i (N,)
-    onehot = (g[None, :] == np.arange(g.max() + 1)[:, None]).astype(np.float64)  # (T, N)
-    size = onehot.sum(axis=1)[g]  # n_{g_i} (N,)
-    team = _team_sums(onehot, ck) / size[:, None, None]
-    return TeamView(team, size, None if d is None else (_team_sums(onehot, d) - d) / size[:, None, None])
+    size = np.bincount(g)[g].astype(np.float64)  # n_{g_i} (N,)
+    team = team_sums(g, ck) / size[:, None, None]
+    return TeamView(team, size, None if d is None else (team_sums(g, d) - d) / size[:, None, None])
 
 
 # ----------------------------------------------------------------------------- decide

@@ -19,6 +19,7 @@ from rover_agent.control import (
     start_stats,
     team_coefficients,
 )
+from rover_agent.sim.coverage import wall_strip_mass, wall_strip_time
 
 CASE = bimodal_case()
 CONFIG = ControllerConfig(dt=0.1, horizon=15, max_speed=1.0)
@@ -48,22 +49,26 @@ def test_unicycle_covers_too() -> None:
     assert speeds.max() <= cfg.max_speed + 1e-9
 
 
-def corner_target(basis: Basis) -> np.ndarray:
+def corner_grid() -> np.ndarray:
     grid = np.full((50, 50), 1e-4)
     grid[-3:, :3] = 1.0  # south-west corner
-    return grid_coefficients(grid, basis)
+    return grid
+
+
+def corner_target(basis: Basis) -> np.ndarray:
+    return grid_coefficients(corner_grid(), basis)
 
 
 def _drive_near_walls(dynamics: str, target: str, steps: int = 3000) -> tuple[np.ndarray, np.ndarray, Basis]:
-    """12 agents started beside two corners; every command checked to stay in the box -> (positions (T, N, 2), grid, basis)."""
+    """12 agents started beside two corners; every command checked to stay in the box -> (positions (T, N, 2),
+    the target grid (row 0 north), basis)."""
     basis = Basis((100.0, 60.0), K=10)
-    grids = {
-        "corner": None,
+    grid = {
+        "corner": corner_grid(),
         "uniform": np.ones((30, 50)),
         "random": np.random.default_rng(3).random((30, 50)) ** 4,
-    }
-    grid = grids[target]
-    phik = corner_target(basis) if grid is None else grid_coefficients(grid, basis)
+    }[target]
+    phik = grid_coefficients(grid, basis)
     cfg = ControllerConfig(dt=0.1, horizon=15, max_speed=2.0, max_turn_rate=1.5, dynamics=dynamics)  # type: ignore[arg-type]
     ctrl = ErgodicController(basis, cfg)
     rng = np.random.default_rng(11)
@@ -90,11 +95,7 @@ def _drive_near_walls(dynamics: str, target: str, steps: int = 3000) -> tuple[np
         x = nxt
         stats = advance_stats(basis, stats, pos, cfg.dt)
         plan = ctrl.shift(plan)
-    fine = np.ones((300, 500)) if grid is None else np.kron(grid, np.ones((10, 10)))
-    if grid is None:
-        fine[:] = 1e-4
-        fine[-18:, :30] = 1.0
-    return np.array(seen), fine, basis
+    return np.array(seen), grid, basis
 
 
 @pytest.mark.parametrize("dynamics", ["single_integrator", "unicycle"])
@@ -110,16 +111,11 @@ def test_commands_never_leave_the_box(dynamics: str, target: str) -> None:
 def test_nobody_rides_the_walls(target: str) -> None:
     """With no mass at the walls, the time spent within 1 m of one is about the mass there
     (reflecting walls bounce agents off; they do not slide along)."""
-    seen, fine, basis = _drive_near_walls("single_integrator", target)
-    L = np.asarray(basis.lengths)
-    near = np.minimum(seen, L - seen).min(axis=-1) < 1.0
-    rows, cols = fine.shape
-    ys = (np.arange(rows)[::-1] + 0.5) * L[1] / rows
-    xs = (np.arange(cols) + 0.5) * L[0] / cols
-    X, Y = np.meshgrid(xs, ys)
-    mass_near = fine[np.minimum.reduce([X, L[0] - X, Y, L[1] - Y]) < 1.0].sum() / fine.sum()
-    print(f"{target}: time within 1 m of a wall {near.mean():.3f}, target mass there {mass_near:.3f}")
-    assert near.mean() < 2.0 * mass_near
+    seen, grid, basis = _drive_near_walls("single_integrator", target)
+    time_near = wall_strip_time(seen, basis.lengths, 1.0)
+    mass_near = wall_strip_mass(grid, basis.lengths, 1.0)
+    print(f"{target}: time within 1 m of a wall {time_near:.3f}, target mass there {mass_near:.3f}")
+    assert time_near < 2.0 * mass_near
 
 
 def test_a_corner_target_is_served_in_the_corner() -> None:
