@@ -38,9 +38,9 @@ TOKEN = "hostile-and-load-token-0123"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
 KEY = bytes.fromhex(KEY_HEX)
 TEAM = "blue"
-# Twice the product's default rate: a tick's work does not depend on the rate, and twice the
-# ticks per second of a bounded run make each phase's p99 rest on twice as many samples.
-CONTROL_RATE_HZ = 20
+# Four times the product's default rate: a tick's work does not depend on the rate, and four
+# times the ticks per second give each phase of a bounded run its 400 ticks in 10 s.
+CONTROL_RATE_HZ = 40
 HALF_DRAWING: dict[str, Any] = {
     "drawing": {"width": 20, "height": 12, "attract": [1 if i % 20 < 10 else 0 for i in range(240)]}}
 

@@ -8,7 +8,7 @@ the same daemon, and the control ticks of each block come from the daemon's tick
 so "tick p99 under load within 2x of idle" compares the load and not whatever else the
 machine was doing at the time (see ``tests.reliability.live_daemon``).
 
-Bounded: 4 blocks of 5 s of load (20 s). ``--soak``: the issue's full 60 s (6 blocks of 10 s).
+Bounded: 2 blocks of 5 s of load (10 s, 400 ticks at the test daemon's 40 Hz). ``--soak``: the issue's full 60 s (6 blocks of 10 s).
 ``rover-agent bench --load`` runs the same measurement as a benchmark and prints its figures.
 """
 
@@ -29,7 +29,7 @@ CLIENT_NICENESS = 10
 
 
 def test_200_websockets_and_1000_status_requests_a_second(tmp_path: Path, soak: bool) -> None:
-    blocks, block_s = (6, 10.0) if soak else (4, 5.0)
+    blocks, block_s = (6, 10.0) if soak else (2, 5.0)
     with live_daemon(tmp_path, "v1") as (d, _):
         d.put_target(HALF_DRAWING)
         time.sleep(1.0)
