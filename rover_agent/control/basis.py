@@ -136,23 +136,19 @@ class Basis:
             phase: NDArray[Any] = (self._omega_axes * x[:, :, None, :]).astype(dtype, copy=False)
             return np.cos(phase).transpose(2, 0, 1, 3), (np.sin(phase).transpose(2, 0, 1, 3) if with_sin else None)
         theta: NDArray[Any] = (x * self.omega[:, 1:2]).astype(dtype, copy=False)  # (N, 2, M): the first mode's phase, any angle
-        cos: NDArray[Any] = np.empty((K, *theta.shape), dtype)
-        cos[0] = 1.0
-        sin: NDArray[Any] | None = None
+        # cos and sin follow the same recurrence with the same factor 2 cos t: one table
+        # (K, cos|sin, N, 2, M) runs both in each step's two calls.
+        table: NDArray[Any] = np.empty((K, 2 if with_sin else 1, *theta.shape), dtype)
+        table[0, 0] = 1.0
+        np.cos(theta, out=table[1, 0])
         if with_sin:
-            sin = np.empty_like(cos)
-            sin[0] = 0.0
-        np.cos(theta, out=cos[1])
-        two = cos[1] + cos[1]
-        if sin is not None:
-            np.sin(theta, out=sin[1])
-        for table in (cos, sin):
-            if table is None:
-                continue
-            for k in range(2, K):
-                np.multiply(two, table[k - 1], out=table[k])
-                table[k] -= table[k - 2]
-        return cos, sin
+            table[0, 1] = 0.0
+            np.sin(theta, out=table[1, 1])
+        two = table[1, 0] + table[1, 0]
+        for k in range(2, K):
+            np.multiply(two, table[k - 1], out=table[k])
+            table[k] -= table[k - 2]
+        return table[:, 0], (table[:, 1] if with_sin else None)
 
     def visit_sums(self, cos: NDArray[Any], weights: ArrayLike | None = None) -> NDArray[Any]:
         """sum_m w_m F_k(x_m) from ``rollout_terms``' cosines (K, N, 2, M) -> (N, K, K), float64.
@@ -176,11 +172,18 @@ class Basis:
         """
         w = np.asarray(weights, dtype=cos.dtype)
         rows, cols = self._neg_omega_scales[cos.dtype.type]  # -omega_1 (K, 1), -omega_2 (K,)
+        K = w.shape[-1]
+        # The scaled weights (east, north) are written every other column of a wider buffer:
+        # with no unit stride numpy multiplies each agent's (K, K) @ (K, M) itself, which for
+        # matrices this small is faster than a library call per agent. Same sums either way.
+        gapped = np.empty((2, *w.shape[:-1], 2 * K), w.dtype)[..., ::2]  # (2, N, K, K)
+        np.multiply(w, rows, out=gapped[0])  # east: rows scaled by -omega_1
+        np.multiply(w.transpose(0, 2, 1), cols[:, None], out=gapped[1])  # north: transposed, -omega_2
         along = np.empty_like(sin)  # (K, N, 2, M): sum over the other axis' modes
         view = along.transpose(1, 2, 0, 3)  # (N, 2, K, M)
         tables = cos.transpose(1, 2, 0, 3)  # (N, 2, K, M)
-        np.matmul(w * rows, tables[:, 1], out=view[:, 0])
-        np.matmul((w * cols).transpose(0, 2, 1), tables[:, 0], out=view[:, 1])
+        np.matmul(gapped[0], tables[:, 1], out=view[:, 0])
+        np.matmul(gapped[1], tables[:, 0], out=view[:, 1])
         along *= sin
         return along.sum(axis=0).astype(np.float64).transpose(0, 2, 1)  # (N, M, 2), a view
 
@@ -210,10 +213,16 @@ class Basis:
         step = ba - aa
         if step.size and np.max(np.abs(step) @ self.omega[:, -1]) <= _GAUSS_PHASE:
             # (the largest mode's phase change over each segment; NaN fails the test too)
-            nodes = (aa[..., None, :] + step[..., None, :] * _GAUSS_S[:, None]).reshape(-1, _GAUSS_S.size, 2)
-            cos, _ = self.rollout_terms(nodes, np.float64, with_sin=False)
-            mean = self.visit_sums(cos, _GAUSS_W).reshape(*step.shape[:-1], *self.shape)
-            return mean * np.asarray(duration, dtype=np.float64)[..., None, None]
+            # Nodes (3, P, 2), node-major: the table (K, 3, 2, P) then has the P segments as its
+            # innermost axis, and the sum over the three nodes per segment, a (K, 3) @ (3, K)
+            # product each, reads it in place (numpy's own loop: no copy, no call per segment).
+            start = (aa if aa.shape == step.shape else np.broadcast_to(aa, step.shape)).reshape(-1, 2)
+            nodes = start + step.reshape(-1, 2) * _GAUSS_S[:, None, None]
+            cos, _ = self.rollout_terms(nodes, np.float64, with_sin=False)  # (K, node, axis, P)
+            east = (cos[:, :, 0] * _GAUSS_W[:, None]).transpose(2, 0, 1)  # w_m cos(omega_1 x_1) (P, K, 3)
+            north = cos[:, :, 1].transpose(2, 1, 0)  # cos(omega_2 x_2) (P, 3, K)
+            mean = np.matmul(east, north).reshape(*step.shape[:-1], *self.shape)
+            return mean * (self.inv_h * np.asarray(duration, dtype=np.float64)[..., None, None])
         half = 0.5 * (ba - aa)[..., None] * self.omega  # (..., axis, K): beta / 2
         mid = aa[..., None] * self.omega + half  # alpha + beta / 2
         # (..., 2, K, K): the sum (row 0) and difference (row 1) of the two axes' phases.

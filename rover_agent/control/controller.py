@@ -15,7 +15,9 @@ Each tick, for every agent j (independently: the law needs only what the team sh
    every agent sees the same deficit and all of them chase it together.
 3. Running cost along the rollout: the ergodic term's gradient
        l_x(x_h) ~ sum_k Lambda_k (c_k^pred - phi_k) dF_k/dx(x_h)
-   scaled to unit size over the horizon. Walls (``walls``):
+   its scale left to the saturation of step 5 (a positive factor on l_x scales rho and
+   cancels there), except against the barrier, where it is scaled to unit size over the
+   horizon first. Walls (``walls``):
    - "reflect" (single integrator): the rollout is not clipped. F_k is even about each wall
      and 2 L_i periodic, so F_k at an unclipped point x equals F_k at its mirror image
      fold(x) inside the box: the prediction is that of an agent bouncing off the walls, and
@@ -199,20 +201,27 @@ class ErgodicController:
         if own_ck is None:
             here = basis.values(p[:, 0])
             own_ck = np.where((D > 0)[:, None, None], S / np.maximum(D, 1e-300)[:, None, None], here)
-        own_pred = (S + dt * visited) / (D + H * dt)[:, None, None]
-        scale_own = 1.0 / np.asarray(team_size, dtype=np.float64)[:, None, None]
-        c_pred = team_ck + (own_pred - own_ck) * scale_own
+        # In place, in this order: a thousand agents' (N, K, K) tables stay in the cache.
+        c_pred = np.multiply(visited, dt, out=visited)
+        c_pred += S
+        c_pred /= (D + H * dt)[:, None, None]  # own_pred
+        c_pred -= own_ck
+        c_pred *= 1.0 / np.asarray(team_size, dtype=np.float64)[:, None, None]
+        c_pred += team_ck
         if peers_forecast is not None:
-            c_pred = c_pred + peers_forecast
+            c_pred += peers_forecast
 
-        # Ergodic gradient along the rollout (constant factors dropped: it is scaled to unit
-        # size next): d/dx_i sum_k W_k F_k with W = Lambda (c_pred - phi) / h_k.
-        w = (self._lam_over_h * (c_pred - phik)).astype(np.float32)  # (N, K1, K2)
+        # Ergodic gradient along the rollout (constant factors dropped): d/dx_i sum_k W_k F_k
+        # with W = Lambda (c_pred - phi) / h_k.
+        c_pred -= phik
+        c_pred *= self._lam_over_h
+        w = c_pred.astype(np.float32)  # (N, K1, K2)
         g = basis.gradient_sums(cos, sin, w)  # (N, H, 2)
-        top = np.sqrt((g * g).sum(axis=-1).max(axis=1))  # (N,)
-        g = g / np.maximum(top, 1e-300)[:, None, None]
         if not self._reflect:
-            g = g + self.barrier_gradient(p)
+            # Scaled to unit size over the horizon, the scale the barrier is set in. Under
+            # reflecting walls nothing is added, and the saturation below sets the scale.
+            top = np.sqrt((g * g).sum(axis=-1).max(axis=1))  # (N,)
+            g = g / np.maximum(top, 1e-300)[:, None, None] + self.barrier_gradient(p)
 
         # Backward pass: rho_h sums the running-cost gradient at x_{h+1} .. x_H.
         rho_p = np.cumsum(g[:, ::-1], axis=1)[:, ::-1]  # (N, H, 2)
