@@ -172,18 +172,11 @@ class Basis:
         """
         w = np.asarray(weights, dtype=cos.dtype)
         rows, cols = self._neg_omega_scales[cos.dtype.type]  # -omega_1 (K, 1), -omega_2 (K,)
-        K = w.shape[-1]
-        # The scaled weights (east, north) are written every other column of a wider buffer:
-        # with no unit stride numpy multiplies each agent's (K, K) @ (K, M) itself, which for
-        # matrices this small is faster than a library call per agent. Same sums either way.
-        gapped = np.empty((2, *w.shape[:-1], 2 * K), w.dtype)[..., ::2]  # (2, N, K, K)
-        np.multiply(w, rows, out=gapped[0])  # east: rows scaled by -omega_1
-        np.multiply(w.transpose(0, 2, 1), cols[:, None], out=gapped[1])  # north: transposed, -omega_2
         along = np.empty_like(sin)  # (K, N, 2, M): sum over the other axis' modes
         view = along.transpose(1, 2, 0, 3)  # (N, 2, K, M)
         tables = cos.transpose(1, 2, 0, 3)  # (N, 2, K, M)
-        np.matmul(gapped[0], tables[:, 1], out=view[:, 0])
-        np.matmul(gapped[1], tables[:, 0], out=view[:, 1])
+        np.matmul(w * rows, tables[:, 1], out=view[:, 0])
+        np.matmul((w * cols).transpose(0, 2, 1), tables[:, 0], out=view[:, 1])
         along *= sin
         return along.sum(axis=0).astype(np.float64).transpose(0, 2, 1)  # (N, M, 2), a view
 

@@ -118,7 +118,10 @@ def _positions_along(x0: FloatArray, plan: FloatArray, cfg: ControllerConfig) ->
     """Rollout: positions x_1..x_H (N, H, 2) and, for the unicycle, headings th_0..th_{H-1}."""
     dt = cfg.horizon_dt
     if cfg.dynamics == "single_integrator":
-        return x0[:, None, :2] + np.cumsum(plan, axis=1) * dt, None
+        p = np.cumsum(plan, axis=1)
+        p *= dt
+        p += x0[:, None, :2]
+        return p, None
     theta0 = x0[:, 2:3]
     theta = theta0 + np.concatenate([np.zeros_like(theta0), np.cumsum(plan[:, :-1, 1], axis=1) * dt], axis=1)
     step = plan[:, :, 0, None] * np.stack([np.cos(theta), np.sin(theta)], axis=-1) * dt
@@ -239,7 +242,8 @@ class ErgodicController:
 
     def _saturate_velocity(self, direction: FloatArray) -> FloatArray:
         """-R^-1 rho with R chosen so the largest |u| over the horizon is the top speed."""
-        top = np.sqrt((direction * direction).sum(axis=-1).max(axis=1))  # (N,)
+        east, north = direction[..., 0], direction[..., 1]
+        top = np.sqrt((east * east + north * north).max(axis=1))  # (N,); no reduction over an axis of 2
         return direction * (self.config.max_speed / np.maximum(top, 1e-300))[:, None, None]
 
     def _unicycle_controls(self, u: FloatArray, theta: FloatArray, rho_p: FloatArray) -> FloatArray:

@@ -226,11 +226,13 @@ def avoid(ctrl: ErgodicController, x: ArrayLike, plan: FloatArray,
 
 
 # Agents per controller call. Each agent's plan is independent of the others', so a large team
-# is planned in blocks: a block's rollout tables (K x 2 x H floats per agent, about 300 kB for
-# 256 agents) stay in the processor's cache between the steps that read them, where one table
-# for thousands of agents would go out to memory at every step. The result is the same, up to
-# the float32 rounding of a small last block's trigonometry (``Basis.rollout_terms``).
-PLAN_BLOCK = 256
+# is planned in blocks: a block's rollout tables (K x 2 x H floats each for cos and sin per
+# agent, about 1.2 MB for 512 agents) stay in the processor's cache between the steps that read
+# them, where one table for thousands of agents would go out to memory at every step; fewer,
+# larger blocks make fewer calls (measured: 512 a little faster than 256 for 1,000 agents). The
+# result is the same, up to the float32 rounding of a small last block's trigonometry
+# (``Basis.rollout_terms``).
+PLAN_BLOCK = 512
 
 
 def _plan_in_blocks(ctrl: ErgodicController, x: ArrayLike, plan: ArrayLike, stats: CoverageStats, view: TeamView,

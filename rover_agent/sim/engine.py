@@ -216,7 +216,7 @@ class _Active:
 
     grid: FloatArray = field(default_factory=lambda: np.zeros((1, 1)))
     phi: FloatArray = field(default_factory=lambda: np.zeros((1, 1)))
-    phi_agents: FloatArray = field(default_factory=lambda: np.zeros((1, 1, 1)))
+    phi_agents: FloatArray = field(default_factory=lambda: np.zeros((1, 1, 1)))  # (N, K, K), or (K, K) shared
     stats: CoverageStats = field(default_factory=lambda: CoverageStats(np.zeros((0, 1, 1)), np.zeros(0), np.zeros((0, 2))))
     top: float | None = None
     since: float = 0.0
@@ -297,7 +297,8 @@ def run_scenario(
         phi_blocker = compose(basis, drawing, known, role="dd_blocker")
         state.grid = grid
         state.phi = phi_explorer
-        state.phi_agents = np.where(blocker[:, None, None], phi_blocker, phi_explorer)
+        # One (K, K) target when every agent steers by it: no (N, K, K) copy to read each tick.
+        state.phi_agents = np.where(blocker[:, None, None], phi_blocker, phi_explorer) if blocker.any() else phi_explorer
         state.stats = start_stats(basis, x[:, :2])
         state.top = None
         gossip.forget()
