@@ -207,7 +207,7 @@ class ErgodicController:
         # In place, in this order: a thousand agents' (N, K, K) tables stay in the cache.
         c_pred = np.multiply(visited, dt, out=visited)
         c_pred += S
-        c_pred /= (D + H * dt)[:, None, None]  # own_pred
+        c_pred *= (1.0 / (D + H * dt))[:, None, None]  # own_pred
         c_pred -= own_ck
         c_pred *= 1.0 / np.asarray(team_size, dtype=np.float64)[:, None, None]
         c_pred += team_ck

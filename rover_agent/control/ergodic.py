@@ -73,7 +73,7 @@ def coverage_coefficients(basis: Basis, stats: CoverageStats) -> FloatArray:
     """c_k per agent (N, K, K); an agent with no history yet is where it stands."""
     d = stats.duration
     if np.all(d > 0):
-        return stats.integral / d[:, None, None]
+        return stats.integral * (1.0 / d)[:, None, None]  # a product: a third of a division's time
     here = basis.values(stats.last)
     safe = np.where(d > 0, d, 1.0)[:, None, None]
     return np.where((d > 0)[:, None, None], stats.integral / safe, here)
@@ -205,14 +205,14 @@ def fuse_team(
             # c_i^T, in place: the tables are large in a simulator, and c_i - h_{r_i} is small
             team = np.subtract(c, own_part(h))
             team += fresh_sum(h)
-            team /= per
+            team *= 1.0 / per  # (a product costs far less than a division)
     if heard_delta is None:
         return TeamView(team, size, None)
     d = np.asarray(heard_delta, dtype=np.float64)  # d_j (M, K, K)
     if own_part is None:  # the same teammates for every agent
         return TeamView(team, size, np.broadcast_to(fresh_sum(d) / per, team.shape))  # o_i
     forecast = np.subtract(fresh_sum(d), own_part(d))  # o_i
-    forecast /= per
+    forecast *= 1.0 / per
     return TeamView(team, size, forecast)
 
 
