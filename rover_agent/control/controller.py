@@ -238,7 +238,7 @@ class ErgodicController:
         """The plan turned over on every axis its first control would leave the box by within dt."""
         nxt = state[:, :2] + plan[:, 0] * self.config.dt  # (N, 2)
         leaving = (nxt < 0.0) | (nxt > self._lengths)
-        return np.where(leaving[:, None, :], -plan, plan)
+        return plan * np.where(leaving, -1.0, 1.0)[:, None, :]  # (a sign per axis: one pass over the plan)
 
     def _saturate_velocity(self, direction: FloatArray) -> FloatArray:
         """-R^-1 rho with R chosen so the largest |u| over the horizon is the top speed."""
