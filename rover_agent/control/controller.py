@@ -204,7 +204,7 @@ class ErgodicController:
         if own_ck is None:
             here = basis.values(p[:, 0])
             own_ck = np.where((D > 0)[:, None, None], S / np.maximum(D, 1e-300)[:, None, None], here)
-        # In place, in this order: a thousand agents' (N, K, K) tables stay in the cache.
+        # In place, one pass each over the block's (N, K, K) table and no temporaries.
         c_pred = np.multiply(visited, dt, out=visited)
         c_pred += S
         c_pred *= (1.0 / (D + H * dt))[:, None, None]  # own_pred
