@@ -328,6 +328,108 @@ def _encode_body(msg: AnyMessage) -> bytes:
     return w.getvalue()
 
 
+# ----------------------------------------------------------------------------- STATE, fast
+
+# A STATE arrives from every peer twice a second; the others are rare. Its fixed runs are read
+# with one precompiled struct each, and the names and versions it repeats datagram after
+# datagram (team, sender, role, mode, the versions in force) are looked up by their bytes
+# rather than validated and built again. This path only ever *accepts*: anything it does not
+# take as a well-formed STATE goes to the reference reader (``_decode_body``), which names
+# the reason, so both refuse exactly the same datagrams.
+
+_STATE_MOTION: Final = struct.Struct(">dffddfff")  # send_time, x, y, lat, lon, vx, vy, battery
+_STATE_SETS: Final = struct.Struct(">IIfB")  # markers digest, detections digest, coverage_s, K
+_COEFS: Final = tuple(struct.Struct(f">{k * k}f") for k in range(MAX_K + 1))
+_CACHE_LIMIT: Final = 4096  # names (and versions) remembered; cleared when full, never grown
+_names: dict[bytes, str] = {}  # a valid non-empty name's bytes -> the name
+_versions: dict[bytes, Version] = {}  # counter (8 bytes) + length-prefixed origin -> the valid Version
+
+
+def _name_at(buf: bytes, pos: int, limit: int) -> tuple[str | None, int]:
+    """The non-empty name of at most ``limit`` letters at ``pos`` (length byte first) and
+    the position after it; None when it is not one (the reference reader says why)."""
+    if pos >= len(buf):
+        return None, pos
+    end = pos + 1 + buf[pos]
+    if buf[pos] > limit or buf[pos] == 0 or end > len(buf):
+        return None, pos
+    raw = buf[pos + 1 : end]
+    name = _names.get(raw)
+    if name is None:
+        if not _NAME_RE.match(raw):
+            return None, pos
+        if len(_names) >= _CACHE_LIMIT:
+            _names.clear()
+        name = _names[raw] = raw.decode("ascii")
+    return name, end
+
+
+def _version_at(buf: bytes, pos: int) -> tuple[Version | None, int]:
+    """The Version at ``pos`` and the position after it, or None (as ``_name_at``)."""
+    if pos + 9 > len(buf):
+        return None, pos
+    end = pos + 9 + buf[pos + 8]
+    if end > len(buf):
+        return None, pos
+    raw = buf[pos:end]
+    v = _versions.get(raw)
+    if v is not None:
+        return v, end
+    if buf[pos + 8] > MAX_NAME:
+        return None, pos
+    origin = ""
+    if buf[pos + 8]:
+        name, _ = _name_at(buf, pos + 8, MAX_NAME)
+        if name is None:
+            return None, pos
+        origin = name
+    (counter,) = _U64.unpack_from(buf, pos)
+    if counter > 0 and not origin:
+        return None, pos
+    if len(_versions) >= _CACHE_LIMIT:
+        _versions.clear()
+    v = _versions[raw] = Version(counter, origin)
+    return v, end
+
+
+def _state_fast(body: bytes, sender: str, team: str, boot_id: int, seq: int) -> StateMsg | None:
+    """A well-formed STATE body as a message, or None for the reference reader to refuse."""
+    role, pos = _name_at(body, 0, MAX_SHORT)
+    if role is None or pos + _STATE_MOTION.size > len(body):
+        return None
+    send_time, x, y, lat, lon, vx, vy, battery = _STATE_MOTION.unpack_from(body, pos)
+    if not (math.isfinite(send_time) and -_COORD <= x <= _COORD and -_COORD <= y <= _COORD and -90.0 <= lat <= 90.0
+            and -180.0 <= lon <= 180.0 and -_SPEED <= vx <= _SPEED and -_SPEED <= vy <= _SPEED
+            and -1.0 <= battery <= 1.0):
+        return None
+    mode, pos = _name_at(body, pos + _STATE_MOTION.size, MAX_SHORT)
+    if mode is None:
+        return None
+    tv, pos = _version_at(body, pos)
+    if tv is None:
+        return None
+    cv, pos = _version_at(body, pos)
+    if cv is None or pos + _STATE_SETS.size > len(body):
+        return None
+    md, dd, coverage_s, K = _STATE_SETS.unpack_from(body, pos)
+    pos += _STATE_SETS.size
+    if not (0.0 <= coverage_s < math.inf) or K > MAX_K or pos + _COEFS[K].size > len(body):
+        return None
+    ck: tuple[float, ...] = _COEFS[K].unpack_from(body, pos)
+    # min and max bound the magnitude; a NaN can slip past them (its comparisons are all
+    # False), never past the sum (bounded terms cannot overflow it, a NaN or inf makes it so).
+    if ck and not (-_COEF_LIMIT <= min(ck) and max(ck) <= _COEF_LIMIT and math.isfinite(sum(ck))):
+        return None
+    ov, pos = _version_at(body, pos + _COEFS[K].size)
+    if ov is None or pos != len(body):
+        return None
+    return StateMsg(
+        sender=sender, team=team, boot_id=boot_id, seq=seq, role=role, send_time=send_time, x=x, y=y, lat=lat,
+        lon=lon, vx=vx, vy=vy, battery=battery, mode=mode, target_version=tv, command_version=cv, markers_digest=md,
+        detections_digest=dd, coverage_s=coverage_s, K=K, ck=ck, obstacles_version=ov,
+    )
+
+
 def _decode_body(kind: Kind, r: _Reader, sender: str, team: str, boot_id: int, seq: int) -> AnyMessage:
     common: dict[str, Any] = {"sender": sender, "team": team, "boot_id": boot_id, "seq": seq}
     if kind is Kind.STATE:
@@ -504,7 +606,7 @@ class Codec:
         ``team``, when given, refuses messages of any other team (``wrong_team``).
         """
         try:
-            return self._decode(bytes(data), team)
+            return self._decode(data if type(data) is bytes else bytes(data), team)
         except Rejected:
             raise
         except (struct.error, UnicodeDecodeError, ValueError, TypeError, IndexError, OverflowError) as exc:
@@ -530,10 +632,13 @@ class Codec:
             kind = Kind(kind_code)
         except ValueError:
             raise Rejected(Reason.BAD_KIND, f"kind {kind_code}") from None
-        r = _Reader(data, _FIXED_HEADER.size)
-        msg_team = r.name()
-        sender = r.name()
-        head_end = r.pos
+        msg_team, head_end = _name_at(data, _FIXED_HEADER.size, MAX_NAME)
+        sender, head_end = (None, head_end) if msg_team is None else _name_at(data, head_end, MAX_NAME)
+        if msg_team is None or sender is None:  # the reference reader names the fault
+            r = _Reader(data, _FIXED_HEADER.size)
+            msg_team = r.name()
+            sender = r.name()
+            head_end = r.pos
         sealed = bool(flags & FLAG_SEALED)
         if self._cipher is not None:
             if not sealed:
@@ -557,6 +662,10 @@ class Codec:
         # Team is checked after authentication so a forger cannot even probe team names.
         if team is not None and msg_team != team:
             raise Rejected(Reason.WRONG_TEAM, msg_team)
+        if kind is Kind.STATE:
+            state = _state_fast(body, sender, msg_team, boot_id, seq)
+            if state is not None:
+                return state
         return _decode_body(kind, _Reader(body), sender, msg_team, boot_id, seq)
 
 

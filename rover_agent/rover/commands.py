@@ -31,6 +31,9 @@ class CommandBook:
         self.team = team
         self._ledger = ledger
         self._peers = peers
+        # The message for the command in force, built once per command: gossip asks for it
+        # on every teammate STATE it hears (to see who lags).
+        self._msg: tuple[CommandState, CommandMsg] | None = None
 
     async def command(self, kind: str, *, version: Version | None = None) -> ChangeResult:
         """STOP, RECALL or RESUME; one that does not order after the command in force is
@@ -70,5 +73,7 @@ class CommandBook:
         cmd = self._ledger.state.command
         if cmd.version == 0:
             return None
-        return CommandMsg(sender=self.own_id, team=self.team, version=lamport(cmd),
-                          action=command_action(word_for(cmd.kind)))
+        if self._msg is None or self._msg[0] is not cmd:
+            self._msg = (cmd, CommandMsg(sender=self.own_id, team=self.team, version=lamport(cmd),
+                                         action=command_action(word_for(cmd.kind))))
+        return self._msg[1]

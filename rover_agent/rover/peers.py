@@ -123,7 +123,7 @@ class Peers:
         if ck is not None:
             c = np.asarray(ck, dtype=np.float64)
             shape = self.controller.basis.shape
-            if c.shape != shape or not np.all(np.isfinite(c)):
+            if c.shape != shape or not np.isfinite(c).all():
                 raise ValueError(f"peer {peer_id}: c_k must be finite with shape {shape}, got {c.shape}")
         placed, placed_by = self.place(position, geo)
         self._table[peer_id] = Peer(

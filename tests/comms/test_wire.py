@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import random
 import struct
 
 import pytest
@@ -351,8 +353,6 @@ def test_mangled_obstacle_bodies_are_rejected_or_decode_to_a_sane_set() -> None:
     """Structure-aware fuzzing: the body is mangled *before* the checksum is computed, so the
     parser itself meets the garbage. Every outcome is one Rejected or a set whose every
     polygon has 3-64 finite vertices and a unique id."""
-    import random
-
     from rover_agent.comms import wire
 
     rng = random.Random(9)
@@ -413,3 +413,47 @@ def test_a_detection_of_any_kind_round_trips_with_its_marker_kind() -> None:
     with pytest.raises(WireError):
         codec.encode(DetectionMsg(sender="r1", team="a", version=Version(2, "r1"), tag_id=9, kind="x" * 33, x=1.0,
                                   y=2.0))
+
+
+def test_the_fast_state_reader_accepts_only_what_the_reference_reader_accepts() -> None:
+    """STATE bodies take a faster path; mangled ones (bit flips, cut or grown bodies, bytes
+    set to edge values, non-finite floats) must come out of it either as the very message the
+    reference reader makes, or as None for the reference reader to refuse by reason."""
+    from rover_agent.comms import wire
+
+    rng = random.Random(17)
+    states = [m for m in samples() if isinstance(m, StateMsg)]
+    states.append(dataclasses.replace(states[0], K=16, ck=tuple(rng.uniform(-1e6, 1e6) for _ in range(256))))
+    nan, inf = struct.pack(">f", float("nan")), struct.pack(">f", float("inf"))
+    agreed = fast_none = 0
+    for i in range(20_000):
+        body = bytearray(wire._encode_body(states[i % len(states)]))
+        for _ in range(rng.randint(1, 3)):
+            op = rng.randrange(5)
+            at = rng.randrange(len(body) + 1)
+            if op == 0 and at < len(body):
+                body[at] ^= 1 << rng.randrange(8)
+            elif op == 1 and at < len(body):
+                body[at] = rng.choice((0, 1, 16, 17, 64, 65, 0x7F, 0x80, 0xFF))
+            elif op == 2:
+                del body[at:]
+            elif op == 3:
+                body[at:at] = rng.randbytes(rng.randint(1, 9))
+            else:
+                body[at:at + 4] = rng.choice((nan, inf))
+        data = bytes(body)
+        try:
+            ref: object = wire._decode_body(wire.Kind.STATE, wire._Reader(data), "r1", "alpha", 1, 2)
+        except Rejected:
+            ref = None
+        fast = wire._state_fast(data, "r1", "alpha", 1, 2)
+        if fast is None:
+            fast_none += 1
+            assert ref is None, "the fast path refused a valid STATE"
+        else:
+            assert fast == ref
+            agreed += 1
+    # Both outcomes are exercised; the fast path never takes a body the reference refuses.
+    assert agreed > 1_000 and fast_none > 1_000
+    for m in states:
+        assert approx_equal(wire._state_fast(wire._encode_body(m), m.sender, m.team, m.boot_id, m.seq), m)
