@@ -3,8 +3,9 @@
 ``messages`` are what rovers tell each other; ``wire`` turns them into datagrams of at most
 1,200 bytes and any bytes back into one message or one ``Rejected`` (``errors``), with the
 ``replay`` guard refusing any datagram seen before; ``gossip`` spreads them over UDP multicast
-(or a unicast peer list) and talks to the rover only through the ``GossipHost`` protocol, so
-it owns no state.
+(or a unicast peer list, ``peers``) and talks to the rover only through the ``GossipHost``
+protocol (``host``), so it owns no state. Its parts: ``settings``, ``stats``, ``sockets``,
+``peer_table`` and the ``receive`` pipeline.
 """
 
 from ..vocabulary import next_version

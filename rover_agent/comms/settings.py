@@ -1,0 +1,69 @@
+"""How one rover talks to the swarm (``GossipConfig``): group or unicast peers, rates, timeouts,
+and the check that refuses a configuration that must not run."""
+
+from __future__ import annotations
+
+import ipaddress
+from dataclasses import dataclass
+
+from .peer_table import Address
+from .peers import DEFAULT_INTERVAL_S, DEFAULT_TIMEOUT_S
+
+DEFAULT_GROUP = "239.255.42.99"
+DEFAULT_PORT = 47474
+
+
+@dataclass(frozen=True)
+class GossipConfig:
+    """How one rover talks to the swarm. ``interface`` is the IPv4 address of the interface
+    to send on and join the group on (127.0.0.1 for a swarm on one host); ``peers`` switches
+    from multicast to unicast to each listed address, a host name meaning every IPv4
+    address it resolves to, re-resolved every ``resolve_interval_s``."""
+
+    id: str
+    team: str
+    key: bytes | None = None
+    group: str = DEFAULT_GROUP
+    port: int = DEFAULT_PORT
+    interface: str = "0.0.0.0"
+    ttl: int = 1
+    loop: bool = True  # receive multicast sent from this host: several rovers per host
+    peers: tuple[Address, ...] = ()
+    bind_host: str = "0.0.0.0"  # unicast mode only
+    insecure: bool = False  # allow no key on a non-loopback network
+    state_rate_hz: float = 2.0
+    jitter: float = 0.2  # +- fraction of the state period
+    dropout_s: float = 60.0
+    rebroadcasts: int = 3
+    rebroadcast_interval_s: float = 0.3
+    resend_interval_s: float = 1.0  # at most this often per kind (and peer, when unicast)
+    sweep_interval_s: float = 0.5
+    resolve_interval_s: float = DEFAULT_INTERVAL_S
+    resolve_timeout_s: float = DEFAULT_TIMEOUT_S
+
+    def check(self) -> None:
+        """ValueError for a configuration that must not run (e.g. no key on a real network)."""
+        ip = ipaddress.IPv4Address(self.group)
+        if not self.peers and not ip.is_multicast:
+            raise ValueError(f"gossip group {self.group} is not an IPv4 multicast address")
+        if not 1 <= self.port <= 65535:
+            raise ValueError(f"gossip port {self.port} outside 1..65535")
+        if self.state_rate_hz <= 0 or self.dropout_s <= 0 or not 0 <= self.jitter < 1:
+            raise ValueError("state rate and dropout must be positive, jitter in [0, 1)")
+        if self.resolve_interval_s <= 0 or self.resolve_timeout_s <= 0:
+            raise ValueError("peer resolve interval and timeout must be positive")
+        if self.key is None and not self.insecure and not self.loopback_only:
+            raise ValueError("a swarm key is required on a non-loopback network (or run insecure)")
+
+    @property
+    def loopback_only(self) -> bool:
+        if self.peers:
+            return all(_is_loopback(h) for h, _ in self.peers) and _is_loopback(self.bind_host)
+        return _is_loopback(self.interface)
+
+
+def _is_loopback(host: str) -> bool:
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return host in ("localhost", "lo")

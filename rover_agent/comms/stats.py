@@ -1,0 +1,34 @@
+"""Gossip's counters (``GossipStats``): what came in and went out, and why each refusal."""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Any
+
+
+@dataclass
+class GossipStats:
+    """Counters for /metrics and tests. ``rejected`` is keyed by ``Reason`` value."""
+
+    packets_in: int = 0
+    packets_out: int = 0
+    bytes_in: int = 0
+    bytes_out: int = 0
+    own: int = 0  # our own datagrams looped back by the network
+    stale: int = 0  # authentic, but not newer than what is in force
+    send_errors: int = 0
+    host_errors: int = 0
+    accepted: Counter[str] = field(default_factory=Counter)
+    adopted: Counter[str] = field(default_factory=Counter)
+    rejected: Counter[str] = field(default_factory=Counter)
+    discovery: dict[str, Any] | None = None  # unicast peers by name: PeerResolver.snapshot()
+
+    def snapshot(self) -> dict[str, Any]:
+        extra = {} if self.discovery is None else {"discovery": self.discovery}
+        return {**extra,
+            "packets_in": self.packets_in, "packets_out": self.packets_out,
+            "bytes_in": self.bytes_in, "bytes_out": self.bytes_out, "own": self.own,
+            "stale": self.stale, "send_errors": self.send_errors, "host_errors": self.host_errors,
+            "accepted": dict(self.accepted), "adopted": dict(self.adopted), "rejected": dict(self.rejected),
+        }
