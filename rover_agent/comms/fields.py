@@ -1,0 +1,187 @@
+"""Field codecs of the wire format: bounds-checked reads and checked writes of integers,
+floats, names and versions.
+
+``_Reader`` is the reference: every failure is a ``Rejected`` with its reason. ``_name_at``
+and ``_version_at`` are its fast counterparts for what a swarm repeats datagram after
+datagram (team, sender, role and mode names, the versions in force): looked up by their
+bytes once they have been read and checked, returning None where the reference reader
+would refuse, so a caller falls back to it to learn why.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import struct
+from collections.abc import Sequence
+from typing import Final
+
+from ..vocabulary import MAX_NAME, Version
+from .errors import Reason, Rejected, WireError
+
+_NAME_RE: Final = re.compile(rb"[A-Za-z0-9][A-Za-z0-9._-]*\Z")
+_U8: Final = struct.Struct(">B")
+_U32: Final = struct.Struct(">I")
+_U64: Final = struct.Struct(">Q")
+_F32: Final = struct.Struct(">f")
+_F64: Final = struct.Struct(">d")
+_CACHE_LIMIT: Final = 4096  # names (and versions) remembered; cleared when full, never grown
+_names: dict[bytes, str] = {}  # a valid non-empty name's bytes -> the name
+_versions: dict[bytes, Version] = {}  # counter (8 bytes) + length-prefixed origin -> the valid Version
+
+
+def _name_at(buf: bytes, pos: int, limit: int) -> tuple[str | None, int]:
+    """The non-empty name of at most ``limit`` letters at ``pos`` (length byte first) and
+    the position after it; None when it is not one (the reference reader says why)."""
+    if pos >= len(buf):
+        return None, pos
+    end = pos + 1 + buf[pos]
+    if buf[pos] > limit or buf[pos] == 0 or end > len(buf):
+        return None, pos
+    raw = buf[pos + 1 : end]
+    name = _names.get(raw)
+    if name is None:
+        if not _NAME_RE.match(raw):
+            return None, pos
+        if len(_names) >= _CACHE_LIMIT:
+            _names.clear()
+        name = _names[raw] = raw.decode("ascii")
+    return name, end
+
+
+def _version_at(buf: bytes, pos: int) -> tuple[Version | None, int]:
+    """The Version at ``pos`` and the position after it, or None (as ``_name_at``)."""
+    if pos + 9 > len(buf):
+        return None, pos
+    end = pos + 9 + buf[pos + 8]
+    if end > len(buf):
+        return None, pos
+    raw = buf[pos:end]
+    v = _versions.get(raw)
+    if v is not None:
+        return v, end
+    if buf[pos + 8] > MAX_NAME:
+        return None, pos
+    origin = ""
+    if buf[pos + 8]:
+        name, _ = _name_at(buf, pos + 8, MAX_NAME)
+        if name is None:
+            return None, pos
+        origin = name
+    (counter,) = _U64.unpack_from(buf, pos)
+    if counter > 0 and not origin:
+        return None, pos
+    if len(_versions) >= _CACHE_LIMIT:
+        _versions.clear()
+    v = _versions[raw] = Version(counter, origin)
+    return v, end
+
+
+class _Writer:
+    __slots__ = ("parts",)
+
+    def __init__(self) -> None:
+        self.parts: list[bytes] = []
+
+    def u8(self, v: int) -> None:
+        self.parts.append(_U8.pack(v))
+
+    def u32(self, v: int) -> None:
+        self.parts.append(_U32.pack(v))
+
+    def u64(self, v: int) -> None:
+        self.parts.append(_U64.pack(v))
+
+    def f32(self, v: float) -> None:
+        self.parts.append(_F32.pack(_finite(v)))
+
+    def f64(self, v: float) -> None:
+        self.parts.append(_F64.pack(_finite(v)))
+
+    def f32s(self, vs: Sequence[float]) -> None:
+        vals = [_finite(float(v)) for v in vs]
+        self.parts.append(struct.pack(f">{len(vals)}f", *vals))
+
+    def name(self, s: str, limit: int = MAX_NAME, *, empty: bool = False) -> None:
+        raw = s.encode("ascii")
+        if len(raw) > limit or (raw and not _NAME_RE.match(raw)) or (not raw and not empty):
+            raise WireError(f"{s!r}: names are 1-{limit} letters, digits, '.', '_' or '-'")
+        self.parts.append(_U8.pack(len(raw)) + raw)
+
+    def version(self, v: Version) -> None:
+        self.u64(v.counter)
+        self.name(v.origin, empty=True)
+
+    def getvalue(self) -> bytes:
+        return b"".join(self.parts)
+
+
+def _finite(v: float) -> float:
+    if not math.isfinite(v):
+        raise WireError(f"non-finite value {v!r}")
+    return v
+
+
+class _Reader:
+    """Bounds-checked reads; every failure is a ``Rejected`` with the right reason."""
+
+    __slots__ = ("buf", "pos")
+
+    def __init__(self, buf: bytes, pos: int = 0) -> None:
+        self.buf = buf
+        self.pos = pos
+
+    def take(self, n: int) -> bytes:
+        end = self.pos + n
+        if end > len(self.buf):
+            raise Rejected(Reason.TRUNCATED, f"need {n} bytes at {self.pos}")
+        out = self.buf[self.pos : end]
+        self.pos = end
+        return out
+
+    def u8(self) -> int:
+        return self.take(1)[0]
+
+    def u32(self) -> int:
+        return int(_U32.unpack(self.take(4))[0])
+
+    def u64(self) -> int:
+        return int(_U64.unpack(self.take(8))[0])
+
+    def f32(self, lo: float = -math.inf, hi: float = math.inf) -> float:
+        return _bounded(_F32.unpack(self.take(4))[0], lo, hi)
+
+    def f64(self, lo: float = -math.inf, hi: float = math.inf) -> float:
+        return _bounded(_F64.unpack(self.take(8))[0], lo, hi)
+
+    def f32s(self, n: int) -> tuple[float, ...]:
+        vals: tuple[float, ...] = struct.unpack(f">{n}f", self.take(4 * n))
+        if not all(map(math.isfinite, vals)):
+            raise Rejected(Reason.BAD_FIELD, "non-finite coefficient")
+        return vals
+
+    def name(self, limit: int = MAX_NAME, *, empty: bool = False) -> str:
+        n = self.u8()
+        if n > limit or (n == 0 and not empty):
+            raise Rejected(Reason.BAD_FIELD, f"name length {n}")
+        raw = self.take(n)
+        if raw and not _NAME_RE.match(raw):
+            raise Rejected(Reason.BAD_FIELD, "name charset")
+        return raw.decode("ascii")
+
+    def version(self) -> Version:
+        counter = self.u64()
+        origin = self.name(empty=True)
+        if counter > 0 and not origin:
+            raise Rejected(Reason.BAD_FIELD, "version without origin")
+        return Version(counter, origin)
+
+    def done(self) -> None:
+        if self.pos != len(self.buf):
+            raise Rejected(Reason.TRAILING, f"{len(self.buf) - self.pos} bytes after the message")
+
+
+def _bounded(v: float, lo: float, hi: float) -> float:
+    if not (math.isfinite(v) and lo <= v <= hi):
+        raise Rejected(Reason.BAD_FIELD, f"value {v!r} outside [{lo}, {hi}]")
+    return float(v)
