@@ -26,12 +26,10 @@ import ipaddress
 import json
 import os
 import re
-import tomllib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, Literal
 
-import yaml
 from pydantic import BaseModel, ConfigDict, SecretStr, ValidationError, ValidationInfo, field_validator, model_validator
 from pydantic import Field as PydanticField
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
@@ -478,6 +476,12 @@ def read_config_file(path: Path) -> dict[str, Any]:
         raw = path.read_bytes()
     except OSError as exc:
         raise ConfigError(f"config: cannot read {path}: {exc.strerror or exc}") from None
+    # The parsers are imported here, for the one file read: a daemon configured by flags and
+    # environment (a pod) does not carry them.
+    import tomllib
+
+    import yaml
+
     try:
         if suffix == ".toml":
             data: Any = tomllib.loads(raw.decode("utf-8"))

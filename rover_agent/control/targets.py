@@ -12,6 +12,7 @@ and renormalised without leaving coefficient space.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
@@ -229,7 +230,14 @@ class Marker:
             raise ValueError(f"marker weight must be a positive number, got {self.weight}")
 
 
-_GAUSS_NODES, _GAUSS_WEIGHTS = np.polynomial.legendre.leggauss(256)
+@functools.cache
+def _gauss_legendre() -> tuple[FloatArray, FloatArray]:
+    """256 Gauss-Legendre nodes and weights on [-1, 1], made at the first marker: numpy's
+    polynomial package is not loaded by a daemon that never sees one."""
+    from numpy.polynomial.legendre import leggauss
+
+    nodes, weights = leggauss(256)
+    return nodes, weights
 
 
 def gaussian_coefficients(centres: ArrayLike, basis: Basis) -> FloatArray:
@@ -242,9 +250,10 @@ def gaussian_coefficients(centres: ArrayLike, basis: Basis) -> FloatArray:
     c = np.atleast_2d(np.asarray(centres, dtype=np.float64))
     sigma2 = MARKER_VARIANCE_UNIT * max(basis.lengths) ** 2
     axes = []
+    nodes, weights = _gauss_legendre()
     for i, L in enumerate(basis.lengths):
-        s = 0.5 * L * (_GAUSS_NODES + 1.0)  # nodes on [0, L]
-        w = 0.5 * L * _GAUSS_WEIGHTS
+        s = 0.5 * L * (nodes + 1.0)  # nodes on [0, L]
+        w = 0.5 * L * weights
         g = np.exp(-((s[None, :] - c[:, i, None]) ** 2) / (2.0 * sigma2))  # (M, n)
         axes.append((g * w) @ np.cos(s[:, None] * basis.omega[i]))  # (M, K)
     return axes[0][:, :, None] * axes[1][:, None, :] * basis.inv_h
