@@ -77,6 +77,7 @@ class Gossip(Receiving):
         # Our own address as the peers see it, learnt from our own datagrams coming back (a
         # name for every pod includes this one): never sent to again.
         self._self_addresses: set[Address] = set()
+        self._digests: dict[str, tuple[Any, int]] = {}  # "markers"/"detections" -> (the host's tuple, its digest)
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -179,13 +180,26 @@ class Gossip(Receiving):
                 log.error("resolving gossip peers failed: %r", exc)
             await asyncio.sleep(r.next_delay())
 
+    # A set's fingerprint is wanted for every teammate STATE heard; a host that hands back the
+    # same (immutable) tuple while nothing changed has it computed once.
+
     def _markers_digest(self, markers: Sequence[MarkerMsg] | None = None) -> int:
         ms = self.host.current_markers() if markers is None else markers
-        return set_digest((m.id, m.version) for m in ms)
+        if isinstance(ms, tuple) and ms is self._digests.get("markers", (None,))[0]:
+            return self._digests["markers"][1]
+        digest = set_digest((m.id, m.version) for m in ms)
+        if isinstance(ms, tuple):
+            self._digests["markers"] = (ms, digest)
+        return digest
 
     def _detections_digest(self, detections: Sequence[DetectionMsg] | None = None) -> int:
         ds = self.host.current_detections() if detections is None else detections
-        return set_digest((f"{d.detector}/{d.tag_id}", d.version) for d in ds)
+        if isinstance(ds, tuple) and ds is self._digests.get("detections", (None,))[0]:
+            return self._digests["detections"][1]
+        digest = set_digest((f"{d.detector}/{d.tag_id}", d.version) for d in ds)
+        if isinstance(ds, tuple):
+            self._digests["detections"] = (ds, digest)
+        return digest
 
     def send_state(self) -> bool:
         try:

@@ -32,6 +32,7 @@ class DetectionBook:
         self.config = config
         self.field = field
         self._ledger = ledger
+        self._msgs: tuple[tuple[DetectionRecord, ...], tuple[DetectionMsg, ...]] = ((), ())
 
     def _find(self, detector: str, tag_id: int) -> DetectionRecord | None:
         return next((d for d in self._ledger.state.detections if (d.detector, d.tag_id) == (detector, tag_id)), None)
@@ -94,5 +95,10 @@ class DetectionBook:
                             kind=d.kind, x=d.x, y=d.y, lat=d.lat, lon=d.lon, detector=d.detector,
                             marker_kind=d.marker_kind)  # type: ignore[arg-type]  # checked: ee, dd or None
 
-    def msgs(self) -> list[DetectionMsg]:
-        return [self.msg(d) for d in self._ledger.state.detections]
+    def msgs(self) -> tuple[DetectionMsg, ...]:
+        """Every detection as the swarm carries it, built once per detection set (as
+        ``TargetBook.marker_msgs``)."""
+        detections = self._ledger.state.detections
+        if self._msgs[0] is not detections:
+            self._msgs = (detections, tuple(self.msg(d) for d in detections))
+        return self._msgs[1]

@@ -62,6 +62,7 @@ class TargetBook:
         self.basis = basis
         self._ledger = ledger
         self._peers = peers
+        self._marker_msgs: tuple[tuple[MarkerRecord, ...], tuple[MarkerMsg, ...]] = ((), ())
         self._control = control
         self._target_phik: FloatArray | None = None  # the drawing's (or grid's) own phi_k
         self._msg: TargetMsg | None = None
@@ -324,5 +325,10 @@ class TargetBook:
                          action=MarkerAction.REMOVE if m.removed else MarkerAction.ADD,
                          id=m.id, kind=m.kind, x=m.x, y=m.y, weight=m.weight)
 
-    def marker_msgs(self) -> list[MarkerMsg]:
-        return [self.marker_msg(m) for m in self._ledger.state.markers]
+    def marker_msgs(self) -> tuple[MarkerMsg, ...]:
+        """Every marker as the swarm carries it, built once per marker set: gossip asks on
+        every teammate STATE it hears, to compare the set's fingerprint."""
+        markers = self._ledger.state.markers
+        if self._marker_msgs[0] is not markers:
+            self._marker_msgs = (markers, tuple(self.marker_msg(m) for m in markers))
+        return self._marker_msgs[1]
