@@ -52,8 +52,8 @@ LABELS = {"app.kubernetes.io/name": "rover-agent", "app.kubernetes.io/component"
 # 10 Hz used 0.060 of a core with its neighbours close (0.043-0.050 once the swarm spread
 # out), 0.064 with the MAVLink driver: a base, plus what each peer's heartbeat costs it (2 a
 # second, about 0.3 millicores), which is why the request is sized for the swarm. Memory:
-# 100 MB resident (110 MB with the MAVLink driver); the vehicle simulator 0.031 of a core
-# and 48 MB.
+# 100 MB resident then (110 MB with the MAVLink driver), 79 MB since (embedded, 16 rovers:
+# 0.041-0.053 of a core each, under the request); the vehicle simulator 0.031 of a core and 48 MB.
 ROVER_BASE_MILLICORES = {"sidecar": 65.0, "embedded": 60.0}
 ROVER_PER_PEER_MILLICORES = 0.3
 ROVER_MEMORY = {"requests": "128Mi", "limits": "256Mi"}
