@@ -10,6 +10,7 @@ import pytest
 from rover_agent.comms.gossip import Gossip, GossipConfig, PeerTable
 from rover_agent.comms.testing import MemoryHost
 from rover_agent.comms.wire import (
+    Codec,
     CommandAction,
     CommandMsg,
     DetectionMsg,
@@ -267,3 +268,27 @@ async def test_marker_sets_converge_on_the_union_even_with_a_newer_item_on_each_
     await until(lambda: set(ha.markers) == set(hb.markers) == {"old", "new"} and ("b1", 7) in ha.detections, 2.0)
     await until(lambda: a.peers.get("b1") is not None
                 and a.peers.get("b1").state.markers_digest == a._markers_digest(), 1.0)  # type: ignore[union-attr]
+
+
+@pytest.mark.asyncio
+async def test_datagrams_queued_while_the_loop_was_busy_are_all_read_and_each_judged(net: Net) -> None:
+    """The endpoint reads what queued at one wakeup (up to its batch), not one datagram per
+    turn of the loop; each one is still opened, replay-checked and counted on its own."""
+    g, _ = await net.make("rx", state_rate_hz=0.5)
+    codec = Codec(KEY)
+    boot = 42
+    states = [codec.encode(StateMsg(sender=f"p{i % 5}", team="a", boot_id=boot + i % 5, seq=1 + i // 5)) for i in range(100)]
+    burst = [*states, states[0], b"not a datagram"]  # 100 fresh, one replay, one garbage
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    tx.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton("127.0.0.1"))
+    n0, own0 = g.stats.packets_in, g.stats.own
+    try:
+        for data in burst:  # the loop does not run meanwhile: everything queues on the socket
+            tx.sendto(data, (net.group, net.port))
+    finally:
+        tx.close()
+    await until(lambda: g.stats.packets_in - n0 - (g.stats.own - own0) >= len(burst), 5.0, "every datagram read")
+    assert g.stats.accepted["StateMsg"] == 100
+    assert g.stats.rejected["replay"] == 1 and g.stats.rejected["bad_magic"] == 1
+    assert {p.id for p in g.peers} == {f"p{i}" for i in range(5)}
+    assert all(p.state.seq == 20 for p in g.peers)
