@@ -20,24 +20,24 @@ CRC only catches corruption; it proves nothing about who sent it.
 length is checked before it is used, every float must be finite, every name must be short
 ASCII from a fixed alphabet, and ``struct``/``UnicodeDecodeError``/``ValueError`` are caught
 at the boundary, so a transport only ever has to catch one exception type.
+
+This module is the packet (header, seal or checksum, the ``Codec``); the bodies of each kind
+are in ``bodies``, their integers, floats and names in ``fields``.
 """
 
 from __future__ import annotations
 
-import math
 import os
-import re
 import struct
 import zlib
-from collections.abc import Iterable, Sequence
-from typing import Any, Final
+from collections.abc import Iterable
+from typing import Final
 
 from cryptography.exceptions import InvalidTag
 from cryptography.hazmat.primitives.ciphers.aead import ChaCha20Poly1305
 
 from ..vocabulary import (
     MAX_DATAGRAM,
-    MAX_DETECTION_KIND,
     MAX_K,
     MAX_MARKER_ID,
     MAX_NAME,
@@ -47,7 +47,9 @@ from ..vocabulary import (
     MarkerKind,
     Version,
 )
+from .bodies import _decode_body, _encode_body, _state_fast
 from .errors import Reason, Rejected, WireError
+from .fields import _U32, _name_at, _Reader, _Writer
 from .messages import (
     AnyMessage,
     CommandAction,
@@ -78,368 +80,7 @@ NONCE_BYTES: Final = 12
 TAG_BYTES: Final = 16
 CRC_BYTES: Final = 4
 FLAG_SEALED: Final = 0x01
-
-_NAME_RE: Final = re.compile(rb"[A-Za-z0-9][A-Za-z0-9._-]*\Z")
 _FIXED_HEADER: Final = struct.Struct(">2sBBBQQ")  # magic, version, flags, kind, boot_id, seq
-_U8: Final = struct.Struct(">B")
-_U32: Final = struct.Struct(">I")
-_U64: Final = struct.Struct(">Q")
-_F32: Final = struct.Struct(">f")
-_F64: Final = struct.Struct(">d")
-
-
-_MARKER_KINDS: Final[dict[str, int]] = {"ee": 1, "dd": 2}
-_MARKER_NAMES: Final[dict[int, MarkerKind]] = {1: "ee", 2: "dd"}
-
-
-# ----------------------------------------------------------------------------- field codecs
-
-
-class _Writer:
-    __slots__ = ("parts",)
-
-    def __init__(self) -> None:
-        self.parts: list[bytes] = []
-
-    def u8(self, v: int) -> None:
-        self.parts.append(_U8.pack(v))
-
-    def u32(self, v: int) -> None:
-        self.parts.append(_U32.pack(v))
-
-    def u64(self, v: int) -> None:
-        self.parts.append(_U64.pack(v))
-
-    def f32(self, v: float) -> None:
-        self.parts.append(_F32.pack(_finite(v)))
-
-    def f64(self, v: float) -> None:
-        self.parts.append(_F64.pack(_finite(v)))
-
-    def f32s(self, vs: Sequence[float]) -> None:
-        vals = [_finite(float(v)) for v in vs]
-        self.parts.append(struct.pack(f">{len(vals)}f", *vals))
-
-    def name(self, s: str, limit: int = MAX_NAME, *, empty: bool = False) -> None:
-        raw = s.encode("ascii")
-        if len(raw) > limit or (raw and not _NAME_RE.match(raw)) or (not raw and not empty):
-            raise WireError(f"{s!r}: names are 1-{limit} letters, digits, '.', '_' or '-'")
-        self.parts.append(_U8.pack(len(raw)) + raw)
-
-    def version(self, v: Version) -> None:
-        self.u64(v.counter)
-        self.name(v.origin, empty=True)
-
-    def getvalue(self) -> bytes:
-        return b"".join(self.parts)
-
-
-def _finite(v: float) -> float:
-    if not math.isfinite(v):
-        raise WireError(f"non-finite value {v!r}")
-    return v
-
-
-class _Reader:
-    """Bounds-checked reads; every failure is a ``Rejected`` with the right reason."""
-
-    __slots__ = ("buf", "pos")
-
-    def __init__(self, buf: bytes, pos: int = 0) -> None:
-        self.buf = buf
-        self.pos = pos
-
-    def take(self, n: int) -> bytes:
-        end = self.pos + n
-        if end > len(self.buf):
-            raise Rejected(Reason.TRUNCATED, f"need {n} bytes at {self.pos}")
-        out = self.buf[self.pos : end]
-        self.pos = end
-        return out
-
-    def u8(self) -> int:
-        return self.take(1)[0]
-
-    def u32(self) -> int:
-        return int(_U32.unpack(self.take(4))[0])
-
-    def u64(self) -> int:
-        return int(_U64.unpack(self.take(8))[0])
-
-    def f32(self, lo: float = -math.inf, hi: float = math.inf) -> float:
-        return _bounded(_F32.unpack(self.take(4))[0], lo, hi)
-
-    def f64(self, lo: float = -math.inf, hi: float = math.inf) -> float:
-        return _bounded(_F64.unpack(self.take(8))[0], lo, hi)
-
-    def f32s(self, n: int) -> tuple[float, ...]:
-        vals: tuple[float, ...] = struct.unpack(f">{n}f", self.take(4 * n))
-        if not all(map(math.isfinite, vals)):
-            raise Rejected(Reason.BAD_FIELD, "non-finite coefficient")
-        return vals
-
-    def name(self, limit: int = MAX_NAME, *, empty: bool = False) -> str:
-        n = self.u8()
-        if n > limit or (n == 0 and not empty):
-            raise Rejected(Reason.BAD_FIELD, f"name length {n}")
-        raw = self.take(n)
-        if raw and not _NAME_RE.match(raw):
-            raise Rejected(Reason.BAD_FIELD, "name charset")
-        return raw.decode("ascii")
-
-    def version(self) -> Version:
-        counter = self.u64()
-        origin = self.name(empty=True)
-        if counter > 0 and not origin:
-            raise Rejected(Reason.BAD_FIELD, "version without origin")
-        return Version(counter, origin)
-
-    def done(self) -> None:
-        if self.pos != len(self.buf):
-            raise Rejected(Reason.TRAILING, f"{len(self.buf) - self.pos} bytes after the message")
-
-
-def _bounded(v: float, lo: float, hi: float) -> float:
-    if not (math.isfinite(v) and lo <= v <= hi):
-        raise Rejected(Reason.BAD_FIELD, f"value {v!r} outside [{lo}, {hi}]")
-    return float(v)
-
-
-def _too_large(coefficients: tuple[float, ...]) -> bool:
-    """Whether any coefficient exceeds ``_COEF_LIMIT`` in magnitude (they are finite here).
-
-    max and min run in C; a generator over the 100 coefficients of every STATE heard was a
-    fifth of the decoding time."""
-    return bool(coefficients) and (max(coefficients) > _COEF_LIMIT or min(coefficients) < -_COEF_LIMIT)
-
-
-def _marker_kind(code: int) -> MarkerKind:
-    try:
-        return _MARKER_NAMES[code]
-    except KeyError:
-        raise Rejected(Reason.BAD_FIELD, f"marker kind {code}") from None
-
-
-def _marker_code(kind: str) -> int:
-    try:
-        return _MARKER_KINDS[kind]
-    except KeyError:
-        raise WireError(f"marker kind must be 'ee' or 'dd', got {kind!r}") from None
-
-
-def _check_k(K: int, n: int) -> None:
-    if not 0 <= K <= MAX_K or n != K * K:
-        raise WireError(f"need K in 0..{MAX_K} and K*K coefficients, got K={K} with {n}")
-
-
-# Physical plausibility bounds: generous, but they keep garbage out of the control math.
-_COORD: Final = 1.0e7  # metres
-_SPEED: Final = 1.0e3  # m/s
-_COEF_LIMIT: Final = 1.0e6
-
-
-# ----------------------------------------------------------------------------- bodies
-
-
-def _encode_body(msg: AnyMessage) -> bytes:
-    w = _Writer()
-    if isinstance(msg, StateMsg):
-        _check_k(msg.K, len(msg.ck))
-        w.name(msg.role, MAX_SHORT)
-        w.f64(msg.send_time)
-        for v in (msg.x, msg.y):
-            w.f32(v)
-        w.f64(msg.lat)
-        w.f64(msg.lon)
-        for v in (msg.vx, msg.vy, msg.battery):
-            w.f32(v)
-        w.name(msg.mode, MAX_SHORT)
-        w.version(msg.target_version)
-        w.version(msg.command_version)
-        w.u32(msg.markers_digest)
-        w.u32(msg.detections_digest)
-        w.f32(msg.coverage_s)
-        w.u8(msg.K)
-        w.f32s(msg.ck)
-        w.version(msg.obstacles_version)
-    elif isinstance(msg, TargetMsg):
-        if msg.cleared and msg.phik:
-            raise WireError("a cleared target carries no coefficients")
-        if not 1 <= msg.K <= MAX_K:
-            raise WireError(f"target K must be in 1..{MAX_K}, got {msg.K}")
-        n = 0 if msg.cleared else msg.K * msg.K
-        _check_k(msg.K, len(msg.phik) if not msg.cleared else msg.K * msg.K)
-        if len(msg.markers) > 255:
-            raise WireError("at most 255 markers per target")
-        w.version(msg.version)
-        w.u8(1 if msg.cleared else 0)
-        w.u8(msg.K)
-        w.f32(msg.lengths[0])
-        w.f32(msg.lengths[1])
-        if n:
-            w.f32s(msg.phik)
-        w.u8(len(msg.markers))
-        for m in msg.markers:
-            w.name(m.id, MAX_MARKER_ID)
-            w.u8(_marker_code(m.kind))
-            w.f32(m.x)
-            w.f32(m.y)
-            w.f32(m.weight)
-    elif isinstance(msg, MarkerMsg):
-        w.version(msg.version)
-        w.u8(int(MarkerAction(msg.action)))
-        w.name(msg.id, MAX_MARKER_ID)
-        w.u8(_marker_code(msg.kind))
-        w.f32(msg.x)
-        w.f32(msg.y)
-        w.f32(msg.weight)
-    elif isinstance(msg, DetectionMsg):
-        if not 0 <= msg.tag_id < 2**32:
-            raise WireError(f"tag id {msg.tag_id} outside u32")
-        w.version(msg.version)
-        w.u32(msg.tag_id)
-        w.u8(0 if msg.marker_kind is None else _marker_code(msg.marker_kind))
-        w.name(msg.kind, MAX_DETECTION_KIND)
-        w.f32(msg.x)
-        w.f32(msg.y)
-        w.f64(msg.lat)
-        w.f64(msg.lon)
-        w.name(msg.detector or msg.sender)
-    elif isinstance(msg, CommandMsg):
-        w.version(msg.version)
-        w.u8(int(CommandAction(msg.action)))
-    elif isinstance(msg, ObstaclesMsg):
-        if msg.version.counter == 0:
-            raise WireError("an obstacle set needs a version > 0")
-        if len(msg.polygons) > 255:
-            raise WireError("at most 255 obstacles per set")
-        w.version(msg.version)
-        w.f32(msg.lengths[0])
-        w.f32(msg.lengths[1])
-        w.u8(len(msg.polygons))
-        for poly in msg.polygons:
-            if not 3 <= len(poly.points) <= MAX_OBSTACLE_VERTICES:
-                raise WireError(f"obstacle {poly.id!r}: 3-{MAX_OBSTACLE_VERTICES} vertices, got {len(poly.points)}")
-            w.name(poly.id, MAX_OBSTACLE_ID)
-            w.u8(len(poly.points))
-            w.f32s([c for p in poly.points for c in (p[0], p[1])])
-    else:
-        raise WireError(f"not a wire message: {type(msg).__name__}")
-    return w.getvalue()
-
-
-def _decode_body(kind: Kind, r: _Reader, sender: str, team: str, boot_id: int, seq: int) -> AnyMessage:
-    common: dict[str, Any] = {"sender": sender, "team": team, "boot_id": boot_id, "seq": seq}
-    if kind is Kind.STATE:
-        role = r.name(MAX_SHORT)
-        send_time = r.f64()
-        x, y = r.f32(-_COORD, _COORD), r.f32(-_COORD, _COORD)
-        lat, lon = r.f64(-90.0, 90.0), r.f64(-180.0, 180.0)
-        vx, vy = r.f32(-_SPEED, _SPEED), r.f32(-_SPEED, _SPEED)
-        battery = r.f32(-1.0, 1.0)
-        mode = r.name(MAX_SHORT)
-        tv, cv = r.version(), r.version()
-        md, dd = r.u32(), r.u32()
-        coverage_s = r.f32(0.0, math.inf)
-        K = r.u8()
-        if K > MAX_K:
-            raise Rejected(Reason.BAD_FIELD, f"K={K}")
-        ck = r.f32s(K * K)
-        if _too_large(ck):
-            raise Rejected(Reason.BAD_FIELD, "coefficient magnitude")
-        ov = r.version()
-        r.done()
-        return StateMsg(
-            **common, role=role, send_time=send_time, x=x, y=y, lat=lat, lon=lon, vx=vx, vy=vy,
-            battery=battery, mode=mode, target_version=tv, command_version=cv, markers_digest=md,
-            detections_digest=dd,
-            coverage_s=coverage_s, K=K, ck=ck, obstacles_version=ov,
-        )
-    if kind is Kind.TARGET:
-        version = r.version()
-        if version.counter == 0:
-            raise Rejected(Reason.BAD_FIELD, "target version 0")
-        flags = r.u8()
-        if flags > 1:
-            raise Rejected(Reason.BAD_FIELD, f"target flags {flags}")
-        cleared = bool(flags)
-        K = r.u8()
-        if not 1 <= K <= MAX_K:
-            raise Rejected(Reason.BAD_FIELD, f"K={K}")
-        lengths = (r.f32(1e-3, _COORD), r.f32(1e-3, _COORD))
-        phik = () if cleared else r.f32s(K * K)
-        if _too_large(phik):
-            raise Rejected(Reason.BAD_FIELD, "coefficient magnitude")
-        markers = []
-        for _ in range(r.u8()):
-            mid = r.name(MAX_MARKER_ID)
-            mk = _marker_kind(r.u8())
-            markers.append(MarkerInfo(id=mid, kind=mk, x=r.f32(-_COORD, _COORD), y=r.f32(-_COORD, _COORD),
-                                      weight=r.f32(0.0, _COEF_LIMIT)))
-        r.done()
-        return TargetMsg(**common, version=version, K=K, lengths=lengths, phik=phik, markers=tuple(markers),
-                         cleared=cleared)
-    if kind is Kind.MARKER:
-        version = r.version()
-        if version.counter == 0:
-            raise Rejected(Reason.BAD_FIELD, "marker version 0")
-        code = r.u8()
-        if code not in (1, 2):
-            raise Rejected(Reason.BAD_FIELD, f"marker action {code}")
-        mid = r.name(MAX_MARKER_ID)
-        mk = _marker_kind(r.u8())
-        x, y = r.f32(-_COORD, _COORD), r.f32(-_COORD, _COORD)
-        weight = r.f32(0.0, _COEF_LIMIT)
-        r.done()
-        return MarkerMsg(**common, version=version, action=MarkerAction(code), id=mid, kind=mk, x=x, y=y, weight=weight)
-    if kind is Kind.DETECTION:
-        version = r.version()
-        if version.counter == 0:
-            raise Rejected(Reason.BAD_FIELD, "detection version 0")
-        tag = r.u32()
-        code = r.u8()
-        marker = None if code == 0 else _marker_kind(code)
-        what = r.name(MAX_DETECTION_KIND)
-        x, y = r.f32(-_COORD, _COORD), r.f32(-_COORD, _COORD)
-        lat, lon = r.f64(-90.0, 90.0), r.f64(-180.0, 180.0)
-        detector = r.name()
-        r.done()
-        return DetectionMsg(**common, version=version, tag_id=tag, kind=what, x=x, y=y, lat=lat, lon=lon,
-                            detector=detector, marker_kind=marker)
-    if kind is Kind.COMMAND:
-        version = r.version()
-        if version.counter == 0:
-            raise Rejected(Reason.BAD_FIELD, "command version 0")
-        code = r.u8()
-        if code not in (1, 2, 3):
-            raise Rejected(Reason.BAD_FIELD, f"command action {code}")
-        r.done()
-        return CommandMsg(**common, version=version, action=CommandAction(code))
-    if kind is Kind.OBSTACLES:
-        version = r.version()
-        if version.counter == 0:
-            raise Rejected(Reason.BAD_FIELD, "obstacle set version 0")
-        lengths = (r.f32(1e-3, _COORD), r.f32(1e-3, _COORD))
-        polygons = []
-        ids: set[str] = set()
-        for _ in range(r.u8()):
-            pid = r.name(MAX_OBSTACLE_ID)
-            if pid in ids:
-                raise Rejected(Reason.BAD_FIELD, f"obstacle id {pid!r} twice")
-            ids.add(pid)
-            n = r.u8()
-            if not 3 <= n <= MAX_OBSTACLE_VERTICES:
-                raise Rejected(Reason.BAD_FIELD, f"obstacle with {n} vertices")
-            flat = r.f32s(2 * n)
-            if any(abs(c) > _COORD for c in flat):
-                raise Rejected(Reason.BAD_FIELD, "obstacle coordinate")
-            polygons.append(ObstaclePolygon(id=pid, points=tuple(zip(flat[0::2], flat[1::2]))))
-        r.done()
-        return ObstaclesMsg(**common, version=version, lengths=lengths, polygons=tuple(polygons))
-    raise Rejected(Reason.BAD_KIND, str(kind))  # pragma: no cover - Kind() already refused
-
-
-# ----------------------------------------------------------------------------- packets
 
 
 def _header(msg: Message, flags: int) -> bytes:
@@ -504,7 +145,7 @@ class Codec:
         ``team``, when given, refuses messages of any other team (``wrong_team``).
         """
         try:
-            return self._decode(bytes(data), team)
+            return self._decode(data if type(data) is bytes else bytes(data), team)
         except Rejected:
             raise
         except (struct.error, UnicodeDecodeError, ValueError, TypeError, IndexError, OverflowError) as exc:
@@ -530,10 +171,13 @@ class Codec:
             kind = Kind(kind_code)
         except ValueError:
             raise Rejected(Reason.BAD_KIND, f"kind {kind_code}") from None
-        r = _Reader(data, _FIXED_HEADER.size)
-        msg_team = r.name()
-        sender = r.name()
-        head_end = r.pos
+        msg_team, head_end = _name_at(data, _FIXED_HEADER.size, MAX_NAME)
+        sender, head_end = (None, head_end) if msg_team is None else _name_at(data, head_end, MAX_NAME)
+        if msg_team is None or sender is None:  # the reference reader names the fault
+            r = _Reader(data, _FIXED_HEADER.size)
+            msg_team = r.name()
+            sender = r.name()
+            head_end = r.pos
         sealed = bool(flags & FLAG_SEALED)
         if self._cipher is not None:
             if not sealed:
@@ -557,6 +201,10 @@ class Codec:
         # Team is checked after authentication so a forger cannot even probe team names.
         if team is not None and msg_team != team:
             raise Rejected(Reason.WRONG_TEAM, msg_team)
+        if kind is Kind.STATE:
+            state = _state_fast(body, sender, msg_team, boot_id, seq)
+            if state is not None:
+                return state
         return _decode_body(kind, _Reader(body), sender, msg_team, boot_id, seq)
 
 
