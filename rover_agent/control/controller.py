@@ -31,6 +31,15 @@ Each tick, for every agent j (independently: the law needs only what the team sh
 5. Control: u_h = -R^-1 h(x_h)^T rho_h, saturated to the vehicle's limits. R is set per tick
    so the strongest control over the horizon is exactly the top speed: the law is then the
    same whatever the field size, the elapsed time or the metric's scale.
+   Single integrator: the new plan is a partial step from the warm start towards that control,
+       u' = sat(u + a (sat(-rho) - u)),   a = ``plan_step``,
+   with sat the same top-speed scaling. Each tick is one iteration of the plan's optimisation,
+   and the full step (a = 1) overshoots: the rollout of plan A favours plan B and B's favours
+   A, so the command reversed at nearly every tick (measured on the coverage suite's ring: the
+   median angle between consecutive commands beyond 90 degrees for 5 agents and near 180
+   for 25, whose net progress fell to a few per cent of the top speed). A plan the law keeps
+   is kept by the partial step too, so the law's fixed points do not change; only the
+   two-tick cycle goes.
 
 6. Fold (reflecting walls): an agent whose first control would carry it out of the box within
    one control period turns that axis of its whole plan over. By the symmetry of step 3 the
@@ -73,6 +82,7 @@ class ControllerConfig:
     walls: Walls | None = None  # None: "reflect" for the single integrator, "barrier" for the unicycle
     barrier_margin: float = 0.04  # fraction of the shorter side where the barrier acts ("barrier" only)
     barrier_weight: float = 3.0  # barrier gradient at the wall, in units of the ergodic one
+    plan_step: float = 0.2  # share of the way from the warm start to the new plan per tick (single integrator)
 
     def __post_init__(self) -> None:
         if not (self.dt > 0 and np.isfinite(self.dt)):
@@ -95,6 +105,8 @@ class ControllerConfig:
             raise ValueError(f"barrier_margin must lie in (0, 0.5), got {self.barrier_margin}")
         if not self.barrier_weight >= 0:
             raise ValueError(f"barrier_weight must be >= 0, got {self.barrier_weight}")
+        if not 0 < self.plan_step <= 1:
+            raise ValueError(f"plan_step must lie in (0, 1], got {self.plan_step}")
 
     @property
     def horizon_s(self) -> float:
@@ -218,6 +230,8 @@ class ErgodicController:
         rho_p = np.cumsum(g[:, ::-1], axis=1)[:, ::-1]  # (N, H, 2)
         if cfg.dynamics == "single_integrator":
             new_plan = self._saturate_velocity(-rho_p)
+            if cfg.plan_step < 1.0:  # a partial step from the warm start (docstring, step 5)
+                new_plan = self._saturate_velocity(u + cfg.plan_step * (new_plan - u))
             return self.fold(x0, new_plan) if self._reflect else new_plan
         assert theta is not None  # the unicycle rollout always has headings
         return self._unicycle_controls(u, theta, rho_p)

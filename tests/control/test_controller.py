@@ -134,6 +134,22 @@ def test_controller_is_deterministic() -> None:
     np.testing.assert_array_equal(a.states, b.states)
 
 
+def test_commands_do_not_reverse_from_tick_to_tick() -> None:
+    """Each tick takes a partial step of the plan's optimisation (``plan_step``): a team keeps
+    its heading from one tick to the next and makes way at about its top speed. With the full
+    step the commands of 5 agents here reversed at 64 % of the ticks and their progress over a
+    second was half the top speed: they shuffled in place."""
+    start = np.random.default_rng(3).uniform(40.0, 60.0, size=(5, 2))
+    run = run_coverage(CASE.basis, CONFIG, CASE.phik, start, 300.0)
+    v = np.diff(run.states, axis=0)[100:]  # (ticks, N, 2), after the first 10 s
+    speed = np.linalg.norm(v, axis=-1)
+    cos = (v[1:] * v[:-1]).sum(axis=-1) / np.maximum(speed[1:] * speed[:-1], 1e-12)
+    progress = np.linalg.norm(run.states[10::10] - run.states[:-10:10], axis=-1) / CONFIG.max_speed  # per second
+    print(f"reversals {np.mean(cos < 0):.3f}, median progress over 1 s {np.median(progress):.3f} of the top speed")
+    assert np.mean(cos < 0) < 0.05
+    assert np.median(progress) > 0.9
+
+
 def test_first_tick_heads_for_the_mass() -> None:
     """From the empty north-east, the first command points south-west toward the heavy mode."""
     ctrl = ErgodicController(CASE.basis, CONFIG)
@@ -213,7 +229,8 @@ def test_team_fusion_is_the_mean_of_fresh_members() -> None:
 
 @pytest.mark.parametrize(
     "kwargs, needle",
-    [(dict(dt=0.0), "dt"), (dict(horizon=0), "horizon"), (dict(max_speed=-1.0), "max_speed"), (dict(dynamics="boat"), "dynamics"), (dict(barrier_margin=0.7), "barrier_margin")],
+    [(dict(dt=0.0), "dt"), (dict(horizon=0), "horizon"), (dict(max_speed=-1.0), "max_speed"), (dict(dynamics="boat"), "dynamics"), (dict(barrier_margin=0.7), "barrier_margin"),
+     (dict(plan_step=0.0), "plan_step"), (dict(plan_step=1.5), "plan_step")],
 )
 def test_bad_controller_config_raises(kwargs: dict, needle: str) -> None:
     with pytest.raises(ValueError, match=needle):
