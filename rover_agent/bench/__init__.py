@@ -40,7 +40,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                           "--coverage-suite or --sim-speed.")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     micro = parser.add_argument_group("micro (the default): the control core in this process (rover_agent.bench.micro)")
-    micro.add_argument("--skip-coverage", action="store_true", help="timings only (skips about 90 s of coverage runs)")
+    micro.add_argument("--skip-coverage", action="store_true", help="timings only (skips about 3-4 min of coverage runs)")
     swarm = parser.add_argument_group("--swarm: N real daemons on this machine (rover_agent.bench.swarm)")
     swarm.add_argument("--swarm", type=int, metavar="N", help="instead: run N real daemons and measure the swarm")
     swarm.add_argument("--minutes", type=float, default=10.0, help="how long the --swarm run lasts (default 10)")

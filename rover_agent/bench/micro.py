@@ -15,7 +15,9 @@ and unless ``--skip-coverage``,
 ``coverage``: the bimodal coverage run of the test suite for 1 and 5 agents, its E at 2,000 s
 beside the mean E of as many i.i.d. draws from the target as the run has seconds x agents
 and ``E_smc``, the classic SMC feedback law's E on the same case (``control.smc``); both
-also from 8 start draws in all, with ``E_over_iid_median`` and ``E_smc_over_iid_median``.
+also from 32 start draws in all, with ``E_over_iid_median`` and ``E_smc_over_iid_median``
+(fewer are a lottery: the same 8 starts gave a 5-agent median of 0.39 or 0.57 in two runs
+that differed only in float32 rounding).
 """
 
 from __future__ import annotations
@@ -149,7 +151,7 @@ def measure(skip_coverage: bool = False) -> dict[str, object]:
     return out
 
 
-def coverage_figures(duration_s: float = 2000.0, starts: int = 8) -> dict[str, object]:
+def coverage_figures(duration_s: float = 2000.0, starts: int = 32) -> dict[str, object]:
     """E at the end of the bimodal run next to i.i.d. sampling at 1 Hz and the SMC law, for 1 and 5 agents.
 
     Each swarm size runs from ``starts`` start draws in one batch (independent teams side by

@@ -84,7 +84,7 @@ class ControllerConfig:
     walls: Walls | None = None  # None: "reflect" for the single integrator, "barrier" for the unicycle
     barrier_margin: float = 0.04  # fraction of the shorter side where the barrier acts ("barrier" only)
     barrier_weight: float = 3.0  # barrier gradient at the wall, in units of the ergodic one
-    plan_step: float = 0.2  # share of the way from the warm start to the new plan per tick (single integrator)
+    plan_step: float = 0.3  # share of the way from the warm start to the new plan per tick (single integrator)
 
     def __post_init__(self) -> None:
         if not (self.dt > 0 and np.isfinite(self.dt)):
