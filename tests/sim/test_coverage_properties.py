@@ -2,7 +2,7 @@
 
 The figures themselves are ``rover-agent bench --coverage-suite``'s; these tests assert what
 must hold: the walls are covered like the rest of the field, nobody rides a wall the drawing
-does not touch, and more rovers do no worse on the same drawing when the basis resolves it.
+does not touch, and more rovers do no worse on the same drawing.
 """
 
 from __future__ import annotations
@@ -39,10 +39,10 @@ def test_no_mass_at_the_walls_means_no_time_there() -> None:
     assert run["wall_cells_time"] < 0.01
 
 
-def test_twenty_five_rovers_cover_no_worse_than_five_when_the_basis_resolves_the_drawing() -> None:
-    """With K = 16 (a half-period of 10 m on the 150 m field, the drawing's finest strip), the
-    same drawing is served at least as well by 25 rovers as by 5."""
-    scn = suite_scenario("walls")
-    five, many = (measure_run(scn, n, scn.seed, SHORT_S, K=16) for n in (5, 25))
-    print(f"K=16 TV 8x8: 5 agents {five['8x8']:.3f}, 25 agents {many['8x8']:.3f}")
+def test_twenty_five_rovers_cover_no_worse_than_five(walls_runs: dict[int, dict[str, float]]) -> None:
+    """The same drawing, at the default K = 10, is served at least as well by 25 rovers as by 5.
+    (Before each tick's plan moved only part of the way to the law's new plan, 25 rovers
+    chattered in place and did worse here: 0.078 against 0.055 at 1,800 s.)"""
+    five, many = walls_runs[5], walls_runs[25]
+    print(f"K=10 TV 8x8: 5 agents {five['8x8']:.3f}, 25 agents {many['8x8']:.3f}")
     assert many["8x8"] <= five["8x8"]
