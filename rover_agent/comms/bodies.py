@@ -62,6 +62,15 @@ def _marker_code(kind: str) -> int:
         raise WireError(f"marker kind must be 'ee' or 'dd', got {kind!r}") from None
 
 
+def _write_marker(w: _Writer, m: MarkerInfo | MarkerMsg) -> None:
+    """A marker's id, kind, position and weight: the same bytes in a TARGET's list and a MARKER."""
+    w.name(m.id, MAX_MARKER_ID)
+    w.u8(_marker_code(m.kind))
+    w.f32(m.x)
+    w.f32(m.y)
+    w.f32(m.weight)
+
+
 def _check_k(K: int, n: int) -> None:
     if not 0 <= K <= MAX_K or n != K * K:
         raise WireError(f"need K in 0..{MAX_K} and K*K coefficients, got K={K} with {n}")
@@ -114,19 +123,11 @@ def _encode_body(msg: AnyMessage) -> bytes:
             w.f32s(msg.phik)
         w.u8(len(msg.markers))
         for m in msg.markers:
-            w.name(m.id, MAX_MARKER_ID)
-            w.u8(_marker_code(m.kind))
-            w.f32(m.x)
-            w.f32(m.y)
-            w.f32(m.weight)
+            _write_marker(w, m)
     elif isinstance(msg, MarkerMsg):
         w.version(msg.version)
         w.u8(int(MarkerAction(msg.action)))
-        w.name(msg.id, MAX_MARKER_ID)
-        w.u8(_marker_code(msg.kind))
-        w.f32(msg.x)
-        w.f32(msg.y)
-        w.f32(msg.weight)
+        _write_marker(w, msg)
     elif isinstance(msg, DetectionMsg):
         if not 0 <= msg.tag_id < 2**32:
             raise WireError(f"tag id {msg.tag_id} outside u32")
