@@ -10,6 +10,7 @@ is the command. Pure numpy, batched over agents and candidates.
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -36,9 +37,12 @@ def could_meet(rel_pos: ArrayLike, rel_vel: ArrayLike, radius: float, speed: flo
     d = np.asarray(rel_pos, dtype=np.float64)
     v = np.asarray(rel_vel, dtype=np.float64)
     r = radius * (1.0 + 1e-9) + 1e-9  # on the boundary counts as meeting
-    a = np.sum(v * v, axis=-1) - speed * speed
-    b = np.sum(d * v, axis=-1) - r * speed
-    c = np.sum(d * d, axis=-1) - r * r
+    # Per component rather than sums over a last axis of two: the same arithmetic in fewer
+    # numpy calls (this runs every tick, on a handful of neighbours, where calls are the cost).
+    dx, dy, vx, vy = d[..., 0], d[..., 1], v[..., 0], v[..., 1]
+    a = (vx * vx + vy * vy) - speed * speed
+    b = (dx * vx + dy * vy) - r * speed
+    c = (dx * dx + dy * dy) - r * r
     end = a * horizon * horizon + 2.0 * b * horizon + c
     inner = (a > 0.0) & (b < 0.0) & (-b < a * horizon) & (a * c <= b * b)
     return np.asarray((c <= 0.0) | (end <= 0.0) | inner, dtype=np.bool_)
@@ -90,9 +94,8 @@ def closest_approach(rel_pos: FloatArray, rel_vel: FloatArray, dt: float) -> Flo
 
     t* = clip(-d . w / |w|^2, 0, dt).
     """
-    ww = np.sum(rel_vel * rel_vel, axis=-1)
-    t = np.clip(-np.sum(rel_pos * rel_vel, axis=-1) / np.maximum(ww, _EPS), 0.0, dt)
-    return np.linalg.norm(rel_pos + rel_vel * t[..., None], axis=-1)
+    dx, dy, wx, wy = rel_pos[..., 0], rel_pos[..., 1], rel_vel[..., 0], rel_vel[..., 1]
+    return _closest_approach(dx, dy, wx, wy, dx * wx + dy * wy, wx * wx + wy * wy, dt)
 
 
 def time_to_collision(rel_pos: FloatArray, rel_vel: FloatArray, radius: float) -> FloatArray:
@@ -100,13 +103,65 @@ def time_to_collision(rel_pos: FloatArray, rel_vel: FloatArray, radius: float) -
 
     |w|^2 t^2 + 2 (d . w) t + |d|^2 - radius^2 = 0, smaller root.
     """
-    a = np.sum(rel_vel * rel_vel, axis=-1)
-    b = np.sum(rel_pos * rel_vel, axis=-1)
-    c = np.sum(rel_pos * rel_pos, axis=-1) - radius**2
-    disc = b * b - a * c
-    approaching = (b < 0) & (disc > 0) & (a > _EPS)
-    t = (-b - np.sqrt(np.maximum(disc, 0.0))) / np.maximum(a, _EPS)
+    dx, dy, wx, wy = rel_pos[..., 0], rel_pos[..., 1], rel_vel[..., 0], rel_vel[..., 1]
+    return _time_to_collision(dx * dx + dy * dy, dx * wx + dy * wy, wx * wx + wy * wy, radius)
+
+
+# The two above on x and y components with the dot products given: the dynamic window has
+# them already (it needs them for other terms too), and on a daemon's few neighbours each
+# numpy call saved is time saved.
+def _closest_approach(dx: FloatArray, dy: FloatArray, wx: FloatArray, wy: FloatArray, dw: FloatArray, ww: FloatArray,
+                      dt: float) -> FloatArray:
+    t = np.minimum(np.maximum(-dw / np.maximum(ww, _EPS), 0.0), dt)
+    ex, ey = dx + wx * t, dy + wy * t
+    return np.sqrt(ex * ex + ey * ey)
+
+
+def _time_to_collision(dd: FloatArray, dw: FloatArray, ww: FloatArray, radius: float) -> FloatArray:
+    c = dd - radius**2
+    disc = dw * dw - ww * c
+    approaching = (dw < 0) & (disc > 0) & (ww > _EPS)
+    t = (-dw - np.sqrt(np.maximum(disc, 0.0))) / np.maximum(ww, _EPS)
     return np.where(c <= 0, 0.0, np.where(approaching, t, np.inf))
+
+
+class _Near(NamedTuple):
+    """The neighbours as the dynamic window sees them, made once per tick for every agent.
+
+    They depend on where the agent and its neighbours are, not on the candidate, while the
+    window scores the preference alone and then (where it does not win outright) every
+    candidate: computing them once spares that second pass the gating and the distances.
+    ``present`` (N, M) neighbours that could come within the planning radius
+    (``could_meet``); dx, dy (N, 1, M) the offsets p_j - x, 1e9 where absent; vx, vy (N, 1, M)
+    the neighbours' velocities, 0 where absent; dd, dist (N, 1, M) |d|^2 and |d|.
+    """
+
+    busy: BoolArray
+    dx: FloatArray
+    dy: FloatArray
+    vx: FloatArray
+    vy: FloatArray
+    dd: FloatArray
+    dist: FloatArray
+
+
+def _near(x: FloatArray, P: FloatArray, V: FloatArray, r_plan: float, max_speed: float, horizon: float) -> _Near | None:
+    """The neighbours that matter to the dynamic window of agents x (N, 2), or None if none does."""
+    if not P.size:
+        return None
+    d = P - x[:, None, :]
+    # (N, M): neither position nor velocity absent
+    known: BoolArray = np.logical_and(np.isfinite(d).all(axis=-1), np.isfinite(V).all(axis=-1))
+    k2 = known[..., None]
+    present = np.logical_and(known, could_meet(np.where(k2, d, 1e9), np.where(k2, V, 0.0), r_plan, max_speed, horizon))
+    busy = np.asarray(present.any(axis=1), dtype=np.bool_)
+    if not busy.any():
+        return None
+    pr = present[:, None, :]
+    dx = np.where(pr, d[:, None, :, 0], 1e9)
+    dy = np.where(pr, d[:, None, :, 1], 1e9)
+    dd = dx * dx + dy * dy
+    return _Near(busy, dx, dy, np.where(pr, V[:, None, :, 0], 0.0), np.where(pr, V[:, None, :, 1], 0.0), dd, np.sqrt(dd))
 
 
 def _scores(
@@ -116,8 +171,8 @@ def _scores(
     sweep: FloatArray,
     cost: FloatArray,
     still: BoolArray,
-    P: FloatArray,
-    V: FloatArray,
+    near: _Near | None,
+    agents: NDArray[np.int64],
     dt: float,
     max_speed: float,
     cfg: PlannerConfig,
@@ -129,62 +184,73 @@ def _scores(
     vehicle drives it; sweep (n, C, S, 2) the points it passes after x (its end included),
     checked against the buildings as a polyline; cost (n, C) distance from the preference;
     still (n, C) or (C,) the candidates that stay put (always admissible: turning on the
-    spot enters nothing); P, V (n, M, 2) neighbours.
+    spot enters nothing); ``near`` the neighbours of every agent (``_near``), of which these
+    are rows ``agents``.
     ``slack`` is how far the driven path may stray from the straight step (0 for a single
     integrator): it is added to the safety radius.
+
+    The rover-rover part is written per component (x and y arrays) rather than with norms
+    and sums over a last axis of two: for the one agent of a daemon and a few neighbours
+    every array is tiny and the time is numpy's per-call cost, so fewer, plainer calls are
+    what make it cheaper. The arithmetic is the same, operation for operation, so the
+    scores are the same bit for bit.
     """
-    pts = np.concatenate([np.broadcast_to(x[:, None, None, :], (*sweep.shape[:2], 1, 2)), sweep], axis=2)
     wall_ok = np.all(_in_box(sweep, omap.lengths), axis=-1)
-    # Only agents within one step of an edge can reach one.
-    near = np.flatnonzero(edge_distance(omap, x) <= max_speed * dt * (1.0 + 1e-6) + slack + 1e-9)
-    if near.size:
-        q = pts[near]
-        wall_ok[near] &= ~segments_blocked(omap, q[:, :, :-1], q[:, :, 1:]).any(axis=-1) & ~inside(omap, q[:, :, -1])
+    if not omap.empty:
+        # Only agents within one step of an edge can reach one.
+        close = np.flatnonzero(edge_distance(omap, x) <= max_speed * dt * (1.0 + 1e-6) + slack + 1e-9)
+        if close.size:
+            q = np.concatenate([np.broadcast_to(x[close, None, None, :], (close.size, sweep.shape[1], 1, 2)),
+                                sweep[close]], axis=2)
+            wall_ok[close] &= ~segments_blocked(omap, q[:, :, :-1], q[:, :, 1:]).any(axis=-1) & ~inside(omap, q[:, :, -1])
     wall_ok |= still  # standing still enters nothing
+    if near is None:
+        return np.where(wall_ok, cost, np.inf)
+    # Only rovers that could come within r_plan during the look-ahead (or this tick)
+    # change a score (``could_meet`` says why); an agent with none keeps its cost.
+    busy = np.flatnonzero(near.busy[agents])
+    if not busy.size:
+        return np.where(wall_ok, cost, np.inf)
     tier = np.zeros(cost.shape)
     cost = cost.copy()
-    U = step / dt
     # Either of two rovers may stray from its straight step by ``slack``.
     r_safe = cfg.safety_radius + 2.0 * slack
     r_plan = r_safe + 2.0 * max_speed * dt
-    if P.size:
-        # Only rovers that could come within r_plan during the look-ahead (or this tick)
-        # change a score (``could_meet`` says why); an agent with none skips the rest.
-        present = np.all(np.isfinite(P), axis=-1) & np.all(np.isfinite(V), axis=-1)  # (n, M)
-        present &= could_meet(np.nan_to_num(P - x[:, None, :], nan=1e9), np.nan_to_num(V), r_plan, max_speed,
-                              max(cfg.time_horizon, dt))
-        busy = np.flatnonzero(present.any(axis=1))
-        if busy.size:
-            pr = present[busy]
-            d = np.where(pr[..., None], P[busy] - x[busy, None, :], 1e9)[:, None]  # (b, 1, M, 2)
-            w = np.where(pr[..., None], V[busy], 0.0)[:, None] - U[busy][:, :, None, :]  # (b, C, M, 2)
-            approach = closest_approach(d, w, dt).min(axis=-1)  # (b, C)
-            # Whatever a neighbour does within its top speed, it ends the tick within
-            # max_speed dt of where it is now: |x + u dt - p_j| - max_speed dt is the worst gap.
-            worst = (np.linalg.norm(d - step[busy][:, :, None, :], axis=-1) - max_speed * dt).min(axis=-1)
-            ttc = time_to_collision(d, w, r_plan)
-            urgency = np.clip(1.0 - ttc / cfg.time_horizon, 0.0, 1.0)
-            # Already inside the planning radius every candidate "collides" at t = 0; rank
-            # them by closing speed instead, so moving apart costs nothing and the two
-            # rovers do not hold each other in place.
-            dist = np.linalg.norm(d, axis=-1)
-            closing = -np.sum(d * w, axis=-1) / np.maximum(dist, _EPS) / (2.0 * max_speed)
-            urgency = np.where(dist <= r_plan, np.clip(closing, 0.0, 1.0), urgency)
-            c = cost[busy] + cfg.avoid_weight * max_speed**2 * np.sum(urgency**2, axis=-1)
-            r = r_safe
-            # Closer than r_plan no step keeps worst >= r for sure (a unicycle cannot even
-            # back straight off); there a step that does not close in on the neighbour's
-            # current position (step . d_j <= 0) is what a team can rely on: if both of two
-            # rovers take such steps, |d + s_j - s_i|^2 = |d|^2 + 2 d . (s_j - s_i) + ... >= |d|^2
-            # all through the tick, so a pair never closes below where it stands.
-            receding = np.all((dist[:, 0] > r_plan)[:, None, :]
-                              | (np.sum(step[busy][:, :, None, :] * d, axis=-1) <= 0.0), axis=-1)  # (b, C)
-            t = np.where(approach >= r, np.where(worst >= r, 0.0, np.where(receding, 1.0, 3.0)),
-                         np.where(receding, 2.0, 4.0))
-            # Where the neighbours' known velocities already bring them too close: the
-            # largest closest approach (receding steps first; then whatever the preference).
-            cost[busy] = np.where(t == 2.0, -approach, np.where(t == 4.0, -np.minimum(approach, worst), c))
-            tier[busy] = t
+    rows = agents[busy]
+    dx, dy, dd, dist = near.dx[rows], near.dy[rows], near.dd[rows], near.dist[rows]  # (b, 1, M)
+    sx, sy = step[busy, :, None, 0], step[busy, :, None, 1]  # (b, C, 1)
+    wx = near.vx[rows] - sx / dt  # (b, C, M): the neighbour's velocity relative to the candidate's
+    wy = near.vy[rows] - sy / dt
+    ww = wx * wx + wy * wy
+    dw = dx * wx + dy * wy
+    # Closest approach within the tick, each neighbour keeping its velocity.
+    approach = _closest_approach(dx, dy, wx, wy, dw, ww, dt).min(axis=-1)  # (b, C)
+    # Whatever a neighbour does within its top speed, it ends the tick within
+    # max_speed dt of where it is now: |x + u dt - p_j| - max_speed dt is the worst gap.
+    gx, gy = dx - sx, dy - sy
+    worst = (np.sqrt(gx * gx + gy * gy) - max_speed * dt).min(axis=-1)
+    ttc = _time_to_collision(dd, dw, ww, r_plan)
+    urgency = np.clip(1.0 - ttc / cfg.time_horizon, 0.0, 1.0)
+    # Already inside the planning radius every candidate "collides" at t = 0; rank
+    # them by closing speed instead, so moving apart costs nothing and the two
+    # rovers do not hold each other in place.
+    closing = -dw / np.maximum(dist, _EPS) / (2.0 * max_speed)
+    inner = dist <= r_plan
+    urgency = np.where(inner, np.clip(closing, 0.0, 1.0), urgency)
+    c = cost[busy] + cfg.avoid_weight * max_speed**2 * np.sum(urgency**2, axis=-1)
+    r = r_safe
+    # Closer than r_plan no step keeps worst >= r for sure (a unicycle cannot even
+    # back straight off); there a step that does not close in on the neighbour's
+    # current position (step . d_j <= 0) is what a team can rely on: if both of two
+    # rovers take such steps, |d + s_j - s_i|^2 = |d|^2 + 2 d . (s_j - s_i) + ... >= |d|^2
+    # all through the tick, so a pair never closes below where it stands.
+    receding = np.all(~inner | (sx * dx + sy * dy <= 0.0), axis=-1)  # (b, C)
+    t = np.where(approach >= r, np.where(worst >= r, 0.0, np.where(receding, 1.0, 3.0)),
+                 np.where(receding, 2.0, 4.0))
+    # Where the neighbours' known velocities already bring them too close: the
+    # largest closest approach (receding steps first; then whatever the preference).
+    cost[busy] = np.where(t == 2.0, -approach, np.where(t == 4.0, -np.minimum(approach, worst), c))
+    tier[busy] = t
     return np.where(wall_ok, tier * 1e12 + cost, np.inf)
 
 
@@ -220,6 +286,9 @@ def keep_right(x: FloatArray, v_pref: FloatArray, neighbour_pos: FloatArray, rad
     d = P - x[:, None, :]
     dist = np.linalg.norm(d, axis=-1)
     dist = np.where(np.isfinite(dist), dist, np.inf)
+    close = dist <= 2.0 * radius
+    if not close.any():
+        return v_pref  # nobody near enough to pass: every preference stands
     j = np.argmin(dist, axis=1)
     rows = np.arange(x.shape[0])
     dj, rj = d[rows, j], dist[rows, j]
@@ -253,19 +322,28 @@ def safe_velocity(
     vp = vp * np.minimum(1.0, max_speed / np.maximum(speed, _EPS))
     P = np.asarray(neighbour_pos, dtype=np.float64)
     vp = keep_right(xa, vp, P, cfg.safety_radius + 2.0 * max_speed * dt)
-    U = candidate_velocities(vp, max_speed, cfg)  # (N, C, 2)
     V = np.asarray(neighbour_vel, dtype=np.float64)
-    C = U.shape[1]
+    C = 2 + cfg.headings * len(cfg.speeds)  # the preference, the ring, standing still
+    near = _near(xa, P, V, cfg.safety_radius + 2.0 * max_speed * dt, max_speed, max(cfg.time_horizon, dt))
+    # The ring is made only when some preference does not win outright (most ticks it does).
+    ring: list[FloatArray] = []
+
+    def candidates(agents: NDArray[np.int64], cands: NDArray[np.int64]) -> FloatArray:
+        if cands.shape[0] == 1 and cands[0] == 0:
+            return vp[agents, None, :]
+        if not ring:
+            ring.append(candidate_velocities(vp, max_speed, cfg))
+        return ring[0][agents][:, cands]
 
     def score(agents: NDArray[np.int64], cands: NDArray[np.int64]) -> FloatArray:
-        u = U[agents][:, cands]
+        u = candidates(agents, cands)
         still = cands == C - 1
         cost = np.sum((u - vp[agents, None, :]) ** 2, axis=-1)
         return _scores(omap, xa[agents], u * dt, xa[agents, None, None, :] + u[:, :, None, :] * dt, cost, still,
-                       P[agents], V[agents], dt, max_speed, cfg, 0.0)
+                       near, agents, dt, max_speed, cfg, 0.0)
 
     best = _choose(score, xa.shape[0], C)
-    return U[np.arange(U.shape[0]), best]
+    return ring[0][np.arange(xa.shape[0]), best] if ring else vp.copy()
 
 
 def candidate_controls(u_pref: FloatArray, max_speed: float, max_turn_rate: float, cfg: PlannerConfig) -> FloatArray:
@@ -348,12 +426,14 @@ def safe_controls(
         up = np.where(moved[:, None], np.stack([up[:, 0] * np.maximum(np.cos(e), 0.0),
                                                 np.clip(e / dt, -max_turn_rate, max_turn_rate)], axis=-1), up)
     U = candidate_controls(up, max_speed, max_turn_rate, cfg)
+    near = _near(xa[:, :2], P, V, cfg.safety_radius + 2.0 * slack + 2.0 * max_speed * dt, max_speed,
+                 max(cfg.time_horizon, dt))
 
     def score(agents: NDArray[np.int64], cands: NDArray[np.int64]) -> FloatArray:
         u = U[agents][:, cands]
         step, sweep, _ = unicycle_sweep(xa[agents], u, dt)
         cost = np.sum(((u - up[agents, None, :]) * scale) ** 2, axis=-1)
-        return _scores(omap, xa[agents, :2], step, sweep, cost, u[..., 0] == 0.0, P[agents], V[agents], dt,
+        return _scores(omap, xa[agents, :2], step, sweep, cost, u[..., 0] == 0.0, near, agents, dt,
                        max_speed, cfg, slack)
 
     best = _choose(score, xa.shape[0], U.shape[1])

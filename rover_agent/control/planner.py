@@ -363,6 +363,8 @@ def preferred_velocity(
     """
     xa = np.asarray(x, dtype=np.float64)[:, :2]
     u0 = np.asarray(plan, dtype=np.float64)[:, 0]
+    if omap.empty:  # no building to go round: the controller's first control, no detour held
+        return u0.copy(), no_detour(xa.shape[0])
     path = rollout_path(xa, plan, horizon_dt, omap.lengths)
     active, toward, goal = detour_guidance(omap, xa, path, detour, max_speed, reach, look_ahead, margin)
     return np.where(active[:, None], toward, u0), goal
@@ -391,6 +393,8 @@ def preferred_controls(
     """
     xa = np.asarray(x, dtype=np.float64)
     u0 = np.asarray(plan, dtype=np.float64)[:, 0]
+    if omap.empty:  # no building to go round: the controller's first control, no detour held
+        return u0.copy(), no_detour(xa.shape[0])
     path = rollout_path(xa, plan, horizon_dt, omap.lengths, dynamics="unicycle")
     active, toward, goal = detour_guidance(omap, xa, path, detour, max_speed, reach, look_ahead, margin,
                                            commit_all=True)
