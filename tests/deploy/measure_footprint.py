@@ -21,6 +21,13 @@ rover every 30 s and prints one JSON object:
   niced process (its CPU is not counted: an operator's client is another machine), and
   the pushes a client received per second.
 
+How crowded the swarm is decides much of the CPU, since the local planner works only when
+rovers are near each other. The rovers start in a row across the field a tenth of the way up
+(``rover-agent swarm``'s homes, about 12 m apart for 16 rovers on the default 200 m x 120 m
+field) and each target is one attract disc; ``--disc-cells MIN MAX`` sets its radius range in
+cells of a 40 x 24 drawing (default 3 6, 15-30 m: the swarm gathers in a few percent of the
+field, a rover within a few metres of others on most ticks; 10 12 spreads it over about a third).
+
 ``--env K=V`` sets an environment variable for every daemon (to try a setting such as
 ``OPENBLAS_NUM_THREADS=1`` or ``MALLOC_ARENA_MAX=2`` before putting it in the manifests).
 Not collected by pytest (no ``test_`` prefix): its numbers are for people, not assertions.
@@ -94,8 +101,9 @@ def _short(path: str) -> str:
     return Path(path).name
 
 
-def drawing(rng: random.Random, width: int = 40, height: int = 24) -> dict[str, Any]:
-    cx, cy, r = rng.uniform(5, width - 5), rng.uniform(4, height - 4), rng.uniform(3, 6)
+def drawing(rng: random.Random, width: int = 40, height: int = 24, radius: tuple[float, float] = (3.0, 6.0)) -> dict[str, Any]:
+    """An attract disc of a random radius in ``radius`` cells (5 m each on the default field)."""
+    cx, cy, r = rng.uniform(5, width - 5), rng.uniform(4, height - 4), rng.uniform(*radius)
     attract = [int((c - cx) ** 2 + (row - cy) ** 2 < r * r) for row in range(height) for c in range(width)]
     return {"drawing": {"width": width, "height": height, "attract": attract}}
 
@@ -128,7 +136,8 @@ async def ws_clients(urls: list[str]) -> None:
     print(json.dumps(counts), flush=True)
 
 
-def measure(n: int, minutes: float, *, ws: bool, driver: str, env: dict[str, str], seed: int = 0) -> dict[str, Any]:
+def measure(n: int, minutes: float, *, ws: bool, driver: str, env: dict[str, str], seed: int = 0,
+            disc: tuple[float, float] = (3.0, 6.0)) -> dict[str, Any]:
     rng = random.Random(seed)
     root = Path(tempfile.mkdtemp(prefix="rover-footprint-"))
     args = argparse.Namespace(
@@ -169,7 +178,7 @@ def measure(n: int, minutes: float, *, ws: bool, driver: str, env: dict[str, str
         while time.monotonic() - t0 < minutes * 60:
             inbox = root / rng.choice(ids) / "inbox"
             tmp = inbox / ".next.json.tmp"
-            tmp.write_text(json.dumps(drawing(rng)))
+            tmp.write_text(json.dumps(drawing(rng, radius=disc)))
             tmp.rename(inbox / f"bench-{time.monotonic_ns()}.json")
             time.sleep(min(30.0, max(1.0, minutes * 60 - (time.monotonic() - t0))))
         wall = time.monotonic() - t0
@@ -200,7 +209,8 @@ def measure(n: int, minutes: float, *, ws: bool, driver: str, env: dict[str, str
             return round(statistics.median(vs), 1) if vs else None
 
         result: dict[str, Any] = {
-            "rovers": n, "driver": driver, "ws_client_per_rover": ws, "env": env, "minutes": round(wall / 60, 2),
+            "rovers": n, "driver": driver, "ws_client_per_rover": ws, "env": env, "disc_cells": list(disc),
+            "minutes": round(wall / 60, 2),
             "formed_s": round(formed_s, 1),
             "cores": {"daemons": round(daemon_cores, 3), "vehicles": round(vehicle_cores, 3),
                       "per_daemon": round(daemon_cores / n, 4),
@@ -236,13 +246,17 @@ def main() -> None:
     ap.add_argument("--ws", action="store_true", help="one operator websocket per rover")
     ap.add_argument("--driver", choices=("sim", "mavsdk"), default="sim")
     ap.add_argument("--env", action="append", default=[], metavar="K=V")
+    ap.add_argument("--disc-cells", type=float, nargs=2, default=(3.0, 6.0), metavar=("MIN", "MAX"),
+                    help="radius range of the target discs, in cells of a 40 x 24 drawing (default 3 6: 15-30 m "
+                         "on the default 200 m x 120 m field, a crowded swarm; 10 12 spreads it over a third of the field)")
     ap.add_argument("--ws-clients", nargs="+", metavar="URL", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.ws_clients:
         asyncio.run(ws_clients(args.ws_clients))
         return
     env = dict(kv.split("=", 1) for kv in args.env)
-    print(json.dumps(measure(args.rovers, args.minutes, ws=args.ws, driver=args.driver, env=env)))
+    print(json.dumps(measure(args.rovers, args.minutes, ws=args.ws, driver=args.driver, env=env,
+                             disc=(args.disc_cells[0], args.disc_cells[1]))))
 
 
 if __name__ == "__main__":

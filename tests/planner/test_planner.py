@@ -130,6 +130,52 @@ def test_free_field_and_no_neighbours_leave_the_controller_untouched() -> None:
     np.testing.assert_allclose(u, plan[:, 0])
 
 
+def test_neighbours_that_cannot_meet_the_rover_leave_the_controller_untouched() -> None:
+    """Rovers too far to come within the planning radius during the look-ahead, whatever this
+    one does (``could_meet``), change nothing: the command is the controller's, bit for bit."""
+    rng = np.random.default_rng(4)
+    omap = obstacle_map([], L)
+    n = 20
+    plan = rng.uniform(-1.4, 1.4, (n, 15, 2))
+    x = rng.uniform(40, 60, (n, 2))
+    ang = rng.uniform(0, 2 * np.pi, (n, 5))
+    # 30 m away, closing at most 2 m/s: 6 m (each rover at top speed) in a 3 s look-ahead.
+    pos = x[:, None, :] + 30.0 * np.stack([np.cos(ang), np.sin(ang)], axis=-1)
+    vel = rng.uniform(-1.4, 1.4, (n, 5, 2)) * 0.7
+    u, _ = plan_velocity(omap, x, plan, pos, vel, dt=DT, horizon_dt=HORIZON_DT, max_speed=SPEED)
+    assert np.array_equal(u, plan[:, 0])
+
+
+@pytest.mark.parametrize("dynamics", ["single_integrator", "unicycle"])
+def test_a_batch_of_agents_gets_the_commands_each_would_get_alone(dynamics: str) -> None:
+    """Agents are independent in the dynamic window: scoring a batch (some preferences win
+    outright, the others are scored again with every candidate) gives each agent the
+    command it gets when planned on its own, bit for bit, neighbours near or absent."""
+    rng = np.random.default_rng(8)
+    omap = obstacle_map([np.array([[30.0, 30.0], [40.0, 30.0], [40.0, 40.0], [30.0, 40.0]])], L)
+    n, m = 40, 6
+    x = rng.uniform(25, 45, (n, 2))
+    x = x[~inside(omap, x)]
+    n = len(x)
+    if dynamics == "unicycle":
+        x = np.column_stack([x, rng.uniform(-np.pi, np.pi, n)])
+        plan = np.stack([rng.uniform(-1, 1, (n, 15)) * SPEED, rng.uniform(-1.5, 1.5, (n, 15))], axis=-1)
+    else:
+        plan = rng.normal(0.0, 1.0, (n, 15, 2)) * SPEED
+    pos = x[:, None, :2] + rng.uniform(-4.0, 4.0, (n, m, 2))
+    vel = rng.normal(0.0, 1.0, (n, m, 2))
+    pos[rng.random((n, m)) < 0.2] = np.nan  # absent slots, as nearest_neighbours pads them
+
+    def command(rows: slice) -> np.ndarray:
+        return plan_velocity(omap, x[rows], plan[rows], pos[rows], vel[rows], dt=DT, horizon_dt=HORIZON_DT,
+                             max_speed=SPEED, dynamics=dynamics)[0]
+
+    batch = command(slice(None))
+    alone = np.concatenate([command(slice(i, i + 1)) for i in range(n)])
+    assert np.array_equal(batch, alone)
+    assert not np.array_equal(batch, plan[:, 0])  # the neighbours did make the planner work
+
+
 def test_segment_and_inside_tests_match_matplotlib() -> None:
     rng = np.random.default_rng(5)
     polys = random_buildings(rng)
