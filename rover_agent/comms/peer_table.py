@@ -11,8 +11,9 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 
 from .messages import StateMsg
+from .peers import Address
 
-Address = tuple[str, int]
+__all__ = ["Address", "PeerInfo", "PeerTable"]
 
 
 @dataclass

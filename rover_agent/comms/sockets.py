@@ -10,6 +10,8 @@ import struct
 from collections.abc import Callable
 from typing import Any
 
+from ..vocabulary import MAX_DATAGRAM
+
 
 def multicast_socket(group: str, port: int, interface: str = "0.0.0.0", *, ttl: int = 1, loop: bool = True) -> socket.socket:
     """A UDP socket bound to ``port``, joined to ``group`` on ``interface``, sending there too.
@@ -59,7 +61,7 @@ def unicast_socket(host: str, port: int) -> socket.socket:
 # meanwhile (a swarm's heartbeats while the control tick ran) are read at once, each saving
 # a turn of the loop; bounded so a flood cannot hold the loop from the control task.
 MAX_BATCH = 64
-_RECV_BYTES = 2048  # more than a datagram may hold: a longer one still arrives longer, and is refused
+_RECV_BYTES = MAX_DATAGRAM + 1  # one byte more than a datagram may hold, so a longer one is seen as oversize
 
 
 class Endpoint(asyncio.DatagramProtocol):

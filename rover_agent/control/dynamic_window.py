@@ -78,6 +78,11 @@ def nearest_neighbours(positions: ArrayLike, velocities: ArrayLike, k: int,
     return pos, vel
 
 
+def candidate_count(cfg: PlannerConfig) -> int:
+    """C of ``candidate_velocities``: the preference, the ring, standing still (the last)."""
+    return 2 + cfg.headings * len(cfg.speeds)
+
+
 def candidate_velocities(v_pref: FloatArray, max_speed: float, cfg: PlannerConfig) -> FloatArray:
     """(N, C, 2): the preferred velocity, a ring of headings (aligned with it) at each speed, 0."""
     N = v_pref.shape[0]
@@ -131,7 +136,7 @@ class _Near(NamedTuple):
     They depend on where the agent and its neighbours are, not on the candidate, while the
     window scores the preference alone and then (where it does not win outright) every
     candidate: computing them once spares that second pass the gating and the distances.
-    ``present`` (N, M) neighbours that could come within the planning radius
+    ``busy`` (N,) the agents with any neighbour that could come within the planning radius
     (``could_meet``); dx, dy (N, 1, M) the offsets p_j - x, 1e9 where absent; vx, vy (N, 1, M)
     the neighbours' velocities, 0 where absent; dd, dist (N, 1, M) |d|^2 and |d|.
     """
@@ -323,7 +328,7 @@ def safe_velocity(
     P = np.asarray(neighbour_pos, dtype=np.float64)
     vp = keep_right(xa, vp, P, cfg.safety_radius + 2.0 * max_speed * dt)
     V = np.asarray(neighbour_vel, dtype=np.float64)
-    C = 2 + cfg.headings * len(cfg.speeds)  # the preference, the ring, standing still
+    C = candidate_count(cfg)
     near = _near(xa, P, V, cfg.safety_radius + 2.0 * max_speed * dt, max_speed, max(cfg.time_horizon, dt))
     # The ring is made only when some preference does not win outright (most ticks it does).
     ring: list[FloatArray] = []

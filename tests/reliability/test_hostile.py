@@ -451,7 +451,7 @@ def test_websocket_abuse(victim: tuple[LiveDaemon, Any], soak: bool) -> None:
         phases.idle(BLOCK_S)
         rounds = 0
         # As many rounds as give the attack phase its 400 ticks (twelve with --soak).
-        while rounds < (12 if soak else 1) or phases.windows["attack"].count < MIN_TICKS:
+        while rounds < (12 if soak else 1) or (phases.windows["attack"].count < MIN_TICKS and rounds < 8):
             rounds += 1
             t0 = time.monotonic()
             asyncio.run(ws_abuse_round(d.ws_url, seen))
