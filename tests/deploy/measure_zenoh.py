@@ -90,13 +90,13 @@ class ZenohTransport:
                  loop: asyncio.AbstractEventLoop) -> None:
         import zenoh
 
-        self._session = zenoh.open(zenoh.Config.from_json5(config))
-        self._publisher = self._session.declare_publisher(key_expr)
+        self._session: Any = zenoh.open(zenoh.Config.from_json5(config))  # its stubs leave close() untyped
+        self._publisher: Any = self._session.declare_publisher(key_expr)
 
         def arrived(sample: Any) -> None:
             loop.call_soon_threadsafe(on_datagram, sample.payload.to_bytes(), None)
 
-        self._subscriber = self._session.declare_subscriber(key_expr, arrived, allowed_origin=zenoh.Locality.REMOTE)
+        self._subscriber: Any = self._session.declare_subscriber(key_expr, arrived, allowed_origin=zenoh.Locality.REMOTE)
 
     def sendto(self, data: bytes, addr: Any = None) -> None:
         self._publisher.put(data)
@@ -133,7 +133,7 @@ def zenoh_config(mode: str, *, listen: Sequence[str] = (), connect: Sequence[str
 def run_rover(config: str, argv: Sequence[str]) -> None:
     """The reference gossip host program over Zenoh: the same host, the same requests and events."""
     ZenohGossip.zenoh_config = config
-    testing.Gossip = ZenohGossip  # type: ignore[misc]
+    testing.Gossip = ZenohGossip  # type: ignore[attr-defined]
     testing.main(argv)
 
 
@@ -141,7 +141,7 @@ def run_router(endpoint: str) -> None:
     """A Zenoh router (a base station's) in this process until stdin closes or says quit."""
     import zenoh
 
-    session = zenoh.open(zenoh.Config.from_json5(zenoh_config("router", listen=[endpoint])))
+    session: Any = zenoh.open(zenoh.Config.from_json5(zenoh_config("router", listen=[endpoint])))
     print(json.dumps({"ev": "ready", "t": time.time()}), flush=True)
     for line in sys.stdin:
         if '"quit"' in line:
