@@ -154,6 +154,8 @@ class RoverConfig(BaseSettings):
     gossip_ttl: int = PydanticField(1, ge=0, le=255)
     gossip_peers: str = ""  # "HOST:PORT,HOST:PORT": unicast instead of multicast; a name = all its addresses
     gossip_rate_hz: float = PydanticField(2.0, gt=0, le=50)
+    # Heartbeats read in batches this often while they keep coming (0: each as it arrives).
+    gossip_receive_interval_s: float = PydanticField(0.1, ge=0, le=1)
     swarm_key: SecretStr | None = None
     token: SecretStr | None = None
     insecure: bool = False
@@ -585,6 +587,8 @@ FIELD_HELP: dict[str, str] = {
     "gossip_peers": "HOST:PORT,HOST:PORT: unicast to these peers instead of multicast (networks without multicast); "
                     "a DNS name means every address it resolves to, re-resolved every few seconds",
     "gossip_rate_hz": "rate of this rover's state heartbeat to the swarm (Hz)",
+    "gossip_receive_interval_s": ("while swarm messages keep coming, read them in batches this often (s; 0: each as it "
+                                  "arrives); fewer wakeups for at most this much delay"),
     "swarm_key": "64 hex digits (32 bytes) authenticating swarm messages",
     "token": "bearer token of the operator API (16+ characters)",
     "insecure": "allow running gossip and API without key/token (bench use only)",

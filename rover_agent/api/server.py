@@ -27,11 +27,39 @@ log = logging.getLogger("rover_agent.api")
 
 
 class _Server(uvicorn.Server):
-    """A uvicorn server that leaves signals to its host."""
+    """A uvicorn server that leaves signals to its host and wakes once a second, not ten times.
+
+    uvicorn's own main loop sleeps 0.1 s between looks at ``should_exit``. On a node running
+    dozens of rovers to a core every wakeup of every daemon costs, so this one sleeps until
+    asked to exit or for a second (the resolution of the Date header it refreshes), and
+    hands uvicorn's per-tick check the counter it expects once a second.
+    """
+
+    def __init__(self, config: uvicorn.Config) -> None:
+        self._exit_asked = asyncio.Event()
+        super().__init__(config)
+
+    @property
+    def should_exit(self) -> bool:
+        return self._exit_asked.is_set()
+
+    @should_exit.setter
+    def should_exit(self, value: bool) -> None:
+        if value:
+            self._exit_asked.set()
+        else:
+            self._exit_asked.clear()
 
     @contextlib.contextmanager
     def capture_signals(self):  # type: ignore[no-untyped-def]
         yield
+
+    async def main_loop(self) -> None:
+        counter = 0
+        while not await self.on_tick(counter):
+            counter = (counter + 10) % 864000
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._exit_asked.wait(), 1.0)
 
 
 def make_server(app: FastAPI, host: str, port: int, *, log_level: str = "warning",

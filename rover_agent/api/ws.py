@@ -64,6 +64,9 @@ class Hub:
         self.dropped = 0
         self.last_drop = ""
         self._snapshot: tuple[float, Any, str] | None = None
+        # Set while anyone is connected: with nobody to push to, the push task sleeps until
+        # someone is, instead of waking every push period for nothing.
+        self._listened = asyncio.Event()
 
     def snapshot_text(self) -> str:
         """The snapshot as JSON text, shared by everything sent within one push period.
@@ -121,6 +124,9 @@ class Hub:
         s = self.settings
         next_recon = time.monotonic()
         while True:
+            if not self.clients:
+                self._listened.clear()
+                await self._listened.wait()
             await asyncio.sleep(s.snapshot_interval_s)
             if not self.clients:
                 continue
@@ -163,6 +169,7 @@ class Hub:
             if not authed:
                 return
         self.clients.add(client)
+        self._listened.set()
         self.offer(client, json.dumps({"type": "hello", "id": self.view.id, "authenticated": True,
                                        "snapshot_hz": 1.0 / self.settings.snapshot_interval_s}))
         self.offer(client, self.snapshot_text())

@@ -89,7 +89,8 @@ class Gossip(Receiving):
         else:
             sock = multicast_socket(c.group, c.port, c.interface, ttl=c.ttl, loop=c.loop)
         transport, _ = await loop.create_datagram_endpoint(
-            lambda: Endpoint(sock, self.handle_datagram, self._socket_error), sock=sock)
+            lambda: Endpoint(sock, self.handle_datagram, self._socket_error, poll_interval_s=c.receive_interval_s),
+            sock=sock)
         self._transport = transport
         self._spawn(self._state_loop(), "state")
         self._spawn(self._sweep_loop(), "sweep")

@@ -38,6 +38,9 @@ class GossipConfig:
     rebroadcast_interval_s: float = 0.3
     resend_interval_s: float = 1.0  # at most this often per kind (and peer, when unicast)
     sweep_interval_s: float = 0.5
+    # > 0: while datagrams keep coming, read them in batches this often instead of one
+    # wakeup each (``sockets.Endpoint``); 0 reads each as it arrives.
+    receive_interval_s: float = 0.0
     resolve_interval_s: float = DEFAULT_INTERVAL_S
     resolve_timeout_s: float = DEFAULT_TIMEOUT_S
 
@@ -50,6 +53,8 @@ class GossipConfig:
             raise ValueError(f"gossip port {self.port} outside 1..65535")
         if self.state_rate_hz <= 0 or self.dropout_s <= 0 or not 0 <= self.jitter < 1:
             raise ValueError("state rate and dropout must be positive, jitter in [0, 1)")
+        if not 0.0 <= self.receive_interval_s <= 1.0:
+            raise ValueError(f"gossip receive interval {self.receive_interval_s} s outside [0, 1]")
         if self.resolve_interval_s <= 0 or self.resolve_timeout_s <= 0:
             raise ValueError("peer resolve interval and timeout must be positive")
         if self.key is None and not self.insecure and not self.loopback_only:

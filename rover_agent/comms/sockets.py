@@ -8,7 +8,7 @@ import ipaddress
 import socket
 import struct
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 from ..vocabulary import MAX_DATAGRAM
 
@@ -64,29 +64,81 @@ MAX_BATCH = 64
 _RECV_BYTES = MAX_DATAGRAM + 1  # one byte more than a datagram may hold, so a longer one is seen as oversize
 
 
+@runtime_checkable
+class Pausable(Protocol):
+    """A transport whose reading can be switched off and on (asyncio's selector transports)."""
+
+    def pause_reading(self) -> None: ...
+
+    def resume_reading(self) -> None: ...
+
+
 class Endpoint(asyncio.DatagramProtocol):
     """Hands each datagram to ``on_datagram`` (which must not raise) and each socket error to
     ``on_error``. ``sock`` is the endpoint's own non-blocking socket, drained after each
-    datagram the loop reports."""
+    datagram the loop reports.
+
+    With ``poll_interval_s`` > 0 the endpoint reads in batches while datagrams keep coming:
+    after a wakeup for one it stops listening and reads what has queued every
+    ``poll_interval_s``, and listens again once a look finds nothing. A swarm's heartbeats
+    then wake the daemon about once an interval, not once a datagram, at the cost of up to
+    one interval of delay; on a node running dozens of rovers to a core each wakeup costs
+    more than reading a datagram. A look that fills a whole batch looks again at the next
+    turn of the loop, so a backlog drains as fast as it does without the interval.
+    """
 
     def __init__(self, sock: socket.socket, on_datagram: Callable[[bytes, Any], None],
-                 on_error: Callable[[Exception], None]) -> None:
+                 on_error: Callable[[Exception], None], *, poll_interval_s: float = 0.0) -> None:
         self.sock = sock
         self.on_datagram = on_datagram
         self.on_error = on_error
+        self.poll_interval_s = poll_interval_s
+        self._reading: Pausable | None = None
+        self._poll: asyncio.Handle | None = None
+
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        if self.poll_interval_s > 0 and isinstance(transport, Pausable):
+            self._reading = transport
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self._reading = None
+        if self._poll is not None:
+            self._poll.cancel()
+            self._poll = None
 
     def datagram_received(self, data: bytes, addr: Any) -> None:
         self.on_datagram(data, addr)
+        self._drain(MAX_BATCH - 1)
+        if self._reading is not None:
+            self._reading.pause_reading()
+            self._poll = asyncio.get_running_loop().call_later(self.poll_interval_s, self._look)
+
+    def _look(self) -> None:
+        self._poll = None
+        if self._reading is None:
+            return
+        read = self._drain(MAX_BATCH)
+        loop = asyncio.get_running_loop()
+        if read == MAX_BATCH:
+            self._poll = loop.call_soon(self._look)
+        elif read:
+            self._poll = loop.call_later(self.poll_interval_s, self._look)
+        else:
+            self._reading.resume_reading()
+
+    def _drain(self, limit: int) -> int:
+        """Read and hand over up to ``limit`` queued datagrams; how many there were."""
         recv = self.sock.recvfrom
-        for _ in range(MAX_BATCH - 1):
+        for n in range(limit):
             try:
                 data, addr = recv(_RECV_BYTES)
             except (BlockingIOError, InterruptedError):
-                return
+                return n
             except OSError as exc:
                 self.on_error(exc)
-                return
+                return n
             self.on_datagram(data, addr)
+        return limit
 
     def error_received(self, exc: Exception) -> None:
         # Sending on a link that is down lands here (ENETUNREACH, ENETDOWN): count, carry on.

@@ -103,6 +103,11 @@ class Field:
         return origin, rot
 
     @cached_property
+    def projector(self) -> GeoProjector:
+        """This field's conversions for one point at a time, in plain floats."""
+        return GeoProjector(self.sw_lat, self.sw_lon)
+
+    @cached_property
     def lengths(self) -> tuple[float, float]:
         """(L1, L2) in metres: east extent along the south edge, north extent along the west edge."""
         e = self.to_local(self.sw_lat, self.ne_lon)[0]
@@ -137,12 +142,14 @@ class Field:
 
 
 class GeoProjector:
-    """GPS -> east/north metres on the tangent plane at an origin, as ``Field.to_local``
-    computes them (the WGS84 ellipsoid), for one point at a time in plain floats.
+    """GPS <-> east/north metres on the tangent plane at an origin, as ``Field.to_local`` and
+    ``Field.to_geodetic`` compute them (the WGS84 ellipsoid), for one point at a time in
+    plain floats.
 
-    A rover places every peer heartbeat with it, and pymap3d costs about 150 us a call through
-    numpy for a single point: at a few hundred rovers gossiping that is a good share of the
-    event loop. The same formulas in plain floats cost a few microseconds.
+    A rover converts its own fix every control tick and places every peer heartbeat with it;
+    through numpy a single point costs tens of microseconds in array set-up, and more on a
+    node where dozens of daemons share a core and each call starts cold. The same formulas in
+    plain floats cost a few microseconds.
     """
 
     _A = _A
@@ -169,3 +176,18 @@ class GeoProjector:
         east = -self._sin_lam * dx + self._cos_lam * dy
         north = -self._sin_phi * self._cos_lam * dx - self._sin_phi * self._sin_lam * dy + self._cos_phi * dz
         return east, north
+
+    def to_geodetic(self, east: float, north: float) -> tuple[float, float]:
+        """(lat, lon) degrees of the tangent-plane point (east, north) metres (up 0), by the
+        same ECEF step and Bowring iteration as ``Field.to_geodetic``."""
+        sp, cp, sl, cl = self._sin_phi, self._cos_phi, self._sin_lam, self._cos_lam
+        x = self._origin[0] - sl * east - sp * cl * north
+        y = self._origin[1] + cl * east - sp * sl * north
+        z = self._origin[2] + cp * north
+        p = math.hypot(x, y)
+        phi = math.atan2(z, p * (1.0 - self._E2))
+        for _ in range(_LAT_STEPS):
+            s = math.sin(phi)
+            n = self._A / math.sqrt(1.0 - self._E2 * s * s)
+            phi = math.atan2(z + self._E2 * n * s, p)
+        return math.degrees(phi), math.degrees(math.atan2(y, x))

@@ -1,8 +1,15 @@
-"""The embedded simulated rover: a ``RoverModel`` stepped in an asyncio task.
+"""The embedded simulated rover: a ``RoverModel`` brought up to the present whenever it is
+looked at or commanded.
 
 It is the default driver, so a rover daemon runs end to end with no vehicle at all, and the
 same kinematics drive the MAVLink vehicle simulator. Positions leave it as GPS through the
 field geometry, exactly as a real vehicle's would.
+
+The physics has no clock task of its own: a command holds until the next one, so stepping
+the model over the time since it was last brought up to date, just before it is read or a
+new command replaces the old, gives the same motion as stepping it on a timer (in sub-steps
+of at most ``MAX_SUBSTEP_S`` either way), without waking the daemon twenty times a second
+for it. On a node running dozens of rovers to a core, each wakeup costs more than the step.
 
 ``time_scale`` > 1 runs the physics faster than the wall clock (tests and demos cover a
 minute of driving in a few seconds); the daemon scales its control period to match.
@@ -10,8 +17,6 @@ minute of driving in a few seconds); the daemon scales its control period to mat
 
 from __future__ import annotations
 
-import asyncio
-import contextlib
 import math
 import time
 
@@ -32,55 +37,72 @@ class SimDriver(Driver):
         start: tuple[float, float],
         *,
         params: RoverParams | None = None,
-        rate_hz: float = 20.0,
         time_scale: float = 1.0,
     ) -> None:
         self.field = field
-        x, y = (float(v) for v in field.to_local(*start))
+        self._geo = field.projector
+        x, y = self._geo.to_local(*start)
         self.model = RoverModel(east=x, north=y, heading=math.pi / 2, params=params or RoverParams())
-        self.rate_hz = rate_hz
         self.time_scale = time_scale
         self._command = (0.0, 0.0)
         self._mode = "hold"
         self._home: tuple[float, float] | None = None
-        self._task: asyncio.Task[None] | None = None
+        self._connected = False
+        self._synced_at = 0.0  # monotonic time the model was last stepped to
         self._telemetry: Telemetry | None = None
         self.sim_time = 0.0
 
     async def connect(self) -> None:
-        if self._task is None or self._task.done():
-            self._publish()
-            self._task = asyncio.get_running_loop().create_task(self._physics(), name="sim-physics")
+        if not self._connected:
+            self._connected = True
+            self._synced_at = time.monotonic()
+            self._publish(self._synced_at)
 
     async def close(self) -> None:
+        if self._connected:
+            self._sync()
         self._command, self._mode = (0.0, 0.0), "hold"
-        task, self._task = self._task, None
-        if task is not None:
-            task.cancel()
-            with contextlib.suppress(asyncio.CancelledError):
-                await task
+        self._connected = False
+
+    def fall_silent(self) -> None:
+        """Stop, and stop reporting, as a vehicle whose link has gone does, until the next
+        ``connect()``: the last telemetry stays as it was and grows stale (fault drills)."""
+        self._connected = False
 
     def telemetry(self) -> Telemetry | None:
+        if self._connected:
+            self._sync()
         return self._telemetry
 
     async def set_velocity(self, v_east: float, v_north: float) -> None:
         self._require_running()
         if not (math.isfinite(v_east) and math.isfinite(v_north)):
             raise DriverError(f"velocity setpoint not finite: ({v_east}, {v_north})")
+        self._sync()
         self._command, self._mode = (float(v_east), float(v_north)), "offboard"
 
     async def hold(self) -> None:
         self._require_running()
+        self._sync()
         self._command, self._mode = (0.0, 0.0), "hold"
 
     async def return_home(self, lat: float, lon: float) -> None:
         self._require_running()
-        x, y = (float(v) for v in self.field.to_local(lat, lon))
-        self._home, self._mode = (x, y), "return"
+        self._sync()
+        self._home, self._mode = self._geo.to_local(lat, lon), "return"
 
     def _require_running(self) -> None:
-        if self._task is None or self._task.done():
+        if not self._connected:
             raise DriverError("simulated rover is not connected")
+
+    def _sync(self) -> None:
+        """Step the model over the wall time since it was last stepped, under the command
+        that held all that time, and publish where that leaves it."""
+        now = time.monotonic()
+        if now > self._synced_at:
+            self.advance((now - self._synced_at) * self.time_scale)
+            self._synced_at = now
+            self._publish(now)
 
     def _velocity_now(self) -> tuple[float, float]:
         if self._mode == "return" and self._home is not None:
@@ -101,20 +123,9 @@ class SimDriver(Driver):
             self.model.step(*self._velocity_now(), dt)
         self.sim_time += sim_seconds
 
-    async def _physics(self) -> None:
-        period = 1.0 / self.rate_hz
-        last = time.monotonic()
-        while True:
-            await asyncio.sleep(period)
-            now = time.monotonic()
-            # A stalled event loop must not teleport the rover: cap one step at 0.5 s of wall time.
-            self.advance(min(now - last, 0.5) * self.time_scale)
-            last = now
-            self._publish(now)
-
-    def _publish(self, now: float | None = None) -> None:
+    def _publish(self, now: float) -> None:
         m = self.model
-        lat, lon = (float(v) for v in self.field.to_geodetic([m.east, m.north]))
+        lat, lon = self._geo.to_geodetic(m.east, m.north)
         ve, vn = m.velocity
         self._telemetry = Telemetry(
             lat=lat,
@@ -126,5 +137,5 @@ class SimDriver(Driver):
             armed=True,
             mode=self._mode,
             link="up",
-            stamp=time.monotonic() if now is None else now,
+            stamp=now,
         )

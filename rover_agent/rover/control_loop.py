@@ -141,8 +141,7 @@ class ControlLoop:
         tel_age: float | None = None
         if tel is not None:
             tel_age = now - tel.stamp
-            xy = self.field.to_local(tel.lat, tel.lon)
-            pos = (float(xy[0]), float(xy[1]))
+            pos = self.field.projector.to_local(tel.lat, tel.lon)
         self.position = pos
         state = self._ledger.state
         steering = self.steering

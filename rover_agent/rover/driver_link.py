@@ -12,6 +12,10 @@ from ..missionlog import MissionLog
 
 logger = logging.getLogger("rover_agent.rover")
 
+# How often the link's state is looked at for the log. Safety does not wait on it: the control
+# loop checks the telemetry's age itself on every tick and holds on stale telemetry.
+LINK_CHECK_S = 0.5
+
 
 class DriverLink:
     """Whether the vehicle is connected and its telemetry fresh; logs every change."""
@@ -45,4 +49,4 @@ class DriverLink:
                 msg = "vehicle link up" if up else "vehicle link down"
                 (logger.info if up else logger.warning)(msg)
                 self._log.record_event("info" if up else "warning", "link", msg)
-            await asyncio.sleep(0.1)
+            await asyncio.sleep(LINK_CHECK_S)

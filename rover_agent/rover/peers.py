@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 
 from ..control import ErgodicController
 from ..control.ergodic import TeamView
-from ..control.field import Field, GeoProjector
+from ..control.field import Field
 from ..control.planner import could_meet
 from ..control.step import PeerTable
 from ..control.step import team_view as step_team_view
@@ -80,7 +80,7 @@ class Peers:
         self.controller = controller
         self.dropout_s = dropout_s
         self.time_scale = time_scale
-        self._geo = GeoProjector(field.sw_lat, field.sw_lon)
+        self._geo = field.projector
         self._table: dict[str, Peer] = {}
 
     # ------------------------------------------------------------------ the table

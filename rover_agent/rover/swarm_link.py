@@ -69,6 +69,7 @@ class SwarmLink:
             interface=c.gossip_interface, ttl=c.gossip_ttl, peers=peers,
             bind_host=c.gossip_interface if peers and _is_ipv4(c.gossip_interface) else "0.0.0.0",
             insecure=c.insecure, state_rate_hz=c.gossip_rate_hz, dropout_s=c.dropout_s,
+            receive_interval_s=c.gossip_receive_interval_s,
         )
 
     async def run(self) -> None:

@@ -34,6 +34,21 @@ def test_field_keeps_real_aspect_ratio_and_round_trips() -> None:
     assert not f.contains([[-0.1, 5.0], [5.0, L2 + 0.1]]).any()
 
 
+def test_one_point_in_floats_is_the_array_conversion() -> None:
+    """``Field.projector`` (what a rover's tick, its peers and the simulated vehicle use for
+    one point) gives what the array conversions give, both ways, near the field and 30 km out."""
+    f = Field(42.0, -87.7, 42.001, -87.698)
+    g = f.projector
+    rng = np.random.default_rng(3)
+    for x, y in rng.uniform(-30_000.0, 30_000.0, (200, 2)):
+        lat, lon = g.to_geodetic(float(x), float(y))
+        np.testing.assert_allclose((lat, lon), f.to_geodetic([x, y]), rtol=0, atol=1e-11)
+        np.testing.assert_allclose(g.to_local(lat, lon), f.to_local(lat, lon), rtol=0, atol=1e-6)
+    L1, L2 = f.lengths
+    for x, y in rng.uniform(0.0, 1.0, (50, 2)) * (L1, L2):  # on the field the round trip is exact
+        np.testing.assert_allclose(g.to_local(*g.to_geodetic(float(x), float(y))), (x, y), rtol=0, atol=1e-6)
+
+
 @pytest.mark.parametrize(
     "corners, needle",
     [

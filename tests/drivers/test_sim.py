@@ -21,7 +21,7 @@ def centre() -> tuple[float, float]:
 
 @pytest.mark.asyncio
 async def test_moves_toward_the_commanded_velocity() -> None:
-    drv = SimDriver(FIELD, centre(), rate_hz=50, time_scale=10.0)
+    drv = SimDriver(FIELD, centre(), time_scale=10.0)
     with pytest.raises(DriverError):
         await drv.set_velocity(1.0, 0.0)
     await drv.connect()
@@ -47,7 +47,7 @@ async def test_moves_toward_the_commanded_velocity() -> None:
 @pytest.mark.asyncio
 async def test_return_home_drives_there_and_holds() -> None:
     lat, lon = FIELD.to_geodetic([20.0, 20.0])
-    drv = SimDriver(FIELD, (float(lat), float(lon)), rate_hz=50, time_scale=20.0)
+    drv = SimDriver(FIELD, (float(lat), float(lon)), time_scale=20.0)
     await drv.connect()
     await drv.return_home(*centre())
     for _ in range(100):

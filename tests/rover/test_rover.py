@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from rover_agent.drivers.sim import SimDriver
 from rover_agent.rover import Rover
 from rover_agent.testing import drawing
 from rover_agent.vocabulary import Version
@@ -79,8 +80,8 @@ async def test_exception_in_a_tick_is_counted_and_holds_then_recovers(rover: Rov
 async def test_stale_telemetry_holds_until_the_driver_is_back(rover: Rover) -> None:
     await rover.apply_target(drawing())
     await until(lambda: rover.status()["link"] == "up" and reason(rover) == "following the controller", 2.0, "driving")
-    physics = rover.driver._task  # type: ignore[attr-defined]
-    physics.cancel()  # the vehicle goes silent
+    assert isinstance(rover.driver, SimDriver)
+    rover.driver.fall_silent()
     await until(lambda: reason(rover) == "telemetry stale", 2.0, "hold on stale telemetry")
     assert rover.status()["link"] == "down"
     await rover.driver.connect()

@@ -1,0 +1,111 @@
+"""The datagram endpoint on a real UDP socket: each datagram handed over once, in order,
+whether read as it arrives or in batches while a stream keeps coming."""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+from typing import Any
+
+import pytest
+
+from rover_agent.comms.sockets import MAX_BATCH, Endpoint, unicast_socket
+
+
+class Batches:
+    """What the endpoint handed over, grouped by the turn of the event loop it came in."""
+
+    def __init__(self) -> None:
+        self.batches: list[list[bytes]] = []
+        self.errors: list[Exception] = []
+        self._open = False
+
+    def on_datagram(self, data: bytes, addr: Any) -> None:
+        if not self._open:
+            self.batches.append([])
+            self._open = True
+            asyncio.get_running_loop().call_soon(self._close)
+        self.batches[-1].append(data)
+
+    def _close(self) -> None:
+        self._open = False
+
+    @property
+    def datagrams(self) -> list[bytes]:
+        return [d for b in self.batches for d in b]
+
+
+async def endpoint(poll_interval_s: float) -> tuple[asyncio.DatagramTransport, Endpoint, Batches, tuple[str, int]]:
+    sock = unicast_socket("127.0.0.1", 0)
+    seen = Batches()
+    transport, protocol = await asyncio.get_running_loop().create_datagram_endpoint(
+        lambda: Endpoint(sock, seen.on_datagram, seen.errors.append, poll_interval_s=poll_interval_s), sock=sock)
+    return transport, protocol, seen, sock.getsockname()
+
+
+async def until(cond: Any, timeout: float) -> None:
+    deadline = asyncio.get_running_loop().time() + timeout
+    while not cond():
+        assert asyncio.get_running_loop().time() < deadline, "timed out"
+        await asyncio.sleep(0.01)
+
+
+@pytest.mark.asyncio
+@pytest.mark.parametrize("interval", [0.0, 0.15])
+async def test_a_steady_stream_arrives_whole_and_in_order(interval: float) -> None:
+    transport, protocol, seen, addr = await endpoint(interval)
+    out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sent = [f"hb {i}".encode() for i in range(30)]
+        for d in sent:  # a heartbeat stream: one datagram every 20 ms
+            out.sendto(d, addr)
+            await asyncio.sleep(0.02)
+        await until(lambda: len(seen.datagrams) == len(sent), 3.0)
+        assert seen.datagrams == sent and not seen.errors
+        if interval:
+            # Read in batches while the stream ran, then listening again once it stopped.
+            assert len(seen.batches) <= len(sent) // 3
+            await until(lambda: transport.is_reading(), 2.0)  # type: ignore[attr-defined]
+            out.sendto(b"late", addr)
+            await until(lambda: seen.datagrams[-1:] == [b"late"], 2.0)
+        else:
+            assert max(len(b) for b in seen.batches) <= 2  # each (almost always) on its own
+    finally:
+        out.close()
+        transport.close()
+
+
+@pytest.mark.asyncio
+async def test_a_backlog_drains_without_waiting_an_interval_per_batch() -> None:
+    """Two batches' worth and more queued while the loop is busy are all read within one interval."""
+    transport, protocol, seen, addr = await endpoint(5.0)
+    out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    out.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)
+    try:
+        out.sendto(b"first", addr)
+        await until(lambda: seen.datagrams == [b"first"], 2.0)  # now paused, next look in 5 s
+        protocol._poll.cancel()  # type: ignore[union-attr]
+        sent = [f"q {i}".encode() for i in range(2 * MAX_BATCH + 5)]
+        for d in sent:
+            out.sendto(d, addr)
+        protocol._look()  # the look falls due with the backlog queued
+        await until(lambda: len(seen.datagrams) == 1 + len(sent), 2.0)
+        assert seen.datagrams[1:] == sent
+        assert [len(b) for b in seen.batches[1:]] == [MAX_BATCH, MAX_BATCH, 5]
+    finally:
+        out.close()
+        transport.close()
+
+
+@pytest.mark.asyncio
+async def test_closing_while_paused_stops_the_looks() -> None:
+    transport, protocol, seen, addr = await endpoint(0.05)
+    out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        out.sendto(b"one", addr)
+        await until(lambda: seen.datagrams == [b"one"], 2.0)
+        transport.close()
+        await asyncio.sleep(0.2)  # a look that fell due after closing would read a closed socket
+        assert protocol._poll is None and not seen.errors
+    finally:
+        out.close()
