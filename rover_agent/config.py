@@ -35,7 +35,10 @@ from pydantic import Field as PydanticField
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
 
 from . import maps
-from .control import Field, geometry
+from .comms import fanout as gossip_fanout
+from .comms.peers import is_ipv4
+from .comms.settings import DEFAULT_JITTER
+from .control import Field, PlannerConfig, geometry
 from .vocabulary import MAX_K as MAX_GOSSIP_K
 from .vocabulary import MAX_OBSTACLE_VERTICES, MAX_OBSTACLES, OBSTACLE_ID
 from .vocabulary import NAME as _NAME
@@ -153,6 +156,8 @@ class RoverConfig(BaseSettings):
     gossip_interface: str = "0.0.0.0"
     gossip_ttl: int = PydanticField(1, ge=0, le=255)
     gossip_peers: str = ""  # "HOST:PORT,HOST:PORT": unicast instead of multicast; a name = all its addresses
+    gossip_fanout: int = PydanticField(0, ge=0, le=4096)  # unicast: STATE to near peers + this many in turn (0: all)
+    gossip_fanout_near_m: float | None = PydanticField(None, ge=0, le=100_000)  # None: from the planner's reach
     gossip_rate_hz: float = PydanticField(2.0, gt=0, le=50)
     swarm_key: SecretStr | None = None
     token: SecretStr | None = None
@@ -356,6 +361,14 @@ class RoverConfig(BaseSettings):
                 raise ValueError(f"obstacles: the home point lies inside {ob.id!r} (RECALL could never get there); "
                                  "move home_lat/home_lon")
         if self.gossip_enabled:
+            if self.gossip_fanout and not self.gossip_peers:
+                raise ValueError("gossip_fanout: applies to unicast gossip only (give gossip_peers, or leave it 0): "
+                                 "multicast reaches every rover with one send")
+            literals = len({(h, p) for h, p in self.gossip_peer_addresses if is_ipv4(h)})
+            why = gossip_fanout.problem(self.gossip_fanout, literals, self.dropout_s, self.gossip_rate_hz,
+                                        DEFAULT_JITTER)
+            if why is not None:
+                raise ValueError(f"gossip_fanout: {why}")
             if self.K > MAX_GOSSIP_K:
                 raise ValueError(f"K: the swarm's messages carry at most K = {MAX_GOSSIP_K} (or set gossip = off)")
             if self.swarm_key is None and not self.insecure and not self.gossip_loopback_only:
@@ -417,6 +430,25 @@ class RoverConfig(BaseSettings):
             host, _, port = item.rpartition(":")
             out.append((host, int(port)))
         return tuple(out)
+
+    @property
+    def wall_speed_mps(self) -> float:
+        """The top speed in metres per wall-clock second (the simulated rover runs faster)."""
+        return self.max_speed * (self.sim_time_scale if self.driver == "sim" else 1.0)
+
+    @property
+    def fanout_near_m(self) -> float:
+        """The radius within which this rover's STATE goes to a peer every period under a
+        unicast fan-out: as given, or the local planner's reach. The planner needs the fresh
+        position of every rover that could come within ``safety_radius`` plus one control
+        step during its 3 s look-ahead (``PlannerConfig.time_horizon``), both rovers driving
+        at the top speed toward each other, and a heartbeat period more (the first fresh
+        STATE takes up to that to arrive): r + 2 v (dt + 3 s + period). 16.8 m by default."""
+        if self.gossip_fanout_near_m is not None:
+            return self.gossip_fanout_near_m
+        closing = 2.0 * self.wall_speed_mps
+        period = gossip_fanout.period_s(self.gossip_rate_hz, DEFAULT_JITTER)
+        return self.safety_radius + closing * (1.0 / self.control_rate_hz + PlannerConfig().time_horizon + period)
 
     @property
     def gossip_loopback_only(self) -> bool:
@@ -584,6 +616,11 @@ FIELD_HELP: dict[str, str] = {
     "gossip_ttl": "multicast TTL (1: the local network only)",
     "gossip_peers": "HOST:PORT,HOST:PORT: unicast to these peers instead of multicast (networks without multicast); "
                     "a DNS name means every address it resolves to, re-resolved every few seconds",
+    "gossip_fanout": ("unicast only: send the state heartbeat to the peers near this rover and this many more in turn, "
+                      "so each peer hears it at least every ceil(N/F) heartbeats (0: every peer every time)"),
+    "gossip_fanout_near_m": ("with gossip_fanout: peers that may be this close get every heartbeat (m; default: the local "
+                             "planner's reach, safety radius + 2 x top speed x (3 s look-ahead + a control and a "
+                             "heartbeat period))"),
     "gossip_rate_hz": "rate of this rover's state heartbeat to the swarm (Hz)",
     "swarm_key": "64 hex digits (32 bytes) authenticating swarm messages",
     "token": "bearer token of the operator API (16+ characters)",

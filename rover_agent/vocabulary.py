@@ -69,6 +69,9 @@ def marker_kind_of(kind: str, marker_kind: str | None) -> str | None:
     """The marker a detection makes: the one it names, else its own kind when that is ee or dd."""
     return marker_kind if marker_kind is not None or kind not in MARKER_KINDS else kind
 
+# A heartbeat's mode while its rover has no position to tell (its lat/lon/x/y mean nothing).
+NO_FIX: Final = "no-fix"
+
 # ----------------------------------------------------------------------------- names and limits
 
 MAX_NAME: Final = 64  # rover ids and team names

@@ -10,6 +10,7 @@ import pytest
 from tests.conftest import clean_env, run_cli
 
 KEY = "0123456789abcdef" * 4
+FORTY_PEERS = ",".join(f"127.0.0.1:{40000 + i}" for i in range(40))
 
 
 def test_flag_beats_env_beats_file_beats_default(tmp_path: Path) -> None:
@@ -61,6 +62,10 @@ def test_example_config_is_valid() -> None:
         (["--ne-lat", "40.0"], {}, None, "field corners: north-east corner must lie north"),
         (["--driver", "tank"], {}, None, "driver (from --driver): Input should be 'sim' or 'mavsdk'"),
         (["--gossip-group", "10.0.0.1"], {}, None, "gossip_group (from --gossip-group): must be an IPv4 multicast"),
+        (["--gossip-fanout", "-1"], {}, None, "gossip_fanout (from --gossip-fanout): Input should be greater than or equal to 0"),
+        (["--insecure"], {"ROVER_AGENT_GOSSIP_FANOUT": "4"}, None, "gossip_fanout: applies to unicast gossip only"),
+        (["--gossip-peers", FORTY_PEERS, "--gossip-fanout", "2", "--dropout-s", "6"], {}, None,
+         "gossip_fanout: gossip fanout 2 over 40 peers: a peer would hear this rover only every 12.0 s"),
     ],
 )
 def test_invalid_config_is_one_line_exit_2(
@@ -78,3 +83,11 @@ def test_invalid_config_is_one_line_exit_2(
     assert expect in lines[0]
     assert "Traceback" not in res.stderr
     assert not (tmp_path / "st").exists()  # nothing was started
+
+
+def test_gossip_fanout_from_the_environment_with_unicast_peers(tmp_path: Path) -> None:
+    env = clean_env(ROVER_AGENT_GOSSIP_FANOUT="4", ROVER_AGENT_GOSSIP_FANOUT_NEAR_M="25")
+    res = run_cli("run", "--gossip-peers", f"rovers:47474,{FORTY_PEERS}", "--swarm-key", KEY, "--print-config", env=env)
+    assert res.returncode == 0, res.stderr
+    doc = json.loads(res.stdout)
+    assert (doc["gossip_fanout"], doc["gossip_fanout_near_m"]) == (4, 25.0)

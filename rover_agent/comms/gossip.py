@@ -4,7 +4,8 @@ One UDP socket per rover, on a multicast group (or, where a network has no multi
 list of unicast peers, where a name stands for every address it resolves to: see ``peers``).
 Each rover
 
-- sends its STATE at ``state_rate_hz`` with jitter, so rovers started together do not beat;
+- sends its STATE at ``state_rate_hz`` with jitter, so rovers started together do not beat,
+  to every peer or, with a unicast ``fanout``, to the near ones and a few more in turn;
 - adopts a TARGET / COMMAND for its team that is newer than the one in force, then
   re-broadcasts it a few times (one lost datagram must not leave a rover behind);
 - re-sends what it has to any teammate whose STATE shows an older version, which is how a
@@ -20,8 +21,8 @@ one accepted message, one counted rejection, or one counted host error.
 
 One concept per module: ``host`` (what gossip asks of the rover), ``settings`` (the
 configuration), ``stats`` (the counters), ``sockets`` (the UDP endpoints), ``peer_table``
-(who was heard), ``peers`` (unicast peers by name), ``receive`` (what happens to each
-datagram); this module holds the endpoint's lifecycle and the sending side, and keeps every
+(who was heard), ``peers`` (unicast peers by name), ``fanout`` (where a unicast STATE goes),
+``receive`` (what happens to each datagram); this module holds the endpoint's lifecycle and the sending side, and keeps every
 name the rest of the project imports from it.
 """
 
@@ -31,12 +32,15 @@ import asyncio
 import contextlib
 import logging
 import random
+import time
 from collections.abc import Callable, Coroutine, Sequence
 from dataclasses import replace
 from typing import Any
 
+from ..vocabulary import NO_FIX
+from .fanout import FanOut, max_periods
 from .host import GossipHost, command_newer
-from .messages import AnyMessage, DetectionMsg, MarkerMsg, ObstaclesMsg
+from .messages import AnyMessage, DetectionMsg, MarkerMsg, ObstaclesMsg, StateMsg
 from .peer_table import Address, PeerInfo, PeerTable
 from .peers import PeerResolver, Resolve
 from .receive import M, Receiving
@@ -78,6 +82,8 @@ class Gossip(Receiving):
         # name for every pod includes this one): never sent to again.
         self._self_addresses: set[Address] = set()
         self._digests: dict[str, tuple[Any, int]] = {}  # "markers"/"detections" -> (the host's tuple, its digest)
+        self.fanout = FanOut(config.fanout, config.fanout_near_m, config.fanout_speed_mps, rng=self._rng,
+                             periods=max_periods(config.dropout_s, config.state_rate_hz, config.jitter))
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -169,6 +175,23 @@ class Gossip(Receiving):
             return [(self.config.group, self.config.port)]
         return [a for a in self.resolver.addresses if a not in self._self_addresses]
 
+    def state_destinations(self, own: StateMsg) -> list[Address] | None:
+        """Where this STATE goes: None (``destinations()``), or with a unicast fan-out the
+        peers that may be near and the next ones in turn (``fanout.FanOut``)."""
+        c, fan = self.config, self.fanout
+        if not c.peers or not c.fanout:
+            return None
+        now = time.monotonic()
+        heard = ((p.address, (p.state.lat, p.state.lon), now - p.arrived) for p in self.peers
+                 if p.address is not None and not p.lost and p.state.mode != NO_FIX)
+        out = fan.choose(self.destinations(), fan.near(None if own.mode == NO_FIX else (own.lat, own.lon), heard))
+        snap = fan.snapshot(c.state_rate_hz, c.jitter)
+        if snap["effective"] > c.fanout and (self.stats.fanout or {}).get("effective") != snap["effective"]:
+            log.warning("gossip fanout %d raised to %d: each of %d peers must hear this rover within a third of "
+                        "the dropout time (%g s)", c.fanout, snap["effective"], snap["addresses"], c.dropout_s)
+        self.stats.fanout = snap
+        return out
+
     async def _resolve_loop(self) -> None:
         r = self.resolver
         while True:
@@ -209,7 +232,7 @@ class Gossip(Receiving):
             self.stats.host_errors += 1
             log.error("host.local_state failed: %r", exc)
             return False
-        return self._send(state)
+        return self._send(state, self.state_destinations(state))
 
     async def _state_loop(self) -> None:
         period = 1.0 / self.config.state_rate_hz

@@ -6,11 +6,13 @@ from __future__ import annotations
 import ipaddress
 from dataclasses import dataclass
 
+from . import fanout
 from .peer_table import Address
-from .peers import DEFAULT_INTERVAL_S, DEFAULT_TIMEOUT_S
+from .peers import DEFAULT_INTERVAL_S, DEFAULT_TIMEOUT_S, is_ipv4
 
 DEFAULT_GROUP = "239.255.42.99"
 DEFAULT_PORT = 47474
+DEFAULT_JITTER = 0.2
 
 
 @dataclass(frozen=True)
@@ -18,7 +20,11 @@ class GossipConfig:
     """How one rover talks to the swarm. ``interface`` is the IPv4 address of the interface
     to send on and join the group on (127.0.0.1 for a swarm on one host); ``peers`` switches
     from multicast to unicast to each listed address, a host name meaning every IPv4
-    address it resolves to, re-resolved every ``resolve_interval_s``."""
+    address it resolves to, re-resolved every ``resolve_interval_s``.
+
+    ``fanout`` > 0 (unicast only) bounds where each STATE goes: the peers that may be within
+    ``fanout_near_m`` (rovers moving at up to ``fanout_speed_mps``) and ``fanout`` more in
+    turn (``fanout.FanOut``); 0 sends it to every peer."""
 
     id: str
     team: str
@@ -32,7 +38,7 @@ class GossipConfig:
     bind_host: str = "0.0.0.0"  # unicast mode only
     insecure: bool = False  # allow no key on a non-loopback network
     state_rate_hz: float = 2.0
-    jitter: float = 0.2  # +- fraction of the state period
+    jitter: float = DEFAULT_JITTER  # +- fraction of the state period
     dropout_s: float = 60.0
     rebroadcasts: int = 3
     rebroadcast_interval_s: float = 0.3
@@ -40,6 +46,9 @@ class GossipConfig:
     sweep_interval_s: float = 0.5
     resolve_interval_s: float = DEFAULT_INTERVAL_S
     resolve_timeout_s: float = DEFAULT_TIMEOUT_S
+    fanout: int = 0
+    fanout_near_m: float = 20.0
+    fanout_speed_mps: float = 2.0
 
     def check(self) -> None:
         """ValueError for a configuration that must not run (e.g. no key on a real network)."""
@@ -52,6 +61,14 @@ class GossipConfig:
             raise ValueError("state rate and dropout must be positive, jitter in [0, 1)")
         if self.resolve_interval_s <= 0 or self.resolve_timeout_s <= 0:
             raise ValueError("peer resolve interval and timeout must be positive")
+        if self.fanout and not self.peers:
+            raise ValueError("a gossip fanout applies to unicast peers only (multicast reaches every rover in one send)")
+        if self.fanout_near_m < 0 or self.fanout_speed_mps < 0:
+            raise ValueError("gossip fanout near radius and speed must not be negative")
+        literals = len({(h, p) for h, p in self.peers if is_ipv4(h)})
+        why = fanout.problem(self.fanout, literals, self.dropout_s, self.state_rate_hz, self.jitter)
+        if why is not None:
+            raise ValueError(why)
         if self.key is None and not self.insecure and not self.loopback_only:
             raise ValueError("a swarm key is required on a non-loopback network (or run insecure)")
 

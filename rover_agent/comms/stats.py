@@ -23,9 +23,10 @@ class GossipStats:
     adopted: Counter[str] = field(default_factory=Counter)
     rejected: Counter[str] = field(default_factory=Counter)
     discovery: dict[str, Any] | None = None  # unicast peers by name: PeerResolver.snapshot()
+    fanout: dict[str, Any] | None = None  # unicast STATE fan-out: FanOut.snapshot()
 
     def snapshot(self) -> dict[str, Any]:
-        extra = {} if self.discovery is None else {"discovery": self.discovery}
+        extra = {k: v for k, v in (("discovery", self.discovery), ("fanout", self.fanout)) if v is not None}
         return {**extra,
             "packets_in": self.packets_in, "packets_out": self.packets_out,
             "bytes_in": self.bytes_in, "bytes_out": self.bytes_out, "own": self.own,

@@ -22,6 +22,7 @@ import numpy as np
 from ..comms import Gossip, GossipConfig
 from ..comms.wire import CommandMsg, DetectionMsg, MarkerMsg, ObstaclesMsg, StateMsg, TargetMsg
 from ..config import RoverConfig
+from ..vocabulary import NO_FIX
 from .commands import CommandBook, lamport
 from .control_loop import ControlLoop
 from .detections import DetectionBook
@@ -32,7 +33,6 @@ from .targets import TargetBook
 
 logger = logging.getLogger("rover_agent.rover")
 
-NO_FIX = "no-fix"  # the heartbeat's mode while this rover has no position to tell
 
 
 def _is_ipv4(text: str) -> bool:
@@ -69,6 +69,7 @@ class SwarmLink:
             interface=c.gossip_interface, ttl=c.gossip_ttl, peers=peers,
             bind_host=c.gossip_interface if peers and _is_ipv4(c.gossip_interface) else "0.0.0.0",
             insecure=c.insecure, state_rate_hz=c.gossip_rate_hz, dropout_s=c.dropout_s,
+            fanout=c.gossip_fanout, fanout_near_m=c.fanout_near_m, fanout_speed_mps=c.wall_speed_mps,
         )
 
     async def run(self) -> None:
