@@ -28,6 +28,10 @@ data:
     gossip_peers = "rover-peers:47474"
     gossip_port = 47474
     gossip_rate_hz = 2.0
+    # Every heartbeat goes to every pod (N - 1 datagrams a rover receives per heartbeat). For
+    # large swarms, gossip_fanout = F sends it to the rovers near this one and F more in turn
+    # (docs/deployment.md, "How the traffic grows with N"); measured on one host, not yet on a
+    # cluster network: render with --gossip-fanout F to try it.
     log_format = "json"
   homes: |
     0 40.0800300 -88.2199609

@@ -6,8 +6,10 @@ For each value of ``--fanout`` in the order given (repeat and interleave them: t
 load drifts), starts N real ``rover-agent run`` daemons as ``rover-agent swarm`` does, but
 gossiping unicast: rover i binds 127.0.0.(10 + i) on one port, as a pod would, and every rover
 lists all N addresses in ``--gossip-peers`` (itself included, as a headless Service's name
-gives it). Once every rover lists every other, for ``--minutes`` it hands a new target to a
-random rover every ``--target-every`` seconds and prints one JSON object per run:
+gives it). Once every rover lists every other, for ``--minutes`` it hands a new target (an
+attract disc, ``--disc-cells`` as in ``measure_footprint``: how crowded the swarm runs decides
+how many rovers are near each other) to a random rover every ``--target-every`` seconds and
+prints one JSON object per run:
 
 - ``gossip``: per rover (median over rovers), datagrams and bytes received and sent per second,
   from each rover's gossip counters, and the fan-out it reports (``gossip.fanout``);
@@ -168,7 +170,8 @@ def unicast_argv(argv: list[str], i: int, port: int, peers: str, fanout: int) ->
             "--gossip-fanout", str(fanout)]
 
 
-def measure(n: int, minutes: float, fanout: int, *, seed: int, target_every_s: float) -> dict[str, Any]:
+def measure(n: int, minutes: float, fanout: int, *, seed: int, target_every_s: float,
+            disc: tuple[float, float] = (3.0, 6.0)) -> dict[str, Any]:
     rng = random.Random(seed)
     root = Path(tempfile.mkdtemp(prefix="rover-fanout-"))
     key = secrets.token_hex(32)
@@ -215,7 +218,7 @@ def measure(n: int, minutes: float, fanout: int, *, seed: int, target_every_s: f
                 before = (read_status(root / origin / "status.json") or {}).get("target", {})
                 inbox = root / origin / "inbox"
                 tmp = inbox / ".next.json.tmp"
-                tmp.write_text(json.dumps(drawing(rng)))
+                tmp.write_text(json.dumps(drawing(rng, radius=disc)))
                 tmp.rename(inbox / f"bench-{time.monotonic_ns()}.json")
                 pending, next_target = (origin, before), now + target_every_s
             if pending is not None:
@@ -252,7 +255,7 @@ def measure(n: int, minutes: float, fanout: int, *, seed: int, target_every_s: f
                     "rel_p95": round(vs[int(0.95 * (len(vs) - 1))], 4), "rel_max": round(vs[-1], 4)}
 
         return {
-            "rovers": n, "fanout": fanout, "minutes": round(wall / 60, 2), "formed_s": round(formed_s, 1),
+            "rovers": n, "fanout": fanout, "disc_cells": list(disc), "minutes": round(wall / 60, 2), "formed_s": round(formed_s, 1),
             "gossip": {"packets_in_per_s": per_s("packets_in"), "bytes_in_per_s": per_s("bytes_in"),
                        "packets_out_per_s": per_s("packets_out"), "bytes_out_per_s": per_s("bytes_out"),
                        "rotation_periods": sorted({f.get("rotation_periods") for f in fan if f}),
@@ -276,10 +279,15 @@ def main() -> None:
     ap.add_argument("--rovers", type=int, default=24)
     ap.add_argument("--minutes", type=float, default=1.25)
     ap.add_argument("--fanout", type=int, nargs="+", default=[0, 4], help="one run per value, in this order")
-    ap.add_argument("--target-every", type=float, default=15.0, help="seconds between new targets")
+    ap.add_argument("--target-every", type=float, default=20.0, help="seconds between new targets")
+    ap.add_argument("--disc-cells", type=float, nargs=2, default=(3.0, 6.0), metavar=("MIN", "MAX"),
+                    help="radius range of the target discs in cells of a 40 x 24 drawing, as measure_footprint's "
+                         "(default 3 6: a crowded swarm, most rovers near each other; 10 12 spreads it out)")
     args = ap.parse_args()
+    disc = (args.disc_cells[0], args.disc_cells[1])
     for k, f in enumerate(args.fanout):
-        print(json.dumps(measure(args.rovers, args.minutes, f, seed=k, target_every_s=args.target_every)), flush=True)
+        print(json.dumps(measure(args.rovers, args.minutes, f, seed=k, target_every_s=args.target_every, disc=disc)),
+              flush=True)
 
 
 if __name__ == "__main__":

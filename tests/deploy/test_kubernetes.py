@@ -27,6 +27,7 @@ from typing import Any
 
 import pytest
 
+from rover_agent.config import RoverConfig
 from tests.deploy.podnet import PodNetwork
 from tests.deploy.pods import Container, load, of_kind, pod_processes, render
 from tests.netns import netns_unavailable
@@ -105,6 +106,11 @@ def test_the_pieces_fit_together() -> None:
         return int(res["requests"]["cpu"].removesuffix("m"))
 
     assert cpu("-n", "5") < cpu("-n", "100") < cpu("-n", "5", "--size-for", "500") == cpu("-n", "500")
+    # The heartbeat fan-out is off unless asked for; asked for, the mission is still a valid rover config.
+    assert "gossip_fanout" not in mission
+    fanned = tomllib.loads(load(render("-n", "7", "--gossip-fanout", "8"))["ConfigMap/rover-swarm"]["data"]["rover.toml"])
+    assert fanned["gossip_fanout"] == 8 and fanned["gossip_peers"] == mission["gossip_peers"]
+    assert RoverConfig(**fanned, swarm_key="ab" * 32).gossip_fanout == 8
 
 
 @pytest.fixture
