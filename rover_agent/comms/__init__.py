@@ -5,7 +5,7 @@
 ``replay`` guard refusing any datagram seen before; ``gossip`` spreads them over UDP multicast
 (or a unicast peer list, ``peers``) and talks to the rover only through the ``GossipHost``
 protocol (``host``), so it owns no state. Its parts: ``settings``, ``stats``, ``sockets``,
-``peer_table`` and the ``receive`` pipeline.
+``peer_table``, ``fanout`` (where a unicast heartbeat goes) and the ``receive`` pipeline.
 """
 
 from ..vocabulary import next_version

@@ -100,6 +100,9 @@ class FanOut:
         self._order: list[Address] = []
         self._cursor = 0
         self.last_near = 0  # near addresses in the last choice (for the status)
+        # Near peers heard from an address that is not a known one (a host sending from
+        # another address than the one listed): they get only their turn, so the status says.
+        self.last_near_unlisted = 0
 
     def near(self, here: Place | None, peers: Iterable[tuple[Address, Place, float]]) -> list[Address]:
         """The addresses of peers ((address, (lat, lon), age s)) that may be within ``near_m``."""
@@ -135,8 +138,9 @@ class FanOut:
             self._cursor = (self._cursor + f) % n
         out = dict.fromkeys(picked)
         known = set(self._order)
-        close = [a for a in dict.fromkeys(near) if a in known]
-        self.last_near = len(close)
+        wanted = list(dict.fromkeys(near))
+        close = [a for a in wanted if a in known]
+        self.last_near, self.last_near_unlisted = len(close), len(wanted) - len(close)
         out.update(dict.fromkeys(close))
         return list(out)
 
@@ -158,5 +162,5 @@ class FanOut:
         """For the status document: the fan-out asked and used, and how long a rotation takes."""
         periods = self.rotation_periods()
         return {"fanout": self.fanout, "effective": self.effective(), "addresses": len(self._order),
-                "near": self.last_near, "near_m": self.near_m, "rotation_periods": periods,
-                "rotation_s": round(periods * period_s(rate_hz, jitter), 3)}
+                "near": self.last_near, "near_unlisted": self.last_near_unlisted, "near_m": self.near_m,
+                "rotation_periods": periods, "rotation_s": round(periods * period_s(rate_hz, jitter), 3)}

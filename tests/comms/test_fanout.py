@@ -72,7 +72,7 @@ def test_near_peers_get_every_period_and_count_once() -> None:
         out = fan.choose(everyone, near)
         assert everyone[0] in out and len(out) == len(set(out))
         assert ("192.0.2.1", 1) not in out  # not a known address: never sent to
-        assert fan.last_near == 1
+        assert (fan.last_near, fan.last_near_unlisted) == (1, 1)
     assert fan.near(None, peers) == []  # no fix of our own: nobody is known to be near
 
 
@@ -183,6 +183,9 @@ async def test_eight_endpoints_on_unicast_with_fanout_two_see_all_and_spread_a_t
         r0 = made[0][0]
         assert r0.stats.fanout is not None and r0.stats.fanout["near"] == 1  # r1, and only r1
         # The near pair hear each other every period, the far ones every fourth or so.
+        r1 = r0.peers.get("r1")
+        assert r1 is not None
+        await until(lambda: r1.heard >= 30, 8.0, "r0 to hear r1 30 times")
         heard = {p.id: p.heard for p in r0.peers}
         assert heard["r1"] > 2 * max(heard[f"r{i}"] for i in range(2, 8)), heard
         # A target given to one reaches all at once (bursts go to every address).

@@ -13,7 +13,8 @@ prints one JSON object per run:
 
 - ``gossip``: per rover (median over rovers), datagrams and bytes received and sent per second,
   from each rover's gossip counters, and the fan-out it reports (``gossip.fanout``);
-- ``cores``: the daemons' CPU time over wall time, in all and per daemon;
+- ``cores``: the daemons' CPU time over wall time, in all and per daemon, and per daemon
+  scaled to every control tick (a starved daemon skips ticks, as in ``measure_footprint``);
 - ``target_reach_s``: per target, the seconds from its adoption on the rover it was given to
   until the last rover adopted it (the ``adopted_at`` each rover's status gives);
 - ``fused_ck``: how far each rover's fused team c_k is from the true team mean. The script
@@ -204,6 +205,7 @@ def measure(n: int, minutes: float, fanout: int, *, seed: int, target_every_s: f
         formed_s = time.monotonic() - t_start
         first = {r: read_status(root / r / "status.json") or {} for r in ids}
         gossip0 = {r: first[r].get("gossip") or {} for r in ids}
+        loop0 = {r: first[r].get("loop") or {} for r in ids}
         cpu0 = {c.name: cpu_s(c.proc.pid) for c in rovers if c.proc}
         t0 = time.monotonic()
         reach: list[float] = []
@@ -240,6 +242,9 @@ def measure(n: int, minutes: float, fanout: int, *, seed: int, target_every_s: f
         cpu = {c.name: cpu_s(c.proc.pid) - cpu0[c.name] for c in rovers if c.proc}
         last = {r: read_status(root / r / "status.json") or {} for r in ids}
         gossip1 = {r: last[r].get("gossip") or {} for r in ids}
+        loop1 = {r: last[r].get("loop") or {} for r in ids}
+        ticks = sum(loop1[r].get("ticks", 0) - loop0[r].get("ticks", 0) for r in ids)
+        missed = sum(loop1[r].get("missed", 0) - loop0[r].get("missed", 0) for r in ids)
 
         def per_s(key: str) -> float:
             return round(statistics.median((gossip1[r].get(key, 0) - gossip0[r].get(key, 0)) / wall for r in ids), 1)
@@ -262,7 +267,12 @@ def measure(n: int, minutes: float, fanout: int, *, seed: int, target_every_s: f
                        "rotation_s": sorted({f.get("rotation_s") for f in fan if f}),
                        "near_median": statistics.median(f.get("near", 0) for f in fan) if any(fan) else None,
                        "lost_peers_seen": sum(1 for s in last.values() for p in s.get("peers", []) if p.get("lost"))},
-            "cores": {"daemons": round(cores, 3), "per_daemon": round(cores / n, 4)},
+            # A starved daemon skips ticks, and a skipped tick costs nothing: also scaled to every
+            # tick run, as measure_footprint does (an upper bound).
+            "cores": {"daemons": round(cores, 3), "per_daemon": round(cores / n, 4),
+                      "per_daemon_at_full_rate": round(cores / n * min(5.0, n * wall * cfg.control_rate_hz / ticks), 4)
+                      if ticks else None,
+                      "ticks_missed_pct": round(100.0 * missed / (ticks + missed), 1) if ticks + missed else None},
             "target_reach_s": {"n": len(reach), "unreached": unreached,
                                "median": round(statistics.median(reach), 3) if reach else None,
                                "max": round(max(reach), 3) if reach else None},
