@@ -22,8 +22,8 @@ one accepted message, one counted rejection, or one counted host error.
 One concept per module: ``host`` (what gossip asks of the rover), ``settings`` (the
 configuration), ``stats`` (the counters), ``sockets`` (the UDP endpoints), ``peer_table``
 (who was heard), ``peers`` (unicast peers by name), ``fanout`` (where a unicast STATE goes),
-``receive`` (what happens to each datagram); this module holds the endpoint's lifecycle and the sending side, and keeps every
-name the rest of the project imports from it.
+``receive`` (what happens to each datagram); this module holds the endpoint's lifecycle and
+the sending side, and keeps every name the rest of the project imports from it.
 """
 
 from __future__ import annotations

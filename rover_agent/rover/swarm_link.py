@@ -34,7 +34,6 @@ from .targets import TargetBook
 logger = logging.getLogger("rover_agent.rover")
 
 
-
 def _is_ipv4(text: str) -> bool:
     try:
         ipaddress.IPv4Address(text)
