@@ -118,6 +118,8 @@ class RoverCollector(Collector):
         yield _counter("rover_gossip_bytes_out", "bytes sent", ["rover"], me, snap.get("bytes_out", 0))
         yield _counter("rover_gossip_send_errors", "datagrams that failed to send", ["rover"], me,
                        snap.get("send_errors", 0))
+        yield _counter("rover_gossip_receive_errors", "failed reads of the gossip socket", ["rover"], me,
+                       snap.get("receive_errors", 0))
         rej = CounterMetricFamily("rover_gossip_packets_rejected", "datagrams refused, by reason",
                                   labels=["rover", "reason"])
         for reason, n in sorted((snap.get("rejected") or {}).items()):

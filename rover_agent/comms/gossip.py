@@ -89,7 +89,8 @@ class Gossip(Receiving):
         else:
             sock = multicast_socket(c.group, c.port, c.interface, ttl=c.ttl, loop=c.loop)
         transport, _ = await loop.create_datagram_endpoint(
-            lambda: Endpoint(sock, self.handle_datagram, self._socket_error, poll_interval_s=c.receive_interval_s),
+            lambda: Endpoint(sock, self.handle_datagram, self._send_error, self._receive_error,
+                             poll_interval_s=c.receive_interval_s),
             sock=sock)
         self._transport = transport
         self._spawn(self._state_loop(), "state")
@@ -123,9 +124,14 @@ class Gossip(Receiving):
             return None
         return self._transport.get_extra_info("sockname")  # type: ignore[no-any-return]
 
-    def _socket_error(self, exc: Exception) -> None:
+    def _send_error(self, exc: Exception) -> None:
         # Sending on a link that is down lands here (ENETUNREACH, ENETDOWN): count, carry on.
         self.stats.send_errors += 1
+
+    def _receive_error(self, exc: OSError) -> None:
+        self.stats.receive_errors += 1
+        if self.stats.receive_errors % 1000 == 1:  # the first, then one in a thousand: counted, not spammed
+            log.warning("reading the gossip socket failed (%d so far): %s", self.stats.receive_errors, exc)
 
     def _spawn(self, coro: Coroutine[Any, Any, Any], name: str) -> asyncio.Task[Any]:
         task = asyncio.get_running_loop().create_task(coro, name=f"gossip-{self.config.id}-{name}")

@@ -74,9 +74,10 @@ class Pausable(Protocol):
 
 
 class Endpoint(asyncio.DatagramProtocol):
-    """Hands each datagram to ``on_datagram`` (which must not raise) and each socket error to
-    ``on_error``. ``sock`` is the endpoint's own non-blocking socket, drained after each
-    datagram the loop reports.
+    """Hands each datagram to ``on_datagram`` (which must not raise), each error the transport
+    reports (a send that failed: ENETUNREACH, ENETDOWN) to ``on_send_error`` and each error
+    reading the socket to ``on_receive_error``. ``sock`` is the endpoint's own non-blocking
+    socket, drained after each datagram the loop reports.
 
     With ``poll_interval_s`` > 0 the endpoint reads in batches while datagrams keep coming:
     after a wakeup for one it stops listening and reads what has queued every
@@ -88,10 +89,12 @@ class Endpoint(asyncio.DatagramProtocol):
     """
 
     def __init__(self, sock: socket.socket, on_datagram: Callable[[bytes, Any], None],
-                 on_error: Callable[[Exception], None], *, poll_interval_s: float = 0.0) -> None:
+                 on_send_error: Callable[[Exception], None], on_receive_error: Callable[[OSError], None], *,
+                 poll_interval_s: float = 0.0) -> None:
         self.sock = sock
         self.on_datagram = on_datagram
-        self.on_error = on_error
+        self.on_send_error = on_send_error
+        self.on_receive_error = on_receive_error
         self.poll_interval_s = poll_interval_s
         self._reading: Pausable | None = None
         self._poll: asyncio.Handle | None = None
@@ -135,11 +138,11 @@ class Endpoint(asyncio.DatagramProtocol):
             except (BlockingIOError, InterruptedError):
                 return n
             except OSError as exc:
-                self.on_error(exc)
+                self.on_receive_error(exc)
                 return n
             self.on_datagram(data, addr)
         return limit
 
     def error_received(self, exc: Exception) -> None:
         # Sending on a link that is down lands here (ENETUNREACH, ENETDOWN): count, carry on.
-        self.on_error(exc)
+        self.on_send_error(exc)

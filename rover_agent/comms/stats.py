@@ -18,6 +18,7 @@ class GossipStats:
     own: int = 0  # our own datagrams looped back by the network
     stale: int = 0  # authentic, but not newer than what is in force
     send_errors: int = 0
+    receive_errors: int = 0  # reading the socket failed (not a refused datagram: see ``rejected``)
     host_errors: int = 0
     accepted: Counter[str] = field(default_factory=Counter)
     adopted: Counter[str] = field(default_factory=Counter)
@@ -29,6 +30,7 @@ class GossipStats:
         return {**extra,
             "packets_in": self.packets_in, "packets_out": self.packets_out,
             "bytes_in": self.bytes_in, "bytes_out": self.bytes_out, "own": self.own,
-            "stale": self.stale, "send_errors": self.send_errors, "host_errors": self.host_errors,
+            "stale": self.stale, "send_errors": self.send_errors,
+            "receive_errors": self.receive_errors, "host_errors": self.host_errors,
             "accepted": dict(self.accepted), "adopted": dict(self.adopted), "rejected": dict(self.rejected),
         }

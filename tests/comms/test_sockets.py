@@ -39,7 +39,7 @@ async def endpoint(poll_interval_s: float) -> tuple[asyncio.DatagramTransport, E
     sock = unicast_socket("127.0.0.1", 0)
     seen = Batches()
     transport, protocol = await asyncio.get_running_loop().create_datagram_endpoint(
-        lambda: Endpoint(sock, seen.on_datagram, seen.errors.append, poll_interval_s=poll_interval_s), sock=sock)
+        lambda: Endpoint(sock, seen.on_datagram, seen.errors.append, seen.errors.append, poll_interval_s=poll_interval_s), sock=sock)
     return transport, protocol, seen, sock.getsockname()
 
 
@@ -109,3 +109,38 @@ async def test_closing_while_paused_stops_the_looks() -> None:
         assert protocol._poll is None and not seen.errors
     finally:
         out.close()
+
+
+@pytest.mark.asyncio
+async def test_a_failed_read_is_a_receive_error_and_reading_goes_on() -> None:
+    """An error reading the socket is handed to the receive side, never the send side."""
+    sock = unicast_socket("127.0.0.1", 0)
+    got: list[bytes] = []
+    send_errors: list[Exception] = []
+    receive_errors: list[OSError] = []
+
+    class Failing:
+        """The socket, whose next read fails once (as a read can with ENOBUFS)."""
+
+        def __init__(self) -> None:
+            self.fail = True
+
+        def recvfrom(self, n: int) -> tuple[bytes, Any]:
+            if self.fail:
+                self.fail = False
+                raise OSError(105, "No buffer space available")
+            return sock.recvfrom(n)
+
+    failing = Failing()
+    transport, protocol = await asyncio.get_running_loop().create_datagram_endpoint(
+        lambda: Endpoint(failing, lambda d, a: got.append(d), send_errors.append, receive_errors.append),  # type: ignore[arg-type]
+        sock=sock)
+    out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        for d in (b"a", b"b"):
+            out.sendto(d, sock.getsockname())
+        await until(lambda: len(got) == 2, 2.0)
+        assert got == [b"a", b"b"] and [e.errno for e in receive_errors] == [105] and not send_errors
+    finally:
+        out.close()
+        transport.close()
