@@ -65,6 +65,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .basis import Basis
+from .ergodic import CoverageStats, coverage_coefficients
 
 FloatArray = NDArray[np.float64]
 Dynamics = Literal["single_integrator", "unicycle"]
@@ -214,8 +215,7 @@ class ErgodicController:
         # Predicted statistics at the end of the horizon: sum_h F(x_h) = cx^T cy / h_k.
         visited = basis.visit_sums(cos)  # (N, K, K), float64
         if own_ck is None:
-            here = basis.values(p[:, 0])
-            own_ck = np.where((D > 0)[:, None, None], S / np.maximum(D, 1e-300)[:, None, None], here)
+            own_ck = coverage_coefficients(basis, CoverageStats(S, D, p[:, 0]))
         # In place, one pass each over the block's (N, K, K) table and no temporaries.
         c_pred = np.multiply(visited, dt, out=visited)
         c_pred += S
