@@ -56,6 +56,8 @@ def test_example_config_is_valid() -> None:
     [
         (["--swarm-key", "abc"], {}, None, "swarm_key (from --swarm-key): must be 64 hex digits"),
         ([], {"ROVER_AGENT_HTTP_PORT": "70000"}, None, "http_port (from ROVER_AGENT_HTTP_PORT)"),
+        ([], {"ROVER_AGENT_GOSSIP_RECEIVE_INTERVAL_S": "2"}, None,
+         "gossip_receive_interval_s (from ROVER_AGENT_GOSSIP_RECEIVE_INTERVAL_S)"),
         ([], {}, 'max_sped = 3.0\n', "unknown key 'max_sped'"),
         ([], {}, 'id = "unterminated\n', "is not valid TOML"),
         (["--ne-lat", "40.0"], {}, None, "field corners: north-east corner must lie north"),
