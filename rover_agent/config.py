@@ -17,7 +17,9 @@ field with its meaning.
 
 An invalid value stops the start with one line naming the field, where it came from and
 what is wrong; unknown keys in a config file are errors too, since a misspelt safety limit
-silently falling back to its default is worse than refusing to start.
+silently falling back to its default is worse than refusing to start. Reading the file and
+merging the sources is ``config_file.load_config``; each field's one line of help for the
+flags is ``config_help.FIELD_HELP``.
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, SecretStr, ValidationError, ValidationInfo, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, SecretStr, ValidationInfo, field_validator, model_validator
 from pydantic import Field as PydanticField
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
 
@@ -501,146 +503,3 @@ class _FileSource(PydanticBaseSettingsSource):
 
 
 FIELD_NAMES: tuple[str, ...] = tuple(RoverConfig.model_fields)
-
-
-def read_config_file(path: Path) -> dict[str, Any]:
-    """Parse a TOML or YAML config file into field values; ConfigError naming the problem."""
-    suffix = path.suffix.lower()
-    try:
-        raw = path.read_bytes()
-    except OSError as exc:
-        raise ConfigError(f"config: cannot read {path}: {exc.strerror or exc}") from None
-    # The parsers are imported here, for the one file read: a daemon configured by flags and
-    # environment (a pod) does not carry them.
-    import tomllib
-
-    import yaml
-
-    try:
-        if suffix == ".toml":
-            data: Any = tomllib.loads(raw.decode("utf-8"))
-        elif suffix in (".yaml", ".yml"):
-            data = yaml.safe_load(raw) or {}
-        else:
-            raise ConfigError(f"config: {path}: expected a .toml, .yaml or .yml file")
-    except (tomllib.TOMLDecodeError, yaml.YAMLError, UnicodeDecodeError) as exc:
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise ConfigError(f"config: {path} is not valid {suffix[1:].upper()}: {first}") from None
-    if not isinstance(data, dict):
-        raise ConfigError(f"config: {path}: expected a table of key = value at the top level")
-    by_lower = {name.lower(): name for name in FIELD_NAMES}
-    values: dict[str, Any] = {}
-    for key, value in data.items():
-        name = by_lower.get(str(key).lower())
-        if name is None:
-            raise ConfigError(f"config: {path}: unknown key {key!r}")
-        values[name] = value
-    return values
-
-
-def load_config(
-    config_file: Path | str | None = None, overrides: Mapping[str, Any] | None = None
-) -> RoverConfig:
-    """Merge flags (``overrides``), environment, file and defaults; ConfigError on bad input."""
-    if config_file is None:
-        config_file = os.environ.get(ENV_PREFIX + "CONFIG") or None
-    file_values = read_config_file(Path(config_file)) if config_file else {}
-    flags = {k: v for k, v in (overrides or {}).items() if v is not None}
-    _FileSource.values = file_values
-    try:
-        return RoverConfig(**flags)
-    except ValidationError as exc:
-        raise ConfigError(_one_line(exc, flags, os.environ, config_file)) from None
-    finally:
-        _FileSource.values = {}
-
-
-def _one_line(
-    exc: ValidationError, flags: Mapping[str, Any], env: Mapping[str, str], config_file: Path | str | None
-) -> str:
-    """The first validation error as ``invalid config: FIELD (from SOURCE): REASON``."""
-    lowered_env = {k.lower() for k in env}
-    parts = []
-    for err in exc.errors()[:3]:
-        loc = ".".join(str(p) for p in err.get("loc", ())) or "config"
-        msg = str(err.get("msg", "invalid")).removeprefix("Value error, ")
-        if err.get("type") == "extra_forbidden":
-            msg = "unknown setting"
-        source = ""
-        top = str(err.get("loc", ("",))[0]) if err.get("loc") else loc
-        if top in flags:
-            source = f" (from --{top.replace('_', '-')})"
-        elif (ENV_PREFIX + top).lower() in lowered_env:
-            source = f" (from {ENV_PREFIX}{top.upper()})"
-        elif config_file and top in _FileSource.values:
-            source = f" (from {config_file})"
-        if loc == "config":
-            parts.append(msg)
-        else:
-            parts.append(f"{loc}{source}: {msg}")
-    more = len(exc.errors()) - 3
-    tail = f"; and {more} more" if more > 0 else ""
-    return "invalid config: " + "; ".join(parts) + tail
-
-
-FIELD_HELP: dict[str, str] = {
-    "id": "this rover's name, unique in the swarm",
-    "team": "sub-team; coverage is shared within a team only",
-    "role": "explorer, or dd_blocker (drawn to disabling devices that repel everyone else)",
-    "sw_lat": "field south-west corner latitude (degrees)",
-    "sw_lon": "field south-west corner longitude (degrees)",
-    "ne_lat": "field north-east corner latitude (degrees)",
-    "ne_lon": "field north-east corner longitude (degrees)",
-    "home_lat": "home/rally point latitude (default: field centre)",
-    "home_lon": "home/rally point longitude (default: field centre)",
-    "control_rate_hz": "control loop rate (Hz)",
-    "K": "basis modes per axis",
-    "horizon": "controller look-ahead in rollout steps of 1 s (replanned every tick)",
-    "max_speed": "top ground speed (m/s)",
-    "dropout_s": "a peer silent this long drops out of the team's coverage",
-    "telemetry_timeout_s": "hold when vehicle telemetry is older than this (s)",
-    "target_ttl_s": "hold when the target is older than this (s); unset: targets persist",
-    "fence_lookahead_s": "geofence look-ahead: motion that would cross a wall within this time is clipped (s)",
-    "home_tolerance_m": "a recalled rover within this distance of home holds (m)",
-    "obstacles": 'buildings as JSON [{"id": ID, "polygon": [[lat, lon], ...]}] (the team\'s initial set)',
-    "safety_radius": "rover centres never come closer than this to each other (m)",
-    "obstacle_clearance": "rover centres keep this far from a building's walls (m)",
-    "driver": "vehicle driver: sim (embedded simulated rover) or mavsdk",
-    "mavlink_url": "MAVLink connection for the mavsdk driver",
-    "sim_time_scale": "simulated seconds per wall second (sim driver only)",
-    "http_host": "operator API address",
-    "http_port": "operator API port",
-    "gossip": "join the swarm: on, off, or auto (when a key, insecure or a gossip network is configured)",
-    "gossip_group": "UDP multicast group of the swarm",
-    "gossip_port": "UDP port of the swarm",
-    "gossip_interface": ("IPv4 address or name of the interface the swarm is on (0.0.0.0: the routed one; "
-                         "127.0.0.1 for a local swarm)"),
-    "gossip_ttl": "multicast TTL (1: the local network only)",
-    "gossip_peers": "HOST:PORT,HOST:PORT: unicast to these peers instead of multicast (networks without multicast); "
-                    "a DNS name means every address it resolves to, re-resolved every few seconds",
-    "gossip_fanout": ("unicast only: send the state heartbeat to the peers near this rover and this many more in turn, "
-                      "so each peer hears it at least every ceil(N/F) heartbeats (0: every peer every time)"),
-    "gossip_fanout_near_m": ("with gossip_fanout: peers that may be this close get every heartbeat (m; default: the local "
-                             "planner's reach, safety radius + 2 x top speed x (3 s look-ahead + a control and a "
-                             "heartbeat period))"),
-    "gossip_rate_hz": "rate of this rover's state heartbeat to the swarm (Hz)",
-    "gossip_receive_interval_s": ("while swarm messages keep coming, read them in batches this often (s; 0: each as it "
-                                  "arrives); fewer wakeups for at most this much delay"),
-    "swarm_key": "64 hex digits (32 bytes) authenticating swarm messages",
-    "token": "bearer token of the operator API (16+ characters)",
-    "insecure": "allow running gossip and API without key/token (bench use only)",
-    "tls": "off, or self-signed: serve HTTPS/WSS with a key and certificate made in state_dir on first start",
-    "tls_cert": "PEM certificate (chain) to serve the operator API over HTTPS/WSS (with tls_key)",
-    "tls_key": "PEM private key of tls_cert",
-    "allowed_origins": ("comma-separated browser origins allowed on the operator websocket, e.g. https://tablet.local:8443 "
-                        "(empty: only pages this rover serves)"),
-    "detection_rules": "comma-separated KIND=ee|dd: a detection of that kind becomes an easter egg or a disabling device",
-    "map_image": ("the field's map: a PNG or JPEG whose edges are the field's corners "
-                  f"(at most {maps.MAP_IMAGE_MAX_BYTES // maps.MiB} MiB)"),
-    "map_tiles": ("the field's map as an offline raster tile archive, MBTiles or PMTiles "
-                  f"(at most {maps.MAP_TILES_MAX_BYTES // maps.MiB // 1024} GiB)"),
-    "state_dir": "where state, mission log and status live (default: $XDG_STATE_HOME/rover-agent/ID)",
-    "log_format": "text (human-readable) or json (one object per line)",
-    "log_level": "debug, info, warning or error",
-    "trajectory_hz": "mission-log trajectory sample rate (Hz)",
-}

@@ -19,7 +19,9 @@ import time
 from pathlib import Path
 from typing import Any, TextIO
 
-from ..config import FIELD_HELP, FIELD_NAMES, ConfigError, RoverConfig, load_config
+from ..config import FIELD_NAMES, ConfigError, RoverConfig
+from ..config_file import load_config
+from ..config_help import FIELD_HELP
 from ..drivers.base import Driver, DriverError
 from ..gridfile import read_target
 from ..state import parse_target

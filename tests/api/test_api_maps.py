@@ -16,7 +16,8 @@ import httpx
 import pytest
 
 from rover_agent import maps
-from rover_agent.config import ConfigError, load_config
+from rover_agent.config import ConfigError
+from rover_agent.config_file import load_config
 from tests.api.conftest import Live
 from tests.conftest import field_corners
 from tests.map_files import quarters_image, tile_xy, write_mbtiles, write_pmtiles

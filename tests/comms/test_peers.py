@@ -294,7 +294,7 @@ def test_config_refuses_bad_resolve_settings() -> None:
 @pytest.mark.parametrize("peers", ["rover-peers:47474", "rovers.swarm.svc.cluster.local:47474",
                                    "10.0.0.1:47474,rover-peers:47474", "localhost:9"])
 def test_gossip_peers_take_names(peers: str) -> None:
-    from rover_agent.config import load_config
+    from rover_agent.config_file import load_config
 
     cfg = load_config(overrides={"gossip_peers": peers, "swarm_key": "ab" * 32})
     assert ",".join(f"{h}:{p}" for h, p in cfg.gossip_peer_addresses) == peers
@@ -302,14 +302,16 @@ def test_gossip_peers_take_names(peers: str) -> None:
 
 @pytest.mark.parametrize("peers", ["1.2.3:4", "under_score:1", "[::1]:4", "a..b:3", "-x:3", "rovers", "rovers:0"])
 def test_gossip_peers_refuse_what_is_neither_address_nor_name(peers: str) -> None:
-    from rover_agent.config import ConfigError, load_config
+    from rover_agent.config import ConfigError
+    from rover_agent.config_file import load_config
 
     with pytest.raises(ConfigError, match="gossip_peers"):
         load_config(overrides={"gossip_peers": peers, "swarm_key": "ab" * 32})
 
 
 def test_a_peer_name_is_the_network_so_it_needs_a_key() -> None:
-    from rover_agent.config import ConfigError, load_config
+    from rover_agent.config import ConfigError
+    from rover_agent.config_file import load_config
 
     with pytest.raises(ConfigError, match="swarm_key"):
         load_config(overrides={"gossip_peers": "rover-peers:47474", "gossip_interface": "127.0.0.1"})

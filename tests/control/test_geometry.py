@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from matplotlib.path import Path as PolygonPath
 
-from rover_agent import config
+from rover_agent import config, config_file
 from rover_agent.control import geometry
 from rover_agent.control.planner import inside, obstacle_map
 from rover_agent.sim.scenario import Region
@@ -130,8 +130,8 @@ def test_the_configuration_refuses_a_home_inside_a_building() -> None:
     home = f.to_geodetic([20.0, 20.0])
     building = [{"id": "hall", "polygon": [[float(a), float(b)] for a, b in corners]}]
     with pytest.raises(config.ConfigError, match="home point lies inside 'hall'"):
-        config.load_config(None, {"obstacles": building, "home_lat": float(home[0]), "home_lon": float(home[1])})
+        config_file.load_config(None, {"obstacles": building, "home_lat": float(home[0]), "home_lon": float(home[1])})
     elsewhere = f.to_geodetic([50.0, 50.0])
-    cfg = config.load_config(None, {"obstacles": building, "home_lat": float(elsewhere[0]),
+    cfg = config_file.load_config(None, {"obstacles": building, "home_lat": float(elsewhere[0]),
                                     "home_lon": float(elsewhere[1])})
     assert len(cfg.obstacles) == 1

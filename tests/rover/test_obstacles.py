@@ -17,7 +17,8 @@ import pytest
 
 from rover_agent.comms.testing import KEY_HEX, free_port, unique_group
 from rover_agent.comms.wire import Codec, ObstaclePolygon, ObstaclesMsg, StateMsg
-from rover_agent.config import ConfigError, load_config
+from rover_agent.config import ConfigError
+from rover_agent.config_file import load_config
 from rover_agent.vocabulary import Version
 from tests.conftest import RunningRovers, clean_env, field_corners, run_cli, until
 from tests.rover.conftest import MakeRover
