@@ -109,7 +109,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="state directories go below this (default out/swarm)")
 
 
-def _stop(children: list[Child], grace_s: float = 5.0) -> None:
+def stop_children(children: list[Child], grace_s: float = 5.0) -> None:
     rovers = [c for c in children if c.name.startswith("rover") and c.proc and c.proc.poll() is None]
     others = [c for c in children if not c.name.startswith("rover") and c.proc and c.proc.poll() is None]
     for group in (rovers, others):
@@ -168,6 +168,6 @@ def main(args: argparse.Namespace) -> int:
                     stopping = True
             time.sleep(0.2)
     finally:
-        _stop(children)
+        stop_children(children)
     print("swarm stopped")
     return 0

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from ..swarm import _stop, plan_children
+from ..swarm import plan_children, stop_children
 
 
 def _status(path: Path) -> dict[str, Any] | None:
@@ -122,6 +122,6 @@ def swarm_figures(n: int, minutes: float, period_s: float = 30.0, seed: int = 0)
             ),
         }
     finally:
-        _stop(children)
+        stop_children(children)
         for log in logs:
             log.close()

@@ -1,7 +1,7 @@
 """Message bodies of the wire format: each message kind to bytes and back.
 
-``_decode_body`` reads any body with the reference reader and refuses it by reason;
-``_state_fast`` reads the STATE a swarm sends most of (see its comment).
+``decode_body`` reads any body with the reference reader and refuses it by reason;
+``state_fast`` reads the STATE a swarm sends most of (see its comment).
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from ..vocabulary import (
     MarkerKind,
 )
 from .errors import Reason, Rejected, WireError
-from .fields import _name_at, _Reader, _version_at, _Writer
+from .fields import Reader, Writer, name_at, version_at
 from .messages import (
     AnyMessage,
     CommandAction,
@@ -62,7 +62,7 @@ def _marker_code(kind: str) -> int:
         raise WireError(f"marker kind must be 'ee' or 'dd', got {kind!r}") from None
 
 
-def _write_marker(w: _Writer, m: MarkerInfo | MarkerMsg) -> None:
+def _write_marker(w: Writer, m: MarkerInfo | MarkerMsg) -> None:
     """A marker's id, kind, position and weight: the same bytes in a TARGET's list and a MARKER."""
     w.name(m.id, MAX_MARKER_ID)
     w.u8(_marker_code(m.kind))
@@ -84,8 +84,8 @@ _SPEED: Final = 1.0e3  # m/s
 _COEF_LIMIT: Final = 1.0e6
 
 
-def _encode_body(msg: AnyMessage) -> bytes:
-    w = _Writer()
+def encode_body(msg: AnyMessage) -> bytes:
+    w = Writer()
     if isinstance(msg, StateMsg):
         _check_k(msg.K, len(msg.ck))
         w.name(msg.role, MAX_SHORT)
@@ -167,7 +167,7 @@ def _encode_body(msg: AnyMessage) -> bytes:
 # with one precompiled struct each, and the names and versions it repeats datagram after
 # datagram (team, sender, role, mode, the versions in force) are looked up by their bytes
 # rather than validated and built again. This path only ever *accepts*: anything it does not
-# take as a well-formed STATE goes to the reference reader (``_decode_body``), which names
+# take as a well-formed STATE goes to the reference reader (``decode_body``), which names
 # the reason, so both refuse exactly the same datagrams.
 
 _STATE_MOTION: Final = struct.Struct(">dffddfff")  # send_time, x, y, lat, lon, vx, vy, battery
@@ -175,9 +175,9 @@ _STATE_SETS: Final = struct.Struct(">IIfB")  # markers digest, detections digest
 _COEFS: Final = tuple(struct.Struct(f">{k * k}f") for k in range(MAX_K + 1))
 
 
-def _state_fast(body: bytes, sender: str, team: str, boot_id: int, seq: int) -> StateMsg | None:
+def state_fast(body: bytes, sender: str, team: str, boot_id: int, seq: int) -> StateMsg | None:
     """A well-formed STATE body as a message, or None for the reference reader to refuse."""
-    role, pos = _name_at(body, 0, MAX_SHORT)
+    role, pos = name_at(body, 0, MAX_SHORT)
     if role is None or pos + _STATE_MOTION.size > len(body):
         return None
     send_time, x, y, lat, lon, vx, vy, battery = _STATE_MOTION.unpack_from(body, pos)
@@ -185,13 +185,13 @@ def _state_fast(body: bytes, sender: str, team: str, boot_id: int, seq: int) -> 
             and -180.0 <= lon <= 180.0 and -_SPEED <= vx <= _SPEED and -_SPEED <= vy <= _SPEED
             and -1.0 <= battery <= 1.0):
         return None
-    mode, pos = _name_at(body, pos + _STATE_MOTION.size, MAX_SHORT)
+    mode, pos = name_at(body, pos + _STATE_MOTION.size, MAX_SHORT)
     if mode is None:
         return None
-    tv, pos = _version_at(body, pos)
+    tv, pos = version_at(body, pos)
     if tv is None:
         return None
-    cv, pos = _version_at(body, pos)
+    cv, pos = version_at(body, pos)
     if cv is None or pos + _STATE_SETS.size > len(body):
         return None
     md, dd, coverage_s, K = _STATE_SETS.unpack_from(body, pos)
@@ -203,7 +203,7 @@ def _state_fast(body: bytes, sender: str, team: str, boot_id: int, seq: int) -> 
     # False), never past the sum (bounded terms cannot overflow it, a NaN or inf makes it so).
     if ck and not (-_COEF_LIMIT <= min(ck) and max(ck) <= _COEF_LIMIT and math.isfinite(sum(ck))):
         return None
-    ov, pos = _version_at(body, pos + _COEFS[K].size)
+    ov, pos = version_at(body, pos + _COEFS[K].size)
     if ov is None or pos != len(body):
         return None
     return StateMsg(
@@ -213,7 +213,7 @@ def _state_fast(body: bytes, sender: str, team: str, boot_id: int, seq: int) -> 
     )
 
 
-def _decode_body(kind: Kind, r: _Reader, sender: str, team: str, boot_id: int, seq: int) -> AnyMessage:
+def decode_body(kind: Kind, r: Reader, sender: str, team: str, boot_id: int, seq: int) -> AnyMessage:
     common: dict[str, Any] = {"sender": sender, "team": team, "boot_id": boot_id, "seq": seq}
     if kind is Kind.STATE:
         role = r.name(MAX_SHORT)

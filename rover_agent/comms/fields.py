@@ -1,8 +1,8 @@
 """Field codecs of the wire format: bounds-checked reads and checked writes of integers,
 floats, names and versions.
 
-``_Reader`` is the reference: every failure is a ``Rejected`` with its reason. ``_name_at``
-and ``_version_at`` are its fast counterparts for what a swarm repeats datagram after
+``Reader`` is the reference: every failure is a ``Rejected`` with its reason. ``name_at``
+and ``version_at`` are its fast counterparts for what a swarm repeats datagram after
 datagram (team, sender, role and mode names, the versions in force): looked up by their
 bytes once they have been read and checked, returning None where the reference reader
 would refuse, so a caller falls back to it to learn why.
@@ -21,7 +21,7 @@ from .errors import Reason, Rejected, WireError
 
 _NAME_RE: Final = re.compile(rb"[A-Za-z0-9][A-Za-z0-9._-]*\Z")
 _U8: Final = struct.Struct(">B")
-_U32: Final = struct.Struct(">I")
+U32: Final = struct.Struct(">I")
 _U64: Final = struct.Struct(">Q")
 _F32: Final = struct.Struct(">f")
 _F64: Final = struct.Struct(">d")
@@ -30,7 +30,7 @@ _names: dict[bytes, str] = {}  # a valid non-empty name's bytes -> the name
 _versions: dict[bytes, Version] = {}  # counter (8 bytes) + length-prefixed origin -> the valid Version
 
 
-def _name_at(buf: bytes, pos: int, limit: int) -> tuple[str | None, int]:
+def name_at(buf: bytes, pos: int, limit: int) -> tuple[str | None, int]:
     """The non-empty name of at most ``limit`` letters at ``pos`` (length byte first) and
     the position after it; None when it is not one (the reference reader says why)."""
     if pos >= len(buf):
@@ -49,8 +49,8 @@ def _name_at(buf: bytes, pos: int, limit: int) -> tuple[str | None, int]:
     return name, end
 
 
-def _version_at(buf: bytes, pos: int) -> tuple[Version | None, int]:
-    """The Version at ``pos`` and the position after it, or None (as ``_name_at``)."""
+def version_at(buf: bytes, pos: int) -> tuple[Version | None, int]:
+    """The Version at ``pos`` and the position after it, or None (as ``name_at``)."""
     if pos + 9 > len(buf):
         return None, pos
     end = pos + 9 + buf[pos + 8]
@@ -64,7 +64,7 @@ def _version_at(buf: bytes, pos: int) -> tuple[Version | None, int]:
         return None, pos
     origin = ""
     if buf[pos + 8]:
-        name, _ = _name_at(buf, pos + 8, MAX_NAME)
+        name, _ = name_at(buf, pos + 8, MAX_NAME)
         if name is None:
             return None, pos
         origin = name
@@ -77,7 +77,7 @@ def _version_at(buf: bytes, pos: int) -> tuple[Version | None, int]:
     return v, end
 
 
-class _Writer:
+class Writer:
     __slots__ = ("parts",)
 
     def __init__(self) -> None:
@@ -87,7 +87,7 @@ class _Writer:
         self.parts.append(_U8.pack(v))
 
     def u32(self, v: int) -> None:
-        self.parts.append(_U32.pack(v))
+        self.parts.append(U32.pack(v))
 
     def u64(self, v: int) -> None:
         self.parts.append(_U64.pack(v))
@@ -122,7 +122,7 @@ def _finite(v: float) -> float:
     return v
 
 
-class _Reader:
+class Reader:
     """Bounds-checked reads; every failure is a ``Rejected`` with the right reason."""
 
     __slots__ = ("buf", "pos")
@@ -143,7 +143,7 @@ class _Reader:
         return self.take(1)[0]
 
     def u32(self) -> int:
-        return int(_U32.unpack(self.take(4))[0])
+        return int(U32.unpack(self.take(4))[0])
 
     def u64(self) -> int:
         return int(_U64.unpack(self.take(8))[0])

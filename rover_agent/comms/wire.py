@@ -47,9 +47,9 @@ from ..vocabulary import (
     MarkerKind,
     Version,
 )
-from .bodies import _decode_body, _encode_body, _state_fast
+from .bodies import decode_body, encode_body, state_fast
 from .errors import Reason, Rejected, WireError
-from .fields import _U32, _name_at, _Reader, _Writer
+from .fields import U32, Reader, Writer, name_at
 from .messages import (
     AnyMessage,
     CommandAction,
@@ -86,7 +86,7 @@ _FIXED_HEADER: Final = struct.Struct(">2sBBBQQ")  # magic, version, flags, kind,
 def _header(msg: Message, flags: int) -> bytes:
     if not (0 <= msg.boot_id < 2**64 and 0 <= msg.seq < 2**64):
         raise WireError("boot_id and seq must fit in 64 bits")
-    w = _Writer()
+    w = Writer()
     w.parts.append(_FIXED_HEADER.pack(MAGIC, PROTOCOL_VERSION, flags, int(msg.KIND), msg.boot_id, msg.seq))
     w.name(msg.team)
     w.name(msg.sender)
@@ -114,7 +114,7 @@ class Codec:
     def encode(self, msg: AnyMessage) -> bytes:
         """The datagram for ``msg``; ``WireError`` when it is invalid or would exceed 1,200 bytes."""
         try:
-            body = _encode_body(msg)
+            body = encode_body(msg)
             head = _header(msg, FLAG_SEALED if self._cipher is not None else 0)
         except WireError:
             raise
@@ -127,7 +127,7 @@ class Codec:
             data = head + nonce + self._cipher.encrypt(nonce, body, head)
         else:
             data = head + body
-            data += _U32.pack(zlib.crc32(data))
+            data += U32.pack(zlib.crc32(data))
         if len(data) > MAX_DATAGRAM:
             detail = ""
             if isinstance(msg, TargetMsg):
@@ -171,10 +171,10 @@ class Codec:
             kind = Kind(kind_code)
         except ValueError:
             raise Rejected(Reason.BAD_KIND, f"kind {kind_code}") from None
-        msg_team, head_end = _name_at(data, _FIXED_HEADER.size, MAX_NAME)
-        sender, head_end = (None, head_end) if msg_team is None else _name_at(data, head_end, MAX_NAME)
+        msg_team, head_end = name_at(data, _FIXED_HEADER.size, MAX_NAME)
+        sender, head_end = (None, head_end) if msg_team is None else name_at(data, head_end, MAX_NAME)
         if msg_team is None or sender is None:  # the reference reader names the fault
-            r = _Reader(data, _FIXED_HEADER.size)
+            r = Reader(data, _FIXED_HEADER.size)
             msg_team = r.name()
             sender = r.name()
             head_end = r.pos
@@ -194,7 +194,7 @@ class Codec:
                 raise Rejected(Reason.NO_KEY)
             if len(data) < head_end + CRC_BYTES:
                 raise Rejected(Reason.TRUNCATED, "checksum")
-            (crc,) = _U32.unpack_from(data, len(data) - CRC_BYTES)
+            (crc,) = U32.unpack_from(data, len(data) - CRC_BYTES)
             if zlib.crc32(data[: len(data) - CRC_BYTES]) != crc:
                 raise Rejected(Reason.BAD_CHECKSUM)
             body = data[head_end : len(data) - CRC_BYTES]
@@ -202,10 +202,10 @@ class Codec:
         if team is not None and msg_team != team:
             raise Rejected(Reason.WRONG_TEAM, msg_team)
         if kind is Kind.STATE:
-            state = _state_fast(body, sender, msg_team, boot_id, seq)
+            state = state_fast(body, sender, msg_team, boot_id, seq)
             if state is not None:
                 return state
-        return _decode_body(kind, _Reader(body), sender, msg_team, boot_id, seq)
+        return decode_body(kind, Reader(body), sender, msg_team, boot_id, seq)
 
 
 def encode(msg: AnyMessage, key: bytes | None) -> bytes:

@@ -93,7 +93,7 @@ def datagrams(n: int, seed: int) -> Iterator[tuple[bytes, bool]]:
     rng = random.Random(seed)
     sealed, plain = Codec(KEY), Codec(None)
     valid_s, valid_p = valid_packets(sealed, rng), valid_packets(plain, rng)
-    bodies = [wire._encode_body(m) for m in samples()]
+    bodies = [wire.encode_body(m) for m in samples()]
     for i in range(n):
         r = i % 10
         if r == 0:

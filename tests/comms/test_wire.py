@@ -209,12 +209,12 @@ def test_decoder_validates_fields_even_under_a_valid_seal() -> None:
         nonce = b"\x01" * 12
         return bytes(head) + nonce + codec._cipher.encrypt(nonce, body, bytes(head))  # type: ignore[union-attr]
 
-    valid_cmd = wire._encode_body(samples()[7])
+    valid_cmd = wire.encode_body(samples()[7])
     assert isinstance(codec.decode(sealed(wire.Kind.COMMAND, valid_cmd)), CommandMsg)
     assert _codec_reason(codec, sealed(wire.Kind.COMMAND, valid_cmd + b"\x00")) == "trailing_bytes"
     assert _codec_reason(codec, sealed(wire.Kind.COMMAND, valid_cmd[:-1] + b"\x09")) == "bad_field"
     assert _codec_reason(codec, sealed(wire.Kind.COMMAND, b"\x00" * 8 + b"\x00" + b"\x03")) == "bad_field"  # version 0
-    nan_state = bytearray(wire._encode_body(samples()[0]))
+    nan_state = bytearray(wire.encode_body(samples()[0]))
     role_len = nan_state[0]
     struct.pack_into(">d", nan_state, 1 + role_len, math.inf)  # send_time
     assert _codec_reason(codec, sealed(wire.Kind.STATE, bytes(nan_state))) == "bad_field"
@@ -358,7 +358,7 @@ def test_mangled_obstacle_bodies_are_rejected_or_decode_to_a_sane_set() -> None:
     rng = random.Random(9)
     base = samples()[10]
     assert isinstance(base, ObstaclesMsg)
-    body = wire._encode_body(base)
+    body = wire.encode_body(base)
     codec = Codec(None)
     outcomes: dict[str, int] = {}
     for _ in range(5000):
@@ -427,7 +427,7 @@ def test_the_fast_state_reader_accepts_only_what_the_reference_reader_accepts() 
     nan, inf = struct.pack(">f", float("nan")), struct.pack(">f", float("inf"))
     agreed = fast_none = 0
     for i in range(20_000):
-        body = bytearray(wire._encode_body(states[i % len(states)]))
+        body = bytearray(wire.encode_body(states[i % len(states)]))
         for _ in range(rng.randint(1, 3)):
             op = rng.randrange(5)
             at = rng.randrange(len(body) + 1)
@@ -443,10 +443,10 @@ def test_the_fast_state_reader_accepts_only_what_the_reference_reader_accepts() 
                 body[at:at + 4] = rng.choice((nan, inf))
         data = bytes(body)
         try:
-            ref: object = wire._decode_body(wire.Kind.STATE, wire._Reader(data), "r1", "alpha", 1, 2)
+            ref: object = wire.decode_body(wire.Kind.STATE, wire.Reader(data), "r1", "alpha", 1, 2)
         except Rejected:
             ref = None
-        fast = wire._state_fast(data, "r1", "alpha", 1, 2)
+        fast = wire.state_fast(data, "r1", "alpha", 1, 2)
         if fast is None:
             fast_none += 1
             assert ref is None, "the fast path refused a valid STATE"
@@ -456,4 +456,4 @@ def test_the_fast_state_reader_accepts_only_what_the_reference_reader_accepts() 
     # Both outcomes are exercised; the fast path never takes a body the reference refuses.
     assert agreed > 1_000 and fast_none > 1_000
     for m in states:
-        assert approx_equal(wire._state_fast(wire._encode_body(m), m.sender, m.team, m.boot_id, m.seq), m)
+        assert approx_equal(wire.state_fast(wire.encode_body(m), m.sender, m.team, m.boot_id, m.seq), m)

@@ -56,7 +56,7 @@ import numpy as np
 from rover_agent.comms.wire import Codec, StateMsg, TargetMsg
 from rover_agent.config import RoverConfig
 from rover_agent.control import Basis
-from rover_agent.swarm import Child, _stop, plan_children
+from rover_agent.swarm import Child, plan_children, stop_children
 from tests.deploy.measure_footprint import cpu_s, drawing, read_status
 
 TOKEN = "fanout-token-0123456789"
@@ -281,7 +281,7 @@ def measure(n: int, minutes: float, fanout: int, *, seed: int, target_every_s: f
         }
     finally:
         sniffer.close()
-        _stop(rovers)
+        stop_children(rovers)
 
 
 def main() -> None:

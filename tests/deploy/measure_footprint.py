@@ -48,7 +48,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from rover_agent.swarm import Child, _stop, plan_children
+from rover_agent.swarm import Child, plan_children, stop_children
 
 TOKEN = "footprint-token-0123456789"
 RATE_HZ = 10.0  # the daemons' control rate (the default)
@@ -236,7 +236,7 @@ def measure(n: int, minutes: float, *, ws: bool, driver: str, env: dict[str, str
     finally:
         if client is not None:
             client.kill()
-        _stop(children)
+        stop_children(children)
 
 
 def main() -> None:

@@ -68,7 +68,7 @@ def fuzz_datagrams(n: int, seed: int) -> Iterator[bytes]:
     rng = random.Random(seed)
     sealed, wrong, plain = Codec(KEY), Codec(WRONG_KEY), Codec(None)
     valid_s, valid_w, valid_p = (valid_packets(c, rng) for c in (sealed, wrong, plain))
-    bodies = [wire._encode_body(m) for m in samples()]
+    bodies = [wire.encode_body(m) for m in samples()]
     for i in range(n):
         r = i % 10
         if r == 0:
