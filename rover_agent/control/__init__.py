@@ -5,12 +5,14 @@ Arrays carry a leading agent axis, so one rover's daemon (N = 1) and the batched
 ``basis`` (F_k, Lambda_k), ``targets`` (phi_k from grids, drawings, markers),
 ``ergodic`` (c_k, team fusion, metric), ``controller`` (the receding-horizon law),
 ``geometry`` (outlines: inside tests, validity, growing), ``planner`` (buildings and other
-rovers, between the controller and the vehicle), ``step`` (one control tick, the same for
+rovers, between the controller and the vehicle: ``obstacle_map``, ``detour``,
+``dynamic_window``, ``reachable``), ``step`` (one control tick, the same for
 the daemon and every simulator), ``simulate`` (the closed loop in memory).
 """
 
 from .basis import DEFAULT_K, Basis
 from .controller import ControllerConfig, ErgodicController, integrate
+from .detour import no_detour
 from .ergodic import (
     CoverageStats,
     advance_stats,
@@ -24,7 +26,6 @@ from .field import Field
 from .planner import (
     ObstacleMap,
     PlannerConfig,
-    no_detour,
     obstacle_map,
     plan_velocity,
 )

@@ -184,7 +184,7 @@ def team_view(ctrl: ErgodicController, x: ArrayLike, ck: FloatArray, duration: F
 class Avoidance(NamedTuple):
     """What the local planner needs: buildings, its tuning, detour goals and neighbours.
 
-    ``detour`` (N, 2) the goals agents are committed to (``planner.no_detour``; None: none).
+    ``detour`` (N, 2) the goals agents are committed to (``detour.no_detour``; None: none).
     ``neighbour_pos``, ``neighbour_vel`` (N, M, 2), NaN rows absent: the rovers each agent
     keeps clear of. ``decide`` needs them; ``team_step`` finds each agent's k nearest
     teammates from the team's true state when they are None.
@@ -203,7 +203,7 @@ class Decision(NamedTuple):
     ``command`` (N, 2) to apply now; ``plan`` (N, H, 2) the controller's new plan (its first
     control is what the controller alone would command); ``next_plan`` the warm start of the
     next tick; ``detour`` (N, 2) the planner's state to pass back, None when the planner did
-    not run (nobody is committed to a detour: ``planner.no_detour``); ``team`` what each
+    not run (nobody is committed to a detour: ``detour.no_detour``); ``team`` what each
     agent steered by.
     """
 

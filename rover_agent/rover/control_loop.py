@@ -22,10 +22,11 @@ from numpy.typing import NDArray
 from ..config import RoverConfig
 from ..control import Basis, CoverageStats, ErgodicController, advance_stats, coverage_coefficients, start_stats
 from ..control import step as control_step
+from ..control.detour import no_detour
 from ..control.ergodic import ergodic_metric, normalize_metric
 from ..control.field import Field
 from ..control.obstacle_map import inside as inside_obstacle
-from ..control.planner import ObstacleMap, PlannerConfig, no_detour, obstacle_map
+from ..control.planner import ObstacleMap, PlannerConfig, obstacle_map
 from ..drivers.base import Driver, DriverError, Telemetry
 from ..safety import Decision, Inputs, Limits, decide, is_outside
 from .ledger import Ledger

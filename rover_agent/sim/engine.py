@@ -12,7 +12,7 @@ With obstacles (or ``[planner] enabled``) the local planner (``control.planner``
 between controller and integrator: each agent's plan becomes a velocity that enters no
 building and keeps the other rovers (true positions and last velocities, the k nearest)
 outside the safety radius; the target is cut to the ground the agents can reach from
-where they start (``planner.reachable_target``) and renormalised. Unicycle agents get
+where they start (``reachable.reachable_target``) and renormalised. Unicycle agents get
 (speed, turn rate) commands checked on the path they drive.
 
 Simplification, stated: a lost publication is lost for every receiver at once (one radio
@@ -44,15 +44,14 @@ from ..control import (
     start_stats,
     validate_density,
 )
+from ..control.detour import no_detour
 from ..control.planner import (
     ObstacleMap,
     PlannerConfig,
-    no_detour,
     obstacle_map,
-    reachable_mask,
-    reachable_target,
 )
 from ..control.planner import inside as inside_obstacle
+from ..control.reachable import reachable_mask, reachable_target
 from ..control.step import Avoidance, HeardTable, TeamState, team_step
 from .scenario import MarkerSpec, Scenario, TargetSpec
 

@@ -38,12 +38,12 @@ from rover_agent.control import (
     step_team_avoiding,
     team_step,
 )
+from rover_agent.control.detour import no_detour
 from rover_agent.control.ergodic import fuse_team
 from rover_agent.control.planner import (
     ObstacleMap,
     PlannerConfig,
     nearest_neighbours,
-    no_detour,
     obstacle_map,
     plan_velocity,
 )

@@ -3,10 +3,10 @@
 Definitions (all on the field's 8 x 8 grid of cells, each 12.5 m square):
 
 - Reachable ground R: the points outside every building that an agent can drive to from
-  where the team starts, along the planner's own graph (``planner.reachable_mask``).
+  where the team starts, along the planner's own graph (``reachable.reachable_mask``).
 - Reachable target mass: the operator's target (a 64 x 64 density grid) restricted to the
   grid cells whose centres lie in R and renormalised to sum 1 there
-  (``planner.reachable_target``). The obstacle run steers by it; nothing else is coverable.
+  (``reachable.reachable_target``). The obstacle run steers by it; nothing else is coverable.
 - Time-averaged coverage of a run: the share of agent-time spent in each 8 x 8 cell,
   counting only positions in R, sampled every 0.5 s after a 60 s start-up. Both runs are
   restricted the same way; the obstacle run never leaves R, the obstacle-free run steers by
@@ -43,15 +43,14 @@ from rover_agent.control import (
     step_team,
     step_team_avoiding,
 )
+from rover_agent.control.detour import no_detour
 from rover_agent.control.planner import (
     ObstacleMap,
     PlannerConfig,
     inside,
-    no_detour,
     obstacle_map,
-    reachable_mask,
-    reachable_target,
 )
+from rover_agent.control.reachable import reachable_mask, reachable_target
 
 L = 100.0
 BUILDINGS = [

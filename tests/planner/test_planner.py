@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 from matplotlib.path import Path as PolygonPath
 
+from rover_agent.control.detour import first_waypoint
 from rover_agent.control.planner import (
     PlannerConfig,
     benchmark_case,
     closest_approach,
-    first_waypoint,
     inside,
     nearest_neighbours,
     obstacle_map,
@@ -249,7 +249,7 @@ def test_the_benchmark_tick_detours_and_keeps_the_speed_limit() -> None:
 
 
 def test_reachable_ground_excludes_buildings_and_sealed_courtyards() -> None:
-    from rover_agent.control.planner import reachable_mask, reachable_target
+    from rover_agent.control.reachable import reachable_mask, reachable_target
 
     ring = [np.array([[30, 30], [70, 30], [70, 35], [30, 35]]), np.array([[30, 65], [70, 65], [70, 70], [30, 70]]),
             np.array([[30, 35], [35, 35], [35, 65], [30, 65]]), np.array([[65, 35], [70, 35], [70, 65], [65, 65]])]
