@@ -39,6 +39,13 @@ and the loop is alive: a velocity not renewed within ``command_timeout_s`` (0.5 
 by zero. ``tests/mavlink/test_freeze.py`` freezes a driving process for 3 s and checks that
 ``rover-agent vehicle-sim`` (0.5 s failsafe) is told to stop within 1 s.
 
+Where the parts live
+--------------------
+This module is the driver: the Driver interface, the link watch, the supervisor that opens and
+rebuilds sessions, what to stream and when to engage. ``mavsdk_session`` holds one MAVSDK
+instance and its teardown, ``mavsdk_telemetry`` the telemetry streams copied into the latest
+fields, ``mavsdk_messages`` the setpoint and mode-change messages sent by hand.
+
 Pointing it at PX4 SITL
 -----------------------
 Start a PX4 SITL with a rover airframe (on recent PX4, ``make px4_sitl gz_rover_differential``).
@@ -69,7 +76,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import json
 import logging
 import math
 import time
@@ -80,48 +86,11 @@ from typing import Any, Literal
 import pymap3d
 
 from rover_agent.drivers.base import Driver, DriverError, LinkState, Telemetry
+from rover_agent.drivers.mavsdk_messages import send_setpoint, set_mode
+from rover_agent.drivers.mavsdk_session import Session, route_mavsdk_logs
+from rover_agent.drivers.mavsdk_telemetry import Latest, follow
 
 log = logging.getLogger("rover_agent.drivers.mavsdk")
-
-MAV_CMD_DO_SET_MODE = 176
-MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
-MAV_FRAME_LOCAL_NED = 1
-# SET_POSITION_TARGET_LOCAL_NED: ignore position (bits 0-2), acceleration (6-8), yaw (10) and
-# yaw rate (11); only the velocity is meant.
-VELOCITY_ONLY_TYPE_MASK = 0b0000_1101_1100_0111
-
-# (custom main mode, custom sub mode) per autopilot family, for DO_SET_MODE.
-_PX4_MODES: dict[str, tuple[int, int]] = {"offboard": (6, 0), "hold": (4, 3), "return": (4, 5)}
-_ARDUPILOT_ROVER_MODES: dict[str, tuple[int, int]] = {"offboard": (15, 0), "hold": (4, 0), "return": (11, 0)}
-
-_mavsdk_logs_routed = False
-
-
-def route_mavsdk_logs() -> None:
-    """Send MAVSDK's own log lines to Python logging instead of stdout.
-
-    MAVSDK prints to stdout by default, which would mix with anything a program writes there
-    (the vehicle simulator's status lines). Idempotent.
-    """
-    global _mavsdk_logs_routed
-    if _mavsdk_logs_routed:
-        return
-    from mavsdk.logging import LogLevel, log_subscribe
-
-    mlog = logging.getLogger("mavsdk")
-    levels = {
-        LogLevel.DEBUG: logging.DEBUG,
-        LogLevel.INFO: logging.INFO,
-        LogLevel.WARN: logging.WARNING,
-        LogLevel.ERROR: logging.ERROR,
-    }
-
-    def forward(level: LogLevel, message: str, file: str | None, line: int) -> bool:
-        mlog.log(levels.get(level, logging.INFO), "%s", message)
-        return True
-
-    log_subscribe(forward)
-    _mavsdk_logs_routed = True
 
 
 @dataclass
@@ -143,34 +112,6 @@ class MavsdkOptions:
     command_ack_timeout_s: float = 3.0
 
 
-@dataclass
-class _Latest:
-    """Telemetry fields as they arrive; each MAVSDK stream updates its own part."""
-
-    lat: float = math.nan
-    lon: float = math.nan
-    position_stamp: float = -math.inf
-    heading_deg: float = 0.0
-    v_north: float = 0.0
-    v_east: float = 0.0
-    battery: float = math.nan
-    armed: bool = False
-    mode: str = "unknown"
-
-
-class _Session:
-    """One MAVSDK instance with its system and plugins; rebuilt whole after a long outage."""
-
-    def __init__(self) -> None:
-        self.mavsdk: Any = None
-        self.system: Any = None
-        self.telemetry: Any = None
-        self.action: Any = None
-        self.direct: Any = None
-        self.autopilot: str = "px4"
-        self.tasks: list[asyncio.Task[None]] = []
-
-
 class MavsdkDriver(Driver):
     """base.Driver over MAVSDK; see the module docstring for the link and safety behaviour."""
 
@@ -183,8 +124,8 @@ class MavsdkDriver(Driver):
         self.options = MavsdkOptions(**{k: v for k, v in options.items() if k in known})
         if self.options.stream_hz < 5.0:
             raise ValueError("stream_hz must be at least 5 (vehicles drop out of offboard below ~2 Hz)")
-        self._latest = _Latest()
-        self._session: _Session | None = None
+        self._latest = Latest()
+        self._session: Session | None = None
         self._supervisor: asyncio.Task[None] | None = None
         self._ready = asyncio.Event()
         self._closed = False
@@ -244,7 +185,7 @@ class MavsdkDriver(Driver):
                     await self._send_setpoint(session, 0.0, 0.0)
                     # Ending the stream alone hands the vehicle to its offboard-loss action,
                     # which on a real autopilot may be RTL or land: ask for hold explicitly.
-                    await asyncio.wait_for(self._set_mode(session, "hold"), 0.3)
+                    await asyncio.wait_for(set_mode(session, "hold"), 0.3)
         finally:
             supervisor, self._supervisor = self._supervisor, None
             if supervisor is not None:
@@ -252,7 +193,7 @@ class MavsdkDriver(Driver):
                 with contextlib.suppress(asyncio.CancelledError, Exception):
                     await supervisor
             if self._session is not None:
-                await self._close_session(self._session)
+                await self._session.close()
                 self._session = None
             self._set_link("down")
 
@@ -297,7 +238,7 @@ class MavsdkDriver(Driver):
             session = self._session
             if session is None or not self._link_fresh():
                 raise DriverError("link down: cannot ask the autopilot to return")
-            await self._set_mode(session, "return")
+            await set_mode(session, "return")
             self._intent = "rtl"
             return
         self._intent = "goto"
@@ -354,20 +295,20 @@ class MavsdkDriver(Driver):
         """Own the sessions: open one, run it until the vehicle is gone for long, rebuild."""
         backoff = self.options.backoff_initial_s
         while not self._closed:
-            session = _Session()
+            session = Session()
             try:
                 await self._open_session(session)
                 self._session = session
                 backoff = self.options.backoff_initial_s
                 await self._run_session(session)
             except asyncio.CancelledError:
-                await self._close_session(session)
+                await session.close()
                 self._session = None
                 raise
             except Exception as exc:  # noqa: BLE001 - any failure means: rebuild the link
                 log.warning("MAVLink session on %s failed: %s", self.url, exc)
             self._set_link("down")
-            await self._close_session(session)
+            await session.close()
             self._session = None
             if self._closed:
                 return
@@ -375,7 +316,7 @@ class MavsdkDriver(Driver):
             await asyncio.sleep(backoff)
             backoff = min(backoff * 2.0, self.options.backoff_max_s)
 
-    async def _open_session(self, s: _Session) -> None:
+    async def _open_session(self, s: Session) -> None:
         from mavsdk.asyncio import Autopilot, ComponentType, Configuration, Mavsdk
         from mavsdk.asyncio.plugins.action import ActionAsync
         from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
@@ -394,51 +335,14 @@ class MavsdkDriver(Driver):
         s.action = ActionAsync(s.system)
         s.direct = MavlinkDirectAsync(s.system)
         s.tasks = [
-            asyncio.create_task(self._follow(s, name), name=f"mavsdk-{name}")
+            asyncio.create_task(follow(s, name, self._latest), name=f"mavsdk-{name}")
             for name in ("position", "velocity", "heading", "battery", "armed", "mode")
         ]
         s.tasks.append(asyncio.create_task(self._stream(s), name="mavsdk-stream"))
         log.info("autopilot found on %s (%s)", self.url, s.autopilot)
 
-    async def _close_session(self, s: _Session) -> None:
-        for task in s.tasks:
-            task.cancel()
-        await asyncio.gather(*s.tasks, return_exceptions=True)
-        s.tasks = []
-        if s.mavsdk is not None:
-            mavsdk, s.mavsdk = s.mavsdk, None
-            # destroy() joins MAVSDK's threads; keep that off the event loop.
-            with contextlib.suppress(Exception):
-                await asyncio.get_running_loop().run_in_executor(None, mavsdk.destroy)
 
-    async def _follow(self, s: _Session, name: str) -> None:
-        """Copy one telemetry stream into self._latest."""
-        t, latest = s.telemetry, self._latest
-        if name == "position":
-            async for p in t.subscribe_position():
-                fixed = (p.latitude_deg, p.longitude_deg) != (0.0, 0.0)
-                if math.isfinite(p.latitude_deg) and math.isfinite(p.longitude_deg) and fixed:
-                    latest.lat, latest.lon = p.latitude_deg, p.longitude_deg
-                    latest.position_stamp = time.monotonic()
-        elif name == "velocity":
-            async for v in t.subscribe_velocity_ned():
-                latest.v_north, latest.v_east = v.north_m_s, v.east_m_s
-        elif name == "heading":
-            async for h in t.subscribe_heading():
-                if math.isfinite(h.heading_deg):
-                    latest.heading_deg = h.heading_deg % 360.0
-        elif name == "battery":
-            async for b in t.subscribe_battery():
-                if math.isfinite(b.remaining_percent):
-                    latest.battery = min(1.0, max(0.0, b.remaining_percent / 100.0))
-        elif name == "armed":
-            async for armed in t.subscribe_armed():
-                latest.armed = bool(armed)
-        elif name == "mode":
-            async for mode in t.subscribe_flight_mode():
-                latest.mode = _mode_name(mode)
-
-    async def _stream(self, s: _Session) -> None:
+    async def _stream(self, s: Session) -> None:
         """Send the wanted setpoint at stream_hz, from the event loop only (see module docstring)."""
         period = 1.0 / self.options.stream_hz
         next_at = time.monotonic()
@@ -456,7 +360,7 @@ class MavsdkDriver(Driver):
                 next_at, delay = time.monotonic(), 0.0
             await asyncio.sleep(delay)
 
-    async def _run_session(self, s: _Session) -> None:
+    async def _run_session(self, s: Session) -> None:
         """Watch the link; (re-)engage the vehicle when it is fresh; return when it is gone."""
         period = 1.0 / self.options.stream_hz
         while True:
@@ -494,7 +398,7 @@ class MavsdkDriver(Driver):
                 log.warning("could not engage the vehicle (%d): %s; again in %.0f s", self._engage_failures, exc, delay)
                 self._engage_retry_at = time.monotonic() + delay
 
-    async def _engage(self, s: _Session) -> None:
+    async def _engage(self, s: Session) -> None:
         """Arm, prime the setpoint stream, switch to offboard: the vehicle follows us again."""
         timeout = self.options.command_ack_timeout_s
         # Arm even if telemetry says armed: after an outage that may be the old vehicle's state,
@@ -505,7 +409,7 @@ class MavsdkDriver(Driver):
         for _ in range(3):
             await self._send_setpoint(s, *v)
             await asyncio.sleep(0.02)
-        await asyncio.wait_for(self._set_mode(s, "offboard"), timeout)
+        await asyncio.wait_for(set_mode(s, "offboard"), timeout)
         self._engaged = True
         self._engaged_at = time.monotonic()
         if not self._ready.is_set():
@@ -514,49 +418,9 @@ class MavsdkDriver(Driver):
         else:
             log.info("vehicle re-engaged: armed and in offboard")
 
-    # -- MAVLink messages --------------------------------------------------------------------------
+    # -- MAVLink messages (mavsdk_messages) ---------------------------------------------------------
 
-    async def _send_setpoint(self, s: _Session, v_east: float, v_north: float) -> None:
-        from mavsdk.asyncio.plugins.mavlink_direct import MavlinkMessage
-
-        target = await s.system.get_system_id()
-        fields_json = json.dumps(
-            {
-                "time_boot_ms": int(time.monotonic() * 1000) & 0xFFFFFFFF,
-                "target_system": target,
-                "target_component": 1,
-                "coordinate_frame": MAV_FRAME_LOCAL_NED,
-                "type_mask": VELOCITY_ONLY_TYPE_MASK,
-                "x": 0.0, "y": 0.0, "z": 0.0,
-                "vx": v_north, "vy": v_east, "vz": 0.0,
-                "afx": 0.0, "afy": 0.0, "afz": 0.0,
-                "yaw": 0.0, "yaw_rate": 0.0,
-            }
-        )
-        await s.direct.send_message(
-            MavlinkMessage("SET_POSITION_TARGET_LOCAL_NED", 0, 0, target, 1, fields_json)
-        )
+    async def _send_setpoint(self, s: Session, v_east: float, v_north: float) -> None:
+        """Send one velocity setpoint and count it (``setpoints_sent``)."""
+        await send_setpoint(s, v_east, v_north)
         self.setpoints_sent += 1
-
-    async def _set_mode(self, s: _Session, mode: str) -> None:
-        from mavsdk.asyncio.plugins.mavlink_direct import MavlinkMessage
-
-        table = _ARDUPILOT_ROVER_MODES if s.autopilot == "ardupilot" else _PX4_MODES
-        main_mode, sub_mode = table[mode]
-        target = await s.system.get_system_id()
-        command = {
-            "target_system": target, "target_component": 1,
-            "command": MAV_CMD_DO_SET_MODE, "confirmation": 0,
-            "param1": MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, "param2": main_mode, "param3": sub_mode,
-            "param4": 0, "param5": 0, "param6": 0, "param7": 0,
-        }
-        ack = await s.direct.send_command(MavlinkMessage("COMMAND_LONG", 0, 0, target, 1, json.dumps(command)))
-        result = json.loads(ack.fields_json or "{}").get("result")
-        if result != 0:
-            raise DriverError(f"the vehicle refused mode {mode} (MAV_RESULT {result})")
-
-
-def _mode_name(mode: Any) -> str:
-    names = {"OFFBOARD": "offboard", "HOLD": "hold", "RETURN_TO_LAUNCH": "return", "MANUAL": "manual"}
-    name = getattr(mode, "name", str(mode))
-    return names.get(name, name.lower())

@@ -12,7 +12,8 @@ import pymap3d
 import pytest
 
 from rover_agent.drivers.base import DriverError
-from rover_agent.drivers.mavsdk_driver import VELOCITY_ONLY_TYPE_MASK, MavsdkDriver
+from rover_agent.drivers.mavsdk_driver import MavsdkDriver
+from rover_agent.drivers.mavsdk_messages import VELOCITY_ONLY_TYPE_MASK
 from rover_agent.vehicle_sim import VehicleSim, add_arguments
 
 

@@ -1,0 +1,65 @@
+"""The vehicle's telemetry as MavsdkDriver reads it: the latest fields, each copied from its own MAVSDK stream.
+
+A session runs one ``follow`` task per stream (position, velocity, heading, battery, armed,
+mode); each writes its part of one ``Latest``, from which the driver answers ``telemetry()``
+and judges the link (a position older than its timeout means the link is down).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from rover_agent.drivers.mavsdk_session import Session
+
+
+@dataclass
+class Latest:
+    """Telemetry fields as they arrive; each MAVSDK stream updates its own part."""
+
+    lat: float = math.nan
+    lon: float = math.nan
+    position_stamp: float = -math.inf
+    heading_deg: float = 0.0
+    v_north: float = 0.0
+    v_east: float = 0.0
+    battery: float = math.nan
+    armed: bool = False
+    mode: str = "unknown"
+
+
+async def follow(s: Session, name: str, latest: Latest) -> None:
+    """Copy one telemetry stream into ``latest``."""
+    t = s.telemetry
+    if name == "position":
+        async for p in t.subscribe_position():
+            fixed = (p.latitude_deg, p.longitude_deg) != (0.0, 0.0)
+            if math.isfinite(p.latitude_deg) and math.isfinite(p.longitude_deg) and fixed:
+                latest.lat, latest.lon = p.latitude_deg, p.longitude_deg
+                latest.position_stamp = time.monotonic()
+    elif name == "velocity":
+        async for v in t.subscribe_velocity_ned():
+            latest.v_north, latest.v_east = v.north_m_s, v.east_m_s
+    elif name == "heading":
+        async for h in t.subscribe_heading():
+            if math.isfinite(h.heading_deg):
+                latest.heading_deg = h.heading_deg % 360.0
+    elif name == "battery":
+        async for b in t.subscribe_battery():
+            if math.isfinite(b.remaining_percent):
+                latest.battery = min(1.0, max(0.0, b.remaining_percent / 100.0))
+    elif name == "armed":
+        async for armed in t.subscribe_armed():
+            latest.armed = bool(armed)
+    elif name == "mode":
+        async for mode in t.subscribe_flight_mode():
+            latest.mode = mode_name(mode)
+
+
+def mode_name(mode: Any) -> str:
+    names = {"OFFBOARD": "offboard", "HOLD": "hold", "RETURN_TO_LAUNCH": "return", "MANUAL": "manual"}
+    name = getattr(mode, "name", str(mode))
+    return names.get(name, name.lower())
