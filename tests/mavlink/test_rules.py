@@ -14,7 +14,8 @@ import pytest
 from rover_agent.drivers.base import DriverError
 from rover_agent.drivers.mavsdk_driver import MavsdkDriver
 from rover_agent.drivers.mavsdk_messages import VELOCITY_ONLY_TYPE_MASK
-from rover_agent.vehicle_sim import VehicleSim, add_arguments
+from rover_agent.vehicle_sim import add_arguments
+from rover_agent.vehicle_sim.vehicle import VehicleSim
 
 
 def sim(*argv: str) -> VehicleSim:
@@ -125,7 +126,7 @@ def test_driver_telemetry_is_none_before_the_first_fix() -> None:
 
 
 def test_sim_modes_are_px4_modes_and_offboard_needs_a_setpoint_stream() -> None:
-    from rover_agent.vehicle_sim import MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, px4_custom_mode, px4_mode_name
+    from rover_agent.vehicle_sim.px4 import MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, px4_custom_mode, px4_mode_name
 
     assert px4_custom_mode("offboard") == 6 << 16
     assert px4_custom_mode("hold") == (4 << 16) | (3 << 24)  # AUTO / LOITER
