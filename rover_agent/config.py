@@ -38,7 +38,6 @@ from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, Settings
 
 from . import maps
 from .comms import fanout as gossip_fanout
-from .comms.peers import is_ipv4
 from .comms.settings import DEFAULT_JITTER
 from .control import Field, PlannerConfig, geometry
 from .vocabulary import MAX_K as MAX_GOSSIP_K
@@ -365,12 +364,8 @@ class RoverConfig(BaseSettings):
                 raise ValueError(f"obstacles: the home point lies inside {ob.id!r} (RECALL could never get there); "
                                  "move home_lat/home_lon")
         if self.gossip_enabled:
-            if self.gossip_fanout and not self.gossip_peers:
-                raise ValueError("gossip_fanout: applies to unicast gossip only (give gossip_peers, or leave it 0): "
-                                 "multicast reaches every rover with one send")
-            literals = len({(h, p) for h, p in self.gossip_peer_addresses if is_ipv4(h)})
-            why = gossip_fanout.problem(self.gossip_fanout, literals, self.dropout_s, self.gossip_rate_hz,
-                                        DEFAULT_JITTER)
+            why = gossip_fanout.config_problem(self.gossip_fanout, self.gossip_peer_addresses, self.dropout_s,
+                                               self.gossip_rate_hz, DEFAULT_JITTER)
             if why is not None:
                 raise ValueError(f"gossip_fanout: {why}")
             if self.K > MAX_GOSSIP_K:
@@ -480,7 +475,7 @@ class RoverConfig(BaseSettings):
         dotenv_settings: PydanticBaseSettingsSource,
         file_secret_settings: PydanticBaseSettingsSource,
     ) -> tuple[PydanticBaseSettingsSource, ...]:
-        return (init_settings, env_settings, _FileSource(settings_cls))
+        return (init_settings, env_settings, FileSource(settings_cls))
 
 
 def _loopback_host(host: str) -> bool:
@@ -490,7 +485,7 @@ def _loopback_host(host: str) -> bool:
         return host.rstrip(".").lower() == "localhost"
 
 
-class _FileSource(PydanticBaseSettingsSource):
+class FileSource(PydanticBaseSettingsSource):
     """The values of the config file being loaded (set by ``load_config``), lowest but defaults."""
 
     values: Mapping[str, Any] = {}

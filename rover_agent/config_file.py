@@ -15,7 +15,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from .config import ENV_PREFIX, FIELD_NAMES, ConfigError, RoverConfig, _FileSource
+from .config import ENV_PREFIX, FIELD_NAMES, ConfigError, FileSource, RoverConfig
 
 
 def read_config_file(path: Path) -> dict[str, Any]:
@@ -61,13 +61,13 @@ def load_config(
         config_file = os.environ.get(ENV_PREFIX + "CONFIG") or None
     file_values = read_config_file(Path(config_file)) if config_file else {}
     flags = {k: v for k, v in (overrides or {}).items() if v is not None}
-    _FileSource.values = file_values
+    FileSource.values = file_values
     try:
         return RoverConfig(**flags)
     except ValidationError as exc:
         raise ConfigError(_one_line(exc, flags, os.environ, config_file)) from None
     finally:
-        _FileSource.values = {}
+        FileSource.values = {}
 
 
 def _one_line(
@@ -87,7 +87,7 @@ def _one_line(
             source = f" (from --{top.replace('_', '-')})"
         elif (ENV_PREFIX + top).lower() in lowered_env:
             source = f" (from {ENV_PREFIX}{top.upper()})"
-        elif config_file and top in _FileSource.values:
+        elif config_file and top in FileSource.values:
             source = f" (from {config_file})"
         if loc == "config":
             parts.append(msg)

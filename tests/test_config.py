@@ -65,7 +65,7 @@ def test_example_config_is_valid() -> None:
         (["--driver", "tank"], {}, None, "driver (from --driver): Input should be 'sim' or 'mavsdk'"),
         (["--gossip-group", "10.0.0.1"], {}, None, "gossip_group (from --gossip-group): must be an IPv4 multicast"),
         (["--gossip-fanout", "-1"], {}, None, "gossip_fanout (from --gossip-fanout): Input should be greater than or equal to 0"),
-        (["--insecure"], {"ROVER_AGENT_GOSSIP_FANOUT": "4"}, None, "gossip_fanout: applies to unicast gossip only"),
+        (["--insecure"], {"ROVER_AGENT_GOSSIP_FANOUT": "4"}, None, "gossip_fanout: a gossip fanout applies to unicast peers only"),
         (["--gossip-peers", FORTY_PEERS, "--gossip-fanout", "2", "--dropout-s", "6"], {}, None,
          "gossip_fanout: gossip fanout 2 over 40 peers: a peer would hear this rover only every 12.0 s"),
     ],

@@ -33,7 +33,7 @@ import random
 from collections.abc import Iterable, Sequence
 from typing import Any
 
-from .peers import Address
+from .peers import Address, is_ipv4
 
 EARTH_RADIUS_M = 6_371_000.0
 DROPOUT_MARGIN = 3.0  # the rotation fits a third of the dropout time: two lost heartbeats in a row are not a loss
@@ -69,6 +69,16 @@ def problem(fanout: int, n: int, dropout_s: float, rate_hz: float, jitter: float
     return (f"gossip fanout {fanout} over {n} peers: a peer would hear this rover only every {every:.1f} s, more than "
             f"a third of the dropout time {dropout_s:g} s, and take it for lost; use a fanout of at least {least} "
             f"or a longer dropout")
+
+
+def config_problem(fanout: int, peers: Sequence[Address], dropout_s: float, rate_hz: float, jitter: float) -> str | None:
+    """Why a fan-out cannot run over the configured ``peers``, or None: it needs unicast peers,
+    and the literal addresses among them (known before any name resolves) must already fit
+    the dropout time. Names are counted as they resolve, and ``FanOut.effective`` raises the
+    fan-out for them with a warning instead: a name's pod count is not known at start."""
+    if fanout and not peers:
+        return "a gossip fanout applies to unicast peers only (multicast reaches every rover in one send)"
+    return problem(fanout, len({(h, p) for h, p in peers if is_ipv4(h)}), dropout_s, rate_hz, jitter)
 
 
 def distance_m(a: Place, b: Place) -> float:

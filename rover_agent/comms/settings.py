@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 from . import fanout
 from .peer_table import Address
-from .peers import DEFAULT_INTERVAL_S, DEFAULT_TIMEOUT_S, is_ipv4
+from .peers import DEFAULT_INTERVAL_S, DEFAULT_TIMEOUT_S
 
 DEFAULT_GROUP = "239.255.42.99"
 DEFAULT_PORT = 47474
@@ -66,12 +66,9 @@ class GossipConfig:
             raise ValueError(f"gossip receive interval {self.receive_interval_s} s outside [0, 1]")
         if self.resolve_interval_s <= 0 or self.resolve_timeout_s <= 0:
             raise ValueError("peer resolve interval and timeout must be positive")
-        if self.fanout and not self.peers:
-            raise ValueError("a gossip fanout applies to unicast peers only (multicast reaches every rover in one send)")
         if self.fanout_near_m < 0 or self.fanout_speed_mps < 0:
             raise ValueError("gossip fanout near radius and speed must not be negative")
-        literals = len({(h, p) for h, p in self.peers if is_ipv4(h)})
-        why = fanout.problem(self.fanout, literals, self.dropout_s, self.state_rate_hz, self.jitter)
+        why = fanout.config_problem(self.fanout, self.peers, self.dropout_s, self.state_rate_hz, self.jitter)
         if why is not None:
             raise ValueError(why)
         if self.key is None and not self.insecure and not self.loopback_only:

@@ -4,6 +4,7 @@ what arrives to the receive pipeline."""
 from __future__ import annotations
 
 import asyncio
+import errno
 import ipaddress
 import socket
 import struct
@@ -73,19 +74,31 @@ class Pausable(Protocol):
     def resume_reading(self) -> None: ...
 
 
-class Endpoint(asyncio.DatagramProtocol):
-    """Hands each datagram to ``on_datagram`` (which must not raise), each error the transport
-    reports (a send that failed: ENETUNREACH, ENETDOWN) to ``on_send_error`` and each error
-    reading the socket to ``on_receive_error``. ``sock`` is the endpoint's own non-blocking
-    socket, drained after each datagram the loop reports.
+# Datagrams per look below which traffic counts as light, so batching pays: a swarm's
+# heartbeats, tens a second. Above it (a flood, a backlog) every wakeup has plenty to read
+# anyway, and the endpoint reads as they come so the kernel's buffer (a few hundred datagrams)
+# never has to hold an interval's worth.
+LIGHT = MAX_BATCH // 4
 
-    With ``poll_interval_s`` > 0 the endpoint reads in batches while datagrams keep coming:
-    after a wakeup for one it stops listening and reads what has queued every
-    ``poll_interval_s``, and listens again once a look finds nothing. A swarm's heartbeats
-    then wake the daemon about once an interval, not once a datagram, at the cost of up to
-    one interval of delay; on a node running dozens of rovers to a core each wakeup costs
-    more than reading a datagram. A look that fills a whole batch looks again at the next
-    turn of the loop, so a backlog drains as fast as it does without the interval.
+# Errors a send reports through the transport (asyncio hands both its sends' and its own
+# first read's errors to ``error_received``).
+_SEND_ERRNOS = frozenset({errno.ENETUNREACH, errno.ENETDOWN, errno.EHOSTUNREACH, errno.EHOSTDOWN, errno.EMSGSIZE,
+                          errno.EPERM, errno.EACCES, errno.ECONNREFUSED, errno.EADDRNOTAVAIL})
+
+
+class Endpoint(asyncio.DatagramProtocol):
+    """Hands each datagram to ``on_datagram``, each error of a send to ``on_send_error`` and
+    each error reading the socket to ``on_receive_error``. ``sock`` is the endpoint's own
+    non-blocking socket, drained after each datagram the loop reports.
+
+    With ``poll_interval_s`` > 0 the endpoint reads light traffic in batches: after a wakeup
+    that found fewer than ``LIGHT`` datagrams it stops listening and reads what has queued
+    every ``poll_interval_s``, and listens again once a look finds nothing, or finds as much
+    as heavy traffic brings. A swarm's heartbeats then wake the daemon about once an
+    interval, not once a datagram, at the cost of up to one interval of delay; on a node
+    running dozens of rovers to a core each wakeup costs more than reading a datagram. Heavy
+    traffic is read as it comes, as without the interval, so the kernel's buffer holds at
+    most the datagrams of one interval of light traffic.
     """
 
     def __init__(self, sock: socket.socket, on_datagram: Callable[[bytes, Any], None],
@@ -111,23 +124,26 @@ class Endpoint(asyncio.DatagramProtocol):
 
     def datagram_received(self, data: bytes, addr: Any) -> None:
         self.on_datagram(data, addr)
-        self._drain(MAX_BATCH - 1)
-        if self._reading is not None:
+        read = 1 + self._drain(MAX_BATCH - 1)
+        if self._reading is not None and read < LIGHT:
             self._reading.pause_reading()
             self._poll = asyncio.get_running_loop().call_later(self.poll_interval_s, self._look)
 
     def _look(self) -> None:
         self._poll = None
-        if self._reading is None:
+        reading = self._reading
+        if reading is None:
             return
-        read = self._drain(MAX_BATCH)
-        loop = asyncio.get_running_loop()
-        if read == MAX_BATCH:
-            self._poll = loop.call_soon(self._look)
-        elif read:
-            self._poll = loop.call_later(self.poll_interval_s, self._look)
-        else:
-            self._reading.resume_reading()
+        read = 0
+        try:
+            read = self._drain(MAX_BATCH)
+        finally:
+            # Whatever a handler did, the endpoint either looks again or listens again: it
+            # never stays deaf.
+            if 0 < read < LIGHT:
+                self._poll = asyncio.get_running_loop().call_later(self.poll_interval_s, self._look)
+            else:
+                reading.resume_reading()
 
     def _drain(self, limit: int) -> int:
         """Read and hand over up to ``limit`` queued datagrams; how many there were."""
@@ -144,5 +160,9 @@ class Endpoint(asyncio.DatagramProtocol):
         return limit
 
     def error_received(self, exc: Exception) -> None:
-        # Sending on a link that is down lands here (ENETUNREACH, ENETDOWN): count, carry on.
-        self.on_send_error(exc)
+        # A send on a link that is down lands here (ENETUNREACH, ENETDOWN), and so does an error
+        # of the transport's own read: count each where it belongs, carry on.
+        if isinstance(exc, OSError) and exc.errno not in _SEND_ERRNOS:
+            self.on_receive_error(exc)
+        else:
+            self.on_send_error(exc)

@@ -6,8 +6,9 @@ metres, so the box keeps the field's real aspect ratio; nothing is squashed onto
 
 The conversions are the WGS84 ellipsoid's geodetic <-> ECEF <-> ENU formulas written here in
 numpy (what pymap3d's ``geodetic2enu`` and ``enu2geodetic`` compute, to well under a
-millimetre): a rover converts its own fix every control tick and its simulated vehicle
-every physics step, and for one point pymap3d's general code costs about 150 us a call.
+millimetre), for arrays of points; ``Field.projector`` (``GeoProjector``) is the same formulas
+in plain floats for the one point at a time a rover converts every control tick (its own fix,
+its simulated vehicle, each peer heartbeat), where numpy's per-call cost would dominate.
 """
 
 from __future__ import annotations

@@ -60,6 +60,9 @@ async def follow(s: Session, name: str, latest: Latest) -> None:
 
 
 def mode_name(mode: Any) -> str:
+    """The daemon's name for an autopilot flight mode (``offboard``, ``hold``, ``return``,
+    ``manual``; any other in lower case), so status and safety speak one vocabulary whatever
+    the autopilot calls it."""
     names = {"OFFBOARD": "offboard", "HOLD": "hold", "RETURN_TO_LAUNCH": "return", "MANUAL": "manual"}
     name = getattr(mode, "name", str(mode))
     return names.get(name, name.lower())

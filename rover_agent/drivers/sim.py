@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 
 from ..control import Field
 from .base import Driver, DriverError, Telemetry
@@ -26,6 +27,11 @@ from .rover_model import RoverModel, RoverParams
 
 # Physics sub-step in simulated seconds: small enough for the heading loop to stay smooth.
 MAX_SUBSTEP_S = 0.05
+# The most wall time one catch-up replays. The daemon reads its vehicle every control tick, so
+# a longer gap is a stalled event loop (a loaded host, SIGSTOP, a debugger), and a vehicle
+# whose companion computer went quiet that long would be stopped by its autopilot's failsafe,
+# not driving on blind under the last setpoint.
+MAX_CATCHUP_S = 0.5
 
 
 class SimDriver(Driver):
@@ -38,12 +44,14 @@ class SimDriver(Driver):
         *,
         params: RoverParams | None = None,
         time_scale: float = 1.0,
+        clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.field = field
         self._geo = field.projector
         x, y = self._geo.to_local(*start)
         self.model = RoverModel(east=x, north=y, heading=math.pi / 2, params=params or RoverParams())
         self.time_scale = time_scale
+        self._clock = clock  # the daemon's monotonic clock; a test may step its own
         self._command = (0.0, 0.0)
         self._mode = "hold"
         self._home: tuple[float, float] | None = None
@@ -55,7 +63,7 @@ class SimDriver(Driver):
     async def connect(self) -> None:
         if not self._connected:
             self._connected = True
-            self._synced_at = time.monotonic()
+            self._synced_at = self._clock()
             self._publish(self._synced_at)
 
     async def close(self) -> None:
@@ -98,9 +106,9 @@ class SimDriver(Driver):
     def _sync(self) -> None:
         """Step the model over the wall time since it was last stepped, under the command
         that held all that time, and publish where that leaves it."""
-        now = time.monotonic()
+        now = self._clock()
         if now > self._synced_at:
-            self.advance((now - self._synced_at) * self.time_scale)
+            self._advance(min(now - self._synced_at, MAX_CATCHUP_S) * self.time_scale)
             self._synced_at = now
             self._publish(now)
 
@@ -115,8 +123,8 @@ class SimDriver(Driver):
             return dx / dist * speed, dy / dist * speed
         return self._command
 
-    def advance(self, sim_seconds: float) -> None:
-        """Step the physics by ``sim_seconds`` in sub-steps (public so tests can step by hand)."""
+    def _advance(self, sim_seconds: float) -> None:
+        """Step the physics by ``sim_seconds`` in sub-steps."""
         n = max(1, math.ceil(sim_seconds / MAX_SUBSTEP_S))
         dt = sim_seconds / n
         for _ in range(n):

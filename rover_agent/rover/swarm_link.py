@@ -9,7 +9,6 @@ the version under the ledger's lock, since two offers may be in flight at once.
 from __future__ import annotations
 
 import asyncio
-import ipaddress
 import logging
 import math
 import time
@@ -20,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from ..comms import Gossip, GossipConfig
+from ..comms.peers import is_ipv4
 from ..comms.wire import CommandMsg, DetectionMsg, MarkerMsg, ObstaclesMsg, StateMsg, TargetMsg
 from ..config import RoverConfig
 from ..vocabulary import NO_FIX
@@ -34,12 +34,6 @@ from .targets import TargetBook
 logger = logging.getLogger("rover_agent.rover")
 
 
-def _is_ipv4(text: str) -> bool:
-    try:
-        ipaddress.IPv4Address(text)
-    except ValueError:
-        return False
-    return True
 
 
 class SwarmLink:
@@ -66,7 +60,7 @@ class SwarmLink:
         return GossipConfig(
             id=c.id, team=c.team, key=c.swarm_key_bytes, group=c.gossip_group, port=c.gossip_port,
             interface=c.gossip_interface, ttl=c.gossip_ttl, peers=peers,
-            bind_host=c.gossip_interface if peers and _is_ipv4(c.gossip_interface) else "0.0.0.0",
+            bind_host=c.gossip_interface if peers and is_ipv4(c.gossip_interface) else "0.0.0.0",
             insecure=c.insecure, state_rate_hz=c.gossip_rate_hz, dropout_s=c.dropout_s,
             receive_interval_s=c.gossip_receive_interval_s,
             fanout=c.gossip_fanout, fanout_near_m=c.fanout_near_m, fanout_speed_mps=c.wall_speed_mps,

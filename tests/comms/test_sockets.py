@@ -51,47 +51,96 @@ async def until(cond: Any, timeout: float) -> None:
 
 
 @pytest.mark.asyncio
-@pytest.mark.parametrize("interval", [0.0, 0.15])
-async def test_a_steady_stream_arrives_whole_and_in_order(interval: float) -> None:
+@pytest.mark.parametrize("interval", [0.0, 0.1])
+async def test_a_heartbeat_stream_arrives_whole_and_in_order(interval: float) -> None:
     transport, protocol, seen, addr = await endpoint(interval)
     out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         sent = [f"hb {i}".encode() for i in range(30)]
-        for d in sent:  # a heartbeat stream: one datagram every 20 ms
+        for i, d in enumerate(sent):
             out.sendto(d, addr)
-            await asyncio.sleep(0.02)
-        await until(lambda: len(seen.datagrams) == len(sent), 3.0)
+            if i % 3 == 2:
+                await asyncio.sleep(0.03)
+        await until(lambda: len(seen.datagrams) == len(sent), 5.0)
         assert seen.datagrams == sent and not seen.errors
-        if interval:
-            # Read in batches while the stream ran, then listening again once it stopped.
-            assert len(seen.batches) <= len(sent) // 3
-            await until(lambda: transport.is_reading(), 2.0)  # type: ignore[attr-defined]
-            out.sendto(b"late", addr)
-            await until(lambda: seen.datagrams[-1:] == [b"late"], 2.0)
-        else:
-            assert max(len(b) for b in seen.batches) <= 2  # each (almost always) on its own
     finally:
         out.close()
         transport.close()
 
 
 @pytest.mark.asyncio
-async def test_a_backlog_drains_without_waiting_an_interval_per_batch() -> None:
-    """Two batches' worth and more queued while the loop is busy are all read within one interval."""
+async def test_light_traffic_waits_for_the_next_look_then_listening_resumes() -> None:
+    """After a wakeup for one datagram the endpoint stops listening; what queues meanwhile is
+    read in one look, and once a look finds nothing it listens again."""
+    transport, protocol, seen, addr = await endpoint(1.0)
+    out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        out.sendto(b"first", addr)
+        await until(lambda: seen.datagrams == [b"first"], 2.0)
+        assert not transport.is_reading()  # type: ignore[attr-defined]
+        queued = [f"q {i}".encode() for i in range(5)]
+        for d in queued:
+            out.sendto(d, addr)
+        await until(lambda: len(seen.datagrams) == 6, 3.0)
+        assert seen.batches[-1] == queued  # all five in one look
+        await until(lambda: transport.is_reading(), 3.0)  # type: ignore[attr-defined]
+        out.sendto(b"late", addr)
+        await until(lambda: seen.datagrams[-1:] == [b"late"], 2.0)
+        assert not seen.errors
+    finally:
+        out.close()
+        transport.close()
+
+
+@pytest.mark.asyncio
+async def test_heavy_traffic_is_read_as_it_comes() -> None:
+    """A look that finds a flood or a backlog listens again at once: the backlog drains a batch
+    a turn, and the kernel's buffer never has to hold an interval of heavy traffic."""
     transport, protocol, seen, addr = await endpoint(5.0)
     out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    out.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)
     try:
         out.sendto(b"first", addr)
         await until(lambda: seen.datagrams == [b"first"], 2.0)  # now paused, next look in 5 s
-        protocol._poll.cancel()  # type: ignore[union-attr]
+        assert protocol._poll is not None
+        protocol._poll.cancel()
         sent = [f"q {i}".encode() for i in range(2 * MAX_BATCH + 5)]
         for d in sent:
             out.sendto(d, addr)
         protocol._look()  # the look falls due with the backlog queued
+        assert transport.is_reading()  # type: ignore[attr-defined]
         await until(lambda: len(seen.datagrams) == 1 + len(sent), 2.0)
         assert seen.datagrams[1:] == sent
         assert [len(b) for b in seen.batches[1:]] == [MAX_BATCH, MAX_BATCH, 5]
+        assert not transport.is_reading()  # type: ignore[attr-defined]  # the last 5 were light traffic
+    finally:
+        out.close()
+        transport.close()
+
+
+@pytest.mark.asyncio
+async def test_a_handler_that_raises_in_a_look_leaves_the_endpoint_listening() -> None:
+    sock = unicast_socket("127.0.0.1", 0)
+    got: list[bytes] = []
+
+    def on_datagram(data: bytes, addr: Any) -> None:
+        got.append(data)
+        if data == b"boom":
+            raise RuntimeError("a handler bug")
+
+    transport, protocol = await asyncio.get_running_loop().create_datagram_endpoint(
+        lambda: Endpoint(sock, on_datagram, lambda e: None, lambda e: None, poll_interval_s=5.0), sock=sock)
+    out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        out.sendto(b"first", sock.getsockname())
+        await until(lambda: got == [b"first"], 2.0)
+        assert protocol._poll is not None
+        protocol._poll.cancel()
+        out.sendto(b"boom", sock.getsockname())
+        with pytest.raises(RuntimeError):
+            protocol._look()
+        assert transport.is_reading()  # type: ignore[attr-defined]
+        out.sendto(b"after", sock.getsockname())
+        await until(lambda: got[-1:] == [b"after"], 2.0)
     finally:
         out.close()
         transport.close()
