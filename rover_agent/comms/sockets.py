@@ -6,6 +6,7 @@ from __future__ import annotations
 import asyncio
 import errno
 import ipaddress
+import math
 import socket
 import struct
 from collections.abc import Callable
@@ -74,7 +75,7 @@ class Pausable(Protocol):
     def resume_reading(self) -> None: ...
 
 
-# Datagrams per look below which traffic counts as light, so batching pays: a swarm's
+# Datagrams an interval below which traffic counts as light, so batching pays: a swarm's
 # heartbeats, tens a second. Above it (a flood, a backlog) every wakeup has plenty to read
 # anyway, and the endpoint reads as they come so the kernel's buffer (a few hundred datagrams)
 # never has to hold an interval's worth.
@@ -91,14 +92,15 @@ class Endpoint(asyncio.DatagramProtocol):
     each error reading the socket to ``on_receive_error``. ``sock`` is the endpoint's own
     non-blocking socket, drained after each datagram the loop reports.
 
-    With ``poll_interval_s`` > 0 the endpoint reads light traffic in batches: after a wakeup
-    that found fewer than ``LIGHT`` datagrams it stops listening and reads what has queued
-    every ``poll_interval_s``, and listens again once a look finds nothing, or finds as much
-    as heavy traffic brings. A swarm's heartbeats then wake the daemon about once an
+    With ``poll_interval_s`` > 0 the endpoint reads light traffic in batches: when fewer than
+    ``LIGHT`` datagrams came in the last interval it stops listening after a wakeup and reads
+    what has queued every ``poll_interval_s``, and it listens again once a look finds nothing,
+    or finds ``LIGHT`` or more. A swarm's heartbeats then wake the daemon about once an
     interval, not once a datagram, at the cost of up to one interval of delay; on a node
     running dozens of rovers to a core each wakeup costs more than reading a datagram. Heavy
-    traffic is read as it comes, as without the interval, so the kernel's buffer holds at
-    most the datagrams of one interval of light traffic.
+    traffic is read as it comes, as without the interval, for as long as it stays heavy (it is
+    judged by what an interval brings, not by what one wakeup finds), so the kernel's buffer
+    holds at most one interval of light traffic.
     """
 
     def __init__(self, sock: socket.socket, on_datagram: Callable[[bytes, Any], None],
@@ -111,6 +113,9 @@ class Endpoint(asyncio.DatagramProtocol):
         self.poll_interval_s = poll_interval_s
         self._reading: Pausable | None = None
         self._poll: asyncio.Handle | None = None
+        # While listening: datagrams read since ``_window_t`` (the event loop's clock).
+        self._window_t = -math.inf
+        self._window_n = 0
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         if self.poll_interval_s > 0 and isinstance(transport, Pausable):
@@ -125,9 +130,18 @@ class Endpoint(asyncio.DatagramProtocol):
     def datagram_received(self, data: bytes, addr: Any) -> None:
         self.on_datagram(data, addr)
         read = 1 + self._drain(MAX_BATCH - 1)
-        if self._reading is not None and read < LIGHT:
-            self._reading.pause_reading()
-            self._poll = asyncio.get_running_loop().call_later(self.poll_interval_s, self._look)
+        if self._reading is None:
+            return
+        loop = asyncio.get_running_loop()
+        now = loop.time()
+        if now - self._window_t < self.poll_interval_s:
+            self._window_n += read
+            return
+        if self._window_n + read >= LIGHT:  # the last interval was heavy: keep listening
+            self._window_t, self._window_n = now, 0
+            return
+        self._reading.pause_reading()
+        self._poll = loop.call_later(self.poll_interval_s, self._look)
 
     def _look(self) -> None:
         self._poll = None
@@ -140,9 +154,13 @@ class Endpoint(asyncio.DatagramProtocol):
         finally:
             # Whatever a handler did, the endpoint either looks again or listens again: it
             # never stays deaf.
+            loop = asyncio.get_running_loop()
             if 0 < read < LIGHT:
-                self._poll = asyncio.get_running_loop().call_later(self.poll_interval_s, self._look)
+                self._poll = loop.call_later(self.poll_interval_s, self._look)
             else:
+                # Idle (read nothing: the next datagram decides afresh) or heavy (listen
+                # for at least an interval).
+                self._window_t, self._window_n = (-math.inf, 0) if read == 0 else (loop.time(), 0)
                 reading.resume_reading()
 
     def _drain(self, limit: int) -> int:

@@ -94,8 +94,9 @@ async def test_light_traffic_waits_for_the_next_look_then_listening_resumes() ->
 
 @pytest.mark.asyncio
 async def test_heavy_traffic_is_read_as_it_comes() -> None:
-    """A look that finds a flood or a backlog listens again at once: the backlog drains a batch
-    a turn, and the kernel's buffer never has to hold an interval of heavy traffic."""
+    """A look that finds a flood or a backlog listens again at once, and goes on listening while
+    an interval brings that much: the backlog drains a batch a turn, and the kernel's buffer
+    never has to hold an interval of heavy traffic."""
     transport, protocol, seen, addr = await endpoint(5.0)
     out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
@@ -111,7 +112,7 @@ async def test_heavy_traffic_is_read_as_it_comes() -> None:
         await until(lambda: len(seen.datagrams) == 1 + len(sent), 2.0)
         assert seen.datagrams[1:] == sent
         assert [len(b) for b in seen.batches[1:]] == [MAX_BATCH, MAX_BATCH, 5]
-        assert not transport.is_reading()  # type: ignore[attr-defined]  # the last 5 were light traffic
+        assert transport.is_reading()  # type: ignore[attr-defined]  # heavy: listening for an interval at least
     finally:
         out.close()
         transport.close()
