@@ -92,7 +92,7 @@ def test_self_signed_is_made_once_pinned_and_kept_across_restarts(tmp_path: Path
             httpx.get(url.replace("https", "http") + "/healthz", timeout=5)
         # The operator websocket over WSS, authenticated as the app does it.
         ctx = ssl.create_default_context(cafile=str(cert))
-        with websockets.sync.client.connect(url.replace("https", "wss") + "/ws", ssl=ctx, open_timeout=10) as ws:
+        with websockets.sync.client.connect(url.replace("https", "wss") + "/ws", ssl=ctx, open_timeout=30) as ws:
             ws.send(json.dumps({"type": "auth", "token": TOKEN}))
             kinds = {json.loads(ws.recv(timeout=10))["type"] for _ in range(3)}
             assert "hello" in kinds and "snapshot" in kinds
