@@ -27,7 +27,8 @@ import numpy as np
 from ..swarm import plan_children, stop_children
 
 
-def _status(path: Path) -> dict[str, Any] | None:
+def read_status(path: Path) -> dict[str, Any] | None:
+    """A rover's ``status.json``, or None while it is missing or half written."""
     try:
         doc: dict[str, Any] = json.loads(path.read_text())
         return doc
@@ -42,9 +43,23 @@ def _rss_mb(pid: int) -> float:
     return float("nan")
 
 
-def _cpu_s(pid: int) -> float:
+def cpu_s(pid: int) -> float:
+    """User plus system CPU seconds of process ``pid`` so far."""
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def wait_formed(root: Path, ids: list[str], timeout_s: float) -> float:
+    """Seconds until every rover of ``ids`` (state folders under ``root``) lists every other
+    as a peer not lost; RuntimeError after ``timeout_s``."""
+    t_start = time.monotonic()
+    while True:
+        st = [read_status(root / r / "status.json") for r in ids]
+        if all(s and len([p for p in s.get("peers", []) if not p.get("lost")]) == len(ids) - 1 for s in st):
+            return time.monotonic() - t_start
+        if time.monotonic() - t_start > timeout_s:
+            raise RuntimeError("the swarm did not form")
+        time.sleep(1.0)
 
 
 def _drawing(rng: random.Random, width: int = 40, height: int = 24) -> dict[str, Any]:
@@ -71,17 +86,9 @@ def swarm_figures(n: int, minutes: float, period_s: float = 30.0, seed: int = 0)
             log = open(root / f"{c.name}.log", "wb")
             c.proc = subprocess.Popen(c.argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
             logs.append(log)
-        t_start = time.monotonic()
-        while True:
-            st = {r: _status(root / r / "status.json") for r in ids}
-            if all(s and len([p for p in s.get("peers", []) if not p.get("lost")]) == n - 1 for s in st.values()):
-                break
-            if time.monotonic() - t_start > 60 + 3 * n:
-                raise RuntimeError("the swarm did not form")
-            time.sleep(1.0)
-        formed_s = time.monotonic() - t_start
-        base = {r: (_status(root / r / "status.json") or {}).get("loop", {}) for r in ids}
-        cpu0 = sum(_cpu_s(c.proc.pid) for c in children if c.proc)
+        formed_s = wait_formed(root, ids, 60 + 3 * n)
+        base = {r: (read_status(root / r / "status.json") or {}).get("loop", {}) for r in ids}
+        cpu0 = sum(cpu_s(c.proc.pid) for c in children if c.proc)
         t0 = time.monotonic()
         propagation: list[float] = []
         while time.monotonic() - t0 < minutes * 60:
@@ -92,16 +99,16 @@ def swarm_figures(n: int, minutes: float, period_s: float = 30.0, seed: int = 0)
             tmp.write_text(json.dumps(body))
             tmp.rename(inbox / f"bench-{time.monotonic_ns()}.json")
             time.sleep(min(period_s, max(1.0, minutes * 60 - (time.monotonic() - t0))))
-            st = {r: _status(root / r / "status.json") for r in ids}
+            st = {r: read_status(root / r / "status.json") for r in ids}
             times = [s["target"].get("adopted_at") for s in st.values() if s and s.get("target")]
             versions = {json.dumps(s["target"].get("version")) for s in st.values() if s}
             if len(versions) == 1 and all(isinstance(t, (int, float)) for t in times):
                 first = min(times)
                 propagation += [t - first for t in times if t != first]
         wall = time.monotonic() - t0
-        cpu = sum(_cpu_s(c.proc.pid) for c in children if c.proc) - cpu0
+        cpu = sum(cpu_s(c.proc.pid) for c in children if c.proc) - cpu0
         rss = [_rss_mb(c.proc.pid) for c in children if c.proc and c.name.startswith("rover-")]
-        end = {r: (_status(root / r / "status.json") or {}).get("loop", {}) for r in ids}
+        end = {r: (read_status(root / r / "status.json") or {}).get("loop", {}) for r in ids}
         ticks = sum(end[r].get("ticks", 0) - base[r].get("ticks", 0) for r in ids)
         missed = sum(end[r].get("missed", 0) - base[r].get("missed", 0) for r in ids)
         p99 = [end[r].get("duration_ms", {}).get("p99") for r in ids]

@@ -53,11 +53,12 @@ from typing import Any
 
 import numpy as np
 
+from rover_agent.bench.swarm import cpu_s, read_status, wait_formed
 from rover_agent.comms.wire import Codec, StateMsg, TargetMsg
 from rover_agent.config import RoverConfig
 from rover_agent.control import Basis
 from rover_agent.swarm import Child, plan_children, stop_children
-from tests.deploy.measure_footprint import cpu_s, drawing, read_status
+from tests.deploy.measure_footprint import drawing
 
 TOKEN = "fanout-token-0123456789"
 ETH_P_ALL = 0x0003
@@ -194,15 +195,7 @@ def measure(n: int, minutes: float, fanout: int, *, seed: int, target_every_s: f
         for c in rovers:
             with open(root / f"{c.name}.log", "wb") as log:
                 c.proc = subprocess.Popen(c.argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
-        t_start = time.monotonic()
-        while True:
-            st = {r: read_status(root / r / "status.json") for r in ids}
-            if all(s and len([p for p in s.get("peers", []) if not p.get("lost")]) == n - 1 for s in st.values()):
-                break
-            if time.monotonic() - t_start > 90 + 4 * n:
-                raise RuntimeError("the swarm did not form")
-            time.sleep(1.0)
-        formed_s = time.monotonic() - t_start
+        formed_s = wait_formed(root, ids, 90 + 4 * n)
         first = {r: read_status(root / r / "status.json") or {} for r in ids}
         gossip0 = {r: first[r].get("gossip") or {} for r in ids}
         loop0 = {r: first[r].get("loop") or {} for r in ids}

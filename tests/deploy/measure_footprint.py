@@ -48,22 +48,11 @@ import time
 from pathlib import Path
 from typing import Any
 
+from rover_agent.bench.swarm import cpu_s, read_status, wait_formed
 from rover_agent.swarm import Child, plan_children, stop_children
 
 TOKEN = "footprint-token-0123456789"
 RATE_HZ = 10.0  # the daemons' control rate (the default)
-
-
-def read_status(path: Path) -> dict[str, Any] | None:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-
-
-def cpu_s(pid: int) -> float:
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def memory_kb(pid: int) -> dict[str, int]:
@@ -156,15 +145,7 @@ def measure(n: int, minutes: float, *, ws: bool, driver: str, env: dict[str, str
             with open(root / f"{c.name}.log", "wb") as log:
                 c.proc = subprocess.Popen(c.argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
                                           env={**os.environ, **env})
-        t_start = time.monotonic()
-        while True:
-            st = {r: read_status(root / r / "status.json") for r in ids}
-            if all(s and len([p for p in s.get("peers", []) if not p.get("lost")]) == n - 1 for s in st.values()):
-                break
-            if time.monotonic() - t_start > 90 + 4 * n:
-                raise RuntimeError("the swarm did not form")
-            time.sleep(1.0)
-        formed_s = time.monotonic() - t_start
+        formed_s = wait_formed(root, ids, 90 + 4 * n)
         if ws:
             urls = [f"ws://127.0.0.1:{args.base_port + i}/ws?token={TOKEN}" for i in range(n)]
             client = subprocess.Popen(["nice", "-n", "10", sys.executable, "-m", "tests.deploy.measure_footprint",
