@@ -7,6 +7,9 @@ P-256 key and a certificate for this rover in its state directory on first start
 them across restarts, so an operator can pin its SHA-256 fingerprint (printed at start and
 shown in ``/api/status``). Either way the pair is loaded into an SSL context before the rover
 runs, so a wrong file is one line naming the setting, not a failure at the first request.
+
+The X.509 half of ``cryptography`` is imported only by a rover that serves TLS: it is about
+2 MB of a daemon's memory that a rover behind the base station's proxy never uses.
 """
 
 from __future__ import annotations
@@ -19,13 +22,12 @@ import socket
 import ssl
 from dataclasses import dataclass
 from pathlib import Path
-
-from cryptography import x509
-from cryptography.hazmat.primitives import hashes, serialization
-from cryptography.hazmat.primitives.asymmetric import ec
-from cryptography.x509.oid import NameOID
+from typing import TYPE_CHECKING
 
 from ..state import atomic_write
+
+if TYPE_CHECKING:
+    from cryptography import x509
 
 CERT_FILE = "tls-cert.pem"
 KEY_FILE = "tls-key.pem"
@@ -50,6 +52,9 @@ class TlsMaterial:
 
 
 def fingerprint(cert_pem: bytes) -> str:
+    from cryptography import x509
+    from cryptography.hazmat.primitives import serialization
+
     der = x509.load_pem_x509_certificate(cert_pem).public_bytes(serialization.Encoding.DER)
     digest = hashlib.sha256(der).hexdigest().upper()
     return ":".join(digest[i:i + 2] for i in range(0, len(digest), 2))
@@ -69,6 +74,8 @@ def load(cert: Path, key: Path, *, source: str = "files", setting: str = "tls_ce
 
 
 def _names(rover_id: str, http_host: str) -> list[x509.GeneralName]:
+    from cryptography import x509
+
     names: list[x509.GeneralName] = [x509.DNSName("localhost"), x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]
     for dns in {rover_id, socket.gethostname()}:
         if dns and all(c.isalnum() or c in "-." for c in dns):
@@ -85,6 +92,11 @@ def _names(rover_id: str, http_host: str) -> list[x509.GeneralName]:
 
 def self_signed(state_dir: Path, rover_id: str, http_host: str) -> TlsMaterial:
     """This rover's own pair, made on first start and kept in ``state_dir``."""
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes, serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
+    from cryptography.x509.oid import NameOID
+
     cert, key = state_dir / CERT_FILE, state_dir / KEY_FILE
     if cert.is_file() and key.is_file():
         return load(cert, key, source="self-signed", setting="tls")
