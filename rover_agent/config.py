@@ -38,7 +38,7 @@ from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, Settings
 
 from . import maps
 from .comms import fanout as gossip_fanout
-from .comms.settings import DEFAULT_JITTER
+from .comms.settings import DEFAULT_GROUP, DEFAULT_JITTER, DEFAULT_PORT, DEFAULT_RECEIVE_INTERVAL_S
 from .control import Field, PlannerConfig, geometry
 from .vocabulary import MAX_K as MAX_GOSSIP_K
 from .vocabulary import MAX_OBSTACLE_VERTICES, MAX_OBSTACLES, OBSTACLE_ID
@@ -151,8 +151,8 @@ class RoverConfig(BaseSettings):
     http_host: str = "127.0.0.1"
     http_port: int = PydanticField(8080, ge=1, le=65535)
     gossip: Literal["auto", "on", "off"] = "auto"
-    gossip_group: str = "239.255.42.99"
-    gossip_port: int = PydanticField(47474, ge=1, le=65535)
+    gossip_group: str = DEFAULT_GROUP
+    gossip_port: int = PydanticField(DEFAULT_PORT, ge=1, le=65535)
     # 0.0.0.0: the interface the routing table picks for the group (the radio on a rover).
     gossip_interface: str = "0.0.0.0"
     gossip_ttl: int = PydanticField(1, ge=0, le=255)
@@ -161,7 +161,7 @@ class RoverConfig(BaseSettings):
     gossip_fanout_near_m: float | None = PydanticField(None, ge=0, le=100_000)  # None: from the planner's reach
     gossip_rate_hz: float = PydanticField(2.0, gt=0, le=50)
     # Heartbeats read in batches this often while they keep coming (0: each as it arrives).
-    gossip_receive_interval_s: float = PydanticField(0.1, ge=0, le=1)
+    gossip_receive_interval_s: float = PydanticField(DEFAULT_RECEIVE_INTERVAL_S, ge=0, le=1)
     swarm_key: SecretStr | None = None
     token: SecretStr | None = None
     insecure: bool = False

@@ -24,6 +24,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from .comms.settings import DEFAULT_GROUP
 from .config import RoverConfig
 
 MAVLINK_BASE_PORT = 14540
@@ -100,7 +101,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"UDP port on 127.0.0.1 every vehicle-sim also streams to, for a ground station "
                              f"(default {GCS_PORT}; 0: none)")
     parser.add_argument("--team", default="alpha", help="team of every rover (default alpha)")
-    parser.add_argument("--gossip-group", default="239.255.42.99", help="multicast group")
+    parser.add_argument("--gossip-group", default=DEFAULT_GROUP, help=f"multicast group (default {DEFAULT_GROUP})")
     parser.add_argument("--gossip-port", type=int, default=47999, help="multicast port")
     parser.add_argument("--swarm-key", default=None, help="64 hex digits; default: a fresh key for this launch")
     parser.add_argument("--token", default=None, help="operator API token for every rover")

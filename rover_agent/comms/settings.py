@@ -13,6 +13,10 @@ from .peers import DEFAULT_INTERVAL_S, DEFAULT_TIMEOUT_S
 DEFAULT_GROUP = "239.255.42.99"
 DEFAULT_PORT = 47474
 DEFAULT_JITTER = 0.2
+# While datagrams keep coming, read them in batches this often instead of one wakeup each
+# (``sockets.Endpoint``): a target waits at most this long in the socket, and a crowded
+# rover wakes 8 times a second instead of 17. 0 reads each datagram as it arrives.
+DEFAULT_RECEIVE_INTERVAL_S = 0.1
 
 
 @dataclass(frozen=True)
@@ -44,9 +48,7 @@ class GossipConfig:
     rebroadcast_interval_s: float = 0.3
     resend_interval_s: float = 1.0  # at most this often per kind (and peer, when unicast)
     sweep_interval_s: float = 0.5
-    # > 0: while datagrams keep coming, read them in batches this often instead of one
-    # wakeup each (``sockets.Endpoint``); 0 reads each as it arrives.
-    receive_interval_s: float = 0.0
+    receive_interval_s: float = DEFAULT_RECEIVE_INTERVAL_S
     resolve_interval_s: float = DEFAULT_INTERVAL_S
     resolve_timeout_s: float = DEFAULT_TIMEOUT_S
     fanout: int = 0

@@ -54,6 +54,7 @@ from typing import Any
 
 from ..vocabulary import next_version
 from .gossip import Gossip, GossipConfig, command_newer
+from .settings import DEFAULT_GROUP, DEFAULT_PORT
 from .wire import (
     CommandAction,
     CommandMsg,
@@ -244,8 +245,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     ap.add_argument("--id", required=True)
     ap.add_argument("--team", default="a")
     ap.add_argument("--key", default=None, help="64 hex digits")
-    ap.add_argument("--group", default="239.255.42.99")
-    ap.add_argument("--port", type=int, default=47474)
+    ap.add_argument("--group", default=DEFAULT_GROUP)
+    ap.add_argument("--port", type=int, default=DEFAULT_PORT)
     ap.add_argument("--interface", default="127.0.0.1")
     ap.add_argument("--ttl", type=int, default=1)
     ap.add_argument("--peer", action="append", default=[], help="HOST:PORT (unicast mode; a name = all its addresses)")
