@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from playwright.sync_api import Browser, expect
 
 from rover_agent.testing import wait_for
 
-from .conftest import AUTH, Live, Shots, app_page, canvas_at
+from .conftest import AUTH, Live, Shots, app_page, canvas_at, field_box, home_at
 
 FIELD_M = (200.0, 120.0)  # the daemon's embedded field, which these rovers use
 
@@ -36,3 +38,24 @@ def test_three_rovers_on_the_map_and_a_lost_one_greyed(browser: Browser, swarm3:
         expect(page.locator("#rovers tr[data-rover='sc']")).to_have_class("lost ", timeout=10000)
         shots(page, "sc-lost", keep=True)
         assert a.http.post("/api/commands/resume", headers=AUTH).json()["applied"]
+
+
+def test_a_rover_at_the_east_wall_keeps_its_name_on_a_phone(browser: Browser, tmp_path: Path, shots: Shots) -> None:
+    """On a phone the field fills the screen's width, so a rover working along the east wall
+    would have its name drawn off the canvas: it goes to the left of the dot instead."""
+    rover = Live(tmp_path, id="east-1", **home_at(FIELD_M[0] - 2.0, 60.0)).start()
+    try:
+        assert rover.http.post("/api/commands/stop", headers=AUTH).json()["applied"]
+        wait_for(lambda: rover.status()["command"] == "stop", 10, "the rover to stop")
+        with app_page(browser, rover, size=(390, 844), touch=True, mobile=True, scale=2) as page:
+            page.wait_for_timeout(1500)
+            shots(page, "east-wall-label", keep=True)
+            pos = rover.status()["position"]
+            u, v = pos["x"] / FIELD_M[0], 1 - pos["y"] / FIELD_M[1]
+            width = field_box(page)["width"]
+            # The name's band: 14-60 CSS px left of the dot's centre, 8-22 px below it.
+            band = [px for du in range(14, 61, 4) for px in canvas_at(page, "live", u - du / width, v + 15 / (width * FIELD_M[1] / FIELD_M[0]), half=6)]
+            dark = [p for p in band if p[3] > 200 and max(p[:3]) < 90]
+            assert len(dark) > 20, f"no name drawn left of the rover at {pos}"
+    finally:
+        rover.stop()

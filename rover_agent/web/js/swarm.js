@@ -71,6 +71,17 @@ function headingFromTrail(trail, fallback) {
   return (Math.atan2(b.x - a.x, b.y - a.y) * 180) / Math.PI;
 }
 
+// Where a rover's name goes, in its own frame (the context translated to the rover): below
+// and right of the dot, turned to the left or above where it would leave the canvas, as it
+// would for every rover working along the east or south wall of a field that fills the screen.
+function labelPlace(ctx, radius, width) {
+  const m = ctx.getTransform();
+  ctx.textAlign = m.a * (radius + 4 + width) + m.e > ctx.canvas.width ? 'right' : 'left';
+  const lx = ctx.textAlign === 'right' ? -(radius + 4) : radius + 4;
+  const ly = m.d * (radius + 14) + m.f > ctx.canvas.height ? -(radius + 4) : radius + 10;
+  return [lx, ly];
+}
+
 export function drawSwarm(ctx, swarm, view, team, now = performance.now() / 1000) {
   const px = (x, y) => view.toPx(x, y);
   for (const r of swarm.rovers.values()) {
@@ -116,11 +127,12 @@ export function drawSwarm(ctx, swarm, view, team, now = performance.now() / 1000
     ctx.fill();
     ctx.stroke();
     ctx.font = '600 13px system-ui, sans-serif';
+    const [lx, ly] = labelPlace(ctx, radius, ctx.measureText(r.id).width);
     ctx.lineWidth = 3;
     ctx.strokeStyle = 'rgba(255,255,255,0.9)';
-    ctx.strokeText(r.id, radius + 4, radius + 10);
+    ctx.strokeText(r.id, lx, ly);
     ctx.fillStyle = r.lost ? LOST : '#1d232a';
-    ctx.fillText(r.id, radius + 4, radius + 10);
+    ctx.fillText(r.id, lx, ly);
     ctx.restore();
   }
 }
