@@ -33,9 +33,9 @@ import random
 from collections.abc import Iterable, Sequence
 from typing import Any
 
+from ..control.field import GeoProjector
 from .peers import Address, is_ipv4
 
-EARTH_RADIUS_M = 6_371_000.0
 DROPOUT_MARGIN = 3.0  # the rotation fits a third of the dropout time: two lost heartbeats in a row are not a loss
 
 Place = tuple[float, float]  # (lat, lon) degrees
@@ -81,14 +81,6 @@ def config_problem(fanout: int, peers: Sequence[Address], dropout_s: float, rate
     return problem(fanout, len({(h, p) for h, p in peers if is_ipv4(h)}), dropout_s, rate_hz, jitter)
 
 
-def distance_m(a: Place, b: Place) -> float:
-    """Metres between two (lat, lon) on a sphere, flat over the short distances this gates."""
-    lat = math.radians(0.5 * (a[0] + b[0]))
-    dx = math.radians(b[1] - a[1]) * math.cos(lat) * EARTH_RADIUS_M
-    dy = math.radians(b[0] - a[0]) * EARTH_RADIUS_M
-    return math.hypot(dx, dy)
-
-
 class FanOut:
     """Where this rover's next heartbeat goes (see the module's docstring).
 
@@ -115,10 +107,13 @@ class FanOut:
         self.last_near_unlisted = 0
 
     def near(self, here: Place | None, peers: Iterable[tuple[Address, Place, float]]) -> list[Address]:
-        """The addresses of peers ((address, (lat, lon), age s)) that may be within ``near_m``."""
+        """The addresses of peers ((address, (lat, lon), age s)) that may be within ``near_m``,
+        measured on the tangent plane at ``here`` as the rover measures its field."""
         if here is None:
             return []
-        return [a for a, place, age in peers if distance_m(here, place) - self.speed_mps * max(age, 0.0) <= self.near_m]
+        plane = GeoProjector(*here)
+        return [a for a, place, age in peers
+                if math.hypot(*plane.to_local(*place)) - self.speed_mps * max(age, 0.0) <= self.near_m]
 
     def _follow(self, addresses: Sequence[Address]) -> None:
         """Keep the cycle equal to ``addresses``: the gone leave it, the new go next."""

@@ -9,11 +9,12 @@ from dataclasses import replace
 
 import pytest
 
-from rover_agent.comms.fanout import FanOut, distance_m, max_periods, needed, problem
+from rover_agent.comms.fanout import FanOut, max_periods, needed, problem
 from rover_agent.comms.gossip import Gossip
 from rover_agent.comms.settings import GossipConfig
 from rover_agent.comms.testing import MemoryHost
 from rover_agent.comms.wire import StateMsg
+from rover_agent.control.field import GeoProjector
 from tests.conftest import until
 
 from .conftest import KEY, free_port
@@ -80,7 +81,7 @@ def test_an_old_position_counts_as_near_when_the_peer_could_have_driven_that_far
     fan = FanOut(1, 20.0, 2.0)
     here = (40.0, -88.0)
     away_50m = (40.0 + 50.0 / 111_195.0, -88.0)
-    assert abs(distance_m(here, away_50m) - 50.0) < 0.5
+    assert abs(math.hypot(*GeoProjector(*here).to_local(*away_50m)) - 50.0) < 0.5
     assert fan.near(here, [(("10.0.0.1", 1), away_50m, 1.0)]) == []  # 50 - 2 > 20
     assert fan.near(here, [(("10.0.0.1", 1), away_50m, 16.0)]) == [("10.0.0.1", 1)]  # 50 - 32 <= 20
 
