@@ -23,6 +23,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from .comms.settings import DEFAULT_GROUP
 from .config import RoverConfig
@@ -108,6 +109,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", type=Path, default=None, help="a config file every rover reads first")
     parser.add_argument("--state-root", type=Path, default=Path("out/swarm"),
                         help="state directories go below this (default out/swarm)")
+
+
+def swarm_args(**given: Any) -> argparse.Namespace:
+    """``rover-agent swarm``'s arguments at their defaults with ``given`` in their place, so a
+    benchmark plans exactly the children the command would (and a new option reaches it)."""
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    args = parser.parse_args([])
+    unknown = sorted(set(given) - set(vars(args)))
+    if unknown:
+        raise TypeError(f"not options of rover-agent swarm: {unknown}")
+    vars(args).update(given)
+    return args
 
 
 def stop_children(children: list[Child], grace_s: float = 5.0) -> None:

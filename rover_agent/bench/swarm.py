@@ -12,7 +12,6 @@ lists every other, then for the given time hands a new target to a random rover 
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import random
@@ -24,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from ..swarm import plan_children, stop_children
+from ..swarm import plan_children, stop_children, swarm_args
 
 
 def read_status(path: Path) -> dict[str, Any] | None:
@@ -72,11 +71,10 @@ def _drawing(rng: random.Random, width: int = 40, height: int = 24) -> dict[str,
 def swarm_figures(n: int, minutes: float, period_s: float = 30.0, seed: int = 0) -> dict[str, Any]:
     rng = random.Random(seed)
     root = Path(tempfile.mkdtemp(prefix="rover-swarm-bench-"))
-    args = argparse.Namespace(
-        n=n, base_port=rng.randint(20000, 30000), http_host="127.0.0.1", driver="sim",
-        mavlink_base_port=rng.randint(50000, 55000), team="alpha",
+    args = swarm_args(
+        n=n, base_port=rng.randint(20000, 30000), mavlink_base_port=rng.randint(50000, 55000), gcs_port=0,
         gossip_group=f"239.255.{rng.randint(1, 254)}.{rng.randint(1, 254)}", gossip_port=rng.randint(40000, 49000),
-        swarm_key=None, token=None, config=None, state_root=root,
+        state_root=root,
     )
     children = plan_children(args)
     ids = [c.name for c in children if c.name.startswith("rover-")]

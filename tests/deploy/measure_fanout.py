@@ -57,7 +57,7 @@ from rover_agent.bench.swarm import cpu_s, read_status, wait_formed
 from rover_agent.comms.wire import Codec, StateMsg, TargetMsg
 from rover_agent.config import RoverConfig
 from rover_agent.control import Basis
-from rover_agent.swarm import Child, plan_children, stop_children
+from rover_agent.swarm import Child, plan_children, stop_children, swarm_args
 from tests.deploy.measure_footprint import drawing
 
 TOKEN = "fanout-token-0123456789"
@@ -178,11 +178,8 @@ def measure(n: int, minutes: float, fanout: int, *, seed: int, target_every_s: f
     root = Path(tempfile.mkdtemp(prefix="rover-fanout-"))
     key = secrets.token_hex(32)
     port = rng.randint(40000, 49000)
-    args = argparse.Namespace(
-        n=n, base_port=rng.randint(20000, 30000), http_host="127.0.0.1", driver="sim", mavlink_base_port=0,
-        team="alpha", gossip_group="239.255.1.1", gossip_port=port, swarm_key=key, token=TOKEN, config=None,
-        state_root=root,
-    )
+    args = swarm_args(n=n, base_port=rng.randint(20000, 30000), gossip_group="239.255.1.1", gossip_port=port,
+                      swarm_key=key, token=TOKEN, state_root=root)
     rovers: list[Child] = plan_children(args)
     ids = [c.name for c in rovers]
     peers = ",".join(f"{ip_of(i)}:{port}" for i in range(n))

@@ -49,7 +49,7 @@ from pathlib import Path
 from typing import Any
 
 from rover_agent.bench.swarm import cpu_s, read_status, wait_formed
-from rover_agent.swarm import Child, plan_children, stop_children
+from rover_agent.swarm import Child, plan_children, stop_children, swarm_args
 
 TOKEN = "footprint-token-0123456789"
 RATE_HZ = 10.0  # the daemons' control rate (the default)
@@ -129,11 +129,10 @@ def measure(n: int, minutes: float, *, ws: bool, driver: str, env: dict[str, str
             disc: tuple[float, float] = (3.0, 6.0)) -> dict[str, Any]:
     rng = random.Random(seed)
     root = Path(tempfile.mkdtemp(prefix="rover-footprint-"))
-    args = argparse.Namespace(
-        n=n, base_port=rng.randint(20000, 30000), http_host="127.0.0.1", driver=driver,
-        mavlink_base_port=rng.randint(50000, 55000), team="alpha",
+    args = swarm_args(
+        n=n, base_port=rng.randint(20000, 30000), driver=driver, mavlink_base_port=rng.randint(50000, 55000), gcs_port=0,
         gossip_group=f"239.255.{rng.randint(1, 254)}.{rng.randint(1, 254)}", gossip_port=rng.randint(40000, 49000),
-        swarm_key=None, token=TOKEN, config=None, state_root=root,
+        token=TOKEN, state_root=root,
     )
     children: list[Child] = plan_children(args)
     rovers = [c for c in children if c.name.startswith("rover-")]
