@@ -145,6 +145,7 @@ class RoverConfig(BaseSettings):
     # The vehicle.
     driver: Literal["sim", "mavsdk"] = "sim"
     mavlink_url: str = "udpin://0.0.0.0:14540"
+    mavlink_set_rates: bool = True  # ask the vehicle for positions at the control rate, the unread streams at 1 Hz
     sim_time_scale: float = PydanticField(1.0, gt=0, le=50)
 
     # Operator API and swarm communication.

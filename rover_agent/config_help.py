@@ -29,6 +29,8 @@ FIELD_HELP: dict[str, str] = {
     "obstacle_clearance": "rover centres keep this far from a building's walls (m)",
     "driver": "vehicle driver: sim (embedded simulated rover) or mavsdk",
     "mavlink_url": "MAVLink connection for the mavsdk driver",
+    "mavlink_set_rates": ("mavsdk driver: ask the vehicle for positions at the control rate and for the streams the "
+                          "driver does not read at 1 Hz (false: keep the autopilot's rates, for a link other programs read)"),
     "sim_time_scale": "simulated seconds per wall second (sim driver only)",
     "http_host": "operator API address",
     "http_port": "operator API port",

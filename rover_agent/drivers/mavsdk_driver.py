@@ -39,6 +39,15 @@ and the loop is alive: a velocity not renewed within ``command_timeout_s`` (0.5 
 by zero. ``tests/mavlink/test_freeze.py`` freezes a driving process for 3 s and checks that
 ``rover-agent vehicle-sim`` (0.5 s failsafe) is told to stop within 1 s.
 
+Telemetry rates
+---------------
+Once the vehicle is found the driver asks it (MAV_CMD_SET_MESSAGE_INTERVAL, through MAVSDK's
+``set_rate_*``) for GLOBAL_POSITION_INT at ``telemetry_hz`` (``rover-agent run`` passes the
+control rate) and for ATTITUDE, LOCAL_POSITION_NED and VFR_HUD, which it does not read, at
+1 Hz. Against ``rover-agent vehicle-sim`` this cut a rover's CPU, driver and vehicle together,
+by about a sixth. ``telemetry_hz=None`` (``mavlink_set_rates = false``) leaves the autopilot's
+rates alone, for a link other programs read too.
+
 Where the parts live
 --------------------
 This module is the driver: the Driver interface, the link watch, the supervisor that opens and
@@ -67,9 +76,10 @@ Rover keeps executing the last velocity setpoint for about 3 s before it stops o
 after a frozen loop an ArduPilot rover drives on for up to 3 s, not 0.5 s; keep that distance
 (3 s at top speed) inside the geofence margin. ArduPilot streams telemetry at the rates of its
 ``SRx_*`` parameters: set ``SRx_POSITION`` to 5 Hz or more, or the 1 s link-loss timeout here
-will flap. A SITL (``sim_vehicle.py -v Rover``) is reached at ``tcp://127.0.0.1:5760`` or, through
-MAVProxy, ``udpin://0.0.0.0:14550``. The ArduPilot mode numbers are wired in but have not been
-exercised against an ArduPilot SITL.
+will flap (the rates the driver asks for, below, are requests a vehicle may refuse). A SITL
+(``sim_vehicle.py -v Rover``) is reached at ``tcp://127.0.0.1:5760`` or, through MAVProxy,
+``udpin://0.0.0.0:14550``. The ArduPilot mode numbers are wired in but have not been exercised
+against an ArduPilot SITL.
 """
 
 from __future__ import annotations
@@ -88,7 +98,7 @@ import pymap3d
 from rover_agent.drivers.base import Driver, DriverError, LinkState, Telemetry
 from rover_agent.drivers.mavsdk_messages import send_setpoint, set_mode
 from rover_agent.drivers.mavsdk_session import Session, route_mavsdk_logs
-from rover_agent.drivers.mavsdk_telemetry import Latest, follow
+from rover_agent.drivers.mavsdk_telemetry import Latest, follow, request_rates
 
 log = logging.getLogger("rover_agent.drivers.mavsdk")
 
@@ -98,6 +108,10 @@ class MavsdkOptions:
     """Tuning of MavsdkDriver; every field can be passed as a keyword to the constructor."""
 
     stream_hz: float = 10.0  # setpoint rate; >= 5 Hz
+    # Ask the vehicle for positions at this rate (the control rate) and to slow the streams
+    # the driver does not read (``mavsdk_telemetry.request_rates``); None keeps its own rates,
+    # for a link shared with programs that need them.
+    telemetry_hz: float | None = 10.0
     link_timeout_s: float = 1.0  # no position this long -> link down
     command_timeout_s: float = 0.5  # a velocity not renewed this long is replaced by zero
     connect_timeout_s: float = 30.0  # connect() gives up after this
@@ -339,6 +353,9 @@ class MavsdkDriver(Driver):
             for name in ("position", "velocity", "heading", "battery", "armed", "mode")
         ]
         s.tasks.append(asyncio.create_task(self._stream(s), name="mavsdk-stream"))
+        if self.options.telemetry_hz is not None:
+            # In the background: a vehicle slow to answer must not hold up the session.
+            s.tasks.append(asyncio.create_task(request_rates(s, self.options.telemetry_hz), name="mavsdk-rates"))
         log.info("autopilot found on %s (%s)", self.url, s.autopilot)
 
 

@@ -35,7 +35,7 @@ def make_driver(config: RoverConfig) -> Driver:
     if config.driver == "mavsdk":
         from ..drivers.mavsdk_driver import MavsdkDriver
 
-        return MavsdkDriver(config.mavlink_url)
+        return MavsdkDriver(config.mavlink_url, telemetry_hz=config.control_rate_hz if config.mavlink_set_rates else None)
     from ..drivers.rover_model import RoverParams
     from ..drivers.sim import SimDriver
 

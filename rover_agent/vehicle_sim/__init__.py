@@ -34,8 +34,9 @@ Behaviour, kept close to a PX4 rover in offboard control:
 Links: ``--mavlink-url`` carries PX4's onboard stream (the API link, UDP 14540 on a PX4 SITL);
 ``--gcs-url`` adds a ground-station link with PX4's normal stream (UDP 14550, where
 QGroundControl listens). Both accept commands. ``--status-hz N`` prints one JSON object per line
-on stdout (monotonic time, local east/north metres, speed, mode, armed, ...) so tests and humans
-can watch the vehicle from outside the MAVLink link. Logs go to stderr. SIGINT/SIGTERM stop it
+on stdout (monotonic time, local east/north metres, speed, mode, armed, ..., and the API link's
+stream rates in Hz as ``streams``) so tests and humans can watch the vehicle from outside the
+MAVLink link. Logs go to stderr. SIGINT/SIGTERM stop it
 cleanly (exit 0); a URL that cannot be opened exits 2 with a one-line error.
 
 Where the parts live: this module is the command (``add_arguments``, ``main``); ``vehicle``

@@ -64,7 +64,9 @@ class VehicleSim(Px4Commands):
                             link.send(name, fields, now)
                 if now >= next_status:
                     next_status = now + status_period
-                    sys.stdout.write(json.dumps(self.status(now)) + "\n")
+                    # The API link's stream rates beside the vehicle's state: what a station asked for.
+                    streams = {name: round(hz, 3) for name, hz in self.links[0].rates.items()}
+                    sys.stdout.write(json.dumps({**self.status(now), "streams": streams}) + "\n")
                     sys.stdout.flush()
                 next_tick += period
                 delay = next_tick - time.monotonic()

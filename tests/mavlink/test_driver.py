@@ -101,6 +101,10 @@ def test_connect_arm_offboard_and_move(vehicle_sims: Callable[..., VehicleProc])
             assert abs(e1 - e0) < 0.5 * (n1 - n0)
             assert t.v_north > 0.5
             assert 0.0 < t.battery <= 1.0
+            # The driver asked for positions at its rate and slowed what it does not read.
+            streams = (await vehicle_state(sim, lambda s: s["streams"]["ATTITUDE"] == 1.0, 3))["streams"]
+            assert streams["GLOBAL_POSITION_INT"] == 10.0
+            assert streams["LOCAL_POSITION_NED"] == streams["VFR_HUD"] == 1.0
             # The simulator agrees about where the vehicle is (it is 20 Hz fresh; allow 0.3 m).
             s = sim.latest()
             assert s is not None
