@@ -17,8 +17,7 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
-import pymap3d
-
+from rover_agent.control.field import GeoProjector
 from rover_agent.drivers.rover_model import RoverModel, RoverParams
 from rover_agent.vehicle_link import Link
 from rover_agent.vehicle_sim.px4 import MAV_FRAME_LOCAL_NED, MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED
@@ -45,6 +44,10 @@ class RoverBehaviour:
         self.url: str = args.mavlink_url
         self.gcs_url: str | None = getattr(args, "gcs_url", None)
         self.home = (float(args.home_lat), float(args.home_lon), float(args.home_alt))
+        # The tangent plane at home, in plain floats: the position is converted for every
+        # GLOBAL_POSITION_INT and GPS_RAW_INT sent, where pymap3d's per-call numpy set-up was
+        # a quarter of the simulator's CPU.
+        self._plane = GeoProjector(self.home[0], self.home[1])
         self.rate_hz = max(1.0, float(args.rate_hz))
         self.failsafe_s = float(args.failsafe_s)
         self.system_id = int(args.system_id)
@@ -142,8 +145,7 @@ class RoverBehaviour:
         self.yaw_rate = -turned / dt if dt > 0 else 0.0
 
     def position(self) -> tuple[float, float]:
-        lat, lon, _ = pymap3d.enu2geodetic(self.model.east, self.model.north, 0.0, *self.home)
-        return float(lat), float(lon)
+        return self._plane.to_geodetic(self.model.east, self.model.north)
 
     def status(self, now: float) -> dict[str, object]:
         lat, lon = self.position()
