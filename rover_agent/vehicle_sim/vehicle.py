@@ -8,7 +8,6 @@ simulation rate, steps the model, sends the telemetry that is due and prints the
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import json
 import logging
 import math
@@ -73,8 +72,9 @@ class VehicleSim(Px4Commands):
                 if delay < -period:
                     next_tick = time.monotonic()
                     delay = 0.0
-                with contextlib.suppress(asyncio.TimeoutError):
-                    await asyncio.wait_for(self._stop.wait(), max(0.0, delay))
+                # A plain sleep: waiting on the stop event with a timeout would make and cancel a
+                # task every tick, several loop passes each; a stop waits at most one tick.
+                await asyncio.sleep(max(0.0, delay))
             log.info("stopping")
             return 0
         finally:
