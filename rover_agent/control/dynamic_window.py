@@ -100,7 +100,8 @@ def closest_approach(rel_pos: FloatArray, rel_vel: FloatArray, dt: float) -> Flo
     t* = clip(-d . w / |w|^2, 0, dt).
     """
     dx, dy, wx, wy = rel_pos[..., 0], rel_pos[..., 1], rel_vel[..., 0], rel_vel[..., 1]
-    return _closest_approach(dx, dy, wx, wy, dx * wx + dy * wy, wx * wx + wy * wy, dt)
+    ww = wx * wx + wy * wy
+    return np.sqrt(_closest_approach_sq(dx, dy, wx, wy, dx * wx + dy * wy, np.maximum(ww, _EPS), dt))
 
 
 def time_to_collision(rel_pos: FloatArray, rel_vel: FloatArray, radius: float) -> FloatArray:
@@ -109,25 +110,31 @@ def time_to_collision(rel_pos: FloatArray, rel_vel: FloatArray, radius: float) -
     |w|^2 t^2 + 2 (d . w) t + |d|^2 - radius^2 = 0, smaller root.
     """
     dx, dy, wx, wy = rel_pos[..., 0], rel_pos[..., 1], rel_vel[..., 0], rel_vel[..., 1]
-    return _time_to_collision(dx * dx + dy * dy, dx * wx + dy * wy, wx * wx + wy * wy, radius)
+    ww = wx * wx + wy * wy
+    return _time_to_collision(dx * dx + dy * dy, dx * wx + dy * wy, ww, np.maximum(ww, _EPS), radius)
 
 
-# The two above on x and y components with the dot products given: the dynamic window has
-# them already (it needs them for other terms too), and on a daemon's few neighbours each
-# numpy call saved is time saved.
-def _closest_approach(dx: FloatArray, dy: FloatArray, wx: FloatArray, wy: FloatArray, dw: FloatArray, ww: FloatArray,
-                      dt: float) -> FloatArray:
-    t = np.minimum(np.maximum(-dw / np.maximum(ww, _EPS), 0.0), dt)
+# The two above on x and y components with the dot products given (and |w|^2 clamped away
+# from 0, ``ww_safe``, which both divide by): the dynamic window has them already (it needs
+# them for other terms too), and on a daemon's few neighbours each numpy call saved is time
+# saved. The closest approach comes squared: the window wants its minimum over the
+# neighbours, and the square root of the minimum is the minimum of the square roots, bit for
+# bit (a correctly rounded square root never reverses an order), at one root per candidate.
+def _closest_approach_sq(dx: FloatArray, dy: FloatArray, wx: FloatArray, wy: FloatArray, dw: FloatArray,
+                         ww_safe: FloatArray, dt: float) -> FloatArray:
+    t = np.minimum(np.maximum(-dw / ww_safe, 0.0), dt)
     ex, ey = dx + wx * t, dy + wy * t
-    return np.sqrt(ex * ex + ey * ey)
+    sq: FloatArray = ex * ex + ey * ey
+    return sq
 
 
-def _time_to_collision(dd: FloatArray, dw: FloatArray, ww: FloatArray, radius: float) -> FloatArray:
+def _time_to_collision(dd: FloatArray, dw: FloatArray, ww: FloatArray, ww_safe: FloatArray, radius: float) -> FloatArray:
     c = dd - radius**2
     disc = dw * dw - ww * c
     approaching = (dw < 0) & (disc > 0) & (ww > _EPS)
-    t = (-dw - np.sqrt(np.maximum(disc, 0.0))) / np.maximum(ww, _EPS)
-    return np.where(c <= 0, 0.0, np.where(approaching, t, np.inf))
+    t = (-dw - np.sqrt(np.maximum(disc, 0.0))) / ww_safe
+    ttc: FloatArray = np.where(c <= 0, 0.0, np.where(approaching, t, np.inf))
+    return ttc
 
 
 class _Near(NamedTuple):
@@ -149,24 +156,44 @@ class _Near(NamedTuple):
     dd: FloatArray
     dist: FloatArray
 
+    def rows(self, agents: NDArray[np.int64]) -> _Near:
+        """The neighbours of agents ``agents`` only."""
+        return _Near(self.busy[agents], self.dx[agents], self.dy[agents], self.vx[agents], self.vy[agents],
+                     self.dd[agents], self.dist[agents])
+
 
 def _near(x: FloatArray, P: FloatArray, V: FloatArray, r_plan: float, max_speed: float, horizon: float) -> _Near | None:
-    """The neighbours that matter to the dynamic window of agents x (N, 2), or None if none does."""
+    """The neighbours that matter to the dynamic window of agents x (N, 2), or None if none does.
+
+    Absent rows are masked only when there are any: a daemon's neighbours are all known
+    and, having passed the same ``could_meet`` test before they were handed over, all
+    present, and masking with an all-true mask is a copy.
+    """
     if not P.size:
         return None
     d = P - x[:, None, :]
     # (N, M): neither position nor velocity absent
     known: BoolArray = np.logical_and(np.isfinite(d).all(axis=-1), np.isfinite(V).all(axis=-1))
-    k2 = known[..., None]
-    present = np.logical_and(known, could_meet(np.where(k2, d, 1e9), np.where(k2, V, 0.0), r_plan, max_speed, horizon))
+    if known.all():
+        present = could_meet(d, V, r_plan, max_speed, horizon)
+    else:
+        k2 = known[..., None]
+        present = np.logical_and(known, could_meet(np.where(k2, d, 1e9), np.where(k2, V, 0.0), r_plan, max_speed,
+                                                   horizon))
     busy = np.asarray(present.any(axis=1), dtype=np.bool_)
     if not busy.any():
         return None
-    pr = present[:, None, :]
-    dx = np.where(pr, d[:, None, :, 0], 1e9)
-    dy = np.where(pr, d[:, None, :, 1], 1e9)
+    if present.all():
+        dx, dy = d[:, None, :, 0], d[:, None, :, 1]
+        vx, vy = V[:, None, :, 0], V[:, None, :, 1]
+    else:
+        pr = present[:, None, :]
+        dx = np.where(pr, d[:, None, :, 0], 1e9)
+        dy = np.where(pr, d[:, None, :, 1], 1e9)
+        vx = np.where(pr, V[:, None, :, 0], 0.0)
+        vy = np.where(pr, V[:, None, :, 1], 0.0)
     dd = dx * dx + dy * dy
-    return _Near(busy, dx, dy, np.where(pr, V[:, None, :, 0], 0.0), np.where(pr, V[:, None, :, 1], 0.0), dd, np.sqrt(dd))
+    return _Near(busy, dx, dy, vx, vy, dd, np.sqrt(dd))
 
 
 def _scores(
@@ -216,33 +243,39 @@ def _scores(
     busy = np.flatnonzero(near.busy[agents])
     if not busy.size:
         return np.where(wall_ok, cost, np.inf)
-    tier = np.zeros(cost.shape)
-    cost = cost.copy()
+    # Where every agent scored is busy (a daemon's one agent among others, most of a
+    # crowd) the rows are taken as they are: gathering them would copy every array.
+    everyone = busy.size == agents.size
+    rows = agents if everyone else agents[busy]
+    step_b, cost_b = (step, cost) if everyone else (step[busy], cost[busy])
+    # Rows of the neighbours: ``rows`` is sorted, so as many rows as agents is every row.
+    nb = near if rows.size == near.busy.size else near.rows(rows)
     # Either of two rovers may stray from its straight step by ``slack``.
     r_safe = cfg.safety_radius + 2.0 * slack
     r_plan = r_safe + 2.0 * max_speed * dt
-    rows = agents[busy]
-    dx, dy, dd, dist = near.dx[rows], near.dy[rows], near.dd[rows], near.dist[rows]  # (b, 1, M)
-    sx, sy = step[busy, :, None, 0], step[busy, :, None, 1]  # (b, C, 1)
-    wx = near.vx[rows] - sx / dt  # (b, C, M): the neighbour's velocity relative to the candidate's
-    wy = near.vy[rows] - sy / dt
+    dx, dy, dd, dist = nb.dx, nb.dy, nb.dd, nb.dist  # (b, 1, M)
+    sx, sy = step_b[:, :, None, 0], step_b[:, :, None, 1]  # (b, C, 1)
+    wx = nb.vx - sx / dt  # (b, C, M): the neighbour's velocity relative to the candidate's
+    wy = nb.vy - sy / dt
     ww = wx * wx + wy * wy
+    ww_safe = np.maximum(ww, _EPS)
     dw = dx * wx + dy * wy
     # Closest approach within the tick, each neighbour keeping its velocity.
-    approach = _closest_approach(dx, dy, wx, wy, dw, ww, dt).min(axis=-1)  # (b, C)
+    approach = np.sqrt(_closest_approach_sq(dx, dy, wx, wy, dw, ww_safe, dt).min(axis=-1))  # (b, C)
     # Whatever a neighbour does within its top speed, it ends the tick within
-    # max_speed dt of where it is now: |x + u dt - p_j| - max_speed dt is the worst gap.
+    # max_speed dt of where it is now: |x + u dt - p_j| - max_speed dt is the worst gap
+    # (its minimum over j taken before the root and the subtraction, which keep the order).
     gx, gy = dx - sx, dy - sy
-    worst = (np.sqrt(gx * gx + gy * gy) - max_speed * dt).min(axis=-1)
-    ttc = _time_to_collision(dd, dw, ww, r_plan)
-    urgency = np.clip(1.0 - ttc / cfg.time_horizon, 0.0, 1.0)
+    worst = np.sqrt((gx * gx + gy * gy).min(axis=-1)) - max_speed * dt
+    ttc = _time_to_collision(dd, dw, ww, ww_safe, r_plan)
+    urgency = np.minimum(np.maximum(1.0 - ttc / cfg.time_horizon, 0.0), 1.0)
     # Already inside the planning radius every candidate "collides" at t = 0; rank
     # them by closing speed instead, so moving apart costs nothing and the two
     # rovers do not hold each other in place.
     closing = -dw / np.maximum(dist, _EPS) / (2.0 * max_speed)
     inner = dist <= r_plan
-    urgency = np.where(inner, np.clip(closing, 0.0, 1.0), urgency)
-    c = cost[busy] + cfg.avoid_weight * max_speed**2 * np.sum(urgency**2, axis=-1)
+    urgency = np.where(inner, np.minimum(np.maximum(closing, 0.0), 1.0), urgency)
+    c = cost_b + cfg.avoid_weight * max_speed**2 * (urgency * urgency).sum(axis=-1)
     r = r_safe
     # Closer than r_plan no step keeps worst >= r for sure (a unicycle cannot even
     # back straight off); there a step that does not close in on the neighbour's
@@ -254,25 +287,48 @@ def _scores(
                  np.where(receding, 2.0, 4.0))
     # Where the neighbours' known velocities already bring them too close: the
     # largest closest approach (receding steps first; then whatever the preference).
-    cost[busy] = np.where(t == 2.0, -approach, np.where(t == 4.0, -np.minimum(approach, worst), c))
-    tier[busy] = t
-    return np.where(wall_ok, tier * 1e12 + cost, np.inf)
+    scored = t * 1e12 + np.where(t == 2.0, -approach, np.where(t == 4.0, -np.minimum(approach, worst), c))
+    if not everyone:  # the others keep their cost (tier 0)
+        scored, full = cost.copy(), scored
+        scored[busy] = full
+    return np.where(wall_ok, scored, np.inf)
+
+
+# Up to this many (agent, candidate) pairs, ``_choose`` scores them all in one pass.
+ONE_PASS_PAIRS = 256
 
 
 def _choose(score_fn: Callable[[NDArray[np.int64], NDArray[np.int64]], FloatArray], n: int,
-            n_candidates: int) -> NDArray[np.int64]:
+            n_candidates: int, alone_first: bool = True) -> NDArray[np.int64]:
     """argmin of ``score_fn(agents, candidates)`` per agent, trying candidate 0 alone first.
 
     Candidate 0 is the preference (cost 0). Where it is admissible at tier 0 with no
     collision penalty its score is 0, the least any candidate can have, so it wins and
-    the other candidates need not be scored: most ticks of most agents end here.
+    the other candidates need not be scored: most ticks of most agents end here. Every
+    other score is positive (a cost, or a tier of 1e12 and more), and argmin takes the
+    first of equal scores, so scoring everything at once picks the same candidate.
+
+    ``alone_first`` False scores all candidates in one pass. That is cheaper for a handful
+    of agents among neighbours (``choose_alone_first``): there each numpy call costs
+    about the same whatever its size, so two passes cost nearly twice one, and in a crowd
+    the preference alone loses about half the time.
     """
+    if not alone_first:
+        return np.asarray(np.argmin(score_fn(np.arange(n), np.arange(n_candidates)), axis=1), dtype=np.int64)
     best = np.zeros(n, dtype=np.int64)
     first = score_fn(np.arange(n), np.arange(1))[:, 0]
     rest = np.flatnonzero(~(first <= 0.0))
     if rest.size:
         best[rest] = np.argmin(score_fn(rest, np.arange(n_candidates)), axis=1)
     return best
+
+
+def choose_alone_first(near: _Near | None, n: int, n_candidates: int) -> bool:
+    """Whether ``_choose`` should score the preferences alone first: unless some agent has
+    neighbours that matter (``near``) and there are at most ``ONE_PASS_PAIRS`` (agent,
+    candidate) pairs. With nobody near, the preference loses only at a wall; with many
+    agents the arrays are large and the pairs spared by the first pass are real work."""
+    return near is None or n * n_candidates > ONE_PASS_PAIRS
 
 
 def keep_right(x: FloatArray, v_pref: FloatArray, neighbour_pos: FloatArray, radius: float) -> FloatArray:
@@ -288,20 +344,23 @@ def keep_right(x: FloatArray, v_pref: FloatArray, neighbour_pos: FloatArray, rad
     P = np.asarray(neighbour_pos, dtype=np.float64)
     if P.size == 0:
         return v_pref
-    d = P - x[:, None, :]
-    dist = np.linalg.norm(d, axis=-1)
-    dist = np.where(np.isfinite(dist), dist, np.inf)
-    close = dist <= 2.0 * radius
-    if not close.any():
+    # Per component, as in the window's scores: a few neighbours, so numpy calls are the cost.
+    dx, dy = P[..., 0] - x[:, None, 0], P[..., 1] - x[:, None, 1]  # (N, M)
+    dist = np.sqrt(dx * dx + dy * dy)
+    if not (dist <= 2.0 * radius).any():
         return v_pref  # nobody near enough to pass: every preference stands
+    dist = np.where(np.isfinite(dist), dist, np.inf)
     j = np.argmin(dist, axis=1)
     rows = np.arange(x.shape[0])
-    dj, rj = d[rows, j], dist[rows, j]
-    speed = np.linalg.norm(v_pref, axis=-1)
-    ang_d = np.arctan2(dj[:, 1], dj[:, 0])
-    psi = np.angle(np.exp(1j * (ang_d - np.arctan2(v_pref[:, 1], v_pref[:, 0]))))
+    dxj, dyj, rj = dx[rows, j], dy[rows, j], dist[rows, j]
+    vx, vy = v_pref[:, 0], v_pref[:, 1]
+    speed = np.sqrt(vx * vx + vy * vy)
+    ang_d = np.arctan2(dyj, dxj)
+    psi = np.angle(np.exp(1j * (ang_d - np.arctan2(vy, vx))))
     beta = np.arcsin(np.minimum(1.0, radius / np.maximum(rj, _EPS)))
     turn = (rj <= 2.0 * radius) & (np.abs(psi) < beta) & (speed > _EPS)
+    if not turn.any():
+        return v_pref
     heading = ang_d - beta
     turned = speed[:, None] * np.stack([np.cos(heading), np.sin(heading)], axis=-1)
     return np.where(turn[:, None], turned, v_pref)
@@ -347,7 +406,7 @@ def safe_velocity(
         return _scores(omap, xa[agents], u * dt, xa[agents, None, None, :] + u[:, :, None, :] * dt, cost, still,
                        near, agents, dt, max_speed, cfg, 0.0)
 
-    best = _choose(score, xa.shape[0], C)
+    best = _choose(score, xa.shape[0], C, choose_alone_first(near, xa.shape[0], C))
     return ring[0][np.arange(xa.shape[0]), best] if ring else vp.copy()
 
 
@@ -441,5 +500,5 @@ def safe_controls(
         return _scores(omap, xa[agents, :2], step, sweep, cost, u[..., 0] == 0.0, near, agents, dt,
                        max_speed, cfg, slack)
 
-    best = _choose(score, xa.shape[0], U.shape[1])
+    best = _choose(score, xa.shape[0], U.shape[1], choose_alone_first(near, xa.shape[0], U.shape[1]))
     return U[np.arange(U.shape[0]), best]
