@@ -9,6 +9,7 @@ is the command. Pure numpy, batched over agents and candidates.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -43,8 +44,9 @@ def could_meet(rel_pos: ArrayLike, rel_vel: ArrayLike, radius: float, speed: flo
     a = (vx * vx + vy * vy) - speed * speed
     b = (dx * vx + dy * vy) - r * speed
     c = (dx * dx + dy * dy) - r * r
-    end = a * horizon * horizon + 2.0 * b * horizon + c
-    inner = (a > 0.0) & (b < 0.0) & (-b < a * horizon) & (a * c <= b * b)
+    ah = a * horizon
+    end = ah * horizon + 2.0 * b * horizon + c
+    inner = (a > 0.0) & (b < 0.0) & (-b < ah) & (a * c <= b * b)
     return np.asarray((c <= 0.0) | (end <= 0.0) | inner, dtype=np.bool_)
 
 
@@ -84,14 +86,27 @@ def candidate_count(cfg: PlannerConfig) -> int:
 
 
 def candidate_velocities(v_pref: FloatArray, max_speed: float, cfg: PlannerConfig) -> FloatArray:
-    """(N, C, 2): the preferred velocity, a ring of headings (aligned with it) at each speed, 0."""
-    N = v_pref.shape[0]
+    """(N, C, 2): the preferred velocity, a ring of headings (aligned with it) at each speed, 0.
+
+    Ring candidate (s, a) is s max_speed (cos, sin)(heading + 2 pi a / A), speed-major.
+    """
+    N, A = v_pref.shape[0], cfg.headings
     heading = np.arctan2(v_pref[:, 1], v_pref[:, 0])  # (N,)
-    angles = heading[:, None] + 2.0 * np.pi * np.arange(cfg.headings)[None, :] / cfg.headings  # (N, A)
-    unit = np.stack([np.cos(angles), np.sin(angles)], axis=-1)  # (N, A, 2)
-    speeds = max_speed * np.asarray(cfg.speeds)
-    ring = (speeds[None, :, None, None] * unit[:, None]).reshape(N, -1, 2)
-    return np.concatenate([v_pref[:, None], ring, np.zeros((N, 1, 2))], axis=1)
+    angles = heading[:, None] + _ring_offsets(A)  # (N, A)
+    speeds = max_speed * np.asarray(cfg.speeds)[:, None]  # (S, 1)
+    out = np.zeros((N, candidate_count(cfg), 2))
+    out[:, 0] = v_pref
+    out[:, 1:-1, 0] = (speeds * np.cos(angles)[:, None, :]).reshape(N, -1)
+    out[:, 1:-1, 1] = (speeds * np.sin(angles)[:, None, :]).reshape(N, -1)
+    return out
+
+
+@functools.lru_cache(maxsize=8)
+def _ring_offsets(headings: int) -> FloatArray:
+    """2 pi a / A for a = 0..A-1: the ring's headings relative to the preference's."""
+    offsets: FloatArray = 2.0 * np.pi * np.arange(headings) / headings
+    offsets.setflags(write=False)
+    return offsets
 
 
 def closest_approach(rel_pos: FloatArray, rel_vel: FloatArray, dt: float) -> FloatArray:
@@ -172,11 +187,11 @@ def _near(x: FloatArray, P: FloatArray, V: FloatArray, r_plan: float, max_speed:
     if not P.size:
         return None
     d = P - x[:, None, :]
-    # (N, M): neither position nor velocity absent
-    known: BoolArray = np.logical_and(np.isfinite(d).all(axis=-1), np.isfinite(V).all(axis=-1))
-    if known.all():
+    if np.isfinite(d).all() and np.isfinite(V).all():
         present = could_meet(d, V, r_plan, max_speed, horizon)
     else:
+        # (N, M): neither position nor velocity absent
+        known: BoolArray = np.logical_and(np.isfinite(d).all(axis=-1), np.isfinite(V).all(axis=-1))
         k2 = known[..., None]
         present = np.logical_and(known, could_meet(np.where(k2, d, 1e9), np.where(k2, V, 0.0), r_plan, max_speed,
                                                    horizon))

@@ -236,7 +236,7 @@ class Peers:
         # Plain floats, one peer at a time, and one array for the test: this runs every
         # control tick over every rover heard, and numpy calls on 2-vectors per peer made
         # it the largest part of a tick among 20 rovers.
-        L1, L2 = self.field.lengths
+        L1, L2 = (float(v) for v in self.field.lengths)
         rows: list[tuple[float, float, float, float]] = []  # (x, y, vx, vy)
         for p in self._table.values():
             age = now - p.stamp
@@ -248,8 +248,11 @@ class Peers:
             # fence), but one already outside it (on a neighbouring field) is not pulled in
             # onto this field's edge, where it would be a disc that is not there.
             bx, by = p.position
-            x = min(max(bx + vx * carry, min(bx, 0.0)), max(bx, L1))
-            y = min(max(by + vy * carry, min(by, 0.0)), max(by, L2))
+            x, y = bx + vx * carry, by + vy * carry
+            if not (0.0 <= x <= L1):  # inside the field the bounds below change nothing
+                x = min(max(x, min(bx, 0.0)), max(bx, L1))
+            if not (0.0 <= y <= L2):
+                y = min(max(y, min(by, 0.0)), max(by, L2))
             rows.append((x, y, vx, vy))
         if not rows:
             return np.zeros((1, 0, 2)), np.zeros((1, 0, 2))
