@@ -412,6 +412,8 @@ def safe_velocity(
             return vp[agents, None, :]
         if not ring:
             ring.append(candidate_velocities(vp, max_speed, cfg))
+        if agents.size == xa.shape[0] and cands.size == C:  # all of them (one pass): no copy
+            return ring[0]
         return ring[0][agents][:, cands]
 
     def score(agents: NDArray[np.int64], cands: NDArray[np.int64]) -> FloatArray:
