@@ -88,7 +88,9 @@ Method, in two layers, both batched over a leading agent axis:
    way before the hard check bites. A preference aimed into a close neighbour's disc is
    first turned to pass it on the right (``keep_right``), as both rovers of a head-on pair
    do, so they pass rather than hold each other up. The preference itself is scored first, alone: when it
-   is tier 0 with no penalty nothing can beat it, and the other candidates are skipped.
+   is tier 0 with no penalty nothing can beat it, and the other candidates are skipped
+   (a handful of agents among neighbours score every candidate in one pass instead, which
+   is cheaper there and chooses the same).
    No two rovers of a team that all run this planner come closer than r once apart by r:
    a pair further than r + 2 v_max dt apart stays beyond r because either one's worst_c
    says so, whatever the other does within v_max; a closer pair does not close in, since
