@@ -57,7 +57,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     planner.add_argument("--planner-tick", action="store_true",
                          help="instead: one in-process rover's tick with no buildings and with six")
     planner.add_argument("--planner-seconds", type=float, default=20.0, metavar="S",
-                         help="how long each of the two --planner-tick runs lasts (default 20)")
+                         help="how long each of the three --planner-tick runs lasts (default 20)")
     prop = parser.add_argument_group("--propagation: a target across N real daemons (rover_agent.bench.propagation)")
     prop.add_argument("--propagation", type=int, nargs="?", const=20, metavar="N",
                       help="instead: N daemons (default 20), a target given to one, timed to every other")

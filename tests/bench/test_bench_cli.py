@@ -124,16 +124,17 @@ def test_sim_speed_bench_reports_each_run_and_the_median() -> None:
 
 
 @pytest.mark.slow
-def test_planner_tick_bench_reports_both_runs() -> None:
+def test_planner_tick_bench_reports_its_three_runs() -> None:
     done = bench("--planner-tick", "--planner-seconds", "1.5", "--json")
     assert done.returncode == 0, done.stderr
     out = json.loads(done.stdout)
-    assert set(out) == {"no_buildings", "six_buildings"}
+    assert set(out) == {"no_buildings", "six_buildings", "crowded"}
     for run in out.values():
         assert set(run) == {"tick_ms", "ticks", "planner_ms", "planner_ticks"}
         assert run["ticks"] > 0
         assert all(finite(v) for v in run["tick_ms"].values())
-    assert out["no_buildings"]["planner_ticks"] == 0  # no building: the planner is never called
+    assert out["no_buildings"]["planner_ticks"] == 0  # no building, nobody near: the planner is never called
+    assert out["crowded"]["planner_ticks"] > 0  # teammates within reach: it is
 
 
 @pytest.mark.slow
