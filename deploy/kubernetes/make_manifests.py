@@ -49,15 +49,17 @@ UID = 10001  # the image's user (docker/Dockerfile)
 LABELS = {"app.kubernetes.io/name": "rover-agent", "app.kubernetes.io/component": "rover"}
 
 # Sized from `python -m tests.deploy.measure_footprint` (docs/deployment.md). A daemon at
-# 10 Hz used 0.060 of a core with its neighbours close (0.043-0.050 once the swarm spread
-# out), 0.064 with the MAVLink driver: a base, plus what each peer's heartbeat costs it (2 a
-# second, about 0.3 millicores), which is why the request is sized for the swarm. Memory:
-# 100 MB resident then (110 MB with the MAVLink driver), 79 MB since (embedded, 16 rovers:
-# 0.041-0.053 of a core each, under the request); the vehicle simulator 0.031 of a core and 48 MB.
-ROVER_BASE_MILLICORES = {"sidecar": 65.0, "embedded": 60.0}
-ROVER_PER_PEER_MILLICORES = 0.3
+# 10 Hz with its neighbours close (the swarm gathered on a small drawing) used 0.034 of a
+# core among 8 rovers and 0.036-0.037 among 16 (embedded vehicle): a base of about 31
+# millicores plus 0.34 for each peer whose heartbeats it hears (2 a second), which is why
+# the request is sized for the swarm. With the vehicle beside it over MAVLink the daemon used
+# 0.047-0.053 among 6 and the vehicle simulator 0.010-0.012. The bases carry about a third
+# of headroom: a starved rover misses control ticks. Memory: 77 MB resident (88 MB with the
+# MAVLink driver), 50 MB proportional; the vehicle simulator about 40 MB.
+ROVER_BASE_MILLICORES = {"sidecar": 55.0, "embedded": 40.0}
+ROVER_PER_PEER_MILLICORES = 0.35
 ROVER_MEMORY = {"requests": "128Mi", "limits": "256Mi"}
-VEHICLE = {"requests": {"cpu": "30m", "memory": "64Mi"}, "limits": {"cpu": "200m", "memory": "128Mi"}}
+VEHICLE = {"requests": {"cpu": "15m", "memory": "64Mi"}, "limits": {"cpu": "200m", "memory": "128Mi"}}
 
 
 def rover_resources(vehicle: str, swarm_size: int) -> dict[str, Any]:

@@ -701,7 +701,7 @@ spec:
           failureThreshold: 2
         resources:
           requests:
-            cpu: 70m
+            cpu: 60m
             memory: 128Mi
           limits:
             cpu: 500m
@@ -740,7 +740,7 @@ spec:
               fieldPath: metadata.name
         resources:
           requests:
-            cpu: 30m
+            cpu: 15m
             memory: 64Mi
           limits:
             cpu: 200m
