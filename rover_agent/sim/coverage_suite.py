@@ -1,7 +1,8 @@
 """The coverage suite: how closely the swarm's visits match a set of drawn shapes, by swarm size.
 
 ``rover-agent bench --coverage-suite`` runs every scenario of ``scenarios/coverage/`` (two
-modes, an L, a ring, smooth random blobs, a drawing touching two walls, a tablet-saved grid)
+modes, an L, a ring, smooth random blobs, a drawing touching two walls, a tablet-saved grid,
+and no drawing at all: the whole field alike, with mass at every wall)
 for 1, 5 and 25 agents over a few start seeds and prints, per shape and swarm size, the
 median over the seeds of
 
@@ -35,7 +36,7 @@ from .engine import run_scenario
 from .scenario import SCENARIO_DIR, Scenario, load_scenario
 
 SUITE_DIR = SCENARIO_DIR / "coverage"
-SHAPES = ("two_modes", "l_shape", "ring", "blobs", "walls", "tablet")
+SHAPES = ("two_modes", "l_shape", "ring", "blobs", "walls", "tablet", "uniform")
 AGENTS = (1, 5, 25)
 STRIP = 0.04  # of the shorter side
 
