@@ -55,7 +55,7 @@ LABELS = {"app.kubernetes.io/name": "rover-agent", "app.kubernetes.io/component"
 # the request is sized for the swarm. With the vehicle beside it over MAVLink the daemon used
 # 0.047-0.053 among 6 and the vehicle simulator 0.010-0.012. The bases carry about a third
 # of headroom: a starved rover misses control ticks. Memory: 77 MB resident (88 MB with the
-# MAVLink driver), 50 MB proportional; the vehicle simulator about 40 MB.
+# MAVLink driver), 50 MB proportional; the vehicle simulator 36 MB.
 ROVER_BASE_MILLICORES = {"sidecar": 55.0, "embedded": 40.0}
 ROVER_PER_PEER_MILLICORES = 0.35
 ROVER_MEMORY = {"requests": "128Mi", "limits": "256Mi"}
