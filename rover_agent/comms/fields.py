@@ -99,7 +99,15 @@ class Writer:
         self.parts.append(_F64.pack(_finite(v)))
 
     def f32s(self, vs: Sequence[float]) -> None:
-        vals = [_finite(float(v)) for v in vs]
+        # Converted and checked in C (map, all): a per-value Python call for the 100
+        # coefficients of every STATE sent was a third of encoding it. Any fault goes to the
+        # one-by-one loop, which names the first.
+        try:
+            vals = list(map(float, vs))
+        except (TypeError, ValueError):
+            vals = [_finite(float(v)) for v in vs]
+        if not all(map(math.isfinite, vals)):
+            vals = [_finite(v) for v in vals]
         self.parts.append(struct.pack(f">{len(vals)}f", *vals))
 
     def name(self, s: str, limit: int = MAX_NAME, *, empty: bool = False) -> None:

@@ -153,12 +153,15 @@ class Gossip(Receiving):
 
     # ------------------------------------------------------------------ sending
 
-    def _send(self, msg: AnyMessage, to: Sequence[Address] | None = None) -> bool:
-        """Encode with the next sequence number and send; False when nothing went out."""
+    def _send(self, msg: AnyMessage, to: Sequence[Address] | None = None, **fields: Any) -> bool:
+        """Encode with the next sequence number and send; False when nothing went out.
+
+        ``fields`` replace more of the message's fields in the same copy (a STATE's set
+        fingerprints): copying a message is a good part of what sending it costs."""
         if self._transport is None or self._closed:
             return False
         self._seq += 1
-        msg = replace(msg, sender=self.config.id, team=self.config.team, boot_id=self.boot_id, seq=self._seq)
+        msg = replace(msg, sender=self.config.id, team=self.config.team, boot_id=self.boot_id, seq=self._seq, **fields)
         try:
             data = self.codec.encode(msg)
         except WireError as exc:
@@ -234,12 +237,12 @@ class Gossip(Receiving):
     def send_state(self) -> bool:
         try:
             state = self.host.local_state()
-            state = replace(state, markers_digest=self._markers_digest(), detections_digest=self._detections_digest())
+            digests = {"markers_digest": self._markers_digest(), "detections_digest": self._detections_digest()}
         except Exception as exc:  # noqa: BLE001 - a host bug must not stop the heartbeat loop
             self.stats.host_errors += 1
             log.error("host.local_state failed: %r", exc)
             return False
-        return self._send(state, self.state_destinations(state))
+        return self._send(state, self.state_destinations(state), **digests)
 
     async def _state_loop(self) -> None:
         period = 1.0 / self.config.state_rate_hz

@@ -91,7 +91,7 @@ class SwarmLink:
         control, state = self._control, self._ledger.state
         tel, pos = control.telemetry, control.position
         own = control.own_ck()
-        ck: tuple[float, ...] = () if own is None else tuple(float(c) for c in own.ravel())
+        ck: tuple[float, ...] = () if own is None else tuple(own.ravel().tolist())  # the same floats, converted in C
         located = tel is not None and pos is not None and all(map(math.isfinite, pos))
         cmd = state.command
         mode = cmd.kind if cmd.kind != "run" else control.decision.action

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import math
 import random
 import struct
 
+import numpy as np
 import pytest
 
 from rover_agent.comms.wire import (
@@ -457,3 +459,33 @@ def test_the_fast_state_reader_accepts_only_what_the_reference_reader_accepts() 
     assert agreed > 1_000 and fast_none > 1_000
     for m in states:
         assert approx_equal(wire.state_fast(wire.encode_body(m), m.sender, m.team, m.boot_id, m.seq), m)
+
+
+def test_a_state_datagram_is_byte_for_byte_the_protocols() -> None:
+    """The bytes of a STATE, fixed here, must not move: a rover of this version must be
+    understood by every other (a checksummed datagram is deterministic; its SHA-256 stands
+    for the 537 bytes). The coefficients may come as any numbers."""
+    ck = tuple(np.linspace(-0.5, 0.75, 100).tolist())
+    m = StateMsg(sender="r7", team="blue", boot_id=0x0123456789ABCDEF, seq=42, role="blocker", send_time=1234.5,
+                 x=12.25, y=-3.5, lat=47.001, lon=8.002, vx=0.5, vy=-0.25, battery=0.75, mode="drive",
+                 target_version=Version(3, "r2"), command_version=Version(1, "op"), markers_digest=0xDEADBEEF,
+                 detections_digest=7, coverage_s=61.5, K=10, ck=ck, obstacles_version=Version(2, "r1"))
+    data = encode(m, None)
+    assert len(data) == 537
+    assert hashlib.sha256(data).hexdigest() == "806f76657c2596a00a369151122d7eafd2f6a9f738c8e28e3acecc9c7777673a"
+    small = StateMsg(sender="r7", team="blue", K=2, ck=(np.float64(0.1), np.float32(-2.5), 3, 1e-3))  # type: ignore[arg-type]
+    assert encode(small, None).hex() == (
+        "52410300010000000000000000000000000000000004626c75650272370764656661756c74000000000000000000000000000000"
+        "00000000000000000000000000000000000000000000000000bf8000000372756e00000000000000000000000000000000000000"
+        "0000000000000000000000023dcccccdc0200000404000003a83126f0000000000000000005e18adda")
+
+
+@pytest.mark.parametrize("bad, error", [(math.inf, WireError), (math.nan, WireError), ("x", WireError), (None, WireError)])
+def test_a_coefficient_that_is_no_finite_number_is_refused_when_sending(bad: object, error: type) -> None:
+    """The first faulty coefficient is named, whatever follows it."""
+    ck = [0.1, bad, -math.inf, 0.2]
+    with pytest.raises(error, match="inf|nan|could not convert|must be a real number|float"):
+        encode(StateMsg(sender="r7", team="blue", K=2, ck=tuple(ck)), None)  # type: ignore[arg-type]
+    if isinstance(bad, float):
+        with pytest.raises(WireError, match=repr(bad)):
+            encode(StateMsg(sender="r7", team="blue", K=2, ck=tuple(ck)), None)  # type: ignore[arg-type]
