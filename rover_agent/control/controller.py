@@ -162,6 +162,9 @@ class ErgodicController:
         self._far_wall = L - self._margin
         self._lam_over_h = basis.lam * basis.inv_h
         self._reflect = self.config.wall_law == "reflect"
+        # t_h = h dt_h, h = 1..H (1, H, 1): the horizon's times, the same at every call
+        self._horizon_times = (np.arange(1, self.config.horizon + 1) * self.config.horizon_dt)[None, :, None]
+        self._horizon_times.flags.writeable = False
 
     def initial_plan(self, n_agents: int) -> FloatArray:
         """A zero plan (N, H, 2): the first tick's rollout stands still and plans from there."""
@@ -321,8 +324,7 @@ class ErgodicController:
             x = x + v * np.asarray(age_s, dtype=np.float64)[..., None]
             if not self._reflect:
                 x = np.clip(x, 0.0, self._lengths)
-        t = np.arange(1, H + 1) * hdt
-        path = x[:, None, :] + v[:, None, :] * t[None, :, None]
+        path = x[:, None, :] + v[:, None, :] * self._horizon_times
         if not self._reflect:
             path = np.clip(path, 0.0, self._lengths)
         cos, _ = basis.rollout_terms(path, with_sin=False)  # (K, M, 2, H)

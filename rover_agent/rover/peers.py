@@ -9,9 +9,11 @@ from __future__ import annotations
 
 import logging
 import math
+import operator
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -48,6 +50,9 @@ class Peer:
     from its own field corners, which a teammate configured differently does not share.
     ``reported`` keeps the x/y it sent, ``placed_by`` says which of the two ``position`` is
     ("gps" or "reported").
+
+    An entry is replaced whole by every heartbeat (``Peers.update``), never changed in place
+    but for ``lost``: the team view's rows are kept per set of entries (``Peers._rows``).
     """
 
     id: str
@@ -69,6 +74,15 @@ class Peer:
     placed_by: str = "reported"
 
 
+class _Rows(NamedTuple):
+    """The part of a ``PeerTable`` that changes only with the teammates' heartbeats."""
+
+    ck: FloatArray
+    duration: FloatArray
+    position: FloatArray
+    velocity: FloatArray
+
+
 class Peers:
     """The peer table (the only writer of it) and the views the rover derives from it."""
 
@@ -82,6 +96,9 @@ class Peers:
         self.time_scale = time_scale
         self._geo = field.projector
         self._table: dict[str, Peer] = {}
+        # The teammates' rows as the control step takes them, for the entries they were made
+        # from (see ``_rows``).
+        self._rows_of: tuple[tuple[Peer, ...], _Rows] | None = None
 
     # ------------------------------------------------------------------ the table
 
@@ -201,15 +218,33 @@ class Peers:
         forecast every rover of a team sees the same deficit and all of them chase it together.
         """
         mates = self.teammates(now, target_version)
+        rows = self._rows(mates)
+        return PeerTable(rows.ck, rows.duration, rows.position, rows.velocity,
+                         np.array([(now - p.stamp) * self.time_scale for p in mates], dtype=np.float64))
+
+    def _rows(self, mates: list[Peer]) -> _Rows:
+        """The c_k, durations, positions and velocities of ``mates`` stacked, read-only.
+
+        Stacked again only when the teammates' entries change: an entry is replaced whole
+        by each heartbeat (``update``), which comes a few times a second while the control
+        step asks at every tick, and stacking a dozen (K, K) tables from Python was a fifth
+        of a crowded rover's team view. Only the ages change from tick to tick."""
+        key = tuple(mates)
+        held = self._rows_of
+        if held is not None and len(held[0]) == len(key) and all(map(operator.is_, held[0], key)):
+            return held[1]
         K = self.controller.basis.shape[0]
-        return PeerTable(
+        rows = _Rows(
             np.array([p.ck for p in mates], dtype=np.float64).reshape(-1, K, K),
             np.array([p.duration_s for p in mates], dtype=np.float64),
             np.array([p.position if p.position is not None else (math.nan, math.nan) for p in mates],
                      dtype=np.float64).reshape(-1, 2),
             np.array([p.velocity for p in mates], dtype=np.float64).reshape(-1, 2),
-            np.array([(now - p.stamp) * self.time_scale for p in mates], dtype=np.float64),
         )
+        for a in rows:
+            a.flags.writeable = False  # shared by every tick until the next heartbeat
+        self._rows_of = (key, rows)
+        return rows
 
     def team_view(self, own: FloatArray, now: float, target_version: Version) -> TeamView:
         """Team c_k (the mean over this rover and its fresh teammates), the team size, and

@@ -128,3 +128,45 @@ def test_the_projection_is_the_fields_own() -> None:
     rng = np.random.default_rng(7)
     for lat, lon in zip(SW[0] + rng.uniform(-0.3, 0.3, 100), SW[1] + rng.uniform(-0.3, 0.3, 100)):
         np.testing.assert_allclose(g.to_local(float(lat), float(lon)), f.to_local(lat, lon), atol=1e-6)
+
+
+def test_the_team_views_rows_follow_every_heartbeat(make_rover: MakeRover) -> None:
+    """The teammates' stacked rows are made again when an entry changes (a heartbeat, a
+    teammate lost) and only then; what the control step gets is always what the table holds,
+    and it cannot be written to."""
+    rover = make_rover()
+    peers, K = rover.peers, rover.basis.K
+    tv = rover.state.target_version
+    rng = np.random.default_rng(5)
+
+    def hear(pid: str, x: float) -> None:
+        peers.update(pid, team="blue", ck=rng.normal(size=(K, K)), position=(x, 5.0), velocity=(0.1 * x, -0.2),
+                     duration_s=x, stamp=100.0)
+
+    def expected(table: Any, ids: list[str], now: float) -> None:
+        ps = [peers[i] for i in ids]
+        np.testing.assert_array_equal(table.ck, np.array([p.ck for p in ps]))
+        np.testing.assert_array_equal(table.duration, [p.duration_s for p in ps])
+        np.testing.assert_array_equal(table.position, [p.position for p in ps])
+        np.testing.assert_array_equal(table.velocity, [p.velocity for p in ps])
+        np.testing.assert_array_equal(table.age_s, [(now - p.stamp) * peers.time_scale for p in ps])
+
+    for i in range(3):
+        hear(f"m{i}", 1.0 + i)
+    first = peers.peer_table(100.5, tv)
+    expected(first, ["m0", "m1", "m2"], 100.5)
+    again = peers.peer_table(100.7, tv)
+    assert again.ck is first.ck and again.position is first.position  # nothing heard in between
+    expected(again, ["m0", "m1", "m2"], 100.7)
+    with pytest.raises(ValueError):
+        again.ck[0, 0, 0] = 1.0
+    hear("m1", 9.0)
+    expected(peers.peer_table(100.8, tv), ["m0", "m1", "m2"], 100.8)
+    peers.mark_lost("m0")
+    expected(peers.peer_table(100.9, tv), ["m1", "m2"], 100.9)
+    peers.update("nofix", team="blue", ck=np.zeros((K, K)), stamp=100.0)
+    table = peers.peer_table(101.0, tv)
+    assert table.ck.shape == (3, K, K) and np.isnan(table.position[2]).all()
+    peers.mark_lost("m1"), peers.mark_lost("m2"), peers.mark_lost("nofix")
+    empty = peers.peer_table(101.0, tv)
+    assert empty.ck.shape == (0, K, K) and empty.position.shape == (0, 2) and empty.age_s.shape == (0,)
