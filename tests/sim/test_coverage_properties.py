@@ -52,11 +52,12 @@ def test_twenty_five_rovers_cover_no_worse_than_five(walls_runs: dict[int, dict[
                    "2 L / K that the K = 10 basis cannot see, and the walls get a third of their share")
 def test_the_whole_field_alike_is_covered_no_worse_by_twenty_five_and_right_up_to_the_walls() -> None:
     """No drawing: every cell has the same share. 25 rovers must cover it no worse than 5, and
-    the wall strip must get its share. Today neither holds (TV 8x8 0.120 against 0.068 at
-    900 s; the 4 % strip 0.05 of the time for 0.15 of the mass): this test fails until the law
-    mends it, and then fails again as an unexpected pass, to be made a plain test."""
+    the wall strip must get its share. Today neither holds (TV 8x8 0.111 against 0.075 at
+    600 s, 0.141 against 0.056 at 1,800 s; the 4 % strip 0.04-0.05 of the time for 0.15 of the
+    mass): this test fails until the law mends it, and then fails again as an unexpected pass,
+    to be made a plain test."""
     scn = suite_scenario("uniform")
-    five, many = (measure_run(scn, n, scn.seed, SHORT_S) for n in (5, 25))
+    five, many = (measure_run(scn, n, scn.seed, 600.0) for n in (5, 25))
     print(f"uniform, K=10 TV 8x8: 5 agents {five['8x8']:.3f}, 25 agents {many['8x8']:.3f}; "
           f"4 % strip {five['strip_time']:.3f} / {many['strip_time']:.3f} of the time for {five['strip_mass']:.3f}")
     assert many["8x8"] <= five["8x8"]
