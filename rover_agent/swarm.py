@@ -27,6 +27,8 @@ from typing import Any
 
 from .comms.settings import DEFAULT_GROUP
 from .config import RoverConfig
+from .control.basis import modes_for_team
+from .vocabulary import MAX_K
 
 MAVLINK_BASE_PORT = 14540
 GCS_PORT = 14550
@@ -52,6 +54,7 @@ def plan_children(args: argparse.Namespace) -> list[Child]:
     key = args.swarm_key or secrets.token_hex(32)
     root: Path = args.state_root
     homes = rover_homes(base_config, args.n)
+    modes = args.K if args.K is not None else modes_for_team(args.n, most=MAX_K)
     exe = [sys.executable, "-m", "rover_agent.cli"]
     vehicles: list[Child] = []
     rovers: list[Child] = []
@@ -72,6 +75,7 @@ def plan_children(args: argparse.Namespace) -> list[Child]:
             "--home-lat", repr(lat),
             "--home-lon", repr(lon),
             "--driver", args.driver,
+            "--K", str(modes),
         ]
         if args.token:
             argv += ["--token", args.token]
@@ -107,6 +111,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--swarm-key", default=None, help="64 hex digits; default: a fresh key for this launch")
     parser.add_argument("--token", default=None, help="operator API token for every rover")
     parser.add_argument("--config", type=Path, default=None, help="a config file every rover reads first")
+    parser.add_argument("--K", type=int, default=None, choices=range(2, MAX_K + 1), metavar="K",
+                        help="basis modes per axis of every rover, over --config's (default: what N rovers need, "
+                             "control.basis.modes_for_team: 10 up to 24 rovers)")
     parser.add_argument("--state-root", type=Path, default=Path("out/swarm"),
                         help="state directories go below this (default out/swarm)")
 

@@ -62,6 +62,12 @@ ROVER_MEMORY = {"requests": "128Mi", "limits": "256Mi"}
 VEHICLE = {"requests": {"cpu": "15m", "memory": "64Mi"}, "limits": {"cpu": "200m", "memory": "128Mi"}}
 
 
+def modes_for_team(swarm_size: int) -> int:
+    """Basis modes per axis for a swarm of ``swarm_size``: ``rover_agent.control.basis.modes_for_team``
+    (clipped to 10..16, the most a message carries), which a test holds this copy to."""
+    return min(max(2 * math.isqrt(max(1, swarm_size)) + 2, 10), 16)
+
+
 def rover_resources(vehicle: str, swarm_size: int) -> dict[str, Any]:
     """Requests for one rover in a swarm of ``swarm_size`` (CPU rounded up to 5 millicores)."""
     milli = ROVER_BASE_MILLICORES[vehicle] + ROVER_PER_PEER_MILLICORES * max(0, swarm_size - 1)
@@ -121,11 +127,14 @@ gossip_fanout = {fanout}
 """
 
 
-def mission(team: str, dropout_s: float, fanout: int = 0) -> str:
+def mission(team: str, dropout_s: float, fanout: int = 0, swarm_size: int = 5) -> str:
     return f"""\
 # The mission every rover of this swarm shares (a rover-agent config file; see
 # examples/rover.toml for every key). Per-pod settings come from the environment.
 team = "{team}"
+# Basis modes per axis, shared by every rover, for a swarm of up to {swarm_size}: fewer modes than
+# that let a large team settle into a lattice of visits the coverage metric cannot see.
+K = {modes_for_team(swarm_size)}
 sw_lat = {SW[0]}
 sw_lon = {SW[1]}
 ne_lat = {NE[0]}
@@ -223,7 +232,8 @@ def manifests(n: int, *, vehicle: str = "sidecar", image: str = "rover-agent:lat
         docs.append({"apiVersion": "v1", "kind": "Secret", "metadata": meta(SWARM), "type": "Opaque",
                      "stringData": {"swarm-key": secret[0], "token": secret[1]}})
     docs.append({"apiVersion": "v1", "kind": "ConfigMap", "metadata": meta(SWARM),
-                 "data": {"rover.toml": mission(team, dropout_s, fanout), "homes": homes(max_rovers), "start.sh": START_SH}})
+                 "data": {"rover.toml": mission(team, dropout_s, fanout, swarm_size or n), "homes": homes(max_rovers),
+                          "start.sh": START_SH}})
     docs.append({"apiVersion": "v1", "kind": "Service", "metadata": meta(PEERS), "spec": {
         # Headless: the name resolves to every pod, ready or not. A rover whose vehicle link is
         # down is not ready, yet it still gossips and relays targets: its teammates must keep it.

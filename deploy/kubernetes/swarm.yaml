@@ -17,6 +17,9 @@ data:
     # The mission every rover of this swarm shares (a rover-agent config file; see
     # examples/rover.toml for every key). Per-pod settings come from the environment.
     team = "alpha"
+    # Basis modes per axis, shared by every rover, for a swarm of up to 5: fewer modes than
+    # that let a large team settle into a lattice of visits the coverage metric cannot see.
+    K = 10
     sw_lat = 40.08
     sw_lon = -88.22
     ne_lat = 40.0810807

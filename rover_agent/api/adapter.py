@@ -176,7 +176,7 @@ class RoverView:
         rec = self.target_record()
         doc["target"] = {**doc["target"], "time": rec.received_at if rec is not None else None}
         m = doc["metric"]
-        doc["metric"] = {"value": _finite(m["value"]), "normalized": _finite(m["normalized"])}
+        doc["metric"] = {**m, "value": _finite(m["value"]), "normalized": _finite(m["normalized"])}
         doc["ip"] = self.ip
         doc["field"] = self.field_info()
         doc["tls"] = {"enabled": False} if self.tls is None else self.tls.status()

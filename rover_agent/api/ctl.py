@@ -181,6 +181,9 @@ def _print_status(s: dict[str, Any]) -> None:
         ("metric", "-" if norm is None else f"{norm:.3f} (normalized)"),
         ("peers", str(len(s.get("peers") or []))),
     ]
+    K, needed = metric.get("K"), metric.get("K_for_team")
+    if K is not None and needed is not None and needed > K:
+        rows.append(("basis", f"K {K}: a team of {s.get('team_size')} needs K {needed} on every rover"))
     for k, v in rows:
         print(f"{k:<9} {v}")
     for p in s.get("peers") or []:

@@ -12,7 +12,9 @@ from dataclasses import dataclass
 from typing import Any
 
 from ..config import RoverConfig
+from ..control.basis import modes_for_team
 from ..state import ObstacleRecord, RoverState
+from ..vocabulary import MAX_K
 from .control_loop import ControlLoop
 from .loop_stats import percentiles_ms
 from .peers import Peer
@@ -82,7 +84,10 @@ def build_status(parts: StatusParts) -> dict[str, Any]:
             "active": control.steering.phik is not None,
             "adopted_at": target.received_at if target else None,  # wall clock, s
         },
-        "metric": {"value": control.metric_value, "normalized": control.metric_norm},
+        # K_for_team above K: the team heard is large enough to hide a lattice of visits from
+        # this basis (``basis.modes_for_team``); every rover needs the larger K.
+        "metric": {"value": control.metric_value, "normalized": control.metric_norm,
+                   "K": cfg.K, "K_for_team": modes_for_team(control.team_size, most=MAX_K)},
         "command": state.command.kind,
         "command_version": state.command.version,
         "command_origin": state.command.origin or None,

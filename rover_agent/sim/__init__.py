@@ -70,7 +70,8 @@ def main(args: argparse.Namespace) -> int:
               f"({speed:.0f}x real time, {n * (r.t[-1] / scn.dt) / max(r.wall_s, 1e-9):.0f} agent-steps/s); "
               f"normalized metric at end {r.normalized[-1] if len(r.normalized) else float('nan'):.3f}")
         tv = run_tv(r)
-        print(f"{scn.name}: {n} agents, TV(visits, target) 8x8 {tv['8x8']:.3f}, 16x16 {tv['16x16']:.3f}")
+        print(f"{scn.name}: {n} agents, K = {r.phik_end.shape[0]}, "
+              f"TV(visits, target) 8x8 {tv['8x8']:.3f}, 16x16 {tv['16x16']:.3f}")
         results.append(r)
     out = args.out or Path("out/sim") / scn.name
     files = write_outputs(results, out)

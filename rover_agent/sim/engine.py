@@ -236,7 +236,7 @@ def run_scenario(
     _keep_freed_memory()
     duration = scn.duration_s if duration_s is None else duration_s
     rng = np.random.default_rng(scn.seed)
-    basis = Basis(scn.field_m, K=scn.K)
+    basis = Basis(scn.field_m, K=scn.modes(n_agents))
     cfg = ControllerConfig(
         dt=scn.dt, horizon=scn.horizon, horizon_dt=scn.horizon_dt, max_speed=scn.max_speed, dynamics=scn.dynamics
     )
@@ -261,7 +261,7 @@ def run_scenario(
     alive = np.ones(n, dtype=bool)
     velocity = np.zeros((n, 2))
     plan = ctrl.initial_plan(n)
-    gossip = _Gossip(n, scn.K, scn, rng)
+    gossip = _Gossip(n, basis.K, scn, rng)
 
     tags = np.zeros((0, 2))
     if scn.tags_count:

@@ -28,6 +28,7 @@ def run_tv(r: SimResult) -> dict[str, float]:
 def _run_json(r: SimResult) -> dict[str, object]:
     return {
         "agents": r.n_agents,
+        "K": int(r.phik_end.shape[0]),
         "roles": {role: r.roles.count(role) for role in sorted(set(r.roles))},
         "wall_s": round(r.wall_s, 3),
         "t": r.t.round(3).tolist(),

@@ -16,7 +16,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .. import gridfile
+from ..control.basis import modes_for_team
 from ..control.geometry import inside_polygon, signed_area2
+from ..vocabulary import MAX_K
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -116,7 +118,7 @@ class Scenario:
     dd_blockers: int
     horizon: int
     horizon_dt: float
-    K: int
+    K: int | None  # basis modes per axis; None: as many as the team needs (``modes``)
     gossip_rate_hz: float
     gossip_delay_s: float
     gossip_loss: float
@@ -135,6 +137,12 @@ class Scenario:
     planner: bool = False  # run the local planner (always on when obstacles exist)
     safety_radius_m: float = 1.0  # rover centres keep at least this apart
     clearance_m: float = 1.0  # how far out from a building's corners paths turn
+
+    def modes(self, n_agents: int) -> int:
+        """Basis modes per axis for a run with ``n_agents``: the scenario's K, or, where it gives
+        none, the fewest that no arrangement of the team hides from (``basis.modes_for_team``),
+        at most what a rover's messages carry."""
+        return self.K if self.K is not None else modes_for_team(n_agents, most=MAX_K)
 
     def cell_centres(self) -> FloatArray:
         """(H, W, 2) east/north centres of the target raster, row 0 north."""
@@ -180,6 +188,14 @@ def _positive(value: float, where: str, allow_zero: bool = False) -> float:
     if not np.isfinite(value) or value < 0 or (value == 0 and not allow_zero):
         raise ScenarioError(f"{where}: must be {'>= 0' if allow_zero else '> 0'}, got {value}")
     return value
+
+
+def _modes(ctl: dict[str, Any]) -> int | None:
+    """control.K: modes per axis in 2..MAX_K, or absent (None: as many as the team needs)."""
+    K: int | None = _get(ctl, "K", int, "control", None)
+    if K is not None and not 2 <= K <= MAX_K:
+        raise ScenarioError(f"control.K: must lie in 2..{MAX_K} (what a rover's messages carry), got {K}")
+    return K
 
 
 def _region(raw: dict[str, Any], index: int, section: str = "regions") -> Region:
@@ -355,7 +371,7 @@ def parse_scenario(text: str, *, name: str = "scenario", base: Path = Path("."))
         dd_blockers=int(_get(ag, "dd_blockers", int, "agents", 0)),
         horizon=int(_get(ctl, "horizon", int, "control", 15)),
         horizon_dt=_positive(_get(ctl, "horizon_dt", float, "control", 1.0), "control.horizon_dt"),
-        K=int(_get(ctl, "K", int, "control", 10)),
+        K=_modes(ctl),
         gossip_rate_hz=_positive(_get(gs, "rate_hz", float, "gossip", 2.0), "gossip.rate_hz"),
         gossip_delay_s=_positive(_get(gs, "delay_s", float, "gossip", 0.1), "gossip.delay_s", allow_zero=True),
         gossip_loss=loss,

@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
 from rover_agent.control import Basis, Field
+from rover_agent.control.basis import modes_for_team
 
 GL_NODES, GL_WEIGHTS = np.polynomial.legendre.leggauss(64)
 
@@ -165,3 +168,31 @@ def test_rollout_terms_are_the_cosines_and_sines_of_every_mode(n: int, dtype: ty
     got = basis.gradient_sums(cos, sin, w * basis.inv_h)
     assert got.shape == expected.shape and got.dtype == np.float64
     np.testing.assert_allclose(got, expected, rtol=0, atol=100 * tol * np.max(np.abs(expected)))
+
+
+@pytest.mark.parametrize("M", [2, 3, 4, 5, 7])
+def test_a_lattice_of_m_by_m_points_hides_from_every_mode_below_2m(M: int) -> None:
+    """Why a team's K grows with it: M x M agents at the cell centres of a 150 m x 90 m field
+    leave every coefficient with both indices below 2M at the value of the uniform target (0
+    but for k = 0), so a K = 2M basis cannot tell that lattice from even coverage; mode 2M can."""
+    L = (150.0, 90.0)
+    east, north = ((np.arange(M) + 0.5) * side / M for side in L)
+    lattice = np.stack(np.meshgrid(east, north, indexing="ij"), axis=-1).reshape(-1, 2)
+    ck = Basis(L, K=2 * M + 1).values(lattice).mean(axis=0)  # (K, K)
+    uniform = np.zeros_like(ck)
+    uniform[0, 0] = ck[0, 0]
+    assert np.allclose(ck[: 2 * M, : 2 * M], uniform[: 2 * M, : 2 * M], atol=1e-12)
+    assert abs(ck[2 * M, 0]) > 1e-3 and abs(ck[0, 2 * M]) > 1e-3
+
+
+def test_modes_for_team_sees_every_lattice_the_team_can_form() -> None:
+    assert [modes_for_team(n) for n in (1, 5, 24, 25, 35, 36, 48, 49)] == [10, 10, 10, 12, 12, 14, 14, 16]
+    assert modes_for_team(1000, most=16) == 16 and modes_for_team(1000) == 64
+    for n in range(1, 200):
+        # n agents make at most M = floor(sqrt(n)) points a side; the first mode to see them is
+        # 2M, and the basis reaches one beyond it (K - 1 = 2M + 1).
+        assert modes_for_team(n, least=2) - 1 == 2 * math.isqrt(n) + 1
+    with pytest.raises(ValueError, match="at least one agent"):
+        modes_for_team(0)
+    with pytest.raises(ValueError, match="least"):
+        modes_for_team(5, least=12, most=10)

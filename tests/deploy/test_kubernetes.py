@@ -14,6 +14,7 @@ from the name, or a new ordinal started and its address added.
 from __future__ import annotations
 
 import copy
+import importlib.util
 import json
 import os
 import signal
@@ -28,6 +29,8 @@ from typing import Any
 import pytest
 
 from rover_agent.config import RoverConfig
+from rover_agent.control.basis import modes_for_team
+from rover_agent.vocabulary import MAX_K
 from tests.deploy.podnet import PodNetwork
 from tests.deploy.pods import Container, load, of_kind, pod_processes, render
 from tests.netns import netns_unavailable
@@ -111,6 +114,22 @@ def test_the_pieces_fit_together() -> None:
     fanned = tomllib.loads(load(render("-n", "7", "--gossip-fanout", "8"))["ConfigMap/rover-swarm"]["data"]["rover.toml"])
     assert fanned["gossip_fanout"] == 8 and fanned["gossip_peers"] == mission["gossip_peers"]
     assert RoverConfig(**fanned, swarm_key="ab" * 32).gossip_fanout == 8
+    # Every rover shares the basis the planned swarm needs (control.basis.modes_for_team).
+    def modes(*args: str) -> int:
+        return int(tomllib.loads(load(render(*args))["ConfigMap/rover-swarm"]["data"]["rover.toml"])["K"])
+
+    assert mission["K"] == modes_for_team(7) == 10
+    assert modes("-n", "5", "--size-for", "30") == modes_for_team(30) == 12
+    assert modes("-n", "500") == modes_for_team(500, most=MAX_K) == MAX_K
+
+
+def test_the_manifests_copy_of_the_basis_rule_is_the_packages() -> None:
+    """The renderer runs without the package; its copy of the rule must not drift from it."""
+    spec = importlib.util.spec_from_file_location("make_manifests", REPO / "deploy" / "kubernetes" / "make_manifests.py")
+    assert spec is not None and spec.loader is not None
+    mm = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mm)
+    assert [mm.modes_for_team(n) for n in range(1, 1001)] == [modes_for_team(n, most=MAX_K) for n in range(1, 1001)]
 
 
 @pytest.fixture

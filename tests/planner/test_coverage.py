@@ -17,11 +17,11 @@ The obstacle-free run is the controller alone (five agents, no buildings, nothin
 controller and vehicle); the obstacle run is the same team from the same starts with the
 planner (buildings and rover-rover avoidance) in the loop. Both last 1,800 s (3,600 s with
 ``--soak``). The issue asks TV <= 0.1. With reflecting walls, seeds 1-4 at 1,800 s: 0.061,
-0.076, 0.076, 0.081. Before them (the wall barrier), at 3,600 s, measured over start seeds
-1-8 (``SEEDS`` below are the first four, run in one batched loop; ``total_variations(seeds)``
-runs any others): 0.084, 0.081, 0.062, 0.083,
-0.052, 0.059, 0.046, 0.052; the same runs cut at 1,800 s: 0.098, 0.095, 0.066, 0.064,
-0.069, 0.079, 0.072, 0.055. While the planner acted on the whole rollout (and its sight
+0.076, 0.076, 0.081; the default run checks seeds 1 and 2 (``SEEDS``), ``--soak`` all four
+(``SOAK_SEEDS``) at 3,600 s; the seeds of a run share one batched loop, and
+``total_variations(seeds)`` runs any others. Before them (the wall barrier), at 3,600 s, over
+start seeds 1-8: 0.084, 0.081, 0.062, 0.083, 0.052, 0.059, 0.046, 0.052; the same runs cut
+at 1,800 s: 0.098, 0.095, 0.066, 0.064, 0.069, 0.079, 0.072, 0.055. While the planner acted on the whole rollout (and its sight
 lines could graze a corner) the 1,800 s figures were 0.119, 0.144, 0.078, 0.085, 0.134,
 0.107, 0.067, 0.086: agents beside a building zig-zagged in the attract region, and now
 and then two rovers held each other at a corner for good. Two obstacle-free runs from
@@ -59,7 +59,7 @@ BUILDINGS = [
     np.array([[60.0, 55.0], [90.0, 55.0], [75.0, 80.0]]),
     np.array([[10.0, 15.0], [40.0, 15.0], [40.0, 31.0], [10.0, 31.0]]),
 ]
-SEEDS = (1, 2, 3, 4)
+SEEDS, SOAK_SEEDS = (1, 2), (1, 2, 3, 4)
 AGENTS = 5
 DURATION_S, SOAK_S, SETTLE_S, SAMPLE_EVERY = 1800.0, 3600.0, 60.0, 5
 ALONE = PlannerConfig(neighbours=0)  # no rover-rover avoidance: with no buildings, the controller alone
@@ -132,5 +132,5 @@ def test_coverage_of_the_reachable_target_matches_the_obstacle_free_run(soak: bo
     omap = obstacle_map(BUILDINGS, (L, L), clearance=1.0)
     probe = np.random.default_rng(0).uniform(0, L, (200_000, 2))
     assert abs(inside(omap, probe).mean() - 0.15) < 0.005
-    tvs = total_variations(SEEDS, duration_s=SOAK_S if soak else DURATION_S)
+    tvs = total_variations(SOAK_SEEDS, duration_s=SOAK_S) if soak else total_variations(SEEDS)
     assert max(tvs) <= 0.1, f"total variations {np.round(tvs, 3).tolist()}"

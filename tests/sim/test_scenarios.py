@@ -129,7 +129,7 @@ def test_cli_writes_metrics_trajectories_and_plots(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr
     metrics = json.loads((out / "metrics.json").read_text())
     run = metrics["runs"][0]
-    assert run["agents"] == 8 and len(run["t"]) == 60
+    assert run["agents"] == 8 and run["K"] == 10 and len(run["t"]) == 60
     assert {"metric", "normalized_metric", "region_fractions", "time_fractions", "detections"} <= set(run)
     npz = np.load(out / "trajectories.npz")
     assert npz["positions"].shape == (60, 8, 2)
@@ -155,11 +155,25 @@ def test_every_shipped_scenario_parses(name: str) -> None:
         ("[field]\nwidth_m = 50\nheight_m = 50\n[agents]\n[[events]]\nat_s = 1\naction = 'explode'\n", "events[0].action"),
         ("[field]\nwidth_m = 50\nheight_m = 50\n[agents]\n[[regions]]\nname = 'a'\nshape = 'blob'\n", "regions[0].shape"),
         ("[field\n", "not valid TOML"),
+        ("[field]\nwidth_m = 50\nheight_m = 50\n[agents]\n[control]\nK = 17\n", "control.K: must lie in 2..16"),
+        ("[field]\nwidth_m = 50\nheight_m = 50\n[agents]\n[control]\nK = 1\n", "control.K"),
     ],
 )
 def test_bad_scenarios_name_the_key(text: str, needle: str) -> None:
     with pytest.raises(ScenarioError, match=needle.replace("[", r"\[").replace("]", r"\]")):
         parse_scenario(text)
+
+
+def test_a_scenario_without_k_gives_the_team_the_modes_it_needs() -> None:
+    """No control.K: the basis grows with the swarm (``basis.modes_for_team``), so 25 agents
+    cannot settle into a lattice the metric misses; a K given holds for every size."""
+    free = parse_scenario("[field]\nwidth_m = 50\nheight_m = 50\n[agents]\ncount = [5, 25, 1000]\n")
+    assert free.K is None and [free.modes(n) for n in free.agents] == [10, 12, 16]
+    r = run_scenario(free, 25, duration_s=2.0)
+    assert r.phik_end.shape == (12, 12) and r.coverage_end.shape == (12, 12)
+    fixed = parse_scenario("[field]\nwidth_m = 50\nheight_m = 50\n[agents]\n[control]\nK = 10\n")
+    assert [fixed.modes(n) for n in (5, 25, 1000)] == [10, 10, 10]
+    assert load_scenario("scale").K == 10  # the paper's demonstrations keep the paper's basis
 
 
 def test_unknown_scenario_lists_the_known_ones() -> None:
