@@ -126,13 +126,13 @@ async def ws_clients(urls: list[str]) -> None:
 
 
 def measure(n: int, minutes: float, *, ws: bool, driver: str, env: dict[str, str], seed: int = 0,
-            disc: tuple[float, float] = (3.0, 6.0)) -> dict[str, Any]:
+            disc: tuple[float, float] = (3.0, 6.0), K: int | None = None) -> dict[str, Any]:
     rng = random.Random(seed)
     root = Path(tempfile.mkdtemp(prefix="rover-footprint-"))
     args = swarm_args(
         n=n, base_port=rng.randint(20000, 30000), driver=driver, mavlink_base_port=rng.randint(50000, 55000), gcs_port=0,
         gossip_group=f"239.255.{rng.randint(1, 254)}.{rng.randint(1, 254)}", gossip_port=rng.randint(40000, 49000),
-        token=TOKEN, state_root=root,
+        token=TOKEN, state_root=root, K=K,
     )
     children: list[Child] = plan_children(args)
     rovers = [c for c in children if c.name.startswith("rover-")]
@@ -189,7 +189,7 @@ def measure(n: int, minutes: float, *, ws: bool, driver: str, env: dict[str, str
             return round(statistics.median(vs), 1) if vs else None
 
         result: dict[str, Any] = {
-            "rovers": n, "driver": driver, "ws_client_per_rover": ws, "env": env, "disc_cells": list(disc),
+            "rovers": n, "K": args.K, "driver": driver, "ws_client_per_rover": ws, "env": env, "disc_cells": list(disc),
             "minutes": round(wall / 60, 2),
             "formed_s": round(formed_s, 1),
             "cores": {"daemons": round(daemon_cores, 3), "vehicles": round(vehicle_cores, 3),
@@ -229,6 +229,7 @@ def main() -> None:
     ap.add_argument("--disc-cells", type=float, nargs=2, default=(3.0, 6.0), metavar=("MIN", "MAX"),
                     help="radius range of the target discs, in cells of a 40 x 24 drawing (default 3 6: 15-30 m "
                          "on the default 200 m x 120 m field, a crowded swarm; 10 12 spreads it over a third of the field)")
+    ap.add_argument("--K", type=int, default=None, help="basis modes per axis of every rover (default: what N rovers need)")
     ap.add_argument("--ws-clients", nargs="+", metavar="URL", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.ws_clients:
@@ -236,7 +237,7 @@ def main() -> None:
         return
     env = dict(kv.split("=", 1) for kv in args.env)
     print(json.dumps(measure(args.rovers, args.minutes, ws=args.ws, driver=args.driver, env=env,
-                             disc=(args.disc_cells[0], args.disc_cells[1]))))
+                             disc=(args.disc_cells[0], args.disc_cells[1]), K=args.K)))
 
 
 if __name__ == "__main__":
