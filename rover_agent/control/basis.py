@@ -36,20 +36,19 @@ _GAUSS_PHASE = 0.1
 _DIRECT_TERMS = 4096
 
 
-
 def modes_for_team(n_agents: int, *, least: int = DEFAULT_K, most: int = 64) -> int:
     """Modes per axis K a team of ``n_agents`` needs so that no arrangement of it hides from the metric.
 
     M points per axis at the cell centres (j + 1/2) L / M of a square lattice are invisible to
     the modes k = 1 .. 2M - 1 of that axis, for their cosines sum to zero there:
         sum_{j<M} cos(k pi (j + 1/2) / M) = 0,   0 < k < 2M
-    so M^2 <= N agents each circling its own lattice point leave every c_k with
-    0 < k1, k2 <= K - 1 < 2M at the value of a uniform target, while their visits pile up on
-    the lattice. The metric first sees such a lattice at k = 2M; its weight there is small, so
+    so M^2 <= N agents each circling its own lattice point leave every c_k but k = (0, 0)
+    with k1, k2 <= K - 1 < 2M at the value of a uniform target, while their visits pile up
+    on the lattice. The metric first sees such a lattice at k = 2M; its weight there is small, so
     the team gets one mode more than that, at the least ``least`` (the basis a small team
     gets, 10 by default) and at the most ``most`` (what a message can carry):
         M = floor(sqrt(N)),   K = clip(2 M + 2, least, most)
-    Ten modes serve teams of up to 24 agents; 25 to 35 need 12, 49 to 63 need 16.
+    Ten modes serve teams of up to 24 agents; 25 to 35 need 12, 36 to 48 need 14, 49 to 63 need 16.
     """
     if n_agents < 1:
         raise ValueError(f"a team has at least one agent, got {n_agents}")
@@ -57,6 +56,7 @@ def modes_for_team(n_agents: int, *, least: int = DEFAULT_K, most: int = 64) -> 
         raise ValueError(f"modes: need 1 <= least <= most, got least={least}, most={most}")
     lattice = math.isqrt(int(n_agents))
     return int(min(max(2 * lattice + 2, least), most))
+
 
 @dataclass(frozen=True, eq=False)
 class Basis:
