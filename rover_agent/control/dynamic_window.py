@@ -4,7 +4,8 @@ Candidates around the preferred command (a ring of headings at a few speeds and 
 for a single integrator; (speed, turn rate) pairs for a unicycle) are scored against the
 buildings (exact segment tests) and the neighbouring rovers as velocity obstacles, in the
 tiers the planner's docstring (``control.planner``) states and proves; the best admissible one
-is the command. Pure numpy, batched over agents and candidates.
+is the command. How two moving discs meet (gating, closest approach, time to collision) is
+``encounter``'s. Pure numpy, batched over agents and candidates.
 """
 
 from __future__ import annotations
@@ -16,38 +17,11 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .encounter import _closest_approach_sq, _time_to_collision, could_meet
 from .obstacle_map import _EPS, ObstacleMap, PlannerConfig, _in_box, edge_distance, inside, segments_blocked
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
-
-
-def could_meet(rel_pos: ArrayLike, rel_vel: ArrayLike, radius: float, speed: float, horizon: float) -> BoolArray:
-    """Whether a neighbour at d = p_j - x moving at v_j can come within ``radius`` of an agent
-    that moves at any velocity up to ``speed``, within ``horizon`` seconds -> (...,).
-
-    That is: some t in [0, horizon] has |d + v_j t| <= radius + speed t (the agent can close
-    at most ``speed`` t of the gap by then). With g(t) = |d + v t|^2 - (r + s t)^2
-    = a t^2 + 2 b t + c, a = |v|^2 - s^2, b = d . v - r s, c = |d|^2 - r^2 (both sides of the
-    inequality are non-negative, so squaring keeps it), the minimum of g over the interval
-    is at an end or, for a > 0, at t* = -b / a. A neighbour for which this is False can
-    change no candidate's score in the dynamic window: its distance stays above r + s t, so
-    no candidate step gets within the safety radius, no time to collision falls inside the
-    velocity-obstacle look-ahead, and it is beyond the radius where steps must recede.
-    """
-    d = np.asarray(rel_pos, dtype=np.float64)
-    v = np.asarray(rel_vel, dtype=np.float64)
-    r = radius * (1.0 + 1e-9) + 1e-9  # on the boundary counts as meeting
-    # Per component rather than sums over a last axis of two: the same arithmetic in fewer
-    # numpy calls (this runs every tick, on a handful of neighbours, where calls are the cost).
-    dx, dy, vx, vy = d[..., 0], d[..., 1], v[..., 0], v[..., 1]
-    a = (vx * vx + vy * vy) - speed * speed
-    b = (dx * vx + dy * vy) - r * speed
-    c = (dx * dx + dy * dy) - r * r
-    ah = a * horizon
-    end = ah * horizon + 2.0 * b * horizon + c
-    inner = (a > 0.0) & (b < 0.0) & (-b < ah) & (a * c <= b * b)
-    return np.asarray((c <= 0.0) | (end <= 0.0) | inner, dtype=np.bool_)
 
 
 def nearest_neighbours(positions: ArrayLike, velocities: ArrayLike, k: int,
@@ -107,49 +81,6 @@ def _ring_offsets(headings: int) -> FloatArray:
     offsets: FloatArray = 2.0 * np.pi * np.arange(headings) / headings
     offsets.setflags(write=False)
     return offsets
-
-
-def closest_approach(rel_pos: FloatArray, rel_vel: FloatArray, dt: float) -> FloatArray:
-    """min_{t in [0, dt]} |d + w t| for (..., 2) relative positions d and velocities w -> (...,).
-
-    t* = clip(-d . w / |w|^2, 0, dt).
-    """
-    dx, dy, wx, wy = rel_pos[..., 0], rel_pos[..., 1], rel_vel[..., 0], rel_vel[..., 1]
-    ww = wx * wx + wy * wy
-    return np.sqrt(_closest_approach_sq(dx, dy, wx, wy, dx * wx + dy * wy, np.maximum(ww, _EPS), dt))
-
-
-def time_to_collision(rel_pos: FloatArray, rel_vel: FloatArray, radius: float) -> FloatArray:
-    """First t >= 0 with |d + w t| = radius (inf if never; 0 if already closer) -> (...,).
-
-    |w|^2 t^2 + 2 (d . w) t + |d|^2 - radius^2 = 0, smaller root.
-    """
-    dx, dy, wx, wy = rel_pos[..., 0], rel_pos[..., 1], rel_vel[..., 0], rel_vel[..., 1]
-    ww = wx * wx + wy * wy
-    return _time_to_collision(dx * dx + dy * dy, dx * wx + dy * wy, ww, np.maximum(ww, _EPS), radius)
-
-
-# The two above on x and y components with the dot products given (and |w|^2 clamped away
-# from 0, ``ww_safe``, which both divide by): the dynamic window has them already (it needs
-# them for other terms too), and on a daemon's few neighbours each numpy call saved is time
-# saved. The closest approach comes squared: the window wants its minimum over the
-# neighbours, and the square root of the minimum is the minimum of the square roots, bit for
-# bit (a correctly rounded square root never reverses an order), at one root per candidate.
-def _closest_approach_sq(dx: FloatArray, dy: FloatArray, wx: FloatArray, wy: FloatArray, dw: FloatArray,
-                         ww_safe: FloatArray, dt: float) -> FloatArray:
-    t = np.minimum(np.maximum(-dw / ww_safe, 0.0), dt)
-    ex, ey = dx + wx * t, dy + wy * t
-    sq: FloatArray = ex * ex + ey * ey
-    return sq
-
-
-def _time_to_collision(dd: FloatArray, dw: FloatArray, ww: FloatArray, ww_safe: FloatArray, radius: float) -> FloatArray:
-    c = dd - radius**2
-    disc = dw * dw - ww * c
-    approaching = (dw < 0) & (disc > 0) & (ww > _EPS)
-    t = (-dw - np.sqrt(np.maximum(disc, 0.0))) / ww_safe
-    ttc: FloatArray = np.where(c <= 0, 0.0, np.where(approaching, t, np.inf))
-    return ttc
 
 
 class _Near(NamedTuple):
