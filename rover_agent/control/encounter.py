@@ -10,6 +10,8 @@ tiers. Pure numpy over any leading axes.
 
 from __future__ import annotations
 
+from typing import Any, overload
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -34,17 +36,43 @@ def could_meet(rel_pos: ArrayLike, rel_vel: ArrayLike, radius: float, speed: flo
     """
     d = np.asarray(rel_pos, dtype=np.float64)
     v = np.asarray(rel_vel, dtype=np.float64)
-    r = radius * (1.0 + 1e-9) + 1e-9  # on the boundary counts as meeting
     # Per component rather than sums over a last axis of two: the same arithmetic in fewer
     # numpy calls (this runs every tick, on a handful of neighbours, where calls are the cost).
-    dx, dy, vx, vy = d[..., 0], d[..., 1], v[..., 0], v[..., 1]
+    return np.asarray(_meets(d[..., 0], d[..., 1], v[..., 0], v[..., 1], _meeting_radius(radius), speed, horizon),
+                      dtype=np.bool_)
+
+
+def could_meet_one(dx: float, dy: float, vx: float, vy: float, radius: float, speed: float, horizon: float) -> bool:
+    """``could_meet`` of one neighbour in plain floats (d = (dx, dy), v_j = (vx, vy)), the same
+    answer bit for bit: the arithmetic is the same function's, on Python floats.
+
+    A rover daemon asks it of every rover it has heard, each tick, from a loop over its peer
+    table that has each one's floats in hand already; a few dozen float operations there
+    cost less than the numpy calls that set up and read back a one-row array.
+    """
+    return bool(_meets(dx, dy, vx, vy, _meeting_radius(radius), speed, horizon))
+
+
+def _meeting_radius(radius: float) -> float:
+    """``radius`` widened by a hair: on the boundary counts as meeting."""
+    return radius * (1.0 + 1e-9) + 1e-9
+
+
+@overload
+def _meets(dx: float, dy: float, vx: float, vy: float, r: float, speed: float, horizon: float) -> bool: ...
+@overload
+def _meets(dx: FloatArray, dy: FloatArray, vx: FloatArray, vy: FloatArray, r: float, speed: float,
+           horizon: float) -> BoolArray: ...
+def _meets(dx: Any, dy: Any, vx: Any, vy: Any, r: float, speed: float, horizon: float) -> Any:
+    """``could_meet``'s test on components, for floats or arrays alike (the same operations in
+    the same order, so floats and float64 arrays give the same answer)."""
     a = (vx * vx + vy * vy) - speed * speed
     b = (dx * vx + dy * vy) - r * speed
     c = (dx * dx + dy * dy) - r * r
     ah = a * horizon
     end = ah * horizon + 2.0 * b * horizon + c
     inner = (a > 0.0) & (b < 0.0) & (-b < ah) & (a * c <= b * b)
-    return np.asarray((c <= 0.0) | (end <= 0.0) | inner, dtype=np.bool_)
+    return (c <= 0.0) | (end <= 0.0) | inner
 
 
 def closest_approach(rel_pos: FloatArray, rel_vel: FloatArray, dt: float) -> FloatArray:

@@ -19,9 +19,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..control import ErgodicController
+from ..control.encounter import could_meet_one
 from ..control.ergodic import TeamView
 from ..control.field import Field
-from ..control.planner import could_meet
 from ..control.step import PeerTable
 from ..control.step import team_view as step_team_view
 from ..vocabulary import Version
@@ -268,11 +268,14 @@ class Peers:
         the planner turns a preference to pass on the right), and at most the ``k``
         nearest, are kept. With none kept the planner is not called at all.
         """
-        # Plain floats, one peer at a time, and one array for the test: this runs every
-        # control tick over every rover heard, and numpy calls on 2-vectors per peer made
-        # it the largest part of a tick among 20 rovers.
+        # Plain floats, one peer at a time, and arrays only for the distances and the order:
+        # this runs every control tick over every rover heard, and numpy calls on 2-vectors
+        # per peer made it the largest part of a tick among 20 rovers; ``could_meet_one`` is
+        # ``could_meet`` on the floats already in hand, the same answer without a numpy call.
         L1, L2 = (float(v) for v in self.field.lengths)
-        rows: list[tuple[float, float, float, float]] = []  # (x, y, vx, vy)
+        hx, hy = float(here[0][0]), float(here[0][1])
+        rows: list[tuple[float, float, float, float, float, float]] = []  # (x, y, vx, vy, dx, dy)
+        meets: list[bool] = []
         for p in self._table.values():
             age = now - p.stamp
             if p.position is None or p.lost or age > self.dropout_s:
@@ -288,13 +291,14 @@ class Peers:
                 x = min(max(x, min(bx, 0.0)), max(bx, L1))
             if not (0.0 <= y <= L2):
                 y = min(max(y, min(by, 0.0)), max(by, L2))
-            rows.append((x, y, vx, vy))
+            dx, dy = x - hx, y - hy
+            rows.append((x, y, vx, vy, dx, dy))
+            meets.append(could_meet_one(dx, dy, vx, vy, reach_base, max_speed, time_horizon))
         if not rows:
             return np.zeros((1, 0, 2)), np.zeros((1, 0, 2))
-        a = np.array(rows, dtype=np.float64)  # (M, 4)
-        pos, v = a[:, :2], a[:, 2:]
-        d = pos - here[0]
-        dist = np.hypot(d[:, 0], d[:, 1])
-        near = np.flatnonzero((dist <= 2.0 * reach_base) | could_meet(d, v, reach_base, max_speed, time_horizon))
+        a = np.array(rows, dtype=np.float64)  # (M, 6)
+        dist = np.hypot(a[:, 4], a[:, 5])
+        near = np.flatnonzero((dist <= 2.0 * reach_base) | np.array(meets, dtype=np.bool_))
         near = near[np.argsort(dist[near], kind="stable")][:k]
-        return pos[near][None], v[near][None]
+        kept = a[near]
+        return kept[None, :, :2], kept[None, :, 2:4]
