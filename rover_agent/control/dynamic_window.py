@@ -11,13 +11,14 @@ is the command. How two moving discs meet (gating, closest approach, time to col
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .encounter import _closest_approach_sq, _time_to_collision, could_meet
+from .encounter import _closest_approach_sq, _time_to_collision, could_meet, could_meet_one
 from .obstacle_map import _EPS, ObstacleMap, PlannerConfig, _in_box, edge_distance, inside, segments_blocked
 
 FloatArray = NDArray[np.float64]
@@ -108,27 +109,39 @@ class _Near(NamedTuple):
                      self.dd[agents], self.dist[agents])
 
 
+# Up to this many neighbours of a single agent, ``_near`` tests them in plain floats.
+FLOAT_GATE = 16
+
+
 def _near(x: FloatArray, P: FloatArray, V: FloatArray, r_plan: float, max_speed: float, horizon: float) -> _Near | None:
     """The neighbours that matter to the dynamic window of agents x (N, 2), or None if none does.
 
     Absent rows are masked only when there are any: a daemon's neighbours are all known
     and, having passed the same ``could_meet`` test before they were handed over, all
-    present, and masking with an all-true mask is a copy.
+    present, and masking with an all-true mask is a copy. A single agent's few neighbours
+    (a daemon's) are tested one by one in plain floats (``_present_one``), the same answer
+    as the array test for a fraction of its numpy calls.
     """
     if not P.size:
         return None
     d = P - x[:, None, :]
-    if np.isfinite(d).all() and np.isfinite(V).all():
-        present = could_meet(d, V, r_plan, max_speed, horizon)
+    if x.shape[0] == 1 and P.shape[1] <= FLOAT_GATE:
+        present = _present_one(x, P, V, r_plan, max_speed, horizon)
+        if present is None:
+            return None
+        busy = np.ones(1, dtype=np.bool_)
     else:
-        # (N, M): neither position nor velocity absent
-        known: BoolArray = np.logical_and(np.isfinite(d).all(axis=-1), np.isfinite(V).all(axis=-1))
-        k2 = known[..., None]
-        present = np.logical_and(known, could_meet(np.where(k2, d, 1e9), np.where(k2, V, 0.0), r_plan, max_speed,
-                                                   horizon))
-    busy = np.asarray(present.any(axis=1), dtype=np.bool_)
-    if not busy.any():
-        return None
+        if np.isfinite(d).all() and np.isfinite(V).all():
+            present = could_meet(d, V, r_plan, max_speed, horizon)
+        else:
+            # (N, M): neither position nor velocity absent
+            known: BoolArray = np.logical_and(np.isfinite(d).all(axis=-1), np.isfinite(V).all(axis=-1))
+            k2 = known[..., None]
+            present = np.logical_and(known, could_meet(np.where(k2, d, 1e9), np.where(k2, V, 0.0), r_plan, max_speed,
+                                                       horizon))
+        busy = np.asarray(present.any(axis=1), dtype=np.bool_)
+        if not busy.any():
+            return None
     if present.all():
         dx, dy = d[:, None, :, 0], d[:, None, :, 1]
         vx, vy = V[:, None, :, 0], V[:, None, :, 1]
@@ -140,6 +153,20 @@ def _near(x: FloatArray, P: FloatArray, V: FloatArray, r_plan: float, max_speed:
         vy = np.where(pr, V[:, None, :, 1], 0.0)
     dd = dx * dx + dy * dy
     return _Near(busy, dx, dy, vx, vy, dd, np.sqrt(dd))
+
+
+def _present_one(x: FloatArray, P: FloatArray, V: FloatArray, r_plan: float, max_speed: float,
+                 horizon: float) -> BoolArray | None:
+    """``_near``'s mask (1, M) for one agent, None if no neighbour is present: known (every
+    coordinate finite) and ``could_meet``, which ``could_meet_one`` answers bit for bit as the
+    array form does, on offsets p_j - x rounded as the array's subtraction rounds them."""
+    hx, hy = x[0].tolist()
+    flags = [math.isfinite(dx) and math.isfinite(dy) and math.isfinite(vx) and math.isfinite(vy)
+             and could_meet_one(dx, dy, vx, vy, r_plan, max_speed, horizon)
+             for dx, dy, vx, vy in ((px - hx, py - hy, vx, vy) for (px, py), (vx, vy) in zip(P[0].tolist(), V[0].tolist()))]
+    if not any(flags):
+        return None
+    return np.array([flags], dtype=np.bool_)
 
 
 def _scores(

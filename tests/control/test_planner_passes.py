@@ -9,6 +9,7 @@ bit: the schedule is a matter of cost, never of behaviour.
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from rover_agent.control import dynamic_window as dw
 from rover_agent.control.planner import PlannerConfig, obstacle_map, plan_velocity
@@ -83,3 +84,43 @@ def test_one_pass_and_preference_first_agree_on_every_agent() -> None:
         won += int(np.sum(once == 0))
         lost += int(np.sum(once != 0))
     assert won > 0 and lost > 0  # both ways out of the first pass were taken
+
+
+def test_one_agents_neighbours_tested_in_floats_as_in_arrays(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A single agent's few neighbours are gated in plain floats (``dw.FLOAT_GATE``); with the
+    array test instead, the same mask and the same commands, bit for bit. Crowded cases: some
+    rows absent (NaN), some neighbours within the keep-right band but moving away (handed
+    over, yet unable to meet), some placed on the boundary of ``could_meet``'s radius."""
+    rng = np.random.default_rng(17)
+    r_plan = CFG.safety_radius + 2.0 * SPEED * DT
+    differed = masked = 0
+    for omap in (obstacle_map([], L), obstacle_map([BUILDING], L, clearance=1.0)):
+        for unicycle in (False, True):
+            dynamics = "unicycle" if unicycle else "single_integrator"
+            x, plan, pos, vel = crowd(rng, 60, 10, unicycle)
+            # Moving straight away from the agent at twice its top speed: in the band, never meeting.
+            away = pos[:, :3] - x[:, None, :2]
+            pos[:, :3] = x[:, None, :2] + away / np.linalg.norm(away, axis=-1, keepdims=True) * rng.uniform(
+                2.5, 4.8, (60, 3, 1))
+            vel[:, :3] = 2.0 * SPEED * (pos[:, :3] - x[:, None, :2]) / np.linalg.norm(
+                pos[:, :3] - x[:, None, :2], axis=-1, keepdims=True)
+            ang = rng.uniform(0, 2 * np.pi, 60)  # one neighbour exactly r_plan away, at rest
+            pos[:, 3] = x[:, :2] + r_plan * np.stack([np.cos(ang), np.sin(ang)], axis=-1)
+            vel[:, 3] = 0.0
+            kw = dict(dt=DT, horizon_dt=HORIZON_DT, max_speed=SPEED, cfg=CFG, dynamics=dynamics)
+            for i in range(60):
+                one = (x[i:i + 1], plan[i:i + 1], pos[i:i + 1], vel[i:i + 1])
+                monkeypatch.setattr(dw, "FLOAT_GATE", 16)
+                floats, _ = plan_velocity(omap, *one, **kw)  # type: ignore[arg-type]
+                near_f = dw._near(x[i:i + 1, :2], pos[i:i + 1], vel[i:i + 1], r_plan, SPEED, CFG.time_horizon)
+                monkeypatch.setattr(dw, "FLOAT_GATE", 0)
+                arrays, _ = plan_velocity(omap, *one, **kw)  # type: ignore[arg-type]
+                near_a = dw._near(x[i:i + 1, :2], pos[i:i + 1], vel[i:i + 1], r_plan, SPEED, CFG.time_horizon)
+                assert floats.tobytes() == arrays.tobytes(), (dynamics, i)
+                assert (near_f is None) == (near_a is None)
+                if near_f is not None and near_a is not None:
+                    for a, b in zip(near_f, near_a):
+                        assert a.tobytes() == b.tobytes() and a.shape == b.shape
+                    masked += int(not near_a.dx.max() < 1e9)
+                differed += int(not np.array_equal(floats[0], plan[i, 0]))
+    assert masked > 0 and differed > 0  # rows were masked, and the window did change commands
