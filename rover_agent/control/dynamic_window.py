@@ -68,12 +68,20 @@ def candidate_velocities(v_pref: FloatArray, max_speed: float, cfg: PlannerConfi
     N, A = v_pref.shape[0], cfg.headings
     heading = np.arctan2(v_pref[:, 1], v_pref[:, 0])  # (N,)
     angles = heading[:, None] + _ring_offsets(A)  # (N, A)
-    speeds = max_speed * np.asarray(cfg.speeds)[:, None]  # (S, 1)
+    speeds = max_speed * _ring_speeds(cfg.speeds)  # (S, 1)
     out = np.zeros((N, candidate_count(cfg), 2))
     out[:, 0] = v_pref
     out[:, 1:-1, 0] = (speeds * np.cos(angles)[:, None, :]).reshape(N, -1)
     out[:, 1:-1, 1] = (speeds * np.sin(angles)[:, None, :]).reshape(N, -1)
     return out
+
+
+@functools.lru_cache(maxsize=8)
+def _ring_speeds(speeds: tuple[float, ...]) -> FloatArray:
+    """The ring's speed fractions as a column (S, 1), made once per configuration."""
+    column: FloatArray = np.asarray(speeds, dtype=np.float64)[:, None]
+    column.setflags(write=False)
+    return column
 
 
 @functools.lru_cache(maxsize=8)
@@ -198,9 +206,11 @@ def _scores(
     and sums over a last axis of two: for the one agent of a daemon and a few neighbours
     every array is tiny and the time is numpy's per-call cost, so fewer, plainer calls are
     what make it cheaper. The arithmetic is the same, operation for operation, so the
-    scores are the same bit for bit.
+    scores are the same bit for bit. For the same reason reductions call the ufunc's
+    ``reduce`` itself (``np.minimum.reduce`` is what ``.min`` runs, without the Python layers
+    in between, which cost more than the reduction on arrays this small).
     """
-    wall_ok = np.all(_in_box(sweep, omap.lengths), axis=-1)
+    wall_ok = np.logical_and.reduce(_in_box(sweep, omap.lengths), axis=-1)
     if not omap.empty:
         # Only agents within one step of an edge can reach one.
         close = np.flatnonzero(edge_distance(omap, x) <= max_speed * dt * (1.0 + 1e-6) + slack + 1e-9)
@@ -213,7 +223,7 @@ def _scores(
         return np.where(wall_ok, cost, np.inf)
     # Only rovers that could come within r_plan during the look-ahead (or this tick)
     # change a score (``could_meet`` says why); an agent with none keeps its cost.
-    busy = np.flatnonzero(near.busy[agents])
+    busy = near.busy[agents].nonzero()[0]
     if not busy.size:
         return np.where(wall_ok, cost, np.inf)
     # Where every agent scored is busy (a daemon's one agent among others, most of a
@@ -234,12 +244,12 @@ def _scores(
     ww_safe = np.maximum(ww, _EPS)
     dw = dx * wx + dy * wy
     # Closest approach within the tick, each neighbour keeping its velocity.
-    approach = np.sqrt(_closest_approach_sq(dx, dy, wx, wy, dw, ww_safe, dt).min(axis=-1))  # (b, C)
+    approach = np.sqrt(np.minimum.reduce(_closest_approach_sq(dx, dy, wx, wy, dw, ww_safe, dt), axis=-1))  # (b, C)
     # Whatever a neighbour does within its top speed, it ends the tick within
     # max_speed dt of where it is now: |x + u dt - p_j| - max_speed dt is the worst gap
     # (its minimum over j taken before the root and the subtraction, which keep the order).
     gx, gy = dx - sx, dy - sy
-    worst = np.sqrt((gx * gx + gy * gy).min(axis=-1)) - max_speed * dt
+    worst = np.sqrt(np.minimum.reduce(gx * gx + gy * gy, axis=-1)) - max_speed * dt
     ttc = _time_to_collision(dd, dw, ww, ww_safe, r_plan)
     urgency = np.minimum(np.maximum(1.0 - ttc / cfg.time_horizon, 0.0), 1.0)
     # Already inside the planning radius every candidate "collides" at t = 0; rank
@@ -248,14 +258,14 @@ def _scores(
     closing = -dw / np.maximum(dist, _EPS) / (2.0 * max_speed)
     inner = dist <= r_plan
     urgency = np.where(inner, np.minimum(np.maximum(closing, 0.0), 1.0), urgency)
-    c = cost_b + cfg.avoid_weight * max_speed**2 * (urgency * urgency).sum(axis=-1)
+    c = cost_b + cfg.avoid_weight * max_speed**2 * np.add.reduce(urgency * urgency, axis=-1)
     r = r_safe
     # Closer than r_plan no step keeps worst >= r for sure (a unicycle cannot even
     # back straight off); there a step that does not close in on the neighbour's
     # current position (step . d_j <= 0) is what a team can rely on: if both of two
     # rovers take such steps, |d + s_j - s_i|^2 = |d|^2 + 2 d . (s_j - s_i) + ... >= |d|^2
     # all through the tick, so a pair never closes below where it stands.
-    receding = np.all(~inner | (sx * dx + sy * dy <= 0.0), axis=-1)  # (b, C)
+    receding = np.logical_and.reduce(~inner | (sx * dx + sy * dy <= 0.0), axis=-1)  # (b, C)
     t = np.where(approach >= r, np.where(worst >= r, 0.0, np.where(receding, 1.0, 3.0)),
                  np.where(receding, 2.0, 4.0))
     # Where the neighbours' known velocities already bring them too close: the
@@ -287,12 +297,12 @@ def _choose(score_fn: Callable[[NDArray[np.int64], NDArray[np.int64]], FloatArra
     the preference alone loses about half the time.
     """
     if not alone_first:
-        return np.asarray(np.argmin(score_fn(np.arange(n), np.arange(n_candidates)), axis=1), dtype=np.int64)
+        return np.asarray(score_fn(np.arange(n), np.arange(n_candidates)).argmin(axis=1), dtype=np.int64)
     best = np.zeros(n, dtype=np.int64)
     first = score_fn(np.arange(n), np.arange(1))[:, 0]
     rest = np.flatnonzero(~(first <= 0.0))
     if rest.size:
-        best[rest] = np.argmin(score_fn(rest, np.arange(n_candidates)), axis=1)
+        best[rest] = score_fn(rest, np.arange(n_candidates)).argmin(axis=1)
     return best
 
 
@@ -355,7 +365,7 @@ def safe_velocity(
     """
     xa = np.asarray(x, dtype=np.float64)[:, :2]
     vp = np.asarray(v_pref, dtype=np.float64)
-    speed = np.linalg.norm(vp, axis=-1, keepdims=True)
+    speed = np.sqrt(np.add.reduce(vp * vp, axis=-1, keepdims=True))  # |v|, as np.linalg.norm makes it
     vp = vp * np.minimum(1.0, max_speed / np.maximum(speed, _EPS))
     P = np.asarray(neighbour_pos, dtype=np.float64)
     vp = keep_right(xa, vp, P, cfg.safety_radius + 2.0 * max_speed * dt)
@@ -377,7 +387,7 @@ def safe_velocity(
     def score(agents: NDArray[np.int64], cands: NDArray[np.int64]) -> FloatArray:
         u = candidates(agents, cands)
         still = cands == C - 1
-        cost = np.sum((u - vp[agents, None, :]) ** 2, axis=-1)
+        cost = np.add.reduce((u - vp[agents, None, :]) ** 2, axis=-1)
         return _scores(omap, xa[agents], u * dt, xa[agents, None, None, :] + u[:, :, None, :] * dt, cost, still,
                        near, agents, dt, max_speed, cfg, 0.0)
 
