@@ -23,15 +23,19 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pymap3d
 
 from rover_agent.config import DEFAULT_FIELD, RoverConfig
+from rover_agent.control.field import GeoProjector
 from rover_agent.rover import Rover, make_driver
+
+# The embedded field's south-west corner: the origin its x/y are measured from.
+_FIELD = GeoProjector(DEFAULT_FIELD["sw_lat"], DEFAULT_FIELD["sw_lon"])
 
 
 def geo(x: float, y: float) -> list[float]:
-    lat, lon, _ = pymap3d.enu2geodetic(x, y, 0.0, DEFAULT_FIELD["sw_lat"], DEFAULT_FIELD["sw_lon"], 0.0)
-    return [float(lat), float(lon)]
+    """[lat, lon] of the point x m east and y m north of the embedded field's south-west corner."""
+    lat, lon = _FIELD.to_geodetic(x, y)
+    return [lat, lon]
 
 
 def six_buildings() -> list[dict[str, Any]]:
