@@ -333,7 +333,7 @@ def keep_right(x: FloatArray, v_pref: FloatArray, neighbour_pos: FloatArray, rad
     if not (dist <= 2.0 * radius).any():
         return v_pref  # nobody near enough to pass: every preference stands
     dist = np.where(np.isfinite(dist), dist, np.inf)
-    j = np.argmin(dist, axis=1)
+    j = dist.argmin(axis=1)
     rows = np.arange(x.shape[0])
     dxj, dyj, rj = dx[rows, j], dy[rows, j], dist[rows, j]
     vx, vy = v_pref[:, 0], v_pref[:, 1]

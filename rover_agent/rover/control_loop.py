@@ -222,13 +222,14 @@ class ControlLoop:
         t0 = time.perf_counter()
         # Inside the clearance band (a late tick, a GPS jump, a building drawn close by) the
         # grown outline would forbid every way out; the outline as drawn still holds.
-        omap = raw if bool(inside_obstacle(grown, here)[0]) else grown
+        # (With no buildings nothing is inside one: the test is skipped, as on most ticks.)
+        omap = raw if not grown.empty and bool(inside_obstacle(grown, here)[0]) else grown
         avoidance = control_step.Avoidance(omap, cfg, self._detour, npos, nvel)
         v, self._detour = control_step.avoid(self.controller, here, plan, avoidance)
         self.planner_stats.add(time.perf_counter() - t0, 0.0)
         vx, vy = float(v[0, 0]), float(v[0, 1])
         moving = math.hypot(*want) > 1e-6
-        if bool(inside_obstacle(raw, here)[0]):
+        if not raw.empty and bool(inside_obstacle(raw, here)[0]):
             state = "inside"
         elif moving and math.hypot(vx, vy) <= 1e-9:
             state = "blocked"
