@@ -237,9 +237,9 @@ class ControlLoop:
             state = "detouring"
         else:
             state = "clear"
-        goal = self._detour[0]
+        gx, gy = self._detour[0].tolist()
         self.planner = {"state": state, "neighbours": int(npos.shape[1]),
-                        "detour_goal": [float(goal[0]), float(goal[1])] if np.all(np.isfinite(goal)) else None}
+                        "detour_goal": [gx, gy] if math.isfinite(gx) and math.isfinite(gy) else None}
         return vx, vy
 
     # ------------------------------------------------------------------ the loop
