@@ -117,7 +117,9 @@ class _Near(NamedTuple):
                      self.dd[agents], self.dist[agents])
 
 
-# Up to this many neighbours of a single agent, ``_near`` tests them in plain floats.
+# Up to this many neighbours of a single agent, ``_near`` tests them in plain floats: about
+# a microsecond each, against some thirty numpy calls for the array test whatever its size
+# (measured on a daemon's eight: 34 us the array test, 11 us the floats).
 FLOAT_GATE = 16
 
 
@@ -125,10 +127,11 @@ def _near(x: FloatArray, P: FloatArray, V: FloatArray, r_plan: float, max_speed:
     """The neighbours that matter to the dynamic window of agents x (N, 2), or None if none does.
 
     Absent rows are masked only when there are any: a daemon's neighbours are all known
-    and, having passed the same ``could_meet`` test before they were handed over, all
-    present, and masking with an all-true mask is a copy. A single agent's few neighbours
-    (a daemon's) are tested one by one in plain floats (``_present_one``), the same answer
-    as the array test for a fraction of its numpy calls.
+    and, having passed the same ``could_meet`` test before they were handed over (all but
+    those only within the keep-right band), mostly present, and masking with an all-true
+    mask is a copy. A single agent's few neighbours (a daemon's) are tested one by one in
+    plain floats (``_present_one``), the same answer as the array test for a fraction of
+    its numpy calls.
     """
     if not P.size:
         return None
@@ -169,9 +172,11 @@ def _present_one(x: FloatArray, P: FloatArray, V: FloatArray, r_plan: float, max
     coordinate finite) and ``could_meet``, which ``could_meet_one`` answers bit for bit as the
     array form does, on offsets p_j - x rounded as the array's subtraction rounds them."""
     hx, hy = x[0].tolist()
-    flags = [math.isfinite(dx) and math.isfinite(dy) and math.isfinite(vx) and math.isfinite(vy)
-             and could_meet_one(dx, dy, vx, vy, r_plan, max_speed, horizon)
-             for dx, dy, vx, vy in ((px - hx, py - hy, vx, vy) for (px, py), (vx, vy) in zip(P[0].tolist(), V[0].tolist()))]
+    flags: list[bool] = []
+    for (px, py), (vx, vy) in zip(P[0].tolist(), V[0].tolist()):
+        dx, dy = px - hx, py - hy
+        known = math.isfinite(dx) and math.isfinite(dy) and math.isfinite(vx) and math.isfinite(vy)
+        flags.append(known and could_meet_one(dx, dy, vx, vy, r_plan, max_speed, horizon))
     if not any(flags):
         return None
     return np.array([flags], dtype=np.bool_)
