@@ -4,50 +4,25 @@ Candidates around the preferred command (a ring of headings at a few speeds and 
 for a single integrator; (speed, turn rate) pairs for a unicycle) are scored against the
 buildings (exact segment tests) and the neighbouring rovers as velocity obstacles, in the
 tiers the planner's docstring (``control.planner``) states and proves; the best admissible one
-is the command. Pure numpy, batched over agents and candidates.
+is the command. How two moving discs meet (gating, closest approach, time to collision) is
+``encounter``'s. Pure numpy, batched over agents and candidates.
 """
 
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .encounter import _closest_approach_sq, _time_to_collision, could_meet, could_meet_one
 from .obstacle_map import _EPS, ObstacleMap, PlannerConfig, _in_box, edge_distance, inside, segments_blocked
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
-
-
-def could_meet(rel_pos: ArrayLike, rel_vel: ArrayLike, radius: float, speed: float, horizon: float) -> BoolArray:
-    """Whether a neighbour at d = p_j - x moving at v_j can come within ``radius`` of an agent
-    that moves at any velocity up to ``speed``, within ``horizon`` seconds -> (...,).
-
-    That is: some t in [0, horizon] has |d + v_j t| <= radius + speed t (the agent can close
-    at most ``speed`` t of the gap by then). With g(t) = |d + v t|^2 - (r + s t)^2
-    = a t^2 + 2 b t + c, a = |v|^2 - s^2, b = d . v - r s, c = |d|^2 - r^2 (both sides of the
-    inequality are non-negative, so squaring keeps it), the minimum of g over the interval
-    is at an end or, for a > 0, at t* = -b / a. A neighbour for which this is False can
-    change no candidate's score in the dynamic window: its distance stays above r + s t, so
-    no candidate step gets within the safety radius, no time to collision falls inside the
-    velocity-obstacle look-ahead, and it is beyond the radius where steps must recede.
-    """
-    d = np.asarray(rel_pos, dtype=np.float64)
-    v = np.asarray(rel_vel, dtype=np.float64)
-    r = radius * (1.0 + 1e-9) + 1e-9  # on the boundary counts as meeting
-    # Per component rather than sums over a last axis of two: the same arithmetic in fewer
-    # numpy calls (this runs every tick, on a handful of neighbours, where calls are the cost).
-    dx, dy, vx, vy = d[..., 0], d[..., 1], v[..., 0], v[..., 1]
-    a = (vx * vx + vy * vy) - speed * speed
-    b = (dx * vx + dy * vy) - r * speed
-    c = (dx * dx + dy * dy) - r * r
-    ah = a * horizon
-    end = ah * horizon + 2.0 * b * horizon + c
-    inner = (a > 0.0) & (b < 0.0) & (-b < ah) & (a * c <= b * b)
-    return np.asarray((c <= 0.0) | (end <= 0.0) | inner, dtype=np.bool_)
 
 
 def nearest_neighbours(positions: ArrayLike, velocities: ArrayLike, k: int,
@@ -93,7 +68,7 @@ def candidate_velocities(v_pref: FloatArray, max_speed: float, cfg: PlannerConfi
     N, A = v_pref.shape[0], cfg.headings
     heading = np.arctan2(v_pref[:, 1], v_pref[:, 0])  # (N,)
     angles = heading[:, None] + _ring_offsets(A)  # (N, A)
-    speeds = max_speed * np.asarray(cfg.speeds)[:, None]  # (S, 1)
+    speeds = max_speed * _ring_speeds(cfg.speeds)  # (S, 1)
     out = np.zeros((N, candidate_count(cfg), 2))
     out[:, 0] = v_pref
     out[:, 1:-1, 0] = (speeds * np.cos(angles)[:, None, :]).reshape(N, -1)
@@ -102,54 +77,19 @@ def candidate_velocities(v_pref: FloatArray, max_speed: float, cfg: PlannerConfi
 
 
 @functools.lru_cache(maxsize=8)
+def _ring_speeds(speeds: tuple[float, ...]) -> FloatArray:
+    """The ring's speed fractions as a column (S, 1), made once per configuration."""
+    column: FloatArray = np.asarray(speeds, dtype=np.float64)[:, None]
+    column.setflags(write=False)
+    return column
+
+
+@functools.lru_cache(maxsize=8)
 def _ring_offsets(headings: int) -> FloatArray:
     """2 pi a / A for a = 0..A-1: the ring's headings relative to the preference's."""
     offsets: FloatArray = 2.0 * np.pi * np.arange(headings) / headings
     offsets.setflags(write=False)
     return offsets
-
-
-def closest_approach(rel_pos: FloatArray, rel_vel: FloatArray, dt: float) -> FloatArray:
-    """min_{t in [0, dt]} |d + w t| for (..., 2) relative positions d and velocities w -> (...,).
-
-    t* = clip(-d . w / |w|^2, 0, dt).
-    """
-    dx, dy, wx, wy = rel_pos[..., 0], rel_pos[..., 1], rel_vel[..., 0], rel_vel[..., 1]
-    ww = wx * wx + wy * wy
-    return np.sqrt(_closest_approach_sq(dx, dy, wx, wy, dx * wx + dy * wy, np.maximum(ww, _EPS), dt))
-
-
-def time_to_collision(rel_pos: FloatArray, rel_vel: FloatArray, radius: float) -> FloatArray:
-    """First t >= 0 with |d + w t| = radius (inf if never; 0 if already closer) -> (...,).
-
-    |w|^2 t^2 + 2 (d . w) t + |d|^2 - radius^2 = 0, smaller root.
-    """
-    dx, dy, wx, wy = rel_pos[..., 0], rel_pos[..., 1], rel_vel[..., 0], rel_vel[..., 1]
-    ww = wx * wx + wy * wy
-    return _time_to_collision(dx * dx + dy * dy, dx * wx + dy * wy, ww, np.maximum(ww, _EPS), radius)
-
-
-# The two above on x and y components with the dot products given (and |w|^2 clamped away
-# from 0, ``ww_safe``, which both divide by): the dynamic window has them already (it needs
-# them for other terms too), and on a daemon's few neighbours each numpy call saved is time
-# saved. The closest approach comes squared: the window wants its minimum over the
-# neighbours, and the square root of the minimum is the minimum of the square roots, bit for
-# bit (a correctly rounded square root never reverses an order), at one root per candidate.
-def _closest_approach_sq(dx: FloatArray, dy: FloatArray, wx: FloatArray, wy: FloatArray, dw: FloatArray,
-                         ww_safe: FloatArray, dt: float) -> FloatArray:
-    t = np.minimum(np.maximum(-dw / ww_safe, 0.0), dt)
-    ex, ey = dx + wx * t, dy + wy * t
-    sq: FloatArray = ex * ex + ey * ey
-    return sq
-
-
-def _time_to_collision(dd: FloatArray, dw: FloatArray, ww: FloatArray, ww_safe: FloatArray, radius: float) -> FloatArray:
-    c = dd - radius**2
-    disc = dw * dw - ww * c
-    approaching = (dw < 0) & (disc > 0) & (ww > _EPS)
-    t = (-dw - np.sqrt(np.maximum(disc, 0.0))) / ww_safe
-    ttc: FloatArray = np.where(c <= 0, 0.0, np.where(approaching, t, np.inf))
-    return ttc
 
 
 class _Near(NamedTuple):
@@ -177,27 +117,42 @@ class _Near(NamedTuple):
                      self.dd[agents], self.dist[agents])
 
 
+# Up to this many neighbours of a single agent, ``_near`` tests them in plain floats: about
+# a microsecond each, against some thirty numpy calls for the array test whatever its size
+# (measured on a daemon's eight: 34 us the array test, 11 us the floats).
+FLOAT_GATE = 16
+
+
 def _near(x: FloatArray, P: FloatArray, V: FloatArray, r_plan: float, max_speed: float, horizon: float) -> _Near | None:
     """The neighbours that matter to the dynamic window of agents x (N, 2), or None if none does.
 
     Absent rows are masked only when there are any: a daemon's neighbours are all known
-    and, having passed the same ``could_meet`` test before they were handed over, all
-    present, and masking with an all-true mask is a copy.
+    and, having passed the same ``could_meet`` test before they were handed over (all but
+    those only within the keep-right band), mostly present, and masking with an all-true
+    mask is a copy. A single agent's few neighbours (a daemon's) are tested one by one in
+    plain floats (``_present_one``), the same answer as the array test for a fraction of
+    its numpy calls.
     """
     if not P.size:
         return None
     d = P - x[:, None, :]
-    if np.isfinite(d).all() and np.isfinite(V).all():
-        present = could_meet(d, V, r_plan, max_speed, horizon)
+    if x.shape[0] == 1 and P.shape[1] <= FLOAT_GATE:
+        present = _present_one(x, P, V, r_plan, max_speed, horizon)
+        if present is None:
+            return None
+        busy = np.ones(1, dtype=np.bool_)
     else:
-        # (N, M): neither position nor velocity absent
-        known: BoolArray = np.logical_and(np.isfinite(d).all(axis=-1), np.isfinite(V).all(axis=-1))
-        k2 = known[..., None]
-        present = np.logical_and(known, could_meet(np.where(k2, d, 1e9), np.where(k2, V, 0.0), r_plan, max_speed,
-                                                   horizon))
-    busy = np.asarray(present.any(axis=1), dtype=np.bool_)
-    if not busy.any():
-        return None
+        if np.isfinite(d).all() and np.isfinite(V).all():
+            present = could_meet(d, V, r_plan, max_speed, horizon)
+        else:
+            # (N, M): neither position nor velocity absent
+            known: BoolArray = np.logical_and(np.isfinite(d).all(axis=-1), np.isfinite(V).all(axis=-1))
+            k2 = known[..., None]
+            present = np.logical_and(known, could_meet(np.where(k2, d, 1e9), np.where(k2, V, 0.0), r_plan, max_speed,
+                                                       horizon))
+        busy = np.asarray(present.any(axis=1), dtype=np.bool_)
+        if not busy.any():
+            return None
     if present.all():
         dx, dy = d[:, None, :, 0], d[:, None, :, 1]
         vx, vy = V[:, None, :, 0], V[:, None, :, 1]
@@ -209,6 +164,22 @@ def _near(x: FloatArray, P: FloatArray, V: FloatArray, r_plan: float, max_speed:
         vy = np.where(pr, V[:, None, :, 1], 0.0)
     dd = dx * dx + dy * dy
     return _Near(busy, dx, dy, vx, vy, dd, np.sqrt(dd))
+
+
+def _present_one(x: FloatArray, P: FloatArray, V: FloatArray, r_plan: float, max_speed: float,
+                 horizon: float) -> BoolArray | None:
+    """``_near``'s mask (1, M) for one agent, None if no neighbour is present: known (every
+    coordinate finite) and ``could_meet``, which ``could_meet_one`` answers bit for bit as the
+    array form does, on offsets p_j - x rounded as the array's subtraction rounds them."""
+    hx, hy = x[0].tolist()
+    flags: list[bool] = []
+    for (px, py), (vx, vy) in zip(P[0].tolist(), V[0].tolist()):
+        dx, dy = px - hx, py - hy
+        known = math.isfinite(dx) and math.isfinite(dy) and math.isfinite(vx) and math.isfinite(vy)
+        flags.append(known and could_meet_one(dx, dy, vx, vy, r_plan, max_speed, horizon))
+    if not any(flags):
+        return None
+    return np.array([flags], dtype=np.bool_)
 
 
 def _scores(
@@ -240,9 +211,11 @@ def _scores(
     and sums over a last axis of two: for the one agent of a daemon and a few neighbours
     every array is tiny and the time is numpy's per-call cost, so fewer, plainer calls are
     what make it cheaper. The arithmetic is the same, operation for operation, so the
-    scores are the same bit for bit.
+    scores are the same bit for bit. For the same reason reductions call the ufunc's
+    ``reduce`` itself (``np.minimum.reduce`` is what ``.min`` runs, without the Python layers
+    in between, which cost more than the reduction on arrays this small).
     """
-    wall_ok = np.all(_in_box(sweep, omap.lengths), axis=-1)
+    wall_ok = np.logical_and.reduce(_in_box(sweep, omap.lengths), axis=-1)
     if not omap.empty:
         # Only agents within one step of an edge can reach one.
         close = np.flatnonzero(edge_distance(omap, x) <= max_speed * dt * (1.0 + 1e-6) + slack + 1e-9)
@@ -255,7 +228,7 @@ def _scores(
         return np.where(wall_ok, cost, np.inf)
     # Only rovers that could come within r_plan during the look-ahead (or this tick)
     # change a score (``could_meet`` says why); an agent with none keeps its cost.
-    busy = np.flatnonzero(near.busy[agents])
+    busy = near.busy[agents].nonzero()[0]
     if not busy.size:
         return np.where(wall_ok, cost, np.inf)
     # Where every agent scored is busy (a daemon's one agent among others, most of a
@@ -276,12 +249,12 @@ def _scores(
     ww_safe = np.maximum(ww, _EPS)
     dw = dx * wx + dy * wy
     # Closest approach within the tick, each neighbour keeping its velocity.
-    approach = np.sqrt(_closest_approach_sq(dx, dy, wx, wy, dw, ww_safe, dt).min(axis=-1))  # (b, C)
+    approach = np.sqrt(np.minimum.reduce(_closest_approach_sq(dx, dy, wx, wy, dw, ww_safe, dt), axis=-1))  # (b, C)
     # Whatever a neighbour does within its top speed, it ends the tick within
     # max_speed dt of where it is now: |x + u dt - p_j| - max_speed dt is the worst gap
     # (its minimum over j taken before the root and the subtraction, which keep the order).
     gx, gy = dx - sx, dy - sy
-    worst = np.sqrt((gx * gx + gy * gy).min(axis=-1)) - max_speed * dt
+    worst = np.sqrt(np.minimum.reduce(gx * gx + gy * gy, axis=-1)) - max_speed * dt
     ttc = _time_to_collision(dd, dw, ww, ww_safe, r_plan)
     urgency = np.minimum(np.maximum(1.0 - ttc / cfg.time_horizon, 0.0), 1.0)
     # Already inside the planning radius every candidate "collides" at t = 0; rank
@@ -290,14 +263,14 @@ def _scores(
     closing = -dw / np.maximum(dist, _EPS) / (2.0 * max_speed)
     inner = dist <= r_plan
     urgency = np.where(inner, np.minimum(np.maximum(closing, 0.0), 1.0), urgency)
-    c = cost_b + cfg.avoid_weight * max_speed**2 * (urgency * urgency).sum(axis=-1)
+    c = cost_b + cfg.avoid_weight * max_speed**2 * np.add.reduce(urgency * urgency, axis=-1)
     r = r_safe
     # Closer than r_plan no step keeps worst >= r for sure (a unicycle cannot even
     # back straight off); there a step that does not close in on the neighbour's
     # current position (step . d_j <= 0) is what a team can rely on: if both of two
     # rovers take such steps, |d + s_j - s_i|^2 = |d|^2 + 2 d . (s_j - s_i) + ... >= |d|^2
     # all through the tick, so a pair never closes below where it stands.
-    receding = np.all(~inner | (sx * dx + sy * dy <= 0.0), axis=-1)  # (b, C)
+    receding = np.logical_and.reduce(~inner | (sx * dx + sy * dy <= 0.0), axis=-1)  # (b, C)
     t = np.where(approach >= r, np.where(worst >= r, 0.0, np.where(receding, 1.0, 3.0)),
                  np.where(receding, 2.0, 4.0))
     # Where the neighbours' known velocities already bring them too close: the
@@ -329,12 +302,12 @@ def _choose(score_fn: Callable[[NDArray[np.int64], NDArray[np.int64]], FloatArra
     the preference alone loses about half the time.
     """
     if not alone_first:
-        return np.asarray(np.argmin(score_fn(np.arange(n), np.arange(n_candidates)), axis=1), dtype=np.int64)
+        return np.asarray(score_fn(np.arange(n), np.arange(n_candidates)).argmin(axis=1), dtype=np.int64)
     best = np.zeros(n, dtype=np.int64)
     first = score_fn(np.arange(n), np.arange(1))[:, 0]
     rest = np.flatnonzero(~(first <= 0.0))
     if rest.size:
-        best[rest] = np.argmin(score_fn(rest, np.arange(n_candidates)), axis=1)
+        best[rest] = score_fn(rest, np.arange(n_candidates)).argmin(axis=1)
     return best
 
 
@@ -365,7 +338,7 @@ def keep_right(x: FloatArray, v_pref: FloatArray, neighbour_pos: FloatArray, rad
     if not (dist <= 2.0 * radius).any():
         return v_pref  # nobody near enough to pass: every preference stands
     dist = np.where(np.isfinite(dist), dist, np.inf)
-    j = np.argmin(dist, axis=1)
+    j = dist.argmin(axis=1)
     rows = np.arange(x.shape[0])
     dxj, dyj, rj = dx[rows, j], dy[rows, j], dist[rows, j]
     vx, vy = v_pref[:, 0], v_pref[:, 1]
@@ -397,7 +370,7 @@ def safe_velocity(
     """
     xa = np.asarray(x, dtype=np.float64)[:, :2]
     vp = np.asarray(v_pref, dtype=np.float64)
-    speed = np.linalg.norm(vp, axis=-1, keepdims=True)
+    speed = np.sqrt(np.add.reduce(vp * vp, axis=-1, keepdims=True))  # |v|, as np.linalg.norm makes it
     vp = vp * np.minimum(1.0, max_speed / np.maximum(speed, _EPS))
     P = np.asarray(neighbour_pos, dtype=np.float64)
     vp = keep_right(xa, vp, P, cfg.safety_radius + 2.0 * max_speed * dt)
@@ -419,7 +392,7 @@ def safe_velocity(
     def score(agents: NDArray[np.int64], cands: NDArray[np.int64]) -> FloatArray:
         u = candidates(agents, cands)
         still = cands == C - 1
-        cost = np.sum((u - vp[agents, None, :]) ** 2, axis=-1)
+        cost = np.add.reduce((u - vp[agents, None, :]) ** 2, axis=-1)
         return _scores(omap, xa[agents], u * dt, xa[agents, None, None, :] + u[:, :, None, :] * dt, cost, still,
                        near, agents, dt, max_speed, cfg, 0.0)
 
