@@ -6,7 +6,8 @@ Arrays carry a leading agent axis, so one rover's daemon (N = 1) and the batched
 ``ergodic`` (c_k, team fusion, metric), ``controller`` (the receding-horizon law),
 ``geometry`` (outlines: inside tests, validity, growing), ``planner`` (buildings and other
 rovers, between the controller and the vehicle: ``obstacle_map``, ``detour``,
-``dynamic_window``, ``reachable``), ``step`` (one control tick, the same for
+``encounter`` (two moving discs: will they meet, how close, how soon), ``dynamic_window``,
+``reachable``), ``step`` (one control tick, the same for
 the daemon and every simulator), ``simulate`` (the closed loop in memory).
 """
 
