@@ -59,3 +59,30 @@ def test_a_rover_at_the_east_wall_keeps_its_name_on_a_phone(browser: Browser, tm
             assert len(dark) > 20, f"no name drawn left of the rover at {pos}"
     finally:
         rover.stop()
+
+
+def test_a_team_too_large_for_its_basis_is_told_under_the_metric(browser: Browser, tmp_path: Path, shots: Shots) -> None:
+    """25 rovers can hide a lattice of visits from K = 10: the operator reads what K the team
+    needs under the metric's plot."""
+    rover = Live(tmp_path, id="big-1").start()
+    try:
+        assert rover.http.put("/api/target", headers=AUTH, json={"drawing": {
+            "width": 2, "height": 1, "attract": [1, 0], "repel": [0, 0]}}).status_code == 200
+        wait_for(lambda: rover.rover.control.own_ck() is not None, 10, "own coverage")
+        with app_page(browser, rover) as page:
+            note = page.locator("#basis-note")
+            expect(note).to_be_hidden()
+
+            async def teammates(count: int) -> None:
+                ck, version = rover.rover.control.own_ck(), rover.rover.state.target_version
+                for i in range(count):
+                    rover.rover.peer_update(f"mate-{i}", team=rover.rover.config.team, ck=ck, target_version=version,
+                                            position=(20.0 + 5 * i, 60.0))
+
+            rover.call(teammates(24))
+            wait_for(lambda: rover.status()["team_size"] == 25, 10, "a team of 25")
+            expect(note).to_be_visible(timeout=8000)
+            expect(note).to_contain_text("A team of 25 needs K = 12 on every rover (they use 10)")
+            shots(page, "basis-note", keep=True)
+    finally:
+        rover.stop()

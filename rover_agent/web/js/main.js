@@ -160,6 +160,7 @@ function onSnapshot(doc) {
   setCommand(doc.command);
   const tv = doc.target ? doc.target.version : null;
   plot.add(tv, doc.metric && doc.metric.normalized);
+  setBasisNote(doc.metric, doc.team_size);
   if (tv !== state.targetVersion) {
     state.targetVersion = tv;
     refreshTarget();
@@ -168,6 +169,19 @@ function onSnapshot(doc) {
   $('#rover-count').textContent = `(${swarm.rovers.size})`;
   refreshTeams();
   redrawLive();
+}
+
+// A team larger than the rovers' basis resolves can settle into a lattice of visits the metric
+// does not see (its plot then looks converged while the coverage is patchy): say what K it needs.
+function setBasisNote(metric, teamSize) {
+  const K = metric ? metric.K : null;
+  const need = metric ? metric.K_for_team : null;
+  const note = $('#basis-note');
+  note.hidden = !(K != null && need != null && need > K);
+  if (!note.hidden) {
+    note.textContent = `A team of ${teamSize} needs K = ${need} on every rover (they use ${K}): `
+      + 'finer than that, the metric cannot see how evenly they cover.';
+  }
 }
 
 // The live building list: the map (and the eyes-up vibration, which reads
