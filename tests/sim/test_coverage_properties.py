@@ -70,8 +70,11 @@ def test_the_whole_field_alike_is_covered_right_up_to_the_walls(uniform_runs: di
     """The wall strip of a uniform target must get its share as a drawn fence does. Today it
     does not (600 s: 0.041 and 0.082 of the time for 0.154 of the mass; 1,800 s, 5 rovers:
     0.040). A strip 6 m wide on a 150 m field is below the 17 m half-period the K = 10 law
-    sees, and nothing pulls a rover into it when the drawing does not: this test fails until
-    something does, and then fails again as an unexpected pass, to be made a plain test."""
+    sees, and nothing pulls a rover into it when the drawing does not: the plans turn along
+    the wall some 10 m out (5 rovers, 900 s: a rollout reached a wall in 0.5 % of the ticks,
+    a rover was within 6 m of one 5 % of the time), where every mode's normal derivative
+    fades. This test fails until something pulls them in, and then fails again as an
+    unexpected pass, to be made a plain test."""
     five, many = uniform_runs[5], uniform_runs[25]
     print(f"uniform 4 % strip: {five['strip_time']:.3f} / {many['strip_time']:.3f} of the time for {five['strip_mass']:.3f}")
     assert min(five["strip_time"], many["strip_time"]) >= 0.8 * five["strip_mass"]
