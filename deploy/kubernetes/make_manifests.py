@@ -132,8 +132,9 @@ def mission(team: str, dropout_s: float, fanout: int = 0, swarm_size: int = 5) -
 # The mission every rover of this swarm shares (a rover-agent config file; see
 # examples/rover.toml for every key). Per-pod settings come from the environment.
 team = "{team}"
-# Basis modes per axis, shared by every rover, for a swarm of up to {swarm_size}: fewer modes than
-# that let a large team settle into a lattice of visits the coverage metric cannot see.
+# Basis modes per axis, shared by every rover, for the {swarm_size} rovers this swarm was planned for
+# (10 serves up to 24, 12 up to 35, 14 up to 48, 16 beyond): too few modes let a large team settle
+# into a lattice of visits the coverage metric cannot see.
 K = {modes_for_team(swarm_size)}
 sw_lat = {SW[0]}
 sw_lon = {SW[1]}
@@ -298,8 +299,9 @@ def main() -> int:
     parser.add_argument("--dropout-s", type=float, default=60.0, help="a rover silent this long is lost (default 60)")
     parser.add_argument("--max-rovers", type=int, default=512, help="rally points to lay out (default 512)")
     parser.add_argument("--operator-service", choices=("ClusterIP", "NodePort", "LoadBalancer"), default="ClusterIP")
-    parser.add_argument("--size-for", type=int, metavar="N", help="size CPU requests for a swarm of N (default -n): "
-                        "each rover's cost grows with the peers it hears")
+    parser.add_argument("--size-for", type=int, metavar="N",
+                        help="size CPU requests and the basis K for a swarm of N (default -n): "
+                             "each rover's cost grows with the peers it hears, and a larger team needs more modes")
     parser.add_argument("--gossip-fanout", type=int, default=0, metavar="F",
                         help="send each heartbeat to the near rovers and F more in turn, not to every pod (default 0: all)")
     parser.add_argument("--state-size", default="1Gi", help="each rover's state volume (default 1Gi)")

@@ -334,7 +334,8 @@ class StatusMetric(BaseModel):
     value: float | None = None
     normalized: float | None = None
     K: int | None = Field(None, description="basis modes per axis this rover uses")
-    K_for_team: int | None = Field(None, description="modes per axis the team heard needs (above K: raise K on every rover)")
+    K_for_team: int | None = Field(None, description="the fewest modes per axis the team heard needs "
+                                                     "(above K: raise K on every rover)")
 
 
 class StatusPeer(BaseModel):

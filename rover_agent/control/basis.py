@@ -22,6 +22,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ..vocabulary import MAX_K
+
 FloatArray = NDArray[np.float64]
 
 DEFAULT_K = 10
@@ -36,7 +38,7 @@ _GAUSS_PHASE = 0.1
 _DIRECT_TERMS = 4096
 
 
-def modes_for_team(n_agents: int, *, least: int = DEFAULT_K, most: int = 64) -> int:
+def modes_for_team(n_agents: int, *, least: int = DEFAULT_K, most: int = MAX_K) -> int:
     """Modes per axis K a team of ``n_agents`` needs so that no arrangement of it hides from the metric.
 
     M points per axis at the cell centres (j + 1/2) L / M of a square lattice are invisible to
@@ -46,7 +48,7 @@ def modes_for_team(n_agents: int, *, least: int = DEFAULT_K, most: int = 64) -> 
     with k1, k2 <= K - 1 < 2M at the value of a uniform target, while their visits pile up
     on the lattice. The metric first sees such a lattice at k = 2M; its weight there is small, so
     the team gets one mode more than that, at the least ``least`` (the basis a small team
-    gets, 10 by default) and at the most ``most`` (what a message can carry):
+    gets, 10 by default) and at the most ``most`` (16 by default: what a STATE message carries):
         M = floor(sqrt(N)),   K = clip(2 M + 2, least, most)
     Ten modes serve teams of up to 24 agents; 25 to 35 need 12, 36 to 48 need 14, 49 to 63 need 16.
     """

@@ -14,7 +14,6 @@ from typing import Any
 from ..config import RoverConfig
 from ..control.basis import modes_for_team
 from ..state import ObstacleRecord, RoverState
-from ..vocabulary import MAX_K
 from .control_loop import ControlLoop
 from .loop_stats import percentiles_ms
 from .peers import Peer
@@ -84,10 +83,11 @@ def build_status(parts: StatusParts) -> dict[str, Any]:
             "active": control.steering.phik is not None,
             "adopted_at": target.received_at if target else None,  # wall clock, s
         },
-        # K_for_team above K: the team heard is large enough to hide a lattice of visits from
-        # this basis (``basis.modes_for_team``); every rover needs the larger K.
+        # K_for_team: the fewest modes that see every lattice the team heard could form
+        # (``basis.modes_for_team`` without the default's floor of 10); above K, every rover
+        # needs the larger K.
         "metric": {"value": control.metric_value, "normalized": control.metric_norm,
-                   "K": cfg.K, "K_for_team": modes_for_team(control.team_size, most=MAX_K)},
+                   "K": cfg.K, "K_for_team": modes_for_team(control.team_size, least=2)},
         "command": state.command.kind,
         "command_version": state.command.version,
         "command_origin": state.command.origin or None,

@@ -31,6 +31,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from ..vocabulary import MAX_K
 from .coverage import tv_figures, wall_cells_share, wall_strip_mass, wall_strip_time
 from .engine import run_scenario
 from .scenario import SCENARIO_DIR, Scenario, load_scenario
@@ -120,8 +121,9 @@ def main(args: argparse.Namespace) -> int:
     if args.suite_seeds < 1 or any(a < 1 for a in agents):
         print("rover-agent bench: --suite-seeds and --suite-agents must be >= 1", file=sys.stderr)
         return 2
-    if args.suite_K is not None and not 2 <= args.suite_K <= 64:
-        print(f"rover-agent bench: --suite-K must lie in 2..64, got {args.suite_K}", file=sys.stderr)
+    if args.suite_K is not None and not 2 <= args.suite_K <= MAX_K:
+        print(f"rover-agent bench: --suite-K must lie in 2..{MAX_K} (what a rover's messages carry), got {args.suite_K}",
+              file=sys.stderr)
         return 2
     t0 = time.perf_counter()
     if not args.json:

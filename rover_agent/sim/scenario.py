@@ -142,7 +142,7 @@ class Scenario:
         """Basis modes per axis for a run with ``n_agents``: the scenario's K, or, where it gives
         none, the fewest that no arrangement of the team hides from (``basis.modes_for_team``),
         at most what a rover's messages carry."""
-        return self.K if self.K is not None else modes_for_team(n_agents, most=MAX_K)
+        return self.K if self.K is not None else modes_for_team(n_agents)
 
     def cell_centres(self) -> FloatArray:
         """(H, W, 2) east/north centres of the target raster, row 0 north."""

@@ -63,3 +63,26 @@ def test_swarm_rejects_bad_arguments(tmp_path: Path) -> None:
         proc = subprocess.run([sys.executable, "-m", "rover_agent.cli", "swarm", "--state-root", str(tmp_path), *args],
                               cwd=REPO, capture_output=True, text=True, timeout=30)
         assert proc.returncode == 2 and "rover-agent swarm:" in proc.stderr, args
+
+
+def test_every_rover_gets_the_basis_its_swarm_needs_unless_the_operator_chose_one(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``rover-agent swarm -n N`` starts every rover with the K N rovers need
+    (``basis.modes_for_team``); a K in the config file or the environment is left to the
+    rovers, and ``--K`` wins over both."""
+    from rover_agent.swarm import plan_children, swarm_args
+
+    def started_with(**given: object) -> list[str | None]:
+        argvs = [c.argv for c in plan_children(swarm_args(**given)) if c.name.startswith("rover-")]
+        return [a[a.index("--K") + 1] if "--K" in a else None for a in argvs]
+
+    monkeypatch.delenv("ROVER_AGENT_K", raising=False)
+    assert started_with(n=5) == ["10"] * 5
+    assert started_with(n=30) == ["12"] * 30
+    (tmp_path / "k14.toml").write_text("K = 14\n")
+    (tmp_path / "team.toml").write_text('team = "red"\n')
+    assert started_with(n=30, config=tmp_path / "k14.toml") == [None] * 30
+    assert started_with(n=30, config=tmp_path / "team.toml") == ["12"] * 30
+    assert started_with(n=30, config=tmp_path / "k14.toml", K=16) == ["16"] * 30
+    monkeypatch.setenv("ROVER_AGENT_K", "14")
+    assert started_with(n=30) == [None] * 30
