@@ -94,7 +94,7 @@ def plan_children(args: argparse.Namespace) -> list[Child]:
         if modes is not None:
             argv += ["--K", str(modes)]
         if args.token:
-            argv += ["--token", args.token]
+            argv.append(f"--token={args.token}")  # one word: a token may begin with "-"
         if args.config:
             argv += ["--config", str(args.config)]
         if args.driver == "mavsdk":

@@ -342,7 +342,7 @@ class LoadProcesses:
                         str(rate / processes), "--clients", str(share_ws), "--duration", str(duration),
                         "--connections", str(max(1, connections // processes)), "--wait", "--nice", str(nice)]
                 if token:
-                    argv += ["--token", token]
+                    argv.append(f"--token={token}")  # one word: a token may begin with "-"
                 self.procs.append(subprocess.Popen(argv, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                                    stderr=subprocess.PIPE, start_new_session=True))
             for p in self.procs:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import random
 import signal
@@ -86,3 +87,20 @@ def test_every_rover_gets_the_basis_its_swarm_needs_unless_the_operator_chose_on
     assert started_with(n=30, config=tmp_path / "k14.toml", K=16) == ["16"] * 30
     monkeypatch.setenv("ROVER_AGENT_K", "14")
     assert started_with(n=30) == [None] * 30
+
+
+def test_a_token_that_begins_with_a_dash_reaches_every_rover(tmp_path: Path) -> None:
+    """``scripts/start`` draws a random URL-safe token, and one in 64 begins with "-": the
+    launcher and every rover must read it as the token, not as an option."""
+    from rover_agent.swarm import plan_children, swarm_args
+    from tests.conftest import run_cli
+
+    token = "-dash-first-token"
+    rover = next(c for c in plan_children(swarm_args(n=1, token=token, state_root=tmp_path)) if c.name == "rover-1")
+    assert f"--token={token}" in rover.argv
+    args = rover.argv[rover.argv.index("run"):]
+    done = run_cli(*args, "--print-config")
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout)["token"] not in (None, "")  # set (printed redacted)
+    start = (REPO / "scripts" / "start").read_text()
+    assert '--token="$token"' in start
