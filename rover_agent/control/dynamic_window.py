@@ -18,7 +18,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .encounter import _closest_approach_sq, _time_to_collision, could_meet, could_meet_one
+from .encounter import closest_approach_sq_parts, could_meet, could_meet_one, time_to_collision_parts
 from .obstacle_map import _EPS, ObstacleMap, PlannerConfig, _in_box, edge_distance, inside, segments_blocked
 
 FloatArray = NDArray[np.float64]
@@ -249,13 +249,13 @@ def _scores(
     ww_safe = np.maximum(ww, _EPS)
     dw = dx * wx + dy * wy
     # Closest approach within the tick, each neighbour keeping its velocity.
-    approach = np.sqrt(np.minimum.reduce(_closest_approach_sq(dx, dy, wx, wy, dw, ww_safe, dt), axis=-1))  # (b, C)
+    approach = np.sqrt(np.minimum.reduce(closest_approach_sq_parts(dx, dy, wx, wy, dw, ww_safe, dt), axis=-1))  # (b, C)
     # Whatever a neighbour does within its top speed, it ends the tick within
     # max_speed dt of where it is now: |x + u dt - p_j| - max_speed dt is the worst gap
     # (its minimum over j taken before the root and the subtraction, which keep the order).
     gx, gy = dx - sx, dy - sy
     worst = np.sqrt(np.minimum.reduce(gx * gx + gy * gy, axis=-1)) - max_speed * dt
-    ttc = _time_to_collision(dd, dw, ww, ww_safe, r_plan)
+    ttc = time_to_collision_parts(dd, dw, ww, ww_safe, r_plan)
     urgency = np.minimum(np.maximum(1.0 - ttc / cfg.time_horizon, 0.0), 1.0)
     # Already inside the planning radius every candidate "collides" at t = 0; rank
     # them by closing speed instead, so moving apart costs nothing and the two

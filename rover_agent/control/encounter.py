@@ -82,7 +82,7 @@ def closest_approach(rel_pos: FloatArray, rel_vel: FloatArray, dt: float) -> Flo
     """
     dx, dy, wx, wy = rel_pos[..., 0], rel_pos[..., 1], rel_vel[..., 0], rel_vel[..., 1]
     ww = wx * wx + wy * wy
-    return np.sqrt(_closest_approach_sq(dx, dy, wx, wy, dx * wx + dy * wy, np.maximum(ww, _EPS), dt))
+    return np.sqrt(closest_approach_sq_parts(dx, dy, wx, wy, dx * wx + dy * wy, np.maximum(ww, _EPS), dt))
 
 
 def time_to_collision(rel_pos: FloatArray, rel_vel: FloatArray, radius: float) -> FloatArray:
@@ -92,16 +92,16 @@ def time_to_collision(rel_pos: FloatArray, rel_vel: FloatArray, radius: float) -
     """
     dx, dy, wx, wy = rel_pos[..., 0], rel_pos[..., 1], rel_vel[..., 0], rel_vel[..., 1]
     ww = wx * wx + wy * wy
-    return _time_to_collision(dx * dx + dy * dy, dx * wx + dy * wy, ww, np.maximum(ww, _EPS), radius)
+    return time_to_collision_parts(dx * dx + dy * dy, dx * wx + dy * wy, ww, np.maximum(ww, _EPS), radius)
 
 
-# The two above on x and y components with the dot products given (and |w|^2 clamped away
-# from 0, ``ww_safe``, which both divide by): the dynamic window calls these directly, as it
-# has them already (it needs them for other terms too), and on a daemon's few neighbours each
-# numpy call saved is time saved. The closest approach comes squared: the window wants its minimum over the
-# neighbours, and the square root of the minimum is the minimum of the square roots, bit for
-# bit (a correctly rounded square root never reverses an order), at one root per candidate.
-def _closest_approach_sq(dx: FloatArray, dy: FloatArray, wx: FloatArray, wy: FloatArray, dw: FloatArray,
+# The two above on x and y components, with the dot products given and |w|^2 clamped away
+# from 0 (``ww_safe``, which both divide by). The dynamic window calls these directly: it has
+# those terms already, and on a daemon's few neighbours each numpy call saved is time saved.
+# The closest approach comes squared: the window wants its minimum over the neighbours, and
+# the square root of the minimum is the minimum of the square roots, bit for bit (a correctly
+# rounded square root never reverses an order), at one root per candidate.
+def closest_approach_sq_parts(dx: FloatArray, dy: FloatArray, wx: FloatArray, wy: FloatArray, dw: FloatArray,
                          ww_safe: FloatArray, dt: float) -> FloatArray:
     t = np.minimum(np.maximum(-dw / ww_safe, 0.0), dt)
     ex, ey = dx + wx * t, dy + wy * t
@@ -109,7 +109,7 @@ def _closest_approach_sq(dx: FloatArray, dy: FloatArray, wx: FloatArray, wy: Flo
     return sq
 
 
-def _time_to_collision(dd: FloatArray, dw: FloatArray, ww: FloatArray, ww_safe: FloatArray, radius: float) -> FloatArray:
+def time_to_collision_parts(dd: FloatArray, dw: FloatArray, ww: FloatArray, ww_safe: FloatArray, radius: float) -> FloatArray:
     c = dd - radius**2
     disc = dw * dw - ww * c
     approaching = (dw < 0) & (disc > 0) & (ww > _EPS)
