@@ -26,14 +26,14 @@ import argparse
 import math
 import secrets
 import sys
+from pathlib import Path
 from typing import Any
 
 import yaml
 
-# The default field of rover_agent.config (SW and NE corners), kept here so the manifests
-# can be rendered without the package installed.
-SW = (40.0800, -88.2200)
-NE = (40.0810807, -88.2176551)
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from swarm_defaults import NE, SW, modes_for_team  # deploy/swarm_defaults.py, a plain file beside this folder
+
 FIELD_M = (200.0, 120.0)  # its size east x north, metres
 
 NAME = "rover"
@@ -60,12 +60,6 @@ ROVER_BASE_MILLICORES = {"sidecar": 55.0, "embedded": 40.0}
 ROVER_PER_PEER_MILLICORES = 0.35
 ROVER_MEMORY = {"requests": "128Mi", "limits": "256Mi"}
 VEHICLE = {"requests": {"cpu": "15m", "memory": "64Mi"}, "limits": {"cpu": "200m", "memory": "128Mi"}}
-
-
-def modes_for_team(swarm_size: int) -> int:
-    """Basis modes per axis for a swarm of ``swarm_size``: ``rover_agent.control.basis.modes_for_team``
-    (clipped to 10..16, the most a message carries), which a test holds this copy to."""
-    return min(max(2 * math.isqrt(max(1, swarm_size)) + 2, 10), 16)
 
 
 def rover_resources(vehicle: str, swarm_size: int) -> dict[str, Any]:

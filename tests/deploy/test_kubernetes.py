@@ -123,13 +123,17 @@ def test_the_pieces_fit_together() -> None:
     assert modes("-n", "500") == modes_for_team(500, most=MAX_K) == MAX_K
 
 
-def test_the_manifests_copy_of_the_basis_rule_is_the_packages() -> None:
-    """The renderer runs without the package; its copy of the rule must not drift from it."""
-    spec = importlib.util.spec_from_file_location("make_manifests", REPO / "deploy" / "kubernetes" / "make_manifests.py")
+def test_the_renderers_defaults_are_the_packages() -> None:
+    """The renderers run without the package; the values they take from deploy/swarm_defaults.py
+    (the default field and the basis rule) must not drift from the package's."""
+    spec = importlib.util.spec_from_file_location("swarm_defaults", REPO / "deploy" / "swarm_defaults.py")
     assert spec is not None and spec.loader is not None
-    mm = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mm)
-    assert [mm.modes_for_team(n) for n in range(1, 1001)] == [modes_for_team(n, most=MAX_K) for n in range(1, 1001)]
+    sd = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(sd)
+    assert [sd.modes_for_team(n) for n in range(1, 1001)] == [modes_for_team(n, most=MAX_K) for n in range(1, 1001)]
+    assert sd.MOST_MODES == MAX_K
+    default = RoverConfig(swarm_key="ab" * 32)
+    assert (sd.SW, sd.NE) == ((default.sw_lat, default.sw_lon), (default.ne_lat, default.ne_lon))
 
 
 @pytest.fixture
