@@ -32,7 +32,6 @@ services:
       ROVER_AGENT_MAVLINK_URL: udpin://0.0.0.0:14540
       ROVER_AGENT_HOME_LAT: "40.0801081"
       ROVER_AGENT_HOME_LON: "-88.2196092"
-      ROVER_AGENT_K: "10"
     volumes:
       - rover-1-state:/var/lib/rover-agent
     ports: ["8000:8000"]
@@ -53,7 +52,6 @@ services:
       ROVER_AGENT_MAVLINK_URL: udpin://0.0.0.0:14540
       ROVER_AGENT_HOME_LAT: "40.0801081"
       ROVER_AGENT_HOME_LON: "-88.2192184"
-      ROVER_AGENT_K: "10"
     volumes:
       - rover-2-state:/var/lib/rover-agent
     depends_on: [vehicle-2]
@@ -73,7 +71,6 @@ services:
       ROVER_AGENT_MAVLINK_URL: udpin://0.0.0.0:14540
       ROVER_AGENT_HOME_LAT: "40.0801081"
       ROVER_AGENT_HOME_LON: "-88.2188276"
-      ROVER_AGENT_K: "10"
     volumes:
       - rover-3-state:/var/lib/rover-agent
     depends_on: [vehicle-3]
@@ -93,7 +90,6 @@ services:
       ROVER_AGENT_MAVLINK_URL: udpin://0.0.0.0:14540
       ROVER_AGENT_HOME_LAT: "40.0801081"
       ROVER_AGENT_HOME_LON: "-88.2184367"
-      ROVER_AGENT_K: "10"
     volumes:
       - rover-4-state:/var/lib/rover-agent
     depends_on: [vehicle-4]
@@ -113,7 +109,6 @@ services:
       ROVER_AGENT_MAVLINK_URL: udpin://0.0.0.0:14540
       ROVER_AGENT_HOME_LAT: "40.0801081"
       ROVER_AGENT_HOME_LON: "-88.2180459"
-      ROVER_AGENT_K: "10"
     volumes:
       - rover-5-state:/var/lib/rover-agent
     depends_on: [vehicle-5]

@@ -7,7 +7,6 @@ on UDP 14540; ``vehicle-i`` runs ``rover-agent vehicle-sim`` sending to ``rover-
 Vehicle i is MAVLink system i and also streams to UDP 14550 on the Docker host, where
 QGroundControl listens, so a QGroundControl on the host shows every vehicle.
 Homes (start and rally points) are spread along the south edge of the default field.
-Every rover gets the basis the swarm's size needs (``ROVER_AGENT_K``), so all of them share it.
 """
 
 from __future__ import annotations
@@ -17,7 +16,7 @@ import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "deploy"))
-from swarm_defaults import NE, SW, modes_for_team  # deploy/swarm_defaults.py, a plain file of the repo
+from swarm_defaults import NE, SW  # deploy/swarm_defaults.py, a plain file of the repo
 
 HEADER = """\
 # A swarm of {n} rovers, each paired with its own MAVLink vehicle simulator, on one bridge
@@ -54,7 +53,6 @@ ROVER = """\
       ROVER_AGENT_MAVLINK_URL: udpin://0.0.0.0:14540
       ROVER_AGENT_HOME_LAT: "{lat:.7f}"
       ROVER_AGENT_HOME_LON: "{lon:.7f}"
-      ROVER_AGENT_K: "{K}"
     volumes:
       - rover-{i}-state:/var/lib/rover-agent
 {ports}    depends_on: [vehicle-{i}]
@@ -70,14 +68,13 @@ ROVER = """\
 
 def compose(n: int) -> str:
     out = [HEADER.format(n=n)]
-    K = modes_for_team(n)
     for i in range(1, n + 1):
         frac = i / (n + 1)
         lat = SW[0] + 0.1 * (NE[0] - SW[0])
         lon = SW[1] + frac * (NE[1] - SW[1])
         build = "    build:\n      context: ..\n      dockerfile: docker/Dockerfile\n" if i == 1 else ""
         ports = '    ports: ["8000:8000"]\n' if i == 1 else ""
-        out.append(ROVER.format(i=i, lat=lat, lon=lon, K=K, build=build, ports=ports))
+        out.append(ROVER.format(i=i, lat=lat, lon=lon, build=build, ports=ports))
     out.append("networks:\n  swarm:\n    driver: bridge\n\nvolumes:\n")
     out.extend(f"  rover-{i}-state:\n" for i in range(1, n + 1))
     return "".join(out)

@@ -39,7 +39,7 @@ from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, Settings
 from . import maps
 from .comms import fanout as gossip_fanout
 from .comms.settings import DEFAULT_GROUP, DEFAULT_JITTER, DEFAULT_PORT, DEFAULT_RECEIVE_INTERVAL_S
-from .control import Field, PlannerConfig, geometry
+from .control import ROVER_K, Field, PlannerConfig, geometry
 from .vocabulary import MAX_K as MAX_GOSSIP_K
 from .vocabulary import MAX_OBSTACLE_VERTICES, MAX_OBSTACLES, OBSTACLE_ID
 from .vocabulary import NAME as _NAME
@@ -128,7 +128,7 @@ class RoverConfig(BaseSettings):
 
     # Control.
     control_rate_hz: float = PydanticField(10.0, gt=0, le=200)
-    K: int = PydanticField(10, ge=2, le=64)
+    K: int = PydanticField(ROVER_K, ge=2, le=64)
     horizon: int = PydanticField(15, ge=1, le=1000)
     max_speed: float = PydanticField(2.0, gt=0, le=20)
     dropout_s: float = PydanticField(60.0, gt=0)

@@ -16,7 +16,8 @@ FIELD_HELP: dict[str, str] = {
     "home_lat": "home/rally point latitude (default: field centre)",
     "home_lon": "home/rally point longitude (default: field centre)",
     "control_rate_hz": "control loop rate (Hz)",
-    "K": "basis modes per axis, the same on every rover (10 serves up to 24 rovers, 12 up to 35, 14 up to 48, 16 beyond)",
+    "K": ("basis modes per axis, the same on every rover (16, the most a STATE carries, serves up to 63 rovers; "
+          "fewer, 10 as in the paper, save traffic and blur the drawing)"),
     "horizon": "controller look-ahead in rollout steps of 1 s (replanned every tick)",
     "max_speed": "top ground speed (m/s)",
     "dropout_s": "a peer silent this long drops out of the team's coverage",

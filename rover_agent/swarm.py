@@ -26,9 +26,7 @@ from pathlib import Path
 from typing import Any
 
 from .comms.settings import DEFAULT_GROUP
-from .config import ENV_PREFIX, ConfigError, RoverConfig
-from .config_file import read_config_file
-from .control.basis import modes_for_team
+from .config import RoverConfig
 from .vocabulary import MAX_K
 
 MAVLINK_BASE_PORT = 14540
@@ -49,27 +47,12 @@ def rover_homes(config: RoverConfig, n: int) -> list[tuple[float, float]]:
     return [(float(lat), float(lon)) for lat, lon in config.field.to_geodetic(pts)]
 
 
-def _swarm_modes(args: argparse.Namespace) -> int | None:
-    """The K every rover is started with: ``--K``, else what N rovers need unless the config
-    file or the environment chooses K (None: the rovers read it from there)."""
-    if args.K is not None:
-        return int(args.K)
-    chosen = any(name.upper() == f"{ENV_PREFIX}K" for name in os.environ)
-    if args.config is not None and not chosen:
-        try:
-            chosen = "K" in read_config_file(args.config)
-        except ConfigError:
-            chosen = True  # the rovers refuse the file themselves, naming the problem
-    return None if chosen else modes_for_team(args.n)
-
-
 def plan_children(args: argparse.Namespace) -> list[Child]:
     """The command lines of every process in the swarm, vehicles first."""
     base_config = RoverConfig()
     key = args.swarm_key or secrets.token_hex(32)
     root: Path = args.state_root
     homes = rover_homes(base_config, args.n)
-    modes = _swarm_modes(args)
     exe = [sys.executable, "-m", "rover_agent.cli"]
     vehicles: list[Child] = []
     rovers: list[Child] = []
@@ -91,8 +74,8 @@ def plan_children(args: argparse.Namespace) -> list[Child]:
             "--home-lon", repr(lon),
             "--driver", args.driver,
         ]
-        if modes is not None:
-            argv += ["--K", str(modes)]
+        if args.K is not None:
+            argv += ["--K", str(args.K)]
         if args.token:
             argv.append(f"--token={args.token}")  # one word: a token may begin with "-"
         if args.config:
@@ -128,8 +111,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--token", default=None, help="operator API token for every rover")
     parser.add_argument("--config", type=Path, default=None, help="a config file every rover reads first")
     parser.add_argument("--K", type=int, default=None, choices=range(2, MAX_K + 1), metavar="K",
-                        help="basis modes per axis of every rover (default: the config file's or ROVER_AGENT_K, "
-                             "else what N rovers need, control.basis.modes_for_team: 10 up to 24 rovers)")
+                        help="basis modes per axis of every rover, over the config file's and ROVER_AGENT_K "
+                             "(default: theirs, else the rovers' own, 16)")
     parser.add_argument("--state-root", type=Path, default=Path("out/swarm"),
                         help="state directories go below this (default out/swarm)")
 

@@ -32,7 +32,7 @@ from typing import Any
 import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from swarm_defaults import NE, SW, modes_for_team  # deploy/swarm_defaults.py, a plain file beside this folder
+from swarm_defaults import NE, SW  # deploy/swarm_defaults.py, a plain file beside this folder
 
 FIELD_M = (200.0, 120.0)  # its size east x north, metres
 
@@ -121,15 +121,11 @@ gossip_fanout = {fanout}
 """
 
 
-def mission(team: str, dropout_s: float, fanout: int = 0, swarm_size: int = 5) -> str:
+def mission(team: str, dropout_s: float, fanout: int = 0) -> str:
     return f"""\
 # The mission every rover of this swarm shares (a rover-agent config file; see
 # examples/rover.toml for every key). Per-pod settings come from the environment.
 team = "{team}"
-# Basis modes per axis, shared by every rover, for the {swarm_size} rovers this swarm was planned for
-# (10 serves up to 24, 12 up to 35, 14 up to 48, 16 beyond): too few modes let a large team settle
-# into a lattice of visits the coverage metric cannot see.
-K = {modes_for_team(swarm_size)}
 sw_lat = {SW[0]}
 sw_lon = {SW[1]}
 ne_lat = {NE[0]}
@@ -227,7 +223,7 @@ def manifests(n: int, *, vehicle: str = "sidecar", image: str = "rover-agent:lat
         docs.append({"apiVersion": "v1", "kind": "Secret", "metadata": meta(SWARM), "type": "Opaque",
                      "stringData": {"swarm-key": secret[0], "token": secret[1]}})
     docs.append({"apiVersion": "v1", "kind": "ConfigMap", "metadata": meta(SWARM),
-                 "data": {"rover.toml": mission(team, dropout_s, fanout, swarm_size or n), "homes": homes(max_rovers),
+                 "data": {"rover.toml": mission(team, dropout_s, fanout), "homes": homes(max_rovers),
                           "start.sh": START_SH}})
     docs.append({"apiVersion": "v1", "kind": "Service", "metadata": meta(PEERS), "spec": {
         # Headless: the name resolves to every pod, ready or not. A rover whose vehicle link is
@@ -294,8 +290,7 @@ def main() -> int:
     parser.add_argument("--max-rovers", type=int, default=512, help="rally points to lay out (default 512)")
     parser.add_argument("--operator-service", choices=("ClusterIP", "NodePort", "LoadBalancer"), default="ClusterIP")
     parser.add_argument("--size-for", type=int, metavar="N",
-                        help="size CPU requests and the basis K for a swarm of N (default -n): "
-                             "each rover's cost grows with the peers it hears, and a larger team needs more modes")
+                        help="size CPU requests for a swarm of N (default -n): each rover's cost grows with the peers it hears")
     parser.add_argument("--gossip-fanout", type=int, default=0, metavar="F",
                         help="send each heartbeat to the near rovers and F more in turn, not to every pod (default 0: all)")
     parser.add_argument("--state-size", default="1Gi", help="each rover's state volume (default 1Gi)")

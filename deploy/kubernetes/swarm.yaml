@@ -17,10 +17,6 @@ data:
     # The mission every rover of this swarm shares (a rover-agent config file; see
     # examples/rover.toml for every key). Per-pod settings come from the environment.
     team = "alpha"
-    # Basis modes per axis, shared by every rover, for the 5 rovers this swarm was planned for
-    # (10 serves up to 24, 12 up to 35, 14 up to 48, 16 beyond): too few modes let a large team settle
-    # into a lattice of visits the coverage metric cannot see.
-    K = 10
     sw_lat = 40.08
     sw_lon = -88.22
     ne_lat = 40.0810807

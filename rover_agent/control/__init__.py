@@ -11,7 +11,7 @@ rovers, between the controller and the vehicle: ``obstacle_map``, ``detour``,
 the daemon and every simulator), ``simulate`` (the closed loop in memory).
 """
 
-from .basis import DEFAULT_K, Basis
+from .basis import DEFAULT_K, ROVER_K, Basis
 from .controller import ControllerConfig, ErgodicController, integrate
 from .detour import no_detour
 from .ergodic import (
@@ -56,6 +56,7 @@ from .targets import (
 
 __all__ = [
     "DEFAULT_K",
+    "ROVER_K",
     "Avoidance",
     "Basis",
     "ControllerConfig",

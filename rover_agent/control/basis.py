@@ -26,7 +26,19 @@ from ..vocabulary import MAX_K
 
 FloatArray = NDArray[np.float64]
 
-DEFAULT_K = 10
+DEFAULT_K = 10  # a bare Basis: the paper's choice, kept by its scenarios and the bench's cases
+ROVER_K = MAX_K
+"""Modes per axis a rover (and a scenario that names none) uses: the finest basis a STATE carries.
+
+The coverage suite (``rover-agent bench --coverage-suite``, TV 8x8 of visits against the
+drawing, 1,800 s, median of three starts) measured 16 modes against 10: five rovers' TV fell
+on every shape, by a third to a half (a drawn L 0.040 -> 0.022, a tablet grid 0.110 -> 0.048,
+the whole field 0.056 -> 0.028), 25 rovers' on six of seven against the 12 their lattice
+needs, and a lone rover's on five of seven (two rose by 0.012). A half-period L/16 of a 150 m
+field (9 m) is what a drawing's detail and a 4 % wall strip need; L/10 (15 m) blurs both.
+At 16 modes ``modes_for_team`` is met up to 63 rovers. A lower K saves traffic (a STATE of
+556 bytes at 10, 1,180 at 16) and the batched simulator's time, never a rover's tick.
+"""
 _SIGNS = np.array([1.0, -1.0])[:, None, None]
 # Three-point Gauss-Legendre rule on [0, 1], and the phase change up to which it stands in
 # for the closed-form segment integral (``Basis.segment_integrals``).
@@ -38,8 +50,8 @@ _GAUSS_PHASE = 0.1
 _DIRECT_TERMS = 4096
 
 
-def modes_for_team(n_agents: int, *, least: int = DEFAULT_K, most: int = MAX_K) -> int:
-    """Modes per axis K a team of ``n_agents`` needs so that no arrangement of it hides from the metric.
+def modes_for_team(n_agents: int, *, least: int = 2, most: int = MAX_K) -> int:
+    """The fewest modes per axis K a team of ``n_agents`` needs so that no arrangement of it hides from the metric.
 
     M points per axis at the cell centres (j + 1/2) L / M of a square lattice are invisible to
     the modes k = 1 .. 2M - 1 of that axis, for their cosines sum to zero there:
@@ -47,10 +59,12 @@ def modes_for_team(n_agents: int, *, least: int = DEFAULT_K, most: int = MAX_K) 
     so M^2 <= N agents each circling its own lattice point leave every c_k but k = (0, 0)
     with k1, k2 <= K - 1 < 2M at the value of a uniform target, while their visits pile up
     on the lattice. The metric first sees such a lattice at k = 2M; its weight there is small, so
-    the team gets one mode more than that, at the least ``least`` (the basis a small team
-    gets, 10 by default) and at the most ``most`` (16 by default: what a STATE message carries):
+    the team needs one mode more than that, at the least ``least`` and at the most ``most`` (16
+    by default: what a STATE message carries):
         M = floor(sqrt(N)),   K = clip(2 M + 2, least, most)
-    Ten modes serve teams of up to 24 agents; 25 to 35 need 12, 36 to 48 need 14, 49 to 63 need 16.
+    Ten modes serve teams of up to 24 agents; 25 to 35 need 12, 36 to 48 need 14, 49 to 63 need
+    16. Rovers use ``ROVER_K`` = 16, which meets this up to 63; a rover run with fewer says so
+    in its status when the team it hears needs more.
     """
     if n_agents < 1:
         raise ValueError(f"a team has at least one agent, got {n_agents}")

@@ -84,10 +84,9 @@ def build_status(parts: StatusParts) -> dict[str, Any]:
             "adopted_at": target.received_at if target else None,  # wall clock, s
         },
         # K_for_team: the fewest modes that see every lattice the team heard could form
-        # (``basis.modes_for_team`` without the default's floor of 10); above K, every rover
-        # needs the larger K.
+        # (``basis.modes_for_team``); above K, every rover needs the larger K.
         "metric": {"value": control.metric_value, "normalized": control.metric_norm,
-                   "K": cfg.K, "K_for_team": modes_for_team(control.team_size, least=2)},
+                   "K": cfg.K, "K_for_team": modes_for_team(control.team_size)},
         "command": state.command.kind,
         "command_version": state.command.version,
         "command_origin": state.command.origin or None,

@@ -75,7 +75,7 @@ def run_suite(
         scn = suite_scenario(shape)
         for n in agents:
             runs = [measure_run(scn, n, scn.seed + 1000 * i, duration_s, K) for i in range(seeds)]
-            row: dict[str, object] = {"shape": shape, "agents": n, "seeds": seeds, "K": K or scn.modes(n)}
+            row: dict[str, object] = {"shape": shape, "agents": n, "seeds": seeds, "K": K or scn.K}
             for key in runs[0]:
                 row[key] = float(np.median([r[key] for r in runs]))
             row["tv_8x8_each"] = [round(r["8x8"], 4) for r in runs]

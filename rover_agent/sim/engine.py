@@ -236,7 +236,7 @@ def run_scenario(
     _keep_freed_memory()
     duration = scn.duration_s if duration_s is None else duration_s
     rng = np.random.default_rng(scn.seed)
-    basis = Basis(scn.field_m, K=scn.modes(n_agents))
+    basis = Basis(scn.field_m, K=scn.K)
     cfg = ControllerConfig(
         dt=scn.dt, horizon=scn.horizon, horizon_dt=scn.horizon_dt, max_speed=scn.max_speed, dynamics=scn.dynamics
     )

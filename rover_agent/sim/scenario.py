@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .. import gridfile
-from ..control.basis import modes_for_team
+from ..control.basis import ROVER_K
 from ..control.geometry import inside_polygon, signed_area2
 from ..vocabulary import MAX_K
 
@@ -118,7 +118,7 @@ class Scenario:
     dd_blockers: int
     horizon: int
     horizon_dt: float
-    K: int | None  # basis modes per axis; None: as many as the team needs (``modes``)
+    K: int  # basis modes per axis: control.K, else what rovers use (``basis.ROVER_K``)
     gossip_rate_hz: float
     gossip_delay_s: float
     gossip_loss: float
@@ -137,12 +137,6 @@ class Scenario:
     planner: bool = False  # run the local planner (always on when obstacles exist)
     safety_radius_m: float = 1.0  # rover centres keep at least this apart
     clearance_m: float = 1.0  # how far out from a building's corners paths turn
-
-    def modes(self, n_agents: int) -> int:
-        """Basis modes per axis for a run with ``n_agents``: the scenario's K, or, where it gives
-        none, the fewest that no arrangement of the team hides from (``basis.modes_for_team``),
-        at most what a rover's messages carry."""
-        return self.K if self.K is not None else modes_for_team(n_agents)
 
     def cell_centres(self) -> FloatArray:
         """(H, W, 2) east/north centres of the target raster, row 0 north."""
@@ -190,10 +184,10 @@ def _positive(value: float, where: str, allow_zero: bool = False) -> float:
     return value
 
 
-def _modes(ctl: dict[str, Any]) -> int | None:
-    """control.K: modes per axis in 2..MAX_K, or absent (None: as many as the team needs)."""
-    K: int | None = _get(ctl, "K", int, "control", None)
-    if K is not None and not 2 <= K <= MAX_K:
+def _modes(ctl: dict[str, Any]) -> int:
+    """control.K: modes per axis in 2..MAX_K; absent, what rovers use (``basis.ROVER_K``)."""
+    K: int = _get(ctl, "K", int, "control", ROVER_K)
+    if not 2 <= K <= MAX_K:
         raise ScenarioError(f"control.K: must lie in 2..{MAX_K} (what a rover's messages carry), got {K}")
     return K
 

@@ -62,9 +62,10 @@ def test_a_rover_at_the_east_wall_keeps_its_name_on_a_phone(browser: Browser, tm
 
 
 def test_a_team_too_large_for_its_basis_is_told_under_the_metric(browser: Browser, tmp_path: Path, shots: Shots) -> None:
-    """25 rovers can hide a lattice of visits from K = 10: the operator reads what K the team
-    needs under the metric's plot."""
-    rover = Live(tmp_path, id="big-1").start()
+    """A mission may set fewer modes than the rovers' 16 to save traffic; 25 rovers can hide a
+    lattice of visits from K = 10, and the operator reads what K the team needs under the
+    metric's plot."""
+    rover = Live(tmp_path, id="big-1", K=10).start()
     try:
         assert rover.http.put("/api/target", headers=AUTH, json={"drawing": {
             "width": 2, "height": 1, "attract": [1, 0], "repel": [0, 0]}}).status_code == 200

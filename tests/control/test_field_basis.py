@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from rover_agent.control import Basis, Field
-from rover_agent.control.basis import modes_for_team
+from rover_agent.control.basis import ROVER_K, modes_for_team
 
 GL_NODES, GL_WEIGHTS = np.polynomial.legendre.leggauss(64)
 
@@ -186,12 +186,14 @@ def test_a_lattice_of_m_by_m_points_hides_from_every_mode_below_2m(M: int) -> No
 
 
 def test_modes_for_team_sees_every_lattice_the_team_can_form() -> None:
-    assert [modes_for_team(n) for n in (1, 5, 24, 25, 35, 36, 48, 49)] == [10, 10, 10, 12, 12, 14, 14, 16]
+    assert [modes_for_team(n) for n in (1, 5, 24, 25, 35, 36, 48, 49)] == [4, 6, 10, 12, 12, 14, 14, 16]
+    assert modes_for_team(5, least=10) == 10
     assert modes_for_team(1000) == 16 and modes_for_team(1000, most=64) == 64  # 16: what a STATE carries
+    assert all(modes_for_team(n) <= ROVER_K for n in range(1, 64))  # the rovers' basis serves 63
     for n in range(1, 200):
         # n agents make at most M = floor(sqrt(n)) points a side; the first mode to see them is
         # 2M, and the basis reaches one beyond it (K - 1 = 2M + 1).
-        assert modes_for_team(n, least=2, most=64) - 1 == 2 * math.isqrt(n) + 1
+        assert modes_for_team(n, most=64) - 1 == 2 * math.isqrt(n) + 1
     with pytest.raises(ValueError, match="at least one agent"):
         modes_for_team(0)
     with pytest.raises(ValueError, match="least"):

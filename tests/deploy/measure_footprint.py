@@ -49,7 +49,7 @@ from pathlib import Path
 from typing import Any
 
 from rover_agent.bench.swarm import cpu_s, read_status, wait_formed
-from rover_agent.control.basis import modes_for_team
+from rover_agent.control.basis import ROVER_K
 from rover_agent.swarm import Child, plan_children, stop_children, swarm_args
 from rover_agent.vocabulary import MAX_K
 
@@ -191,7 +191,7 @@ def measure(n: int, minutes: float, *, ws: bool, driver: str, env: dict[str, str
             return round(statistics.median(vs), 1) if vs else None
 
         result: dict[str, Any] = {
-            "rovers": n, "K": int(args.K or modes_for_team(n)), "driver": driver, "ws_client_per_rover": ws, "env": env,
+            "rovers": n, "K": int(args.K or ROVER_K), "driver": driver, "ws_client_per_rover": ws, "env": env,
             "disc_cells": list(disc),
             "minutes": round(wall / 60, 2),
             "formed_s": round(formed_s, 1),
@@ -232,7 +232,7 @@ def main() -> None:
     ap.add_argument("--disc-cells", type=float, nargs=2, default=(3.0, 6.0), metavar=("MIN", "MAX"),
                     help="radius range of the target discs, in cells of a 40 x 24 drawing (default 3 6: 15-30 m "
                          "on the default 200 m x 120 m field, a crowded swarm; 10 12 spreads it over a third of the field)")
-    ap.add_argument("--K", type=int, default=None, choices=range(2, MAX_K + 1), metavar="K", help="basis modes per axis of every rover (default: what N rovers need)")
+    ap.add_argument("--K", type=int, default=None, choices=range(2, MAX_K + 1), metavar="K", help="basis modes per axis of every rover (default: the rovers' own, 16)")
     ap.add_argument("--ws-clients", nargs="+", metavar="URL", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.ws_clients:

@@ -29,8 +29,7 @@ from typing import Any
 import pytest
 
 from rover_agent.config import RoverConfig
-from rover_agent.control.basis import modes_for_team
-from rover_agent.vocabulary import MAX_K
+from rover_agent.control.basis import ROVER_K, modes_for_team
 from tests.deploy.podnet import PodNetwork
 from tests.deploy.pods import Container, load, of_kind, pod_processes, render
 from tests.netns import netns_unavailable
@@ -114,24 +113,17 @@ def test_the_pieces_fit_together() -> None:
     fanned = tomllib.loads(load(render("-n", "7", "--gossip-fanout", "8"))["ConfigMap/rover-swarm"]["data"]["rover.toml"])
     assert fanned["gossip_fanout"] == 8 and fanned["gossip_peers"] == mission["gossip_peers"]
     assert RoverConfig(**fanned, swarm_key="ab" * 32).gossip_fanout == 8
-    # Every rover shares the basis the planned swarm needs (control.basis.modes_for_team).
-    def modes(*args: str) -> int:
-        return int(tomllib.loads(load(render(*args))["ConfigMap/rover-swarm"]["data"]["rover.toml"])["K"])
-
-    assert mission["K"] == modes_for_team(7) == 10
-    assert modes("-n", "5", "--size-for", "30") == modes_for_team(30) == 12
-    assert modes("-n", "500") == modes_for_team(500, most=MAX_K) == MAX_K
+    # Every rover shares the basis rovers use (16 modes, which no lattice of 63 of them hides from).
+    assert "K" not in mission and RoverConfig(**mission, swarm_key="ab" * 32).K == ROVER_K >= modes_for_team(63)
 
 
 def test_the_renderers_defaults_are_the_packages() -> None:
-    """The renderers run without the package; the values they take from deploy/swarm_defaults.py
-    (the default field and the basis rule) must not drift from the package's."""
+    """The renderers run without the package; the field they take from deploy/swarm_defaults.py
+    must not drift from the package's."""
     spec = importlib.util.spec_from_file_location("swarm_defaults", REPO / "deploy" / "swarm_defaults.py")
     assert spec is not None and spec.loader is not None
     sd = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(sd)
-    assert [sd.modes_for_team(n) for n in range(1, 1001)] == [modes_for_team(n, most=MAX_K) for n in range(1, 1001)]
-    assert sd.MOST_MODES == MAX_K
     default = RoverConfig(swarm_key="ab" * 32)
     assert (sd.SW, sd.NE) == ((default.sw_lat, default.sw_lon), (default.ne_lat, default.ne_lon))
 

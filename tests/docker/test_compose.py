@@ -98,26 +98,11 @@ def test_every_service_command_is_a_valid_rover_agent_invocation(tmp_path: Path)
                                   capture_output=True, text=True, env={**os.environ, **env}, timeout=60, cwd=REPO)
             assert proc.returncode == 0, f"{name}: {proc.stderr}"
             cfg = json.loads(proc.stdout)
-            assert cfg["id"] == name and cfg["driver"] == "mavsdk" and cfg["K"] == 10
+            assert cfg["id"] == name and cfg["driver"] == "mavsdk"
     # Every rover is paired with a vehicle that talks to it by name.
     for i in range(1, 6):
         cmd = services[f"vehicle-{i}"]["command"]
         assert cmd[cmd.index("--mavlink-url") + 1] == f"udpout://rover-{i}:14540"
-
-
-def test_a_larger_swarm_shares_the_basis_its_size_needs(tmp_path: Path) -> None:
-    """30 rovers can form a 5 x 5 lattice that 10 modes cannot see: every rover gets K = 12 (the
-    rule of control.basis.modes_for_team), and a rover started from that file runs with it."""
-    made = subprocess.run([sys.executable, str(DOCKER / "make_compose.py"), "-n", "30"], capture_output=True, text=True, check=True)
-    services = yaml.safe_load(made.stdout)["services"]
-    rovers = {name: svc for name, svc in services.items() if name.startswith("rover-")}
-    assert len(rovers) == 30 and {svc["environment"]["ROVER_AGENT_K"] for svc in rovers.values()} == {"12"}
-    args, env = service_argv_env("rover-30", rovers["rover-30"])
-    env["ROVER_AGENT_STATE_DIR"] = str(tmp_path / "rover-30")
-    proc = subprocess.run([sys.executable, "-m", "rover_agent.cli", *args, "--print-config"],
-                          capture_output=True, text=True, env={**os.environ, **env}, timeout=60, cwd=REPO)
-    assert proc.returncode == 0, proc.stderr
-    assert json.loads(proc.stdout)["K"] == 12
 
 
 def read_json(path: Path) -> dict[str, Any] | None:

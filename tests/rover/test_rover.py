@@ -90,7 +90,7 @@ async def test_stale_telemetry_holds_until_the_driver_is_back(rover: Rover) -> N
 
 @pytest.mark.asyncio
 async def test_team_coverage_uses_fresh_teammates_only(make_rover: MakeRover, rovers: RunningRovers) -> None:
-    rover = rovers.start(make_rover(dropout_s=60.0), stop_within=3.0)
+    rover = rovers.start(make_rover(dropout_s=60.0, K=10), stop_within=3.0)  # run below the default on purpose
     await rover.apply_target(drawing())
     await until(lambda: rover.control.own_ck() is not None, 2.0, "own coverage")
     ck = rover.control.own_ck()

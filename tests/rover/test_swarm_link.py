@@ -64,7 +64,7 @@ async def test_a_gossiped_target_is_adopted_from_coefficients_and_survives_resta
     result = await origin.apply_target(drawing("ne"))
     assert result.applied and (result.version, result.origin) == (1, "r0")
     msg = origin.current_target()
-    assert msg is not None and msg.version == Version(1, "r0") and len(msg.phik) == 100
+    assert msg is not None and msg.version == Version(1, "r0") and len(msg.phik) == origin.config.K ** 2 == 256
     assert await rover.on_target(msg)
     assert rover.state.target is not None and rover.state.target.kind == "coefficients"
     assert rover.state.target.source == "gossip:r0"
@@ -82,14 +82,14 @@ async def test_a_gossiped_target_is_adopted_from_coefficients_and_survives_resta
 @pytest.mark.asyncio
 async def test_targets_for_another_basis_or_field_are_refused(make_rover: MakeRover) -> None:
     rover = make_rover()
-    L = rover.field.lengths
+    L, K = rover.field.lengths, rover.config.K
     wrong_k = TargetMsg(sender="r0", team=TEAM, version=Version(1, "r0"), K=8, lengths=L, phik=(0.1,) * 64)
-    wrong_field = TargetMsg(sender="r0", team=TEAM, version=Version(1, "r0"), K=10, lengths=(L[0] * 2, L[1]),
-                            phik=(0.1,) * 100)
+    wrong_field = TargetMsg(sender="r0", team=TEAM, version=Version(1, "r0"), K=K, lengths=(L[0] * 2, L[1]),
+                            phik=(0.1,) * K**2)
     assert not await rover.on_target(wrong_k) and not await rover.on_target(wrong_field)
     assert rover.state.target is None and rover.status()["gossip"] == {"enabled": False}
     assert rover.swarm_counts["target_mismatch"] == 2
-    cleared = TargetMsg(sender="r0", team=TEAM, version=Version(3, "r0"), K=10, lengths=L, cleared=True)
+    cleared = TargetMsg(sender="r0", team=TEAM, version=Version(3, "r0"), K=K, lengths=L, cleared=True)
     assert await rover.on_target(cleared) and rover.state.target_version == Version(3, "r0")
     assert rover.current_target() is not None and rover.current_target().cleared  # type: ignore[union-attr]
 
@@ -112,7 +112,7 @@ async def test_marker_tombstones_outrank_older_adds(make_rover: MakeRover) -> No
 
 @pytest.mark.asyncio
 async def test_peer_states_feed_fusion_forecast_and_status(make_rover: MakeRover) -> None:
-    rover = make_rover(dropout_s=5.0)
+    rover = make_rover(dropout_s=5.0, K=10)  # the paper's basis: 100 coefficients a STATE
     await rover.apply_target(drawing("ne"))
     tv = rover.state.target_version
     now = time.monotonic()

@@ -40,7 +40,7 @@ def test_no_mass_at_the_walls_means_no_time_there() -> None:
 
 
 def test_twenty_five_rovers_cover_no_worse_than_five(walls_runs: dict[int, dict[str, float]]) -> None:
-    """The same drawing is served at least as well by 25 rovers (K = 12) as by 5 (K = 10).
+    """The same drawing is served at least as well by 25 rovers as by 5.
     (Before each tick's plan moved only part of the way to the law's new plan, 25 rovers
     chattered in place and did worse here: 0.078 against 0.055 at 1,800 s.)"""
     five, many = walls_runs[5], walls_runs[25]
@@ -57,24 +57,25 @@ def uniform_runs() -> dict[int, dict[str, float]]:
 def test_the_whole_field_alike_is_covered_no_worse_by_twenty_five(uniform_runs: dict[int, dict[str, float]]) -> None:
     """No drawing: every cell has the same share. At a fixed K = 10, 25 rovers did much worse
     than 5 here (TV 8x8 0.111 against 0.075 at 600 s, 0.141 against 0.056 at 1,800 s): their
-    visits formed a lattice the basis could not see. With K following the team (12 for 25,
-    ``basis.modes_for_team``) they do better than 5 (0.038 against 0.075 at 600 s)."""
+    visits formed a lattice the basis could not see (``basis.modes_for_team``). At the rovers'
+    K = 16 they do better than 5 (0.021 against 0.083 at 600 s)."""
     five, many = uniform_runs[5], uniform_runs[25]
     print(f"uniform TV 8x8: 5 agents {five['8x8']:.3f}, 25 agents {many['8x8']:.3f}")
     assert many["8x8"] <= five["8x8"]
 
 
-@pytest.mark.xfail(strict=True, reason="known: on the whole field alike the 4 % wall strip gets a quarter (5 rovers) "
-                   "to a half (25) of its share; the strip is finer than the basis resolves")
+@pytest.mark.xfail(strict=True, reason="known: on the whole field alike the 4 % wall strip gets half (5 rovers, "
+                   "600 s) to four fifths (25) of its share; the strip is barely finer than 16 modes resolve")
 def test_the_whole_field_alike_is_covered_right_up_to_the_walls(uniform_runs: dict[int, dict[str, float]]) -> None:
     """The wall strip of a uniform target must get its share as a drawn fence does. Today it
-    does not (600 s: 0.041 and 0.082 of the time for 0.154 of the mass; 1,800 s, 5 rovers:
-    0.040). A strip 6 m wide on a 150 m field is below the 17 m half-period the K = 10 law
-    sees, and nothing pulls a rover into it when the drawing does not: the plans turn along
-    the wall some 10 m out (5 rovers, 900 s: a rollout reached a wall in 0.5 % of the ticks,
-    a rover was within 6 m of one 5 % of the time), where every mode's normal derivative
-    fades. This test fails until something pulls them in, and then fails again as an
-    unexpected pass, to be made a plain test."""
+    does not quite (600 s: 0.077 and 0.126 of the time for 0.154 of the mass, 5 and 25
+    rovers; 1,800 s: 0.120 and 0.135). At K = 10 it got a quarter (0.041 and 0.082; 1,800 s,
+    5 rovers: 0.040): a strip 6 m wide on a 150 m field is below the 17 m half-period that law
+    sees, and nothing pulls a rover into it when the drawing does not: the plans turned along
+    the wall some 10 m out (5 rovers, 900 s: a rollout reached a wall in 0.5 % of the ticks),
+    where every mode's normal derivative fades. The rovers' 16 modes (a 10 m half-period)
+    more than doubled the five rovers' share. This test fails until the strip gets 80 % of
+    its mass, and then fails again as an unexpected pass, to be made a plain test."""
     five, many = uniform_runs[5], uniform_runs[25]
     print(f"uniform 4 % strip: {five['strip_time']:.3f} / {many['strip_time']:.3f} of the time for {five['strip_mass']:.3f}")
     assert min(five["strip_time"], many["strip_time"]) >= 0.8 * five["strip_mass"]

@@ -11,6 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from rover_agent.config import RoverConfig
+from rover_agent.control.basis import ROVER_K
 from rover_agent.sim import ScenarioError, load_scenario, parse_scenario, run_scenario
 from rover_agent.sim.scenario import SCENARIO_DIR, Scenario
 
@@ -164,15 +166,16 @@ def test_bad_scenarios_name_the_key(text: str, needle: str) -> None:
         parse_scenario(text)
 
 
-def test_a_scenario_without_k_gives_the_team_the_modes_it_needs() -> None:
-    """No control.K: the basis grows with the swarm (``basis.modes_for_team``), so 25 agents
-    cannot settle into a lattice the metric misses; a K given holds for every size."""
+def test_a_scenario_without_k_runs_the_rovers_basis() -> None:
+    """No control.K: the scenario runs what a rover runs (``basis.ROVER_K``, 16 modes, which no
+    lattice of up to 63 agents hides from); a K given holds for every size."""
     free = parse_scenario("[field]\nwidth_m = 50\nheight_m = 50\n[agents]\ncount = [5, 25, 1000]\n")
-    assert free.K is None and [free.modes(n) for n in free.agents] == [10, 12, 16]
+    assert free.K == ROVER_K == 16 == RoverConfig().K
     r = run_scenario(free, 25, duration_s=2.0)
-    assert r.phik_end.shape == (12, 12) and r.coverage_end.shape == (12, 12)
+    assert r.phik_end.shape == (16, 16) and r.coverage_end.shape == (16, 16)
     fixed = parse_scenario("[field]\nwidth_m = 50\nheight_m = 50\n[agents]\n[control]\nK = 10\n")
-    assert [fixed.modes(n) for n in (5, 25, 1000)] == [10, 10, 10]
+    assert fixed.K == 10
+    assert run_scenario(fixed, 25, duration_s=2.0).phik_end.shape == (10, 10)
     assert load_scenario("scale").K == 10  # the paper's demonstrations keep the paper's basis
 
 

@@ -66,27 +66,19 @@ def test_swarm_rejects_bad_arguments(tmp_path: Path) -> None:
         assert proc.returncode == 2 and "rover-agent swarm:" in proc.stderr, args
 
 
-def test_every_rover_gets_the_basis_its_swarm_needs_unless_the_operator_chose_one(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """``rover-agent swarm -n N`` starts every rover with the K N rovers need
-    (``basis.modes_for_team``); a K in the config file or the environment is left to the
-    rovers, and ``--K`` wins over both."""
+def test_the_launchers_k_reaches_every_rover_and_is_otherwise_left_to_them(tmp_path: Path) -> None:
+    """``--K`` starts every rover with that basis; without it the rovers take K from the config
+    file, ROVER_AGENT_K or their own default (16), the same for all of them."""
     from rover_agent.swarm import plan_children, swarm_args
 
     def started_with(**given: object) -> list[str | None]:
         argvs = [c.argv for c in plan_children(swarm_args(**given)) if c.name.startswith("rover-")]
         return [a[a.index("--K") + 1] if "--K" in a else None for a in argvs]
 
-    monkeypatch.delenv("ROVER_AGENT_K", raising=False)
-    assert started_with(n=5) == ["10"] * 5
-    assert started_with(n=30) == ["12"] * 30
     (tmp_path / "k14.toml").write_text("K = 14\n")
-    (tmp_path / "team.toml").write_text('team = "red"\n')
+    assert started_with(n=5) == [None] * 5
     assert started_with(n=30, config=tmp_path / "k14.toml") == [None] * 30
-    assert started_with(n=30, config=tmp_path / "team.toml") == ["12"] * 30
-    assert started_with(n=30, config=tmp_path / "k14.toml", K=16) == ["16"] * 30
-    monkeypatch.setenv("ROVER_AGENT_K", "14")
-    assert started_with(n=30) == [None] * 30
+    assert started_with(n=30, config=tmp_path / "k14.toml", K=12) == ["12"] * 30
 
 
 def test_a_token_that_begins_with_a_dash_reaches_every_rover(tmp_path: Path) -> None:
