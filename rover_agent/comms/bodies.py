@@ -20,7 +20,7 @@ from ..vocabulary import (
     MarkerKind,
 )
 from .errors import Reason, Rejected, WireError
-from .fields import Reader, Writer, name_at, version_at
+from .fields import Reader, Writer, coefficient_values, name_at, version_at
 from .messages import (
     AnyMessage,
     CommandAction,
@@ -38,14 +38,6 @@ from .messages import (
 
 _MARKER_KINDS: Final[dict[str, int]] = {"ee": 1, "dd": 2}
 _MARKER_NAMES: Final[dict[int, MarkerKind]] = {1: "ee", 2: "dd"}
-
-
-def _too_large(coefficients: tuple[float, ...]) -> bool:
-    """Whether any coefficient exceeds ``_COEF_LIMIT`` in magnitude (they are finite here).
-
-    max and min run in C; a generator over the 100 coefficients of every STATE heard was a
-    fifth of the decoding time."""
-    return bool(coefficients) and (max(coefficients) > _COEF_LIMIT or min(coefficients) < -_COEF_LIMIT)
 
 
 def _marker_kind(code: int) -> MarkerKind:
@@ -103,7 +95,7 @@ def encode_body(msg: AnyMessage) -> bytes:
         w.u32(msg.detections_digest)
         w.f32(msg.coverage_s)
         w.u8(msg.K)
-        w.f32s(msg.ck)
+        w.coefficients(msg.ck)
         w.version(msg.obstacles_version)
     elif isinstance(msg, TargetMsg):
         if msg.cleared and msg.phik:
@@ -120,7 +112,7 @@ def encode_body(msg: AnyMessage) -> bytes:
         w.f32(msg.lengths[0])
         w.f32(msg.lengths[1])
         if n:
-            w.f32s(msg.phik)
+            w.coefficients(msg.phik)
         w.u8(len(msg.markers))
         for m in msg.markers:
             _write_marker(w, m)
@@ -172,7 +164,7 @@ def encode_body(msg: AnyMessage) -> bytes:
 
 _STATE_MOTION: Final = struct.Struct(">dffddfff")  # send_time, x, y, lat, lon, vx, vy, battery
 _STATE_SETS: Final = struct.Struct(">IIfB")  # markers digest, detections digest, coverage_s, K
-_COEFS: Final = tuple(struct.Struct(f">{k * k}f") for k in range(MAX_K + 1))
+_COEFS: Final = tuple(struct.Struct(f">f{k * k}h") for k in range(MAX_K + 1))  # scale, steps (fields.COEF_STEPS)
 
 
 def state_fast(body: bytes, sender: str, team: str, boot_id: int, seq: int) -> StateMsg | None:
@@ -198,11 +190,10 @@ def state_fast(body: bytes, sender: str, team: str, boot_id: int, seq: int) -> S
     pos += _STATE_SETS.size
     if not (0.0 <= coverage_s < math.inf) or K > MAX_K or pos + _COEFS[K].size > len(body):
         return None
-    ck: tuple[float, ...] = _COEFS[K].unpack_from(body, pos)
-    # min and max bound the magnitude; a NaN can slip past them (its comparisons are all
-    # False), never past the sum (bounded terms cannot overflow it, a NaN or inf makes it so).
-    if ck and not (-_COEF_LIMIT <= min(ck) and max(ck) <= _COEF_LIMIT and math.isfinite(sum(ck))):
+    scale, *steps = _COEFS[K].unpack_from(body, pos)
+    if not 0.0 <= scale <= _COEF_LIMIT:  # a NaN fails this too
         return None
+    ck = coefficient_values(scale, steps)
     ov, pos = version_at(body, pos + _COEFS[K].size)
     if ov is None or pos != len(body):
         return None
@@ -229,9 +220,7 @@ def decode_body(kind: Kind, r: Reader, sender: str, team: str, boot_id: int, seq
         K = r.u8()
         if K > MAX_K:
             raise Rejected(Reason.BAD_FIELD, f"K={K}")
-        ck = r.f32s(K * K)
-        if _too_large(ck):
-            raise Rejected(Reason.BAD_FIELD, "coefficient magnitude")
+        ck = r.coefficients(K * K, _COEF_LIMIT)
         ov = r.version()
         r.done()
         return StateMsg(
@@ -252,9 +241,7 @@ def decode_body(kind: Kind, r: Reader, sender: str, team: str, boot_id: int, seq
         if not 1 <= K <= MAX_K:
             raise Rejected(Reason.BAD_FIELD, f"K={K}")
         lengths = (r.f32(1e-3, _COORD), r.f32(1e-3, _COORD))
-        phik = () if cleared else r.f32s(K * K)
-        if _too_large(phik):
-            raise Rejected(Reason.BAD_FIELD, "coefficient magnitude")
+        phik = () if cleared else r.coefficients(K * K, _COEF_LIMIT)
         markers = []
         for _ in range(r.u8()):
             mid = r.name(MAX_MARKER_ID)

@@ -25,9 +25,21 @@ U32: Final = struct.Struct(">I")
 _U64: Final = struct.Struct(">Q")
 _F32: Final = struct.Struct(">f")
 _F64: Final = struct.Struct(">d")
+# Coefficients (c_k, phi_k) travel as one float32 scale, the largest magnitude among them, and
+# a signed 16-bit count of scale / COEF_STEPS steps each: half the bytes of float32, so the
+# 256 of K = 16 fit a datagram beside the longest names, and an error of at most half a step,
+# 1.5e-5 of the largest coefficient, whatever the field's size (float16 would lose the
+# smallest coefficients of a large field to its subnormals).
+COEF_STEPS: Final = 32767
 _CACHE_LIMIT: Final = 4096  # names (and versions) remembered; cleared when full, never grown
 _names: dict[bytes, str] = {}  # a valid non-empty name's bytes -> the name
 _versions: dict[bytes, Version] = {}  # counter (8 bytes) + length-prefixed origin -> the valid Version
+
+
+def coefficient_values(scale: float, steps: Sequence[int]) -> tuple[float, ...]:
+    """The coefficients a scale and its step counts stand for (the one dequantization, for the
+    reference reader and the fast STATE path alike)."""
+    return tuple(map((scale / COEF_STEPS).__mul__, steps))
 
 
 def name_at(buf: bytes, pos: int, limit: int) -> tuple[str | None, int]:
@@ -110,6 +122,21 @@ class Writer:
             vals = [_finite(v) for v in vals]
         self.parts.append(struct.pack(f">{len(vals)}f", *vals))
 
+    def coefficients(self, vs: Sequence[float]) -> None:
+        """K*K coefficients: their scale, then each as a whole number of steps (``COEF_STEPS``)."""
+        try:
+            vals = list(map(float, vs))
+        except (TypeError, ValueError):
+            vals = [_finite(float(v)) for v in vs]
+        if not all(map(math.isfinite, vals)):
+            vals = [_finite(v) for v in vals]
+        scale = _F32.unpack(_F32.pack(max(map(abs, vals), default=0.0)))[0]
+        per_step = COEF_STEPS / scale if scale > 0.0 else 0.0
+        steps = list(map(round, map(per_step.__mul__, vals)))
+        if steps and (max(steps) > COEF_STEPS or min(steps) < -COEF_STEPS):  # the scale rounded below the largest
+            steps = [min(max(s, -COEF_STEPS), COEF_STEPS) for s in steps]
+        self.parts.append(_F32.pack(scale) + struct.pack(f">{len(steps)}h", *steps))
+
     def name(self, s: str, limit: int = MAX_NAME, *, empty: bool = False) -> None:
         raw = s.encode("ascii")
         if len(raw) > limit or (raw and not _NAME_RE.match(raw)) or (not raw and not empty):
@@ -167,6 +194,13 @@ class Reader:
         if not all(map(math.isfinite, vals)):
             raise Rejected(Reason.BAD_FIELD, "non-finite coefficient")
         return vals
+
+    def coefficients(self, n: int, limit: float) -> tuple[float, ...]:
+        """``n`` coefficients as ``Writer.coefficients`` wrote them, their scale at most ``limit``."""
+        scale = self.f32()
+        if not 0.0 <= scale <= limit:
+            raise Rejected(Reason.BAD_FIELD, "coefficient magnitude")
+        return coefficient_values(scale, struct.unpack(f">{n}h", self.take(2 * n)))
 
     def name(self, limit: int = MAX_NAME, *, empty: bool = False) -> str:
         n = self.u8()

@@ -73,8 +73,9 @@ MAGIC: Final = b"RA"
 # 2: STATE carries the obstacle set version, and OBSTACLES exists. 3: DETECTION carries
 # the detector's own kind of what it saw (any name, not only ee/dd) beside the marker kind
 # the swarm steers by, if any. A rover of another version refuses each datagram as
-# bad_version rather than misreading it.
-PROTOCOL_VERSION: Final = 3
+# bad_version rather than misreading it. 4: coefficients travel as a scale and 16-bit steps
+# (``fields.Writer.coefficients``), so K = 16 fits a datagram beside the longest names.
+PROTOCOL_VERSION: Final = 4
 KEY_BYTES: Final = 32
 NONCE_BYTES: Final = 12
 TAG_BYTES: Final = 16

@@ -21,6 +21,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from rover_agent.comms import wire
+from rover_agent.comms.fields import COEF_STEPS
 from rover_agent.comms.gossip import Gossip, GossipConfig
 from rover_agent.comms.testing import MemoryHost
 from rover_agent.comms.wire import Codec, Rejected, StateMsg
@@ -199,10 +200,19 @@ f32 = st.floats(min_value=-1e6, max_value=1e6, allow_nan=False, width=32)
 @settings(max_examples=200, deadline=None)
 @given(sender=names, team=names, role=names.filter(lambda s: len(s) <= 16), x=f32, y=f32,
        lat=st.floats(-90, 90), lon=st.floats(-180, 180), battery=st.floats(-1, 1, width=32),
-       k=st.integers(0, 10), counter=st.integers(0, 2**64 - 1), origin=names, seq=st.integers(0, 2**64 - 1))
+       k=st.integers(0, 16), counter=st.integers(0, 2**64 - 1), origin=names, seq=st.integers(0, 2**64 - 1),
+       coefficient=st.floats(-3e5, 3e5, allow_nan=False))  # times at most 3: within the decoder's 1e6
 def test_hypothesis_state_round_trip(sender: str, team: str, role: str, x: float, y: float, lat: float, lon: float,
-                                     battery: float, k: int, counter: int, origin: str, seq: int) -> None:
+                                     battery: float, k: int, counter: int, origin: str, seq: int, coefficient: float) -> None:
+    """Every field comes back exactly but the coefficients, which come back within half a
+    16-bit step of the largest of them (below float32's range, as 0), and encode again to the
+    same bytes."""
+    ck = tuple(coefficient * (i % 7 - 3) / (1 + i) for i in range(k * k))
     msg = StateMsg(sender=sender, team=team, role=role, x=x, y=y, lat=lat, lon=lon, battery=battery, seq=seq,
-                   target_version=Version(counter, origin), K=k, ck=tuple(float(i) for i in range(k * k)))
+                   target_version=Version(counter, origin), K=k, ck=ck)
+    half_step = 0.5 * max(map(abs, ck), default=0.0) / COEF_STEPS
     for key in (KEY, None):
-        assert Codec(key).decode(Codec(key).encode(msg)) == msg
+        back = Codec(key).decode(Codec(key).encode(msg))
+        assert dataclasses.replace(back, ck=msg.ck) == msg
+        assert all(abs(a - b) <= half_step * (1 + 1e-6) + 1e-37 for a, b in zip(back.ck, ck, strict=True))
+    assert Codec(None).encode(back) == Codec(None).encode(msg)

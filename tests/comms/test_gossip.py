@@ -7,6 +7,7 @@ import socket
 
 import pytest
 
+from rover_agent.comms.fields import COEF_STEPS
 from rover_agent.comms.gossip import Gossip, GossipConfig, PeerTable
 from rover_agent.comms.testing import MemoryHost
 from rover_agent.comms.wire import (
@@ -60,12 +61,13 @@ def sender_socket() -> socket.socket:
 @pytest.mark.asyncio
 async def test_discovery_target_spread_and_catch_up(net: Net, gossip_pair: GossipPair) -> None:
     (a, ha), (b, hb) = gossip_pair  # discovered within 2 s
-    assert a.peers.get("b1").state.ck == pytest.approx(hb.ck, rel=1e-6)  # type: ignore[union-attr]
+    # Coefficients travel as 16-bit steps of their largest magnitude (fields.COEF_STEPS).
+    assert a.peers.get("b1").state.ck == pytest.approx(hb.ck, abs=max(map(abs, hb.ck)) / COEF_STEPS)  # type: ignore[union-attr]
     ha.set_target()
     a.announce_target()
     dt = await until(lambda: hb.target is not None and hb.target.version == ha.target.version, 1.0)
     assert dt < 0.5
-    assert hb.target.phik == pytest.approx(ha.target.phik, rel=1e-6)
+    assert hb.target.phik == pytest.approx(ha.target.phik, abs=max(map(abs, ha.target.phik)) / COEF_STEPS)
     # A late joiner has never heard the announcement: it catches up from STATE.
     c, hc = await net.make("c1")
     await until(lambda: hc.target is not None and hc.target.version == ha.target.version, 2.0)

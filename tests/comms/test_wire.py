@@ -11,6 +11,7 @@ import struct
 import numpy as np
 import pytest
 
+from rover_agent.comms.fields import COEF_STEPS
 from rover_agent.comms.wire import (
     MAX_DATAGRAM,
     Codec,
@@ -33,6 +34,7 @@ from rover_agent.comms.wire import (
     encode,
     parse_key,
 )
+from rover_agent.vocabulary import MAX_K
 
 KEY = bytes(range(32))
 OTHER_KEY = bytes(range(1, 33))
@@ -83,12 +85,17 @@ def realistic_obstacles(n: int) -> tuple[ObstaclePolygon, ...]:
 
 
 def approx_equal(a: object, b: object) -> bool:
-    """Equality with float32 rounding of the fields that travel as float32."""
+    """Equality with float32 rounding of the fields that travel as float32, and coefficients
+    within the half step of their 16-bit encoding (plus the scale's float32 rounding)."""
     if type(a) is not type(b):
         return False
     for name in a.__dataclass_fields__:  # type: ignore[attr-defined]
         x, y = getattr(a, name), getattr(b, name)
-        if isinstance(x, float):
+        if name in ("ck", "phik"):
+            step = max(map(abs, x), default=0.0) / COEF_STEPS
+            if len(x) != len(y) or not all(abs(p - q) <= 0.5 * step + 1e-7 * abs(p) for p, q in zip(x, y, strict=True)):
+                return False
+        elif isinstance(x, float):
             if not math.isclose(x, y, rel_tol=1e-6, abs_tol=1e-6):
                 return False
         elif isinstance(x, tuple) and x and isinstance(x[0], float):
@@ -118,14 +125,27 @@ def test_round_trip_every_kind(key: bytes | None, index: int) -> None:
     assert approx_equal(back, msg), (back, msg)
 
 
-def test_sizes_at_k10_with_long_ids_and_realistic_markers() -> None:
+@pytest.mark.parametrize("K", [10, MAX_K])
+def test_sizes_with_the_longest_ids_and_realistic_markers(K: int) -> None:
     sizes = {}
-    for msg in samples(sender=LONG_ID, team="t" * 64):
+    for msg in samples(sender=LONG_ID, team="t" * 64, K=K):
         data = Codec(KEY).encode(msg)
         sizes[type(msg).__name__] = max(sizes.get(type(msg).__name__, 0), len(data))
         assert len(data) <= MAX_DATAGRAM
-    assert sizes["StateMsg"] < 900  # c_k is 400 bytes of it
+    assert sizes["StateMsg"] < 400 + 2 * K * K  # c_k is 4 + 2 K^2 bytes of it
     assert sizes["TargetMsg"] <= MAX_DATAGRAM
+
+
+def test_the_largest_state_fits_a_datagram() -> None:
+    """The rovers' K = 16 beside every name and version origin at its longest: a STATE never
+    outgrows a datagram, whatever the swarm's ids."""
+    longest = Version(2**64 - 1, LONG_ID)
+    msg = StateMsg(sender=LONG_ID, team="t" * 64, boot_id=2**64 - 1, seq=2**64 - 1, role="r" * 16, mode="m" * 16,
+                   target_version=longest, command_version=longest, obstacles_version=longest, K=MAX_K,
+                   ck=tuple(math.sin(i) for i in range(MAX_K * MAX_K)))
+    data = Codec(KEY).encode(msg)
+    print(f"largest STATE: {len(data)} bytes")
+    assert len(data) <= MAX_DATAGRAM and approx_equal(Codec(KEY).decode(data), msg)
 
 
 def test_target_too_big_fails_clearly_at_encode() -> None:
@@ -133,14 +153,15 @@ def test_target_too_big_fails_clearly_at_encode() -> None:
                     phik=(0.0,) * 100, markers=realistic_markers(40))
     with pytest.raises(WireError, match=r"needs \d+ bytes > 1200 .*40 markers"):
         encode(msg, KEY)
-    # How many realistic markers still fit beside K = 10 coefficients: well above a field's worth.
+    # How many realistic markers still fit beside K = 16 coefficients: a field's worth (the
+    # rest travel as MARKER messages).
     fits = max(n for n in range(0, 60) if _fits(n))
-    assert fits >= 20
+    assert fits >= 15
 
 
 def _fits(n: int) -> bool:
-    msg = TargetMsg(sender="r1", team="alpha", version=Version(1, "r1"), K=10, lengths=(1.0, 1.0),
-                    phik=(0.0,) * 100, markers=realistic_markers(n))
+    msg = TargetMsg(sender="r1", team="alpha", version=Version(1, "r1"), K=MAX_K, lengths=(1.0, 1.0),
+                    phik=(0.0,) * MAX_K**2, markers=realistic_markers(n))
     try:
         encode(msg, KEY)
     except WireError:
@@ -464,20 +485,22 @@ def test_the_fast_state_reader_accepts_only_what_the_reference_reader_accepts() 
 def test_a_state_datagram_is_byte_for_byte_the_protocols() -> None:
     """The bytes of a STATE, fixed here, must not move: a rover of this version must be
     understood by every other (a checksummed datagram is deterministic; its SHA-256 stands
-    for the 537 bytes). The coefficients may come as any numbers."""
+    for the 341 bytes). The coefficients may come as any numbers; they travel as a float32
+    scale (their largest magnitude) and a signed 16-bit count of scale / 32767 steps each."""
     ck = tuple(np.linspace(-0.5, 0.75, 100).tolist())
     m = StateMsg(sender="r7", team="blue", boot_id=0x0123456789ABCDEF, seq=42, role="blocker", send_time=1234.5,
                  x=12.25, y=-3.5, lat=47.001, lon=8.002, vx=0.5, vy=-0.25, battery=0.75, mode="drive",
                  target_version=Version(3, "r2"), command_version=Version(1, "op"), markers_digest=0xDEADBEEF,
                  detections_digest=7, coverage_s=61.5, K=10, ck=ck, obstacles_version=Version(2, "r1"))
     data = encode(m, None)
-    assert len(data) == 537
-    assert hashlib.sha256(data).hexdigest() == "806f76657c2596a00a369151122d7eafd2f6a9f738c8e28e3acecc9c7777673a"
+    assert len(data) == 341
+    assert hashlib.sha256(data).hexdigest() == "a9cc6420a9ab72ca1ab7136e95cd9b64bcffec7f3d40ce34e31a6c07fb615efc"
     small = StateMsg(sender="r7", team="blue", K=2, ck=(np.float64(0.1), np.float32(-2.5), 3, 1e-3))  # type: ignore[arg-type]
     assert encode(small, None).hex() == (
-        "52410300010000000000000000000000000000000004626c75650272370764656661756c74000000000000000000000000000000"
+        "52410400010000000000000000000000000000000004626c75650272370764656661756c74000000000000000000000000000000"
         "00000000000000000000000000000000000000000000000000bf8000000372756e00000000000000000000000000000000000000"
-        "0000000000000000000000023dcccccdc0200000404000003a83126f0000000000000000005e18adda")
+        "0000000000000000000000024040000004449556"  # K = 2, scale 3.0, steps 1092, -27306, 32767, 11
+        "7fff000b0000000000000000003cf59dd2")
 
 
 @pytest.mark.parametrize("bad, error", [(math.inf, WireError), (math.nan, WireError), ("x", WireError), (None, WireError)])
