@@ -335,7 +335,8 @@ class StatusMetric(BaseModel):
     normalized: float | None = None
     K: int | None = Field(None, description="basis modes per axis this rover uses")
     K_for_team: int | None = Field(None, description="the fewest modes per axis the team heard needs "
-                                                     "(above K: raise K on every rover)")
+                                                     "(above K: raise K on every rover; above K_max: split the team)")
+    K_max: int | None = Field(None, description="the most modes per axis a rover's messages carry")
 
 
 class StatusPeer(BaseModel):

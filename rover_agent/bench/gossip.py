@@ -4,7 +4,7 @@ Every rover is the reference gossip host (``rover_agent.comms.testing``) in a pr
 own, on loopback multicast with a group and port of this run's own:
 
 - target propagation to N local rovers (median, max over repeated targets), for 5 and 20;
-- bytes/s sent per rover at the default rates;
+- bytes/s sent per rover at the default rates (STATE at K = 10, the paper's basis; the rovers' 16 add 2 bytes a coefficient);
 - CPU of one rover receiving the STATE of 50 peers (simulated from one sender process).
 
 It takes about two minutes; its numbers are for people, not assertions.

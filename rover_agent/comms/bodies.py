@@ -20,7 +20,7 @@ from ..vocabulary import (
     MarkerKind,
 )
 from .errors import Reason, Rejected, WireError
-from .fields import Reader, Writer, coefficient_values, name_at, version_at
+from .fields import COEF_STEPS, Reader, Writer, coefficient_values, name_at, version_at
 from .messages import (
     AnyMessage,
     CommandAction,
@@ -95,7 +95,7 @@ def encode_body(msg: AnyMessage) -> bytes:
         w.u32(msg.detections_digest)
         w.f32(msg.coverage_s)
         w.u8(msg.K)
-        w.coefficients(msg.ck)
+        w.coefficients(msg.ck, _COEF_LIMIT)
         w.version(msg.obstacles_version)
     elif isinstance(msg, TargetMsg):
         if msg.cleared and msg.phik:
@@ -112,7 +112,7 @@ def encode_body(msg: AnyMessage) -> bytes:
         w.f32(msg.lengths[0])
         w.f32(msg.lengths[1])
         if n:
-            w.coefficients(msg.phik)
+            w.coefficients(msg.phik, _COEF_LIMIT)
         w.u8(len(msg.markers))
         for m in msg.markers:
             _write_marker(w, m)
@@ -191,7 +191,7 @@ def state_fast(body: bytes, sender: str, team: str, boot_id: int, seq: int) -> S
     if not (0.0 <= coverage_s < math.inf) or K > MAX_K or pos + _COEFS[K].size > len(body):
         return None
     scale, *steps = _COEFS[K].unpack_from(body, pos)
-    if not 0.0 <= scale <= _COEF_LIMIT:  # a NaN fails this too
+    if not 0.0 <= scale <= _COEF_LIMIT or (steps and min(steps) < -COEF_STEPS):  # a NaN scale fails this too
         return None
     ck = coefficient_values(scale, steps)
     ov, pos = version_at(body, pos + _COEFS[K].size)

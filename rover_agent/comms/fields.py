@@ -31,6 +31,7 @@ _F64: Final = struct.Struct(">d")
 # 1.5e-5 of the largest coefficient, whatever the field's size (float16 would lose the
 # smallest coefficients of a large field to its subnormals).
 COEF_STEPS: Final = 32767
+_F32_TINY: Final = 2.0**-126  # below float32's normal range a scale would not survive its own rounding
 _CACHE_LIMIT: Final = 4096  # names (and versions) remembered; cleared when full, never grown
 _names: dict[bytes, str] = {}  # a valid non-empty name's bytes -> the name
 _versions: dict[bytes, Version] = {}  # counter (8 bytes) + length-prefixed origin -> the valid Version
@@ -111,9 +112,9 @@ class Writer:
         self.parts.append(_F64.pack(_finite(v)))
 
     def f32s(self, vs: Sequence[float]) -> None:
-        # Converted and checked in C (map, all): a per-value Python call for the 100
-        # coefficients of every STATE sent was a third of encoding it. Any fault goes to the
-        # one-by-one loop, which names the first.
+        # Converted and checked in C (map, all): a per-value Python call per value was slow
+        # for long lists (obstacle vertices). Any fault goes to the one-by-one loop, which
+        # names the first.
         try:
             vals = list(map(float, vs))
         except (TypeError, ValueError):
@@ -122,15 +123,19 @@ class Writer:
             vals = [_finite(v) for v in vals]
         self.parts.append(struct.pack(f">{len(vals)}f", *vals))
 
-    def coefficients(self, vs: Sequence[float]) -> None:
-        """K*K coefficients: their scale, then each as a whole number of steps (``COEF_STEPS``)."""
+    def coefficients(self, vs: Sequence[float], limit: float) -> None:
+        """K*K coefficients: their scale, then each as a whole number of steps (``COEF_STEPS``);
+        WireError for a scale above ``limit``, which every receiver would refuse."""
         try:
             vals = list(map(float, vs))
         except (TypeError, ValueError):
             vals = [_finite(float(v)) for v in vs]
         if not all(map(math.isfinite, vals)):
             vals = [_finite(v) for v in vals]
-        scale = _F32.unpack(_F32.pack(max(map(abs, vals), default=0.0)))[0]
+        largest = max(map(abs, vals), default=0.0)
+        if largest > limit:
+            raise WireError(f"a coefficient of magnitude {largest:g} is above {limit:g}")
+        scale = _F32.unpack(_F32.pack(largest))[0] if largest >= _F32_TINY else 0.0
         per_step = COEF_STEPS / scale if scale > 0.0 else 0.0
         steps = list(map(round, map(per_step.__mul__, vals)))
         if steps and (max(steps) > COEF_STEPS or min(steps) < -COEF_STEPS):  # the scale rounded below the largest
@@ -192,7 +197,7 @@ class Reader:
     def f32s(self, n: int) -> tuple[float, ...]:
         vals: tuple[float, ...] = struct.unpack(f">{n}f", self.take(4 * n))
         if not all(map(math.isfinite, vals)):
-            raise Rejected(Reason.BAD_FIELD, "non-finite coefficient")
+            raise Rejected(Reason.BAD_FIELD, "non-finite value")
         return vals
 
     def coefficients(self, n: int, limit: float) -> tuple[float, ...]:
@@ -200,7 +205,10 @@ class Reader:
         scale = self.f32()
         if not 0.0 <= scale <= limit:
             raise Rejected(Reason.BAD_FIELD, "coefficient magnitude")
-        return coefficient_values(scale, struct.unpack(f">{n}h", self.take(2 * n)))
+        steps: tuple[int, ...] = struct.unpack(f">{n}h", self.take(2 * n))
+        if steps and min(steps) < -COEF_STEPS:
+            raise Rejected(Reason.BAD_FIELD, "coefficient step beyond the scale")
+        return coefficient_values(scale, steps)
 
     def name(self, limit: int = MAX_NAME, *, empty: bool = False) -> str:
         n = self.u8()

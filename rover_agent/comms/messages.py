@@ -102,7 +102,7 @@ class MarkerInfo:
 @dataclass(frozen=True, kw_only=True)
 class TargetMsg(Message):
     """An operator target as coefficients, not as a grid: a 450x225 grid would need dozens of
-    datagrams while K*K float32 always fit in one. ``cleared`` means "no target" at this
+    datagrams while K*K 16-bit coefficients always fit in one. ``cleared`` means "no target" at this
     version (phik then empty)."""
 
     KIND: ClassVar[Kind] = Kind.TARGET

@@ -34,10 +34,11 @@ The coverage suite (``rover-agent bench --coverage-suite``, TV 8x8 of visits aga
 drawing, 1,800 s, median of three starts) measured 16 modes against 10: five rovers' TV fell
 on every shape, by a third to a half (a drawn L 0.040 -> 0.022, a tablet grid 0.110 -> 0.048,
 the whole field 0.056 -> 0.028), 25 rovers' on six of seven against the 12 their lattice
-needs, and a lone rover's on five of seven (two rose by 0.012). A half-period L/16 of a 150 m
-field (9 m) is what a drawing's detail and a 4 % wall strip need; L/10 (15 m) blurs both.
+needs, and a lone rover's on five of seven (two rose by 0.012). The finest half-period the law
+sees, L/(K - 1), is 10 m on a 150 m field at K = 16, which a drawing's detail and a 4 % wall
+strip need; at K = 10 it is 17 m, which blurs both.
 At 16 modes ``modes_for_team`` is met up to 63 rovers. A lower K saves traffic (a STATE of
-556 bytes at 10, 1,180 at 16) and the batched simulator's time, never a rover's tick.
+about 380 bytes at 10, 690 at 16) and the batched simulator's time, never a rover's tick.
 """
 _SIGNS = np.array([1.0, -1.0])[:, None, None]
 # Three-point Gauss-Legendre rule on [0, 1], and the phase change up to which it stands in

@@ -14,9 +14,12 @@ from typing import Any
 from ..config import RoverConfig
 from ..control.basis import modes_for_team
 from ..state import ObstacleRecord, RoverState
+from ..vocabulary import MAX_K
 from .control_loop import ControlLoop
 from .loop_stats import percentiles_ms
 from .peers import Peer
+
+_ANY_K = 1000  # no cap: what the team needs, however large
 
 
 @dataclass(frozen=True)
@@ -84,9 +87,10 @@ def build_status(parts: StatusParts) -> dict[str, Any]:
             "adopted_at": target.received_at if target else None,  # wall clock, s
         },
         # K_for_team: the fewest modes that see every lattice the team heard could form
-        # (``basis.modes_for_team``); above K, every rover needs the larger K.
+        # (``basis.modes_for_team``, not capped at what a STATE carries, K_max); above K, every
+        # rover needs the larger K, and above K_max the team must be split.
         "metric": {"value": control.metric_value, "normalized": control.metric_norm,
-                   "K": cfg.K, "K_for_team": modes_for_team(control.team_size)},
+                   "K": cfg.K, "K_for_team": modes_for_team(control.team_size, most=_ANY_K), "K_max": MAX_K},
         "command": state.command.kind,
         "command_version": state.command.version,
         "command_origin": state.command.origin or None,

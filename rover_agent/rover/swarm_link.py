@@ -102,7 +102,7 @@ class SwarmLink:
             vx=tel.v_east if tel else 0.0, vy=tel.v_north if tel else 0.0,
             battery=min(max(tel.battery, 0.0), 1.0) if tel and math.isfinite(tel.battery) else -1.0,
             mode=mode if located else NO_FIX,
-            target_version=state.target_version, command_version=lamport(cmd),
+            target_version=self._targets.version_in_force, command_version=lamport(cmd),
             coverage_s=control.coverage_duration, K=self.config.K if ck else 0, ck=ck,
             obstacles_version=state.obstacles_version,
         )

@@ -66,6 +66,10 @@ class TargetBook:
         self._control = control
         self._target_phik: FloatArray | None = None  # the drawing's (or grid's) own phi_k
         self._msg: TargetMsg | None = None
+        # The saved target could not be used here (a teammate's coefficients for another K, say,
+        # after the swarm's K was changed): the rover holds its version, for the Lamport order,
+        # but runs nothing, so it says so to the team and takes that same version again.
+        self._lacking = False
 
     # ------------------------------------------------------------------ start
 
@@ -76,8 +80,10 @@ class TargetBook:
             try:
                 self._target_phik = self.coefficients(state.target)
             except ValueError as exc:
-                logger.error("restored target %s unusable (%s); holding without a target", state.target.lamport, exc)
+                logger.error("restored target %s unusable (%s); holding without a target until a teammate "
+                             "sends it again", state.target.lamport, exc)
                 self._ledger.replace_unsaved(replace(state, target=None))
+                self._lacking = True
         self._recompose()
         rec = self._ledger.state.target
         if rec is not None:
@@ -177,6 +183,7 @@ class TargetBook:
         # The saved coverage sums were gathered for the old target: they go with it.
         await self._ledger.commit(replace(self._ledger.state, target=rec, target_version=version, coverage=None))
         self._target_phik = target_phik
+        self._lacking = False
         self._recompose()
         self._control.restart_coverage()
 
@@ -200,7 +207,9 @@ class TargetBook:
                                received_at=time.time(), source=f"gossip:{msg.sender}")
             phik = self.coefficients(rec)
         async with self._ledger.lock:
-            if msg.version <= self._ledger.state.target_version:
+            current = self._ledger.state.target_version
+            again = self._lacking and msg.version == current and not msg.cleared
+            if msg.version <= current and not again:
                 return False
             await self._install(rec, phik, msg.version)
         if rec is not None:
@@ -295,7 +304,15 @@ class TargetBook:
     # ------------------------------------------------------------------ as the swarm carries them
 
     def current_msg(self) -> TargetMsg | None:
-        return self._msg
+        """The target to offer the team; None while the saved one is unusable here (offering it
+        as "cleared" would stop teammates from taking the real one)."""
+        return None if self._lacking else self._msg
+
+    @property
+    def version_in_force(self) -> Version:
+        """The target version a heartbeat reports: the ledger's, or none while the saved target
+        is unusable here, so a teammate that has it sends it (gossip's catch-up)."""
+        return Version() if self._lacking else self._ledger.state.target_version
 
     def _make_msg(self) -> TargetMsg | None:
         """The target in force as the swarm carries it: the drawing's phi_k (markers travel

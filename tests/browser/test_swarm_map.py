@@ -85,5 +85,9 @@ def test_a_team_too_large_for_its_basis_is_told_under_the_metric(browser: Browse
             expect(note).to_be_visible(timeout=8000)
             expect(note).to_contain_text("A team of 25 needs K = 12 on every rover (they use 10)")
             shots(page, "basis-note", keep=True)
+            rover.call(teammates(63))  # 64 in all: past what a message carries, the team must be split
+            wait_for(lambda: rover.status()["team_size"] == 64, 10, "a team of 64")
+            expect(note).to_contain_text("A team of 64 needs K = 18, more than a rover's messages carry (16): "
+                                         "run it as teams of at most 63", timeout=8000)
     finally:
         rover.stop()

@@ -512,3 +512,27 @@ def test_a_coefficient_that_is_no_finite_number_is_refused_when_sending(bad: obj
     if isinstance(bad, float):
         with pytest.raises(WireError, match=repr(bad)):
             encode(StateMsg(sender="r7", team="blue", K=2, ck=tuple(ck)), None)  # type: ignore[arg-type]
+
+
+def test_coefficient_edge_cases_are_refused_alike_and_never_sent() -> None:
+    """A step of -32768 (beyond the scale, which no encoder writes) is refused by the reference
+    reader and the fast STATE path alike; a coefficient every receiver would refuse (above 1e6)
+    is refused when sending; coefficients too small for a float32 scale travel as zeros."""
+    from rover_agent.comms import wire
+    from rover_agent.comms.fields import Reader
+    from rover_agent.comms.messages import Kind
+
+    msg = StateMsg(sender="r7", team="blue", K=2, ck=(0.5, -0.25, 0.125, 1.0))
+    body = wire.encode_body(msg)
+    steps_at = len(body) - 2 * 4 - 9  # the four steps, then the obstacles version (counter, empty origin)
+    assert struct.unpack_from(">4h", body, steps_at) == (16384, -8192, 4096, 32767)
+    beyond = body[:steps_at] + struct.pack(">h", -32768) + body[steps_at + 2:]
+    assert wire.state_fast(beyond, "r7", "blue", 0, 0) is None
+    with pytest.raises(Rejected, match="step beyond the scale"):
+        wire.decode_body(Kind.STATE, Reader(beyond), "r7", "blue", 0, 0)
+    with pytest.raises(WireError, match="above 1e"):
+        encode(StateMsg(sender="r7", team="blue", K=2, ck=(0.0, 2e6, 0.0, 0.0)), None)
+    tiny = StateMsg(sender="r7", team="blue", K=2, ck=(1e-40, -3e-41, 0.0, 1e-39))
+    back = decode(encode(tiny, None), None)
+    assert isinstance(back, StateMsg) and back.ck == (0.0, 0.0, 0.0, 0.0)
+    assert encode(back, None) == encode(dataclasses.replace(tiny, ck=(0.0,) * 4), None)

@@ -191,7 +191,7 @@ def measure(n: int, minutes: float, *, ws: bool, driver: str, env: dict[str, str
             return round(statistics.median(vs), 1) if vs else None
 
         result: dict[str, Any] = {
-            "rovers": n, "K": int(args.K or ROVER_K), "driver": driver, "ws_client_per_rover": ws, "env": env,
+            "rovers": n, "K": int(args.K or env.get("ROVER_AGENT_K", ROVER_K)), "driver": driver, "ws_client_per_rover": ws, "env": env,
             "disc_cells": list(disc),
             "minutes": round(wall / 60, 2),
             "formed_s": round(formed_s, 1),

@@ -9,7 +9,7 @@ DNS?" was answered, and how to answer it again.
 
 Every rover is the reference gossip host (``rover_agent.comms.testing``: a real ``Gossip``
 around a ``MemoryHost``) in a process of its own, so each path carries the same sealed STATE
-(551 bytes at K = 10, 2 Hz with jitter) and every datagram that arrives goes through the
+(551 bytes at K = 10 in wire protocol 3, when this was measured; 2 Hz with jitter) and every datagram that arrives goes through the
 same open, seal check, replay guard and dispatch as in the daemon. Only what carries the bytes
 differs:
 

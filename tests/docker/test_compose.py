@@ -23,6 +23,7 @@ import pytest
 import yaml
 
 from rover_agent.cli import build_parser
+from rover_agent.control.basis import ROVER_K
 from tests.netns import Hosts, netns_unavailable
 
 REPO = Path(__file__).resolve().parents[2]
@@ -98,7 +99,7 @@ def test_every_service_command_is_a_valid_rover_agent_invocation(tmp_path: Path)
                                   capture_output=True, text=True, env={**os.environ, **env}, timeout=60, cwd=REPO)
             assert proc.returncode == 0, f"{name}: {proc.stderr}"
             cfg = json.loads(proc.stdout)
-            assert cfg["id"] == name and cfg["driver"] == "mavsdk"
+            assert cfg["id"] == name and cfg["driver"] == "mavsdk" and cfg["K"] == ROVER_K  # the rovers' own
     # Every rover is paired with a vehicle that talks to it by name.
     for i in range(1, 6):
         cmd = services[f"vehicle-{i}"]["command"]

@@ -102,12 +102,17 @@ async def test_team_coverage_uses_fresh_teammates_only(make_rover: MakeRover, ro
     await until(lambda: rover.status()["team_size"] == 2, 1.0, "team of two")
     peers = {p["id"]: p for p in rover.status()["peers"]}
     assert peers["r3"]["lost"] and not peers["r2"]["lost"]
-    assert rover.status()["metric"]["K_for_team"] == 4  # two rovers hide from nothing the default K sees
+    assert rover.status()["metric"]["K_for_team"] == 4  # two rovers hide from nothing K = 10 sees
     # A team large enough to hide a lattice of visits from K = 10 says so (25 rovers need 12).
     for i in range(23):
         rover.peer_update(f"m{i}", team="blue", ck=ck, target_version=Version(1, ""), position=(20.0 + i, 10.0))
     await until(lambda: rover.status()["team_size"] == 25, 1.0, "team of 25")
     assert rover.status()["metric"]["K"] == 10 and rover.status()["metric"]["K_for_team"] == 12
+    # From 64 on a team needs more modes than a message carries: the need is reported as it is.
+    for i in range(23, 62):
+        rover.peer_update(f"m{i}", team="blue", ck=ck, target_version=Version(1, ""), position=(20.0 + i, 12.0))
+    await until(lambda: rover.status()["team_size"] == 64, 1.0, "team of 64")
+    assert rover.status()["metric"]["K_for_team"] == 18 > rover.status()["metric"]["K_max"] == 16
     assert peers["r2"]["position"]["x"] == 10.0 and "lat" in peers["r2"]["position"]
 
 

@@ -3,6 +3,7 @@ what it keeps across a restart, and the one-line refusal of an unauthenticated s
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
 from typing import Any
@@ -68,7 +69,7 @@ async def test_a_gossiped_target_is_adopted_from_coefficients_and_survives_resta
     assert await rover.on_target(msg)
     assert rover.state.target is not None and rover.state.target.kind == "coefficients"
     assert rover.state.target.source == "gossip:r0"
-    assert np.allclose(rover.phik, origin.phik, atol=1e-5)  # float32 on the wire
+    assert np.allclose(rover.phik, origin.phik, atol=1e-5)  # 16-bit steps of the largest on the wire
     assert not await rover.on_target(msg)  # not newer: ignored
     # An operator change on this rover takes the next Lamport version after the adopted one.
     assert (await rover.apply_target(drawing("sw"))).version == 2
@@ -77,6 +78,33 @@ async def test_a_gossiped_target_is_adopted_from_coefficients_and_survives_resta
     again = make_rover(tmp_path / "origin", id="r0")
     assert again.state.target is not None and again.state.target.kind == "drawing"  # the grid as drawn
     assert again.current_target() == msg
+
+
+@pytest.mark.asyncio
+async def test_after_the_swarms_k_changes_a_rover_takes_the_same_target_again(tmp_path: Path,
+                                                                          make_rover: MakeRover) -> None:
+    """A rover that adopted a teammate's coefficients restarts with another K: it cannot use
+    them, keeps their version (Lamport order), runs nothing, reports no target in force so the
+    teammate that holds the drawing re-sends it, and takes that same version again."""
+    origin = make_rover(tmp_path / "origin", id="r0", K=10)
+    rover = make_rover(tmp_path / "r1", K=10)
+    await origin.apply_target(drawing("ne"))
+    msg = origin.current_target()
+    assert msg is not None and await rover.on_target(msg)
+    origin.log.close()
+    rover.log.close()
+    origin, rover = make_rover(tmp_path / "origin", id="r0", K=16), make_rover(tmp_path / "r1", K=16)
+    assert rover.state.target is None and rover.state.target_version == msg.version
+    assert rover.current_target() is None  # nothing to offer: not a "cleared" at that version
+    assert rover.local_state().target_version == Version()  # so the origin's catch-up re-sends
+    assert origin.local_state().target_version == msg.version  # the drawing, at the new K
+    again = origin.current_target()
+    assert again is not None and again.version == msg.version and again.K == 16
+    assert not await rover.on_target(dataclasses.replace(again, phik=(), cleared=True))
+    assert await rover.on_target(again)
+    assert rover.state.target is not None and np.allclose(rover.phik, origin.phik, atol=1e-5)
+    assert rover.local_state().target_version == msg.version and rover.current_target() is not None
+    assert not await rover.on_target(again)  # in force now: the same version is old news
 
 
 @pytest.mark.asyncio

@@ -69,7 +69,7 @@ def test_the_whole_field_alike_is_covered_no_worse_by_twenty_five(uniform_runs: 
 def test_the_whole_field_alike_is_covered_right_up_to_the_walls(uniform_runs: dict[int, dict[str, float]]) -> None:
     """The wall strip of a uniform target must get its share as a drawn fence does. Today it
     does not quite (600 s: 0.077 and 0.126 of the time for 0.154 of the mass, 5 and 25
-    rovers; 1,800 s: 0.120 and 0.135). At K = 10 it got a quarter (0.041 and 0.082; 1,800 s,
+    rovers; 1,800 s: 0.120 and 0.135). At K = 10 (12 for 25) it got a quarter to a half (0.041 and 0.082; 1,800 s,
     5 rovers: 0.040): a strip 6 m wide on a 150 m field is below the 17 m half-period that law
     sees, and nothing pulls a rover into it when the drawing does not: the plans turned along
     the wall some 10 m out (5 rovers, 900 s: a rollout reached a wall in 0.5 % of the ticks),

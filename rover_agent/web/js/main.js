@@ -172,15 +172,22 @@ function onSnapshot(doc) {
 }
 
 // A team larger than the rovers' basis resolves can settle into a lattice of visits the metric
-// does not see (its plot then looks converged while the coverage is patchy): say what K it needs.
+// does not see (its plot then looks converged while the coverage is patchy): say what K it needs,
+// or, past what a message carries (K_max), how large its teams may be.
 function setBasisNote(metric, teamSize) {
   const K = metric ? metric.K : null;
   const need = metric ? metric.K_for_team : null;
+  const most = metric ? metric.K_max : null;
   const note = $('#basis-note');
   note.hidden = !(K != null && need != null && need > K);
-  if (!note.hidden) {
-    note.textContent = `A team of ${teamSize} needs K = ${need} on every rover (they use ${K}): `
-      + 'finer than that, the metric cannot see how evenly they cover.';
+  if (note.hidden) return;
+  const finer = 'finer than that, the metric cannot see how evenly they cover.';
+  if (most != null && need > most) {
+    const largest = (Math.floor(most / 2) ** 2) - 1;
+    note.textContent = `A team of ${teamSize} needs K = ${need}, more than a rover's messages carry (${most}): `
+      + `run it as teams of at most ${largest}; ${finer}`;
+  } else {
+    note.textContent = `A team of ${teamSize} needs K = ${need} on every rover (they use ${K}): ${finer}`;
   }
 }
 
