@@ -40,7 +40,8 @@ _versions: dict[bytes, Version] = {}  # counter (8 bytes) + length-prefixed orig
 def coefficient_values(scale: float, steps: Sequence[int]) -> tuple[float, ...]:
     """The coefficients a scale and its step counts stand for (the one dequantization, for the
     reference reader and the fast STATE path alike)."""
-    return tuple(map((scale / COEF_STEPS).__mul__, steps))
+    step = scale / COEF_STEPS
+    return tuple([s * step for s in steps])  # a list comprehension beats map over a bound method here
 
 
 def name_at(buf: bytes, pos: int, limit: int) -> tuple[str | None, int]:
