@@ -127,13 +127,42 @@ class ControllerConfig:
         return 2 if self.dynamics == "single_integrator" else 3
 
 
+# From this many agents up, arithmetic that runs along the horizon of (N, H, 2) arrays reads each
+# (east, north) pair as one complex number (``_pairs``): numpy's inner loop then runs along the
+# horizon, H long, instead of over a pair, and the work halves. The same additions in the same
+# order (a complex sum adds its parts apart), so the result is the same to the bit; below it, a
+# rover's few agents, the views cost more than they save.
+_PAIRS_FROM = 16
+
+
+def _pairs(a: FloatArray) -> NDArray[np.complex128] | FloatArray:
+    """(N, H, 2) or (N, 2) float64 seen as (N, H) or (N,) east + i north for a large team; else as given."""
+    if a.shape[0] >= _PAIRS_FROM and a.strides[-1] == a.itemsize and a.dtype == np.float64:
+        return a.view(np.complex128)[..., 0]
+    return a
+
+
+def _horizon_cumsum(a: FloatArray, reverse: bool = False) -> FloatArray:
+    """Running sums of (N, H, 2) over the horizon from its start, or from its end (``reverse``), laid out forwards."""
+    src = np.ascontiguousarray(a)
+    out = np.empty(src.shape)
+    pairs, into = _pairs(src), _pairs(out)
+    if reverse:  # summed into the reversed view of a forward array: later arithmetic on it runs forwards
+        np.cumsum(pairs[:, ::-1], axis=1, out=into[:, ::-1])
+    else:
+        np.cumsum(pairs, axis=1, out=into)
+    return out
+
+
 def _positions_along(x0: FloatArray, plan: FloatArray, cfg: ControllerConfig) -> tuple[FloatArray, FloatArray | None]:
     """Rollout: positions x_1..x_H (N, H, 2) and, for the unicycle, headings th_0..th_{H-1}."""
     dt = cfg.horizon_dt
     if cfg.dynamics == "single_integrator":
-        p = np.cumsum(plan, axis=1)
+        p = _horizon_cumsum(plan)
         p *= dt
-        p += x0[:, None, :2]
+        start = np.ascontiguousarray(x0[:, :2])
+        pairs = _pairs(p)
+        pairs += _pairs(start)[:, None] if pairs is not p else start[:, None, :]  # x_0 + ...
         return p, None
     theta0 = x0[:, 2:3]
     theta = theta0 + np.concatenate([np.zeros_like(theta0), np.cumsum(plan[:, :-1, 1], axis=1) * dt], axis=1)
@@ -160,7 +189,7 @@ class ErgodicController:
         self._lengths = L
         self._margin = self.config.barrier_margin * float(L.min())
         self._far_wall = L - self._margin
-        self._lam_over_h = basis.lam * basis.inv_h
+        self._lam_over_h_rows = (basis.lam * basis.inv_h).reshape(-1)  # (K^2,) Lambda_k / h_k, a row per agent
         self._reflect = self.config.wall_law == "reflect"
         # t_h = h dt_h, h = 1..H (1, H, 1): the horizon's times, the same at every call
         self._horizon_times = (np.arange(1, self.config.horizon + 1) * self.config.horizon_dt)[None, :, None]
@@ -219,21 +248,25 @@ class ErgodicController:
         visited = basis.visit_sums(cos)  # (N, K, K), float64
         if own_ck is None:
             own_ck = coverage_coefficients(basis, CoverageStats(S, D, p[:, 0]))
-        # In place, one pass each over the block's (N, K, K) table and no temporaries.
-        c_pred = np.multiply(visited, dt, out=visited)
-        c_pred += S
-        c_pred *= (1.0 / (D + H * dt))[:, None, None]  # own_pred
-        c_pred -= own_ck
-        c_pred *= 1.0 / np.asarray(team_size, dtype=np.float64)[:, None, None]
-        c_pred += team_ck
+        # In place, one pass each over the block's table and no temporaries, on one row of
+        # K x K coefficients per agent (N, K^2): a per-agent factor or a (K, K) table then
+        # broadcasts along rows of K^2, where over (N, K, K) numpy's inner loop is ten long.
+        n, modes = visited.shape[0], basis.K * basis.K
+        c_pred = np.multiply(visited, dt, out=visited).reshape(n, modes)
+        c_pred += S.reshape(n, modes)
+        c_pred *= (1.0 / (D + H * dt))[:, None]  # own_pred
+        c_pred -= np.asarray(own_ck).reshape(n, modes)
+        c_pred *= 1.0 / np.asarray(team_size, dtype=np.float64)[:, None]
+        c_pred += np.asarray(team_ck).reshape(n, modes)
         if peers_forecast is not None:
-            c_pred += peers_forecast
+            c_pred += np.asarray(peers_forecast).reshape(n, modes)
 
         # Ergodic gradient along the rollout (constant factors dropped): d/dx_i sum_k W_k F_k
         # with W = Lambda (c_pred - phi) / h_k.
-        c_pred -= phik
-        c_pred *= self._lam_over_h
-        w = c_pred.astype(np.float32)  # (N, K1, K2)
+        phi = np.asarray(phik)
+        c_pred -= phi.reshape(*phi.shape[:-2], modes)
+        c_pred *= self._lam_over_h_rows
+        w = c_pred.astype(np.float32).reshape(visited.shape)  # (N, K1, K2)
         g = basis.gradient_sums(cos, sin, w)  # (N, H, 2)
         if not self._reflect:
             # Scaled to unit size over the horizon, the scale the barrier is set in. Under
@@ -241,10 +274,11 @@ class ErgodicController:
             top = np.sqrt((g * g).sum(axis=-1).max(axis=1))  # (N,)
             g = g / np.maximum(top, 1e-300)[:, None, None] + self.barrier_gradient(p)
 
-        # Backward pass: rho_h sums the running-cost gradient at x_{h+1} .. x_H.
-        rho_p = np.cumsum(g[:, ::-1], axis=1)[:, ::-1]  # (N, H, 2)
+        # Backward pass: rho_h sums the running-cost gradient at x_{h+1} .. x_H; laid out
+        # forwards, for arithmetic on a reversed view costs several times as much.
+        rho_p = _horizon_cumsum(g, reverse=True)  # (N, H, 2)
         if cfg.dynamics == "single_integrator":
-            new_plan = self._saturate_velocity(-rho_p)
+            new_plan = self._saturate_velocity(np.negative(rho_p, out=rho_p))
             if cfg.plan_step < 1.0:  # a partial step from the warm start (docstring, step 5)
                 new_plan = self._saturate_velocity(u + cfg.plan_step * (new_plan - u))
             return self.fold(x0, new_plan) if self._reflect else new_plan
@@ -255,13 +289,20 @@ class ErgodicController:
         """The plan turned over on every axis its first control would leave the box by within dt."""
         nxt = state[:, :2] + plan[:, 0] * self.config.dt  # (N, 2)
         leaving = (nxt < 0.0) | (nxt > self._lengths)
-        return plan * np.where(leaving, -1.0, 1.0)[:, None, :]  # (a sign per axis: one pass over the plan)
+        if not leaving.any():  # the usual tick: nobody is at a wall
+            return plan
+        turning = leaving.any(axis=1)  # only the few agents at a wall: a pass over their plans alone
+        folded = plan.copy()
+        folded[turning] *= np.where(leaving[turning], -1.0, 1.0)[:, None, :]  # a sign per axis
+        return folded
 
     def _saturate_velocity(self, direction: FloatArray) -> FloatArray:
         """-R^-1 rho with R chosen so the largest |u| over the horizon is the top speed."""
-        east, north = direction[..., 0], direction[..., 1]
-        top = np.sqrt((east * east + north * north).max(axis=1))  # (N,); no reduction over an axis of 2
-        return direction * (self.config.max_speed / np.maximum(top, 1e-300))[:, None, None]
+        squares = direction * direction
+        top = np.sqrt((squares[..., 0] + squares[..., 1]).max(axis=1))  # (N,); no reduction over an axis of 2
+        n = direction.shape[0]  # the scale per agent over its (H x 2) controls seen as one row: a long inner loop
+        scaled = direction.reshape(n, -1) * (self.config.max_speed / np.maximum(top, 1e-300))[:, None]
+        return scaled.reshape(direction.shape)
 
     def _unicycle_controls(self, u: FloatArray, theta: FloatArray, rho_p: FloatArray) -> FloatArray:
         """u = -R^-1 h^T rho for (speed, turn rate) with the heading co-state from the adjoint.
