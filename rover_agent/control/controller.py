@@ -128,29 +128,29 @@ class ControllerConfig:
 
 
 # From this many agents up, arithmetic that runs along the horizon of (N, H, 2) arrays reads each
-# (east, north) pair as one complex number (``_pairs``): numpy's inner loop then runs along the
-# horizon, H long, instead of over a pair, and the work halves. The same additions in the same
-# order (a complex sum adds its parts apart), so the result is the same to the bit; below it, a
-# rover's few agents, the views cost more than they save.
+# (east, north) pair as one complex number (``_as_pairs``): numpy's inner loop then runs along
+# the horizon, H long, instead of over a pair, and the work halves. The same additions in the
+# same order (a complex sum adds its parts apart), so the result is the same to the bit; below
+# it, a rover's few agents, the views cost more than they save.
 _PAIRS_FROM = 16
 
 
-def _pairs(a: FloatArray) -> NDArray[np.complex128] | FloatArray:
-    """(N, H, 2) or (N, 2) float64 seen as (N, H) or (N,) east + i north for a large team; else as given."""
-    if a.shape[0] >= _PAIRS_FROM and a.strides[-1] == a.itemsize and a.dtype == np.float64:
-        return a.view(np.complex128)[..., 0]
-    return a
+def _as_pairs(*arrays: FloatArray) -> list[NDArray[np.complex128]] | None:
+    """(N, H, 2) or (N, 2) float64 arrays seen as (N, H) or (N,) east + i north, or None: a small
+    team, or an array whose pairs are not adjacent in memory (it is then used as it is)."""
+    if arrays[0].shape[0] < _PAIRS_FROM or any(a.dtype != np.float64 or a.strides[-1] != a.itemsize for a in arrays):
+        return None
+    return [a.view(np.complex128)[..., 0] for a in arrays]
 
 
 def _horizon_cumsum(a: FloatArray, reverse: bool = False) -> FloatArray:
     """Running sums of (N, H, 2) over the horizon from its start, or from its end (``reverse``), laid out forwards."""
-    src = np.ascontiguousarray(a)
-    out = np.empty(src.shape)
-    pairs, into = _pairs(src), _pairs(out)
+    out = np.empty(a.shape)
+    src, into = _as_pairs(a, out) or (a, out)
     if reverse:  # summed into the reversed view of a forward array: later arithmetic on it runs forwards
-        np.cumsum(pairs[:, ::-1], axis=1, out=into[:, ::-1])
+        np.cumsum(src[:, ::-1], axis=1, out=into[:, ::-1])
     else:
-        np.cumsum(pairs, axis=1, out=into)
+        np.cumsum(src, axis=1, out=into)
     return out
 
 
@@ -160,9 +160,11 @@ def _positions_along(x0: FloatArray, plan: FloatArray, cfg: ControllerConfig) ->
     if cfg.dynamics == "single_integrator":
         p = _horizon_cumsum(plan)
         p *= dt
-        start = np.ascontiguousarray(x0[:, :2])
-        pairs = _pairs(p)
-        pairs += _pairs(start)[:, None] if pairs is not p else start[:, None, :]  # x_0 + ...
+        pairs = _as_pairs(p, x0[:, :2])
+        if pairs is None:
+            p += x0[:, None, :2]
+        else:
+            pairs[0] += pairs[1][:, None]
         return p, None
     theta0 = x0[:, 2:3]
     theta = theta0 + np.concatenate([np.zeros_like(theta0), np.cumsum(plan[:, :-1, 1], axis=1) * dt], axis=1)
@@ -331,9 +333,13 @@ class ErgodicController:
         Rollout steps last ``horizon_dt``; a control period moves the plan along by the
         fraction dt / horizon_dt of a step (linear interpolation, last control held).
         """
-        nxt = np.concatenate([plan[:, 1:], plan[:, -1:]], axis=1)
         f = min(1.0, self.config.dt / self.config.horizon_dt)
-        return plan + f * (nxt - plan)
+        ahead = np.empty_like(plan)  # u_{h+1} - u_h, and u_{H-1} - u_{H-1} for the held last control
+        np.subtract(plan[:, 1:], plan[:, :-1], out=ahead[:, :-1])
+        np.subtract(plan[:, -1:], plan[:, -1:], out=ahead[:, -1:])
+        ahead *= f
+        ahead += plan  # u_h + f (u_{h+1} - u_h), in place: no temporaries over the team's plans
+        return ahead
 
     def peer_forecast(
         self,
