@@ -174,7 +174,11 @@ class Basis:
             # matrices are then contiguous for the products that read them.
             phase: NDArray[Any] = (self._omega_axes * x[:, :, None, :]).astype(dtype, copy=False)
             return np.cos(phase).transpose(2, 0, 1, 3), (np.sin(phase).transpose(2, 0, 1, 3) if with_sin else None)
-        theta: NDArray[Any] = (x * self.omega[:, 1:2]).astype(dtype, copy=False)  # (N, 2, M): the first mode's phase, any angle
+        # (N, 2, M): the first mode's phase, any angle, rounded to ``dtype`` as it is written into
+        # an array laid out in that order (the points' east/north axis is innermost), so the
+        # trigonometry below reads it in order; one pass, no float64 temporary.
+        theta: NDArray[Any] = np.empty(x.shape, dtype)
+        np.multiply(x, self.omega[:, 1:2], out=theta, casting="same_kind")
         # cos and sin follow the same recurrence with the same factor 2 cos t: one table
         # (K, cos|sin, N, 2, M) runs both in each step's two calls.
         table: NDArray[Any] = np.empty((K, 2 if with_sin else 1, *theta.shape), dtype)
