@@ -202,9 +202,7 @@ class Basis:
         cx = cos[:, :, 0].transpose(1, 0, 2)  # (N, K, M), a view
         if weights is not None:
             cx = cx * np.asarray(weights, dtype=cos.dtype)
-        sums = np.matmul(cx, cos[:, :, 1].transpose(1, 2, 0))  # (N, K, K)
-        n = sums.shape[0]  # 1/h_k over one row of K x K per agent: numpy's inner loop then runs K^2 long
-        return np.multiply(sums.reshape(n, -1), self.inv_h.reshape(-1)).reshape(sums.shape)
+        return np.matmul(cx, cos[:, :, 1].transpose(1, 2, 0)) * self.inv_h
 
     def gradient_sums(self, cos: NDArray[Any], sin: NDArray[Any], weights: ArrayLike) -> FloatArray:
         """sum_k w_k d/dx_i [cos(omega_1 x_1) cos(omega_2 x_2)]_k at the tables' points -> (N, M, 2).

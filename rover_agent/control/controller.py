@@ -144,7 +144,9 @@ def _as_pairs(*arrays: FloatArray) -> list[NDArray[np.complex128]] | None:
 
 
 def _horizon_cumsum(a: FloatArray, reverse: bool = False) -> FloatArray:
-    """Running sums of (N, H, 2) over the horizon from its start, or from its end (``reverse``), laid out forwards."""
+    """Running sums of (N, H, 2) over the horizon from its start, or from its end (``reverse``)."""
+    if a.shape[0] < _PAIRS_FROM:  # a rover's few agents: the plain sum, whose setup costs least
+        return np.cumsum(a[:, ::-1], axis=1)[:, ::-1] if reverse else np.cumsum(a, axis=1)
     out = np.empty(a.shape)
     src, into = _as_pairs(a, out) or (a, out)
     if reverse:  # summed into the reversed view of a forward array: later arithmetic on it runs forwards
@@ -191,7 +193,7 @@ class ErgodicController:
         self._lengths = L
         self._margin = self.config.barrier_margin * float(L.min())
         self._far_wall = L - self._margin
-        self._lam_over_h_rows = (basis.lam * basis.inv_h).reshape(-1)  # (K^2,) Lambda_k / h_k, a row per agent
+        self._lam_over_h = basis.lam * basis.inv_h
         self._reflect = self.config.wall_law == "reflect"
         # t_h = h dt_h, h = 1..H (1, H, 1): the horizon's times, the same at every call
         self._horizon_times = (np.arange(1, self.config.horizon + 1) * self.config.horizon_dt)[None, :, None]
@@ -250,25 +252,21 @@ class ErgodicController:
         visited = basis.visit_sums(cos)  # (N, K, K), float64
         if own_ck is None:
             own_ck = coverage_coefficients(basis, CoverageStats(S, D, p[:, 0]))
-        # In place, one pass each over the block's table and no temporaries, on one row of
-        # K x K coefficients per agent (N, K^2): a per-agent factor or a (K, K) table then
-        # broadcasts along rows of K^2, where over (N, K, K) numpy's inner loop is ten long.
-        n, modes = visited.shape[0], basis.K * basis.K
-        c_pred = np.multiply(visited, dt, out=visited).reshape(n, modes)
-        c_pred += S.reshape(n, modes)
-        c_pred *= (1.0 / (D + H * dt))[:, None]  # own_pred
-        c_pred -= np.asarray(own_ck).reshape(n, modes)
-        c_pred *= 1.0 / np.asarray(team_size, dtype=np.float64)[:, None]
-        c_pred += np.asarray(team_ck).reshape(n, modes)
+        # In place, one pass each over the block's (N, K, K) table and no temporaries.
+        c_pred = np.multiply(visited, dt, out=visited)
+        c_pred += S
+        c_pred *= (1.0 / (D + H * dt))[:, None, None]  # own_pred
+        c_pred -= own_ck
+        c_pred *= 1.0 / np.asarray(team_size, dtype=np.float64)[:, None, None]
+        c_pred += team_ck
         if peers_forecast is not None:
-            c_pred += np.asarray(peers_forecast).reshape(n, modes)
+            c_pred += peers_forecast
 
         # Ergodic gradient along the rollout (constant factors dropped): d/dx_i sum_k W_k F_k
         # with W = Lambda (c_pred - phi) / h_k.
-        phi = np.asarray(phik)
-        c_pred -= phi.reshape(*phi.shape[:-2], modes)
-        c_pred *= self._lam_over_h_rows
-        w = c_pred.astype(np.float32).reshape(visited.shape)  # (N, K1, K2)
+        c_pred -= phik
+        c_pred *= self._lam_over_h
+        w = c_pred.astype(np.float32)  # (N, K1, K2)
         g = basis.gradient_sums(cos, sin, w)  # (N, H, 2)
         if not self._reflect:
             # Scaled to unit size over the horizon, the scale the barrier is set in. Under
@@ -276,8 +274,8 @@ class ErgodicController:
             top = np.sqrt((g * g).sum(axis=-1).max(axis=1))  # (N,)
             g = g / np.maximum(top, 1e-300)[:, None, None] + self.barrier_gradient(p)
 
-        # Backward pass: rho_h sums the running-cost gradient at x_{h+1} .. x_H; laid out
-        # forwards, for arithmetic on a reversed view costs several times as much.
+        # Backward pass: rho_h sums the running-cost gradient at x_{h+1} .. x_H; for a large
+        # team laid out forwards, for arithmetic on a reversed view costs several times as much.
         rho_p = _horizon_cumsum(g, reverse=True)  # (N, H, 2)
         if cfg.dynamics == "single_integrator":
             new_plan = self._saturate_velocity(np.negative(rho_p, out=rho_p))
@@ -300,11 +298,9 @@ class ErgodicController:
 
     def _saturate_velocity(self, direction: FloatArray) -> FloatArray:
         """-R^-1 rho with R chosen so the largest |u| over the horizon is the top speed."""
-        squares = direction * direction
+        squares = direction * direction  # one pass over the plan, then two reads of it
         top = np.sqrt((squares[..., 0] + squares[..., 1]).max(axis=1))  # (N,); no reduction over an axis of 2
-        n = direction.shape[0]  # the scale per agent over its (H x 2) controls seen as one row: a long inner loop
-        scaled = direction.reshape(n, -1) * (self.config.max_speed / np.maximum(top, 1e-300))[:, None]
-        return scaled.reshape(direction.shape)
+        return direction * (self.config.max_speed / np.maximum(top, 1e-300))[:, None, None]
 
     def _unicycle_controls(self, u: FloatArray, theta: FloatArray, rho_p: FloatArray) -> FloatArray:
         """u = -R^-1 h^T rho for (speed, turn rate) with the heading co-state from the adjoint.
@@ -333,13 +329,9 @@ class ErgodicController:
         Rollout steps last ``horizon_dt``; a control period moves the plan along by the
         fraction dt / horizon_dt of a step (linear interpolation, last control held).
         """
+        nxt = np.concatenate([plan[:, 1:], plan[:, -1:]], axis=1)
         f = min(1.0, self.config.dt / self.config.horizon_dt)
-        ahead = np.empty_like(plan)  # u_{h+1} - u_h, and u_{H-1} - u_{H-1} for the held last control
-        np.subtract(plan[:, 1:], plan[:, :-1], out=ahead[:, :-1])
-        np.subtract(plan[:, -1:], plan[:, -1:], out=ahead[:, -1:])
-        ahead *= f
-        ahead += plan  # u_h + f (u_{h+1} - u_h), in place: no temporaries over the team's plans
-        return ahead
+        return plan + f * (nxt - plan)
 
     def peer_forecast(
         self,
@@ -388,8 +380,9 @@ def integrate(
     L = np.asarray(lengths, dtype=np.float64)
     dt = config.dt
     if config.dynamics == "single_integrator":
-        speed = np.sqrt((u * u).sum(axis=-1, keepdims=True))
-        u = u * np.minimum(1.0, config.max_speed / np.maximum(speed, 1e-300))
+        squares = u * u
+        speed = np.sqrt(squares[..., 0] + squares[..., 1])  # no reduction over an axis of 2
+        u = u * np.minimum(1.0, config.max_speed / np.maximum(speed, 1e-300))[..., None]
         return np.clip(x + u * dt, 0.0, L)
     v = np.clip(u[:, 0], -config.max_speed, config.max_speed)
     w = np.clip(u[:, 1], -config.max_turn_rate, config.max_turn_rate)

@@ -72,9 +72,8 @@ def advance_stats(
 def coverage_coefficients(basis: Basis, stats: CoverageStats) -> FloatArray:
     """c_k per agent (N, K, K); an agent with no history yet is where it stands."""
     d = stats.duration
-    if np.all(d > 0):  # a product (a third of a division's time) over one row of K x K per agent
-        n = d.shape[0]
-        return (stats.integral.reshape(n, -1) * (1.0 / d)[:, None]).reshape(stats.integral.shape)
+    if np.all(d > 0):
+        return stats.integral * (1.0 / d)[:, None, None]  # a product: a third of a division's time
     here = basis.values(stats.last)
     safe = np.where(d > 0, d, 1.0)[:, None, None]
     return np.where((d > 0)[:, None, None], stats.integral / safe, here)
