@@ -227,12 +227,13 @@ def avoid(ctrl: ErgodicController, x: ArrayLike, plan: FloatArray,
 
 # Agents per controller call. Each agent's plan is independent of the others', so a large team
 # is planned in blocks: a block's rollout tables (K x 2 x H floats each for cos and sin per
-# agent, about 1.2 MB for 512 agents) stay in the processor's cache between the steps that read
+# agent, about 2.4 MB for 1,024 agents) stay in the processor's cache between the steps that read
 # them, where one table for thousands of agents would go out to memory at every step; fewer,
-# larger blocks make fewer calls (measured: 512 a little faster than 256 for 1,000 agents). The
-# result is the same, up to the float32 rounding of a small last block's trigonometry
-# (``Basis.rollout_terms``).
-PLAN_BLOCK = 512
+# larger blocks make fewer calls. Measured for 1,000 agents of the emp scenario, interleaved in
+# one process: 512 a little faster than 256, and 1,024 (one call) than 512, by about 5 % of the
+# whole tick. The result is the same, up to the float32 rounding of a small last block's
+# trigonometry (``Basis.rollout_terms``).
+PLAN_BLOCK = 1024
 
 
 def _plan_in_blocks(ctrl: ErgodicController, x: ArrayLike, plan: ArrayLike, stats: CoverageStats, view: TeamView,
