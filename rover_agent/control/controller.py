@@ -363,7 +363,11 @@ class ErgodicController:
             x = x + v * np.asarray(age_s, dtype=np.float64)[..., None]
             if not self._reflect:
                 x = np.clip(x, 0.0, self._lengths)
-        path = x[:, None, :] + v[:, None, :] * self._horizon_times
+        # x_j + v_j t_h built as (M, axis, H), the layout the rollout tables take, so numpy's
+        # loops run along the horizon; passed on as the (M, H, 2) view of it.
+        along = v[:, :, None] * self._horizon_times[..., 0]
+        along += x[:, :, None]
+        path = along.transpose(0, 2, 1)
         if not self._reflect:
             path = np.clip(path, 0.0, self._lengths)
         cos, _ = basis.rollout_terms(path, with_sin=False)  # (K, M, 2, H)
