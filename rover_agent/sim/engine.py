@@ -372,8 +372,9 @@ def run_scenario(
         # for the agent's current c_k. Forecasts were made on arrival (``_Gossip.deliver``).
         heard = HeardTable(gossip.ck, gossip.fresh(t) & (gossip.sent > -np.inf), agent_rows, gossip.delta)
         avoidance = None if omap is None else Avoidance(omap, pcfg, detour)
+        everyone = bool(alive.all())  # until agents are disabled: no masks to apply or gather by
         team, decision = team_step(ctrl, TeamState(x, plan, state.stats, velocity), state.phi_agents, heard,
-                                   avoidance, alive=None if alive.all() else alive, stats_dtype=dtype)
+                                   avoidance, alive=None if everyone else alive, stats_dtype=dtype)
         x, plan, stats, velocity = team.x, team.plan, team.stats, team.velocity
         if decision.detour is not None:
             detour = decision.detour
@@ -386,7 +387,7 @@ def run_scenario(
             entries += int(inside_obstacle(omap, x[alive, :2]).sum())
         gossip.publish(t + cfg.dt, cfg.dt, alive, stats, x[:, :2], velocity)
 
-        live_pos = x[alive, :2]
+        live_pos = x[:, :2] if everyone else x[alive, :2]
         alive_time += live_pos.shape[0] * cfg.dt
         for k in names:
             inside_time[k] += float(scn.regions[k].contains(live_pos).sum()) * cfg.dt
