@@ -127,13 +127,46 @@ class ControllerConfig:
         return 2 if self.dynamics == "single_integrator" else 3
 
 
+# From this many agents up, arithmetic that runs along the horizon of (N, H, 2) arrays reads each
+# (east, north) pair as one complex number (``_as_pairs``): numpy's inner loop then runs along
+# the horizon, H long, instead of over a pair, and the work halves. The same additions in the
+# same order (a complex sum adds its parts apart), so the result is the same to the bit; below
+# it, a rover's few agents, the views cost more than they save.
+_PAIRS_FROM = 16
+
+
+def _as_pairs(*arrays: FloatArray) -> list[NDArray[np.complex128]] | None:
+    """(N, H, 2) or (N, 2) float64 arrays seen as (N, H) or (N,) east + i north, or None: a small
+    team, or an array whose pairs are not adjacent in memory (it is then used as it is)."""
+    if arrays[0].shape[0] < _PAIRS_FROM or any(a.dtype != np.float64 or a.strides[-1] != a.itemsize for a in arrays):
+        return None
+    return [a.view(np.complex128)[..., 0] for a in arrays]
+
+
+def _horizon_cumsum(a: FloatArray, reverse: bool = False) -> FloatArray:
+    """Running sums of (N, H, 2) over the horizon from its start, or from its end (``reverse``)."""
+    if a.shape[0] < _PAIRS_FROM:  # a rover's few agents: the plain sum, whose setup costs least
+        return np.cumsum(a[:, ::-1], axis=1)[:, ::-1] if reverse else np.cumsum(a, axis=1)
+    out = np.empty(a.shape)
+    src, into = _as_pairs(a, out) or (a, out)
+    if reverse:  # summed into the reversed view of a forward array: later arithmetic on it runs forwards
+        np.cumsum(src[:, ::-1], axis=1, out=into[:, ::-1])
+    else:
+        np.cumsum(src, axis=1, out=into)
+    return out
+
+
 def _positions_along(x0: FloatArray, plan: FloatArray, cfg: ControllerConfig) -> tuple[FloatArray, FloatArray | None]:
     """Rollout: positions x_1..x_H (N, H, 2) and, for the unicycle, headings th_0..th_{H-1}."""
     dt = cfg.horizon_dt
     if cfg.dynamics == "single_integrator":
-        p = np.cumsum(plan, axis=1)
+        p = _horizon_cumsum(plan)
         p *= dt
-        p += x0[:, None, :2]
+        pairs = _as_pairs(p, x0[:, :2])
+        if pairs is None:
+            p += x0[:, None, :2]
+        else:
+            pairs[0] += pairs[1][:, None]
         return p, None
     theta0 = x0[:, 2:3]
     theta = theta0 + np.concatenate([np.zeros_like(theta0), np.cumsum(plan[:, :-1, 1], axis=1) * dt], axis=1)
@@ -241,10 +274,11 @@ class ErgodicController:
             top = np.sqrt((g * g).sum(axis=-1).max(axis=1))  # (N,)
             g = g / np.maximum(top, 1e-300)[:, None, None] + self.barrier_gradient(p)
 
-        # Backward pass: rho_h sums the running-cost gradient at x_{h+1} .. x_H.
-        rho_p = np.cumsum(g[:, ::-1], axis=1)[:, ::-1]  # (N, H, 2)
+        # Backward pass: rho_h sums the running-cost gradient at x_{h+1} .. x_H; for a large
+        # team laid out forwards, for arithmetic on a reversed view costs several times as much.
+        rho_p = _horizon_cumsum(g, reverse=True)  # (N, H, 2)
         if cfg.dynamics == "single_integrator":
-            new_plan = self._saturate_velocity(-rho_p)
+            new_plan = self._saturate_velocity(np.negative(rho_p, out=rho_p))
             if cfg.plan_step < 1.0:  # a partial step from the warm start (docstring, step 5)
                 new_plan = self._saturate_velocity(u + cfg.plan_step * (new_plan - u))
             return self.fold(x0, new_plan) if self._reflect else new_plan
@@ -255,12 +289,17 @@ class ErgodicController:
         """The plan turned over on every axis its first control would leave the box by within dt."""
         nxt = state[:, :2] + plan[:, 0] * self.config.dt  # (N, 2)
         leaving = (nxt < 0.0) | (nxt > self._lengths)
-        return plan * np.where(leaving, -1.0, 1.0)[:, None, :]  # (a sign per axis: one pass over the plan)
+        if not leaving.any():  # the usual tick: nobody is at a wall
+            return plan
+        turning = leaving.any(axis=1)  # only the few agents at a wall: a pass over their plans alone
+        folded = plan.copy()
+        folded[turning] *= np.where(leaving[turning], -1.0, 1.0)[:, None, :]  # a sign per axis
+        return folded
 
     def _saturate_velocity(self, direction: FloatArray) -> FloatArray:
         """-R^-1 rho with R chosen so the largest |u| over the horizon is the top speed."""
-        east, north = direction[..., 0], direction[..., 1]
-        top = np.sqrt((east * east + north * north).max(axis=1))  # (N,); no reduction over an axis of 2
+        squares = direction * direction  # one pass over the plan, then two reads of it
+        top = np.sqrt((squares[..., 0] + squares[..., 1]).max(axis=1))  # (N,); no reduction over an axis of 2
         return direction * (self.config.max_speed / np.maximum(top, 1e-300))[:, None, None]
 
     def _unicycle_controls(self, u: FloatArray, theta: FloatArray, rho_p: FloatArray) -> FloatArray:
@@ -324,7 +363,11 @@ class ErgodicController:
             x = x + v * np.asarray(age_s, dtype=np.float64)[..., None]
             if not self._reflect:
                 x = np.clip(x, 0.0, self._lengths)
-        path = x[:, None, :] + v[:, None, :] * self._horizon_times
+        # x_j + v_j t_h built as (M, axis, H), the layout the rollout tables take, so numpy's
+        # loops run along the horizon; passed on as the (M, H, 2) view of it.
+        along = v[:, :, None] * self._horizon_times[..., 0]
+        along += x[:, :, None]
+        path = along.transpose(0, 2, 1)
         if not self._reflect:
             path = np.clip(path, 0.0, self._lengths)
         cos, _ = basis.rollout_terms(path, with_sin=False)  # (K, M, 2, H)
@@ -341,8 +384,9 @@ def integrate(
     L = np.asarray(lengths, dtype=np.float64)
     dt = config.dt
     if config.dynamics == "single_integrator":
-        speed = np.sqrt((u * u).sum(axis=-1, keepdims=True))
-        u = u * np.minimum(1.0, config.max_speed / np.maximum(speed, 1e-300))
+        squares = u * u
+        speed = np.sqrt(squares[..., 0] + squares[..., 1])  # no reduction over an axis of 2
+        u = u * np.minimum(1.0, config.max_speed / np.maximum(speed, 1e-300))[..., None]
         return np.clip(x + u * dt, 0.0, L)
     v = np.clip(u[:, 0], -config.max_speed, config.max_speed)
     w = np.clip(u[:, 1], -config.max_turn_rate, config.max_turn_rate)
