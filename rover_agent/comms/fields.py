@@ -113,26 +113,13 @@ class Writer:
         self.parts.append(_F64.pack(_finite(v)))
 
     def f32s(self, vs: Sequence[float]) -> None:
-        # Converted and checked in C (map, all): a per-value Python call per value was slow
-        # for long lists (obstacle vertices). Any fault goes to the one-by-one loop, which
-        # names the first.
-        try:
-            vals = list(map(float, vs))
-        except (TypeError, ValueError):
-            vals = [_finite(float(v)) for v in vs]
-        if not all(map(math.isfinite, vals)):
-            vals = [_finite(v) for v in vals]
+        vals = _finite_floats(vs)
         self.parts.append(struct.pack(f">{len(vals)}f", *vals))
 
     def coefficients(self, vs: Sequence[float], limit: float) -> None:
         """K*K coefficients: their scale, then each as a whole number of steps (``COEF_STEPS``);
         WireError for a scale above ``limit``, which every receiver would refuse."""
-        try:
-            vals = list(map(float, vs))
-        except (TypeError, ValueError):
-            vals = [_finite(float(v)) for v in vs]
-        if not all(map(math.isfinite, vals)):
-            vals = [_finite(v) for v in vals]
+        vals = _finite_floats(vs)
         largest = max(map(abs, vals), default=0.0)
         if largest > limit:
             raise WireError(f"a coefficient of magnitude {largest:g} is above {limit:g}")
@@ -230,6 +217,21 @@ class Reader:
     def done(self) -> None:
         if self.pos != len(self.buf):
             raise Rejected(Reason.TRAILING, f"{len(self.buf) - self.pos} bytes after the message")
+
+
+def _finite_floats(vs: Sequence[float]) -> list[float]:
+    """``vs`` as floats, or WireError naming the first that is no finite number.
+
+    Converted and checked in C (map, all): a Python call per value was slow for long lists
+    (coefficients, obstacle vertices). Any fault goes to the one-by-one loop, which names the
+    first."""
+    try:
+        vals = list(map(float, vs))
+    except (TypeError, ValueError):
+        vals = [_finite(float(v)) for v in vs]
+    if not all(map(math.isfinite, vals)):
+        vals = [_finite(v) for v in vals]
+    return vals
 
 
 def _bounded(v: float, lo: float, hi: float) -> float:
