@@ -181,11 +181,11 @@ def _print_status(s: dict[str, Any]) -> None:
         ("metric", "-" if norm is None else f"{norm:.3f} (normalized)"),
         ("peers", str(len(s.get("peers") or []))),
     ]
-    K, needed, most = metric.get("K"), metric.get("K_for_team"), metric.get("K_max")
+    K, needed, most, largest = metric.get("K"), metric.get("K_for_team"), metric.get("K_max"), metric.get("largest_team")
     if K is not None and needed is not None and needed > K:
         if most is not None and needed > most:
             rows.append(("basis", f"K {K}: a team of {s.get('team_size')} needs K {needed}, more than a message "
-                                  f"carries ({most}): run it as teams of at most {(most // 2) ** 2 - 1}"))
+                                  f"carries ({most}): run it as teams of at most {largest}"))
         else:
             rows.append(("basis", f"K {K}: a team of {s.get('team_size')} needs K {needed} on every rover"))
     for k, v in rows:

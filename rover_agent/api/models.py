@@ -337,6 +337,7 @@ class StatusMetric(BaseModel):
     K_for_team: int | None = Field(None, description="the fewest modes per axis the team heard needs "
                                                      "(above K: raise K on every rover; above K_max: split the team)")
     K_max: int | None = Field(None, description="the most modes per axis a rover's messages carry")
+    largest_team: int | None = Field(None, description="the most rovers one team may have: what K_max modes serve")
 
 
 class StatusPeer(BaseModel):

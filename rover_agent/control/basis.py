@@ -51,7 +51,7 @@ _GAUSS_PHASE = 0.1
 _DIRECT_TERMS = 4096
 
 
-def modes_for_team(n_agents: int, *, least: int = 2, most: int = MAX_K) -> int:
+def modes_for_team(n_agents: int, *, least: int = 2, most: int | None = MAX_K) -> int:
     """The fewest modes per axis K a team of ``n_agents`` needs so that no arrangement of it hides from the metric.
 
     M points per axis at the cell centres (j + 1/2) L / M of a square lattice are invisible to
@@ -61,18 +61,30 @@ def modes_for_team(n_agents: int, *, least: int = 2, most: int = MAX_K) -> int:
     with k1, k2 <= K - 1 < 2M at the value of a uniform target, while their visits pile up
     on the lattice. The metric first sees such a lattice at k = 2M; its weight there is small, so
     the team needs one mode more than that, at the least ``least`` and at the most ``most`` (16
-    by default: what a STATE message carries):
+    by default: what a STATE message carries; None: what the team needs, however many):
         M = floor(sqrt(N)),   K = clip(2 M + 2, least, most)
     Ten modes serve teams of up to 24 agents; 25 to 35 need 12, 36 to 48 need 14, 49 to 63 need
-    16. Rovers use ``ROVER_K`` = 16, which meets this up to 63; a rover run with fewer says so
-    in its status when the team it hears needs more.
+    16. Rovers use ``ROVER_K`` = 16, which meets this up to 63 (``largest_team``); a rover run
+    with fewer says so in its status when the team it hears needs more.
     """
     if n_agents < 1:
         raise ValueError(f"a team has at least one agent, got {n_agents}")
-    if not 1 <= least <= most:
+    if not 1 <= least <= (most if most is not None else least):
         raise ValueError(f"modes: need 1 <= least <= most, got least={least}, most={most}")
-    lattice = math.isqrt(int(n_agents))
-    return int(min(max(2 * lattice + 2, least), most))
+    needed = max(2 * math.isqrt(int(n_agents)) + 2, least)
+    return int(needed if most is None else min(needed, most))
+
+
+def largest_team(K: int) -> int:
+    """The most agents K modes per axis serve (``modes_for_team`` inverted), 0 if none.
+
+    2 floor(sqrt(N)) + 2 <= K holds while floor(sqrt(N)) <= K // 2 - 1, so up to
+    N = (K // 2)^2 - 1: 24 agents at K = 10, 63 at 16. A larger team must be split into teams
+    of at most that many, each averaging its own c_k.
+    """
+    if K < 1:
+        raise ValueError(f"K must be at least 1, got {K}")
+    return max((K // 2) ** 2 - 1, 0)
 
 
 @dataclass(frozen=True, eq=False)

@@ -12,14 +12,12 @@ from dataclasses import dataclass
 from typing import Any
 
 from ..config import RoverConfig
-from ..control.basis import modes_for_team
+from ..control.basis import largest_team, modes_for_team
 from ..state import ObstacleRecord, RoverState
 from ..vocabulary import MAX_K
 from .control_loop import ControlLoop
 from .loop_stats import percentiles_ms
 from .peers import Peer
-
-_ANY_K = 1000  # no cap: what the team needs, however large
 
 
 @dataclass(frozen=True)
@@ -88,9 +86,11 @@ def build_status(parts: StatusParts) -> dict[str, Any]:
         },
         # K_for_team: the fewest modes that see every lattice the team heard could form
         # (``basis.modes_for_team``, not capped at what a STATE carries, K_max); above K, every
-        # rover needs the larger K, and above K_max the team must be split.
+        # rover needs the larger K, and above K_max the team must be split into teams of at
+        # most largest_team.
         "metric": {"value": control.metric_value, "normalized": control.metric_norm,
-                   "K": cfg.K, "K_for_team": modes_for_team(control.team_size, most=_ANY_K), "K_max": MAX_K},
+                   "K": cfg.K, "K_for_team": modes_for_team(control.team_size, most=None), "K_max": MAX_K,
+                   "largest_team": largest_team(MAX_K)},
         "command": state.command.kind,
         "command_version": state.command.version,
         "command_origin": state.command.origin or None,

@@ -10,7 +10,8 @@ from rover_agent.api import ctl
 def status(team_size: int, K: int, needed: int) -> dict[str, object]:
     return {"id": "r1", "team": "blue", "role": "explorer", "link": "up", "command": "run", "team_size": team_size,
             "target": {"version": 3, "origin": "op", "kind": "drawing"}, "peers": [],
-            "metric": {"value": 0.5, "normalized": 0.25, "K": K, "K_for_team": needed, "K_max": 16}}
+            "metric": {"value": 0.5, "normalized": 0.25, "K": K, "K_for_team": needed, "K_max": 16,
+                       "largest_team": 63}}
 
 
 def test_a_team_too_large_for_its_basis_is_named(capsys: pytest.CaptureFixture[str]) -> None:

@@ -57,9 +57,9 @@ def test_status_has_the_design_fields(live: Live, http: httpx.Client) -> None:
     assert s["id"] == "r1" and s["team"] == "blue" and s["link"] == "up"
     assert set(s["position"]) >= {"lat", "lon", "x", "y"}
     assert set(s["target"]) >= {"version", "origin", "time", "kind"}
-    assert set(s["metric"]) == {"value", "normalized", "K", "K_for_team", "K_max"}
+    assert set(s["metric"]) == {"value", "normalized", "K", "K_for_team", "K_max", "largest_team"}
     assert s["metric"]["K"] == 16 and s["metric"]["K_for_team"] == 4  # a lone rover needs far fewer modes
-    assert s["metric"]["K_max"] == 16
+    assert s["metric"]["K_max"] == 16 and s["metric"]["largest_team"] == 63  # what 16 modes serve
     assert s["command"] in ("run", "stop", "recall") and isinstance(s["peers"], list)
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from rover_agent.control import Basis, Field
-from rover_agent.control.basis import ROVER_K, modes_for_team
+from rover_agent.control.basis import ROVER_K, largest_team, modes_for_team
 
 GL_NODES, GL_WEIGHTS = np.polynomial.legendre.leggauss(64)
 
@@ -198,3 +198,12 @@ def test_modes_for_team_sees_every_lattice_the_team_can_form() -> None:
         modes_for_team(0)
     with pytest.raises(ValueError, match="least"):
         modes_for_team(5, least=12, most=10)
+    assert modes_for_team(1000, most=None) == 2 * math.isqrt(1000) + 2  # the need, uncapped
+
+
+def test_largest_team_is_the_most_agents_a_basis_serves() -> None:
+    assert [largest_team(K) for K in (10, 12, 16)] == [24, 35, 63]
+    for K in range(4, 40):
+        n = largest_team(K)
+        assert modes_for_team(n, most=None) <= K < modes_for_team(n + 1, most=None)
+    assert largest_team(3) == 0  # even one agent needs 4 (``modes_for_team(1)``)

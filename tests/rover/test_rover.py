@@ -113,6 +113,7 @@ async def test_team_coverage_uses_fresh_teammates_only(make_rover: MakeRover, ro
         rover.peer_update(f"m{i}", team="blue", ck=ck, target_version=Version(1, ""), position=(20.0 + i, 12.0))
     await until(lambda: rover.status()["team_size"] == 64, 1.0, "team of 64")
     assert rover.status()["metric"]["K_for_team"] == 18 > rover.status()["metric"]["K_max"] == 16
+    assert rover.status()["metric"]["largest_team"] == 63
     assert peers["r2"]["position"]["x"] == 10.0 and "lat" in peers["r2"]["position"]
 
 

@@ -183,7 +183,7 @@ function setBasisNote(metric, teamSize) {
   if (note.hidden) return;
   const finer = 'finer than that, the metric cannot see how evenly they cover.';
   if (most != null && need > most) {
-    const largest = (Math.floor(most / 2) ** 2) - 1;
+    const largest = metric.largest_team;
     note.textContent = `A team of ${teamSize} needs K = ${need}, more than a rover's messages carry (${most}): `
       + `run it as teams of at most ${largest}; ${finer}`;
   } else {
