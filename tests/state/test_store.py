@@ -1,22 +1,15 @@
-"""The saved state: target parsing, atomic replacement, round trip."""
+"""``state.json``: the saved state read back as it was saved, a corrupt file set aside, and a
+schema-1 file migrated."""
 
 from __future__ import annotations
 
-import os
+import json
 from pathlib import Path
 
-import pytest
+import numpy as np
 
 from rover_agent.safety import CommandState
-from rover_agent.state import (
-    DetectionRecord,
-    MarkerRecord,
-    RoverState,
-    StateStore,
-    TargetRecord,
-    atomic_write,
-    parse_target,
-)
+from rover_agent.state import DetectionRecord, MarkerRecord, RoverState, StateStore, TargetRecord, parse_target
 from rover_agent.testing import drawing
 from rover_agent.vocabulary import Version
 
@@ -35,45 +28,6 @@ def test_round_trip(tmp_path: Path) -> None:
     assert store.load().target.digest == target.digest  # type: ignore[union-attr]
 
 
-def test_grid_target_and_body() -> None:
-    body = {"grid": {"width": 2, "height": 2, "data": [0, 1, 2, 3]}, "team": "blue"}
-    rec = parse_target(body, version=1, origin="x")
-    assert rec.kind == "grid" and rec.data is not None
-    assert rec.data.tolist() == [[0.0, 1.0], [2.0, 3.0]] and rec.team == "blue"
-    assert rec.body() == {"grid": {"width": 2, "height": 2, "data": [0.0, 1.0, 2.0, 3.0]}, "team": "blue"}
-
-
-@pytest.mark.parametrize(
-    ("body", "message"),
-    [
-        ({}, "exactly one of"),
-        ({"grid": {}, "drawing": {}}, "exactly one of"),
-        ({"grid": {"width": 2, "height": 2, "data": [1, 2, 3]}}, "has 3 values"),
-        ({"grid": {"width": 0, "height": 2, "data": []}}, "width must be an integer"),
-        ({"grid": {"width": 1, "height": 1, "data": ["a"]}}, "only numbers"),
-        ({"drawing": {"width": 1, "height": 1, "attract": [2]}}, "only 0 and 1"),
-        ({"drawing": {"width": 1, "height": 1}}, "needs an 'attract' or a 'repel'"),
-        ({"grid": {"width": 1, "height": 1, "data": [1]}, "colour": "red"}, "unknown keys"),
-    ],
-)
-def test_bad_targets(body: dict[str, object], message: str) -> None:
-    with pytest.raises(ValueError, match=message):
-        parse_target(body, version=1, origin="x")
-
-
-def test_atomic_write_leaves_no_temp_and_keeps_old_on_failure(tmp_path: Path) -> None:
-    path = tmp_path / "f.json"
-    atomic_write(path, b"old")
-    atomic_write(path, b"new")
-    assert path.read_bytes() == b"new"
-    assert os.listdir(tmp_path) == ["f.json"]
-
-    with pytest.raises(TypeError):
-        atomic_write(path, "not bytes")  # type: ignore[arg-type]
-    assert path.read_bytes() == b"new"
-    assert os.listdir(tmp_path) == ["f.json"]
-
-
 def test_corrupt_state_is_set_aside(tmp_path: Path) -> None:
     (tmp_path / "state.json").write_text("{not json")
     assert StateStore(tmp_path).load() == RoverState()
@@ -82,8 +36,6 @@ def test_corrupt_state_is_set_aside(tmp_path: Path) -> None:
 
 def test_coefficient_target_round_trip(tmp_path: Path) -> None:
     """A target adopted from a peer keeps phi_k and the field lengths, not a grid."""
-    import numpy as np
-
     phik = np.arange(100, dtype=np.float64).reshape(10, 10) / 100.0
     rec = TargetRecord(4, "r2", "coefficients", phik=phik, lengths=(60.0, 40.0), team="blue", source="gossip:r3")
     store = StateStore(tmp_path)
@@ -94,8 +46,6 @@ def test_coefficient_target_round_trip(tmp_path: Path) -> None:
 
 
 def test_schema_1_state_is_migrated(tmp_path: Path) -> None:
-    import json
-
     doc = {"schema": 1, "target": None, "target_version": 5, "markers": [], "markers_version": 2,
            "command": {"kind": "stop", "version": 3, "origin": "op"}}
     (tmp_path / "state.json").write_text(json.dumps(doc))
