@@ -61,6 +61,68 @@ def test_a_rover_at_the_east_wall_keeps_its_name_on_a_phone(browser: Browser, tm
         rover.stop()
 
 
+# Rovers in a row 12 px apart, names 50 px wide: the spacing of a swarm gathered on a small
+# drawing seen on a phone. Placed by the app's own code, in the browser.
+CROWDED_NAMES = """async () => {
+  const { placeLabels, LABEL_HEIGHT } = await import('./js/swarm.js');
+  const items = [];
+  for (let i = 0; i < 25; i++) {
+    items.push({ id: `mate-${i}`, x: 40 + 12 * i, y: 400, radius: 10, width: 50, rank: i === 12 ? 0 : 1 });
+  }
+  const lone = { id: 'east-1', x: 384, y: 200, radius: 10, width: 45, rank: 0 };
+  return { items, lone, height: LABEL_HEIGHT, row: [...placeLabels(items, 390, 844)],
+           east: [...placeLabels([lone], 390, 844)] };
+}"""
+
+
+def test_crowded_rovers_names_never_run_into_each_other(browser: Browser, tmp_path: Path, shots: Shots) -> None:
+    """Rovers a few metres apart used to have every name drawn beside every dot, one
+    unreadable line of letters; now a name is drawn only where it covers no other name and
+    no other rover's dot and stays on the canvas, the serving rover's always."""
+    rover = Live(tmp_path, id="crowd-0", **home_at(100.0, 60.0)).start()
+    try:
+        assert rover.http.post("/api/commands/stop", headers=AUTH).json()["applied"]
+        with app_page(browser, rover, size=(390, 844), touch=True, mobile=True, scale=2) as page:
+            pos = rover.status()["position"]
+
+            async def teammates() -> None:
+                for i in range(1, 25):
+                    rover.rover.peer_update(f"mate-{i}", team=rover.rover.config.team, ck=None,
+                                            target_version=rover.rover.state.target_version,
+                                            position=(pos["x"] + 3.0 * (i % 6), pos["y"] + 3.0 * (i // 6)))
+
+            rover.call(teammates())
+            expect(page.locator("#rovers tbody tr")).to_have_count(25, timeout=10000)
+            page.wait_for_timeout(1000)
+            shots(page, "crowded-names", keep=True)
+            out = page.evaluate(CROWDED_NAMES)
+    finally:
+        rover.stop()
+    height, items = out["height"], {r["id"]: r for r in out["items"]}
+
+    def box(rid: str, at: dict[str, float], width: float) -> tuple[float, float, float, float]:
+        x0 = at["x"] if at["align"] == "left" else at["x"] - width
+        return x0, at["y"] + 3 - height, x0 + width, at["y"] + 3
+
+    def overlap(a: tuple[float, ...], b: tuple[float, ...]) -> bool:
+        return a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]
+
+    row = {rid: box(rid, at, items[rid]["width"]) for rid, at in out["row"]}
+    assert "mate-12" in row, "the serving rover's name is always drawn"
+    assert 3 <= len(row) < 25, sorted(row)
+    boxes = list(row.items())
+    for i, (rid, b) in enumerate(boxes):
+        assert 0 <= b[0] and b[2] <= 390 and 0 <= b[1] and b[3] <= 844, (rid, b)
+        assert not any(overlap(b, other) for _, other in boxes[i + 1:]), f"{rid}'s name covers another"
+        for did, d in items.items():
+            if did != rid:
+                dot = (d["x"] - d["radius"], d["y"] - d["radius"], d["x"] + d["radius"], d["y"] + d["radius"])
+                assert not overlap(b, dot), f"{rid}'s name covers {did}'s dot"
+    # A rover at the east edge of a phone's map has its name to the left of its dot.
+    (rid, at), = out["east"]
+    assert rid == "east-1" and at["align"] == "right" and at["x"] < out["lone"]["x"]
+
+
 def test_a_team_too_large_for_its_basis_is_told_under_the_metric(browser: Browser, tmp_path: Path, shots: Shots) -> None:
     """A mission may set fewer modes than the rovers' 16 to save traffic; 25 rovers can hide a
     lattice of visits from K = 10, and the operator reads what K the team needs under the

@@ -71,15 +71,76 @@ function headingFromTrail(trail, fallback) {
   return (Math.atan2(b.x - a.x, b.y - a.y) * 180) / Math.PI;
 }
 
-// Where a rover's name goes, in its own frame (the context translated to the rover): below
-// and right of the dot, turned to the left or above where it would leave the canvas, as it
-// would for every rover working along the east or south wall of a field that fills the screen.
-function labelPlace(ctx, radius, width) {
-  const m = ctx.getTransform();
-  ctx.textAlign = m.a * (radius + 4 + width) + m.e > ctx.canvas.width ? 'right' : 'left';
-  const lx = ctx.textAlign === 'right' ? -(radius + 4) : radius + 4;
-  const ly = m.d * (radius + 14) + m.f > ctx.canvas.height ? -(radius + 4) : radius + 10;
-  return [lx, ly];
+// Names are drawn only where they can be read. A swarm gathered on a small drawing puts rovers
+// a few metres apart, and every name drawn beside every dot ran into one unreadable line; so
+// each name takes the first of four places around its dot (below right, below left, above
+// right, above left) that stays on the canvas and covers no name already placed and no other
+// rover's dot, and a name with no such place is left out (the rover table lists every rover).
+// Names are placed in a fixed order, the serving rover first, then the operator's team, then
+// the others, each by id, so the same rovers keep their names from one frame to the next.
+export const LABEL_HEIGHT = 14; // px a name takes, 13 px type with its halo
+const LABEL_GAP = 4; // px between a dot's edge and its name
+
+// Boxes {x0, y0, x1, y1} in buckets of BUCKET px, so a name is tested only against what is
+// near it: a swarm of hundreds stays a few tests a name rather than one per rover.
+const BUCKET = 64;
+
+class Boxes {
+  constructor() { this.cells = new Map(); }
+
+  *keys(b) {
+    for (let i = Math.floor(b.x0 / BUCKET); i <= Math.floor(b.x1 / BUCKET); i++) {
+      for (let j = Math.floor(b.y0 / BUCKET); j <= Math.floor(b.y1 / BUCKET); j++) yield `${i},${j}`;
+    }
+  }
+
+  add(b) {
+    for (const k of this.keys(b)) {
+      if (!this.cells.has(k)) this.cells.set(k, []);
+      this.cells.get(k).push(b);
+    }
+  }
+
+  // Whether b overlaps a box other than one of owner ``except``.
+  hits(b, except = null) {
+    for (const k of this.keys(b)) {
+      for (const o of this.cells.get(k) || []) {
+        if (o.owner !== except && b.x0 < o.x1 && o.x0 < b.x1 && b.y0 < o.y1 && o.y0 < b.y1) return true;
+      }
+    }
+    return false;
+  }
+}
+
+// items: {id, x, y (the dot's centre, CSS px), radius, width (the name's, px), rank (lower first)};
+// w, h the canvas in CSS px -> Map id -> {x, y (the text's baseline start), align}.
+export function placeLabels(items, w, h) {
+  const order = [...items].sort((a, b) => (a.rank - b.rank) || a.id.localeCompare(b.id, undefined, { numeric: true }));
+  const taken = new Boxes();
+  for (const r of items) {
+    taken.add({ owner: r.id, x0: r.x - r.radius, y0: r.y - r.radius, x1: r.x + r.radius, y1: r.y + r.radius });
+  }
+  const out = new Map();
+  for (const r of order) {
+    const off = r.radius + LABEL_GAP;
+    for (const [right, below] of [[true, true], [false, true], [true, false], [false, false]]) {
+      const x0 = right ? r.x + off : r.x - off - r.width;
+      const y0 = below ? r.y + r.radius - 2 : r.y - off - LABEL_HEIGHT;
+      const box = { owner: null, x0, y0, x1: x0 + r.width, y1: y0 + LABEL_HEIGHT };
+      if (box.x0 < 0 || box.y0 < 0 || box.x1 > w || box.y1 > h || taken.hits(box, r.id)) continue;
+      taken.add(box);
+      out.set(r.id, { x: right ? box.x0 : box.x1, y: box.y1 - 3, align: right ? 'left' : 'right' });
+      break;
+    }
+  }
+  return out;
+}
+
+const NAME_FONT = '600 13px system-ui, sans-serif';
+
+function nameRank(r, team) {
+  if (r.self) return 0;
+  return (team && r.team === team ? 1 : 2) + (r.lost ? 2 : 0);
 }
 
 export function drawSwarm(ctx, swarm, view, team, now = performance.now() / 1000) {
@@ -100,11 +161,18 @@ export function drawSwarm(ctx, swarm, view, team, now = performance.now() / 1000
     }
     ctx.globalAlpha = 1;
   }
-  for (const r of swarm.rovers.values()) {
-    if (!Number.isFinite(r.x)) continue;
+  const shown = [...swarm.rovers.values()].filter((r) => Number.isFinite(r.x));
+  ctx.font = NAME_FONT;
+  const scale = ctx.getTransform().a || 1; // device pixels per CSS pixel
+  const items = shown.map((r) => {
     const [x, y] = px(r.x, r.y);
+    return { id: r.id, x, y, radius: team && r.team !== team ? 7 : 10, width: ctx.measureText(r.id).width,
+             rank: nameRank(r, team) };
+  });
+  const names = placeLabels(items, ctx.canvas.width / scale, ctx.canvas.height / scale);
+  shown.forEach((r, i) => {
+    const { x, y, radius } = items[i];
     const color = r.lost ? LOST : teamColor(r.team);
-    const radius = team && r.team !== team ? 7 : 10;
     ctx.save();
     ctx.translate(x, y);
     if (Number.isFinite(r.heading)) {
@@ -126,15 +194,21 @@ export function drawSwarm(ctx, swarm, view, team, now = performance.now() / 1000
     ctx.arc(0, 0, radius, 0, Math.PI * 2);
     ctx.fill();
     ctx.stroke();
-    ctx.font = '600 13px system-ui, sans-serif';
-    const [lx, ly] = labelPlace(ctx, radius, ctx.measureText(r.id).width);
-    ctx.lineWidth = 3;
-    ctx.strokeStyle = 'rgba(255,255,255,0.9)';
-    ctx.strokeText(r.id, lx, ly);
-    ctx.fillStyle = r.lost ? LOST : '#1d232a';
-    ctx.fillText(r.id, lx, ly);
     ctx.restore();
+  });
+  // Names last, over every dot and heading.
+  ctx.font = NAME_FONT;
+  ctx.lineWidth = 3;
+  for (const r of shown) {
+    const at = names.get(r.id);
+    if (!at) continue;
+    ctx.textAlign = at.align;
+    ctx.strokeStyle = 'rgba(255,255,255,0.9)';
+    ctx.strokeText(r.id, at.x, at.y);
+    ctx.fillStyle = r.lost ? LOST : '#1d232a';
+    ctx.fillText(r.id, at.x, at.y);
   }
+  ctx.textAlign = 'left';
 }
 
 function cell(text) {
