@@ -71,9 +71,11 @@ def test_the_whole_field_alike_is_covered_right_up_to_the_walls(uniform_runs: di
     does not quite (600 s: 0.077 and 0.126 of the time for 0.154 of the mass, 5 and 25
     rovers; 1,800 s: 0.120 and 0.135). At K = 10 (12 for 25) it got a quarter to a half (0.041 and 0.082; 1,800 s,
     5 rovers: 0.040): a strip 6 m wide on a 150 m field is below the 17 m half-period that law
-    sees, and nothing pulls a rover into it when the drawing does not: the plans turned along
-    the wall some 10 m out (5 rovers, 900 s: a rollout reached a wall in 0.5 % of the ticks),
-    where every mode's normal derivative fades. The rovers' 16 modes (a 10 m half-period)
+    sees, and nothing pulls a rover into it when the drawing does not. The modes are even about
+    each wall, so a path along a wall overlaps its own mirror image at the basis's resolution
+    and the rollout's predicted coverage pushes it off: five rovers' time peaks at about
+    0.4 L / (K - 1) from the wall (6-7 m at K = 16, 9-10 m at K = 10) and is short in the
+    metres nearer (README, the coverage section). The rovers' 16 modes (a 10 m half-period)
     more than doubled the five rovers' share. This test fails until the strip gets 80 % of
     its mass, and then fails again as an unexpected pass, to be made a plain test."""
     five, many = uniform_runs[5], uniform_runs[25]
