@@ -31,12 +31,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from .vocabulary import MAX_GRID_SIDE
+
 FloatArray = NDArray[np.float64]
 _SPLIT = re.compile(r"[,;\s]+")
 _PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 _NPY_MAGIC = b"\x93NUMPY"
 MAX_FILE_BYTES = 64 * 1024 * 1024
-MAX_GRID_SIDE = 1024  # cells per side: the rover's own cap (rover_agent.state.MAX_GRID_SIDE)
 
 
 class GridFileError(ValueError):

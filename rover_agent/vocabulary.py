@@ -84,6 +84,7 @@ MAX_OBSTACLE_VERTICES: Final = 64
 MAX_DATAGRAM: Final = 1200
 MAX_DETECTION_KIND: Final = 32  # "ied", "hvt", "ee", ...: what an onboard detector says it saw
 MAX_DETECTIONS: Final = 1000  # detections a rover keeps (the oldest go first)
+MAX_GRID_SIDE: Final = 1024  # cells per side of a target grid or drawing, wherever one is read
 
 
 def name_pattern(max_len: int) -> re.Pattern[str]:
@@ -107,7 +108,7 @@ def schema() -> dict[str, object]:
         "limits": {
             "name": MAX_NAME, "marker_id": MAX_MARKER_ID, "obstacle_id": MAX_OBSTACLE_ID, "K": MAX_K,
             "obstacles": MAX_OBSTACLES, "obstacle_vertices": MAX_OBSTACLE_VERTICES,
-            "detection_kind": MAX_DETECTION_KIND, "detections": MAX_DETECTIONS,
+            "detection_kind": MAX_DETECTION_KIND, "detections": MAX_DETECTIONS, "grid_side": MAX_GRID_SIDE,
         },
         "id_pattern": r"^[A-Za-z0-9][A-Za-z0-9._-]*$",
     }

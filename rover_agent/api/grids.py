@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 
 from rover_agent import gridfile
 
-from .models import MAX_GRID_SIDE
+from ..vocabulary import MAX_GRID_SIDE
 
 FloatArray = NDArray[np.float64]
 

@@ -21,9 +21,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from ..vocabulary import MAX_OBSTACLE_VERTICES
-
-MAX_GRID_SIDE = 1024  # the same cap as rover_agent.state.MAX_GRID_SIDE
+from ..vocabulary import MAX_GRID_SIDE, MAX_OBSTACLE_VERTICES
 
 Side = Annotated[int, Field(strict=True, ge=1, le=MAX_GRID_SIDE, description=f"cells, 1..{MAX_GRID_SIDE}")]
 Density = Annotated[float, Field(strict=True, ge=0.0, allow_inf_nan=False)]

@@ -23,9 +23,9 @@ arrays and versions are written in the file).
 from .atomic import atomic_write
 from .records import CoverageRecord, DetectionRecord, InboxStamp, MarkerRecord, ObstacleRecord, RoverState
 from .store import SCHEMA, StateStore
-from .target import MAX_GRID_SIDE, TargetKind, TargetRecord, parse_target
+from .target import TargetKind, TargetRecord, parse_target
 
 __all__ = [
-    "MAX_GRID_SIDE", "SCHEMA", "CoverageRecord", "DetectionRecord", "InboxStamp", "MarkerRecord", "ObstacleRecord",
+    "SCHEMA", "CoverageRecord", "DetectionRecord", "InboxStamp", "MarkerRecord", "ObstacleRecord",
     "RoverState", "StateStore", "TargetKind", "TargetRecord", "atomic_write", "parse_target",
 ]

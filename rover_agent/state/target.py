@@ -15,10 +15,9 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from ..vocabulary import Version
+from ..vocabulary import MAX_GRID_SIDE, Version
 from .encoding import decode_array, encode_array
 
-MAX_GRID_SIDE = 1024
 # "coefficients": a target adopted from a peer, which gossips phi_k rather than the grid.
 TargetKind = Literal["grid", "drawing", "coefficients"]
 BoolArray = NDArray[np.bool_]

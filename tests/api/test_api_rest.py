@@ -35,6 +35,15 @@ def test_health_and_readiness_are_open(live: Live, http: httpx.Client) -> None:
     assert doc == {"ready": True, "driver": "up", "control_loop": "running", "detail": ""}
 
 
+def test_schema_serves_the_limits_every_reader_enforces(http: httpx.Client) -> None:
+    """The app keeps no copy of the limits: what ``/api/schema`` says is what a target is held to."""
+    limits = http.get("/api/schema").json()["limits"]
+    assert limits["K"] == 16 and limits["grid_side"] == 1024
+    side = limits["grid_side"] + 1
+    r = put_target(http, {"grid": {"width": side, "height": 1, "data": [1.0] * side}})
+    assert r.status_code == 422 and str(limits["grid_side"]) in r.text
+
+
 def test_openapi_and_docs(http: httpx.Client) -> None:
     spec = http.get("/openapi.json").json()
     for path in ("/api/status", "/api/target", "/api/markers", "/api/commands/{kind}", "/api/reconstruction",
