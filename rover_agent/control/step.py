@@ -236,16 +236,15 @@ def avoid(ctrl: ErgodicController, x: ArrayLike, plan: FloatArray,
 PLAN_BLOCK = 1024
 
 
-def _plan_in_blocks(ctrl: ErgodicController, x: ArrayLike, plan: ArrayLike, stats: CoverageStats, view: TeamView,
-                    phik: ArrayLike, ck: FloatArray) -> FloatArray:
+def _plan_in_blocks(ctrl: ErgodicController, x: ArrayLike, plan: ArrayLike, view: TeamView,
+                    phik: ArrayLike) -> FloatArray:
     """Step 3 (``ErgodicController.plan``) for N > PLAN_BLOCK agents, PLAN_BLOCK agents at a time."""
-    n = ck.shape[0]
+    n = view.ck.shape[0]
     xa, pa, phi = np.asarray(x), np.asarray(plan), np.asarray(phik)
     blocks = []
     for i in range(0, n, PLAN_BLOCK):
         b = slice(i, i + PLAN_BLOCK)
-        blocks.append(ctrl.plan(xa[b], pa[b], stats.integral[b], stats.duration[b], view.ck[b], view.size[b],
-                                phi[b] if phi.ndim == 3 else phi, own_ck=ck[b],
+        blocks.append(ctrl.plan(xa[b], pa[b], view.ck[b], phi[b] if phi.ndim == 3 else phi,
                                 peers_forecast=None if view.forecast is None else view.forecast[b]))
     return np.concatenate(blocks)
 
@@ -265,10 +264,9 @@ def decide(
     ck = coverage_coefficients(ctrl.basis, stats)  # c_i (N, K, K)
     view = team_view(ctrl, x, ck, stats.duration, teammates)
     if ck.shape[0] <= PLAN_BLOCK:
-        new_plan = ctrl.plan(x, plan, stats.integral, stats.duration, view.ck, view.size, phik, own_ck=ck,
-                             peers_forecast=view.forecast)
+        new_plan = ctrl.plan(x, plan, view.ck, phik, peers_forecast=view.forecast)
     else:
-        new_plan = _plan_in_blocks(ctrl, x, plan, stats, view, phik, ck)
+        new_plan = _plan_in_blocks(ctrl, x, plan, view, phik)
     detour: FloatArray | None = None
     if avoidance is None:
         command = new_plan[:, 0]
