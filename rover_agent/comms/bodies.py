@@ -20,7 +20,7 @@ from ..vocabulary import (
     MarkerKind,
 )
 from .errors import Reason, Rejected, WireError
-from .fields import COEF_STEPS, Reader, Writer, coefficient_values, name_at, version_at
+from .fields import Reader, Writer, coefficient_values, name_at, version_at
 from .messages import (
     AnyMessage,
     CommandAction,
@@ -164,7 +164,7 @@ def encode_body(msg: AnyMessage) -> bytes:
 
 _STATE_MOTION: Final = struct.Struct(">dffddfff")  # send_time, x, y, lat, lon, vx, vy, battery
 _STATE_SETS: Final = struct.Struct(">IIfB")  # markers digest, detections digest, coverage_s, K
-_COEFS: Final = tuple(struct.Struct(f">f{k * k}h") for k in range(MAX_K + 1))  # scale, steps (fields.COEF_STEPS)
+_SCALE: Final = struct.Struct(">f")  # the coefficients' scale, before their steps (``fields.Writer.coefficients``)
 
 
 def state_fast(body: bytes, sender: str, team: str, boot_id: int, seq: int) -> StateMsg | None:
@@ -188,13 +188,16 @@ def state_fast(body: bytes, sender: str, team: str, boot_id: int, seq: int) -> S
         return None
     md, dd, coverage_s, K = _STATE_SETS.unpack_from(body, pos)
     pos += _STATE_SETS.size
-    if not (0.0 <= coverage_s < math.inf) or K > MAX_K or pos + _COEFS[K].size > len(body):
+    end = pos + _SCALE.size + 2 * K * K
+    if not (0.0 <= coverage_s < math.inf) or K > MAX_K or end > len(body):
         return None
-    scale, *steps = _COEFS[K].unpack_from(body, pos)
-    if not 0.0 <= scale <= _COEF_LIMIT or (steps and min(steps) < -COEF_STEPS):  # a NaN scale fails this too
+    (scale,) = _SCALE.unpack_from(body, pos)
+    if not 0.0 <= scale <= _COEF_LIMIT:  # a NaN scale fails this too
         return None
-    ck = coefficient_values(scale, steps)
-    ov, pos = version_at(body, pos + _COEFS[K].size)
+    ck = coefficient_values(scale, body, pos + _SCALE.size, K * K)
+    if ck is None:
+        return None
+    ov, pos = version_at(body, end)
     if ov is None or pos != len(body):
         return None
     return StateMsg(

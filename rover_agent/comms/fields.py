@@ -16,6 +16,9 @@ import struct
 from collections.abc import Sequence
 from typing import Final
 
+import numpy as np
+from numpy.typing import NDArray
+
 from ..vocabulary import MAX_NAME, Version
 from .errors import Reason, Rejected, WireError
 
@@ -31,17 +34,48 @@ _F64: Final = struct.Struct(">d")
 # 1.5e-5 of the largest coefficient, whatever the field's size (float16 would lose the
 # smallest coefficients of a large field to its subnormals).
 COEF_STEPS: Final = 32767
+_STEP: Final = np.dtype(">i2")  # a coefficient's step count as it travels
 _F32_TINY: Final = 2.0**-126  # below float32's normal range a scale would not survive its own rounding
 _CACHE_LIMIT: Final = 4096  # names (and versions) remembered; cleared when full, never grown
 _names: dict[bytes, str] = {}  # a valid non-empty name's bytes -> the name
 _versions: dict[bytes, Version] = {}  # counter (8 bytes) + length-prefixed origin -> the valid Version
 
 
-def coefficient_values(scale: float, steps: Sequence[int]) -> tuple[float, ...]:
-    """The coefficients a scale and its step counts stand for (the one dequantization, for the
-    reference reader and the fast STATE path alike)."""
-    step = scale / COEF_STEPS
-    return tuple([s * step for s in steps])  # a list comprehension beats map over a bound method here
+class Coefficients(tuple[float, ...]):
+    """Coefficients as a message read off the wire carries them: a tuple of floats, equal to
+    (and hashed as) the plain tuple of the same values, with ``array`` beside it, the same
+    values as the read-only float64 array they were computed in.
+
+    A teammate's c_k goes into team fusion as an array: keeping the one the reader made
+    spares the receiver building it again from 256 Python floats at every heartbeat
+    (``coefficient_array``)."""
+
+    array: NDArray[np.float64]
+
+
+def coefficient_values(scale: float, buf: bytes, pos: int, n: int) -> Coefficients | None:
+    """The ``n`` coefficients a scale and the step counts at ``pos`` stand for, or None when a
+    step lies beyond the scale (the one dequantization, for the reference reader and the
+    fast STATE path alike).
+
+    Computed in numpy, not a Python loop over the steps: each value is the exact float of
+    its step times scale / COEF_STEPS, the same product either way."""
+    steps = np.frombuffer(buf, _STEP, n, pos)
+    if n and int(np.minimum.reduce(steps)) < -COEF_STEPS:
+        return None
+    values = np.multiply(steps, scale / COEF_STEPS, dtype=np.float64)
+    values.flags.writeable = False  # shared by the message and whoever takes it as an array
+    out = Coefficients(values.tolist())
+    out.array = values
+    return out
+
+
+def coefficient_array(values: Sequence[float]) -> NDArray[np.float64]:
+    """``values`` as a float64 array: the one read off the wire with them (read-only) when they
+    are ``Coefficients``, else converted."""
+    if isinstance(values, Coefficients):
+        return values.array
+    return np.asarray(values, dtype=np.float64)
 
 
 def name_at(buf: bytes, pos: int, limit: int) -> tuple[str | None, int]:
@@ -193,10 +227,10 @@ class Reader:
         scale = self.f32()
         if not 0.0 <= scale <= limit:
             raise Rejected(Reason.BAD_FIELD, "coefficient magnitude")
-        steps: tuple[int, ...] = struct.unpack(f">{n}h", self.take(2 * n))
-        if steps and min(steps) < -COEF_STEPS:
+        values = coefficient_values(scale, self.take(2 * n), 0, n)
+        if values is None:
             raise Rejected(Reason.BAD_FIELD, "coefficient step beyond the scale")
-        return coefficient_values(scale, steps)
+        return values
 
     def name(self, limit: int = MAX_NAME, *, empty: bool = False) -> str:
         n = self.u8()

@@ -16,9 +16,8 @@ from collections import Counter
 from collections.abc import Sequence
 from typing import Any
 
-import numpy as np
-
 from ..comms import Gossip, GossipConfig
+from ..comms.fields import coefficient_array
 from ..comms.peers import is_ipv4
 from ..comms.wire import CommandMsg, DetectionMsg, MarkerMsg, ObstaclesMsg, StateMsg, TargetMsg
 from ..config import RoverConfig
@@ -128,7 +127,7 @@ class SwarmLink:
         """List every rover heard; keep what team fusion and the teammate forecast need."""
         ck = None
         if msg.K == self.config.K and len(msg.ck) == self.config.K ** 2:
-            ck = np.asarray(msg.ck, dtype=np.float64).reshape(self.config.K, self.config.K)
+            ck = coefficient_array(msg.ck).reshape(self.config.K, self.config.K)  # as read, not rebuilt
         elif msg.K and msg.team == self.config.team:
             self.refused["peer_k_mismatch"] += 1  # listed, never fused: another basis
         located = msg.mode != NO_FIX

@@ -536,3 +536,30 @@ def test_coefficient_edge_cases_are_refused_alike_and_never_sent() -> None:
     back = decode(encode(tiny, None), None)
     assert isinstance(back, StateMsg) and back.ck == (0.0, 0.0, 0.0, 0.0)
     assert encode(back, None) == encode(dataclasses.replace(tiny, ck=(0.0,) * 4), None)
+
+
+def test_coefficients_read_off_the_wire_carry_their_array() -> None:
+    """Each coefficient is its step times scale / 32767, exactly; the message holds them as a
+    tuple equal to the plain one, and beside it the same floats as a read-only array (what a
+    receiver fuses), from the reference reader and the fast STATE path alike."""
+    from rover_agent.comms import wire
+    from rover_agent.comms.fields import Coefficients, Reader, coefficient_array
+    from rover_agent.comms.messages import Kind
+
+    rng = np.random.default_rng(3)
+    msg = StateMsg(sender="r7", team="blue", K=16, ck=tuple(rng.normal(0.0, 1e-3, 256).tolist()))
+    body = wire.encode_body(msg)
+    steps_at = len(body) - 2 * 256 - 9
+    (scale,) = struct.unpack_from(">f", body, steps_at - 4)
+    steps = struct.unpack_from(">256h", body, steps_at)
+    expected = tuple(s * (scale / COEF_STEPS) for s in steps)
+    fast = wire.state_fast(body, "r7", "blue", 0, 0)
+    ref = wire.decode_body(Kind.STATE, Reader(body), "r7", "blue", 0, 0)
+    for got in (fast, ref):
+        assert isinstance(got, StateMsg) and isinstance(got.ck, Coefficients)
+        assert got.ck == expected and tuple(got.ck) == expected and hash(got.ck) == hash(expected)
+        arr = coefficient_array(got.ck)
+        assert not arr.flags.writeable and arr.dtype == np.float64
+        assert arr.tolist() == list(expected)
+    assert fast == ref == dataclasses.replace(fast, ck=expected)  # type: ignore[type-var]
+    assert np.array_equal(coefficient_array(expected), coefficient_array(fast.ck))  # type: ignore[union-attr]
