@@ -42,15 +42,28 @@ _versions: dict[bytes, Version] = {}  # counter (8 bytes) + length-prefixed orig
 
 
 class Coefficients(tuple[float, ...]):
-    """Coefficients as a message read off the wire carries them: a tuple of floats, equal to
-    (and hashed as) the plain tuple of the same values, with ``array`` beside it, the same
-    values as the read-only float64 array they were computed in.
+    """Coefficients as a message carries them when they were an array on one side of the
+    wire: a tuple of floats, equal to (and hashed as) the plain tuple of the same values,
+    with ``array`` beside it, the same values as a read-only float64 array.
 
-    A teammate's c_k goes into team fusion as an array: keeping the one the reader made
-    spares the receiver building it again from 256 Python floats at every heartbeat
-    (``coefficient_array``)."""
+    c_k are arrays where they are made and where they are used: a rover's own c_k becomes
+    its heartbeat, a teammate's goes into team fusion. Keeping the array spares the sender
+    and the receiver each rebuilding it from 256 Python floats at every heartbeat
+    (``coefficient_array``, ``Writer.coefficients``)."""
 
     array: NDArray[np.float64]
+
+    @classmethod
+    def of(cls, values: NDArray[np.float64]) -> Coefficients:
+        """The coefficients ``values`` (any shape, read row-major), from a copy of them."""
+        return cls._holding(np.array(values, dtype=np.float64).ravel())
+
+    @classmethod
+    def _holding(cls, array: NDArray[np.float64]) -> Coefficients:
+        array.flags.writeable = False  # shared by the message and whoever takes it as an array
+        out = cls(array.tolist())
+        out.array = array
+        return out
 
 
 def coefficient_values(scale: float, buf: bytes, pos: int, n: int) -> Coefficients | None:
@@ -63,11 +76,7 @@ def coefficient_values(scale: float, buf: bytes, pos: int, n: int) -> Coefficien
     steps = np.frombuffer(buf, _STEP, n, pos)
     if n and int(np.minimum.reduce(steps)) < -COEF_STEPS:
         return None
-    values = np.multiply(steps, scale / COEF_STEPS, dtype=np.float64)
-    values.flags.writeable = False  # shared by the message and whoever takes it as an array
-    out = Coefficients(values.tolist())
-    out.array = values
-    return out
+    return Coefficients._holding(np.multiply(steps, scale / COEF_STEPS, dtype=np.float64))
 
 
 def coefficient_array(values: Sequence[float]) -> NDArray[np.float64]:
@@ -153,16 +162,17 @@ class Writer:
     def coefficients(self, vs: Sequence[float], limit: float) -> None:
         """K*K coefficients: their scale, then each as a whole number of steps (``COEF_STEPS``);
         WireError for a scale above ``limit``, which every receiver would refuse."""
-        vals = _finite_floats(vs)
-        largest = max(map(abs, vals), default=0.0)
+        vals = _finite_array(vs)
+        largest = float(np.max(np.abs(vals), initial=0.0))
         if largest > limit:
             raise WireError(f"a coefficient of magnitude {largest:g} is above {limit:g}")
         scale = _F32.unpack(_F32.pack(largest))[0] if largest >= _F32_TINY else 0.0
         per_step = COEF_STEPS / scale if scale > 0.0 else 0.0
-        steps = list(map(round, map(per_step.__mul__, vals)))
-        if steps and (max(steps) > COEF_STEPS or min(steps) < -COEF_STEPS):  # the scale rounded below the largest
-            steps = [min(max(s, -COEF_STEPS), COEF_STEPS) for s in steps]
-        self.parts.append(_F32.pack(scale) + struct.pack(f">{len(steps)}h", *steps))
+        # rint rounds half to even, as round() does: the same steps as one by one in Python.
+        steps = np.rint(vals * per_step)
+        if steps.size and (steps.max() > COEF_STEPS or steps.min() < -COEF_STEPS):  # the scale rounded below the largest
+            steps = np.clip(steps, -COEF_STEPS, COEF_STEPS)
+        self.parts.append(_F32.pack(scale) + steps.astype(_STEP).tobytes())
 
     def name(self, s: str, limit: int = MAX_NAME, *, empty: bool = False) -> None:
         raw = s.encode("ascii")
@@ -266,6 +276,14 @@ def _finite_floats(vs: Sequence[float]) -> list[float]:
     if not all(map(math.isfinite, vals)):
         vals = [_finite(v) for v in vals]
     return vals
+
+
+def _finite_array(vs: Sequence[float]) -> NDArray[np.float64]:
+    """``vs`` as a float64 array, or WireError naming the first that is no finite number
+    (``_finite_floats``); the array itself for ``Coefficients``."""
+    if isinstance(vs, Coefficients) and np.isfinite(vs.array).all():
+        return vs.array
+    return np.array(_finite_floats(vs), dtype=np.float64)
 
 
 def _bounded(v: float, lo: float, hi: float) -> float:

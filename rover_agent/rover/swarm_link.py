@@ -17,7 +17,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from ..comms import Gossip, GossipConfig
-from ..comms.fields import coefficient_array
+from ..comms.fields import Coefficients, coefficient_array
 from ..comms.peers import is_ipv4
 from ..comms.wire import CommandMsg, DetectionMsg, MarkerMsg, ObstaclesMsg, StateMsg, TargetMsg
 from ..config import RoverConfig
@@ -90,7 +90,7 @@ class SwarmLink:
         control, state = self._control, self._ledger.state
         tel, pos = control.telemetry, control.position
         own = control.own_ck()
-        ck: tuple[float, ...] = () if own is None else tuple(own.ravel().tolist())  # the same floats, converted in C
+        ck: tuple[float, ...] = () if own is None else Coefficients.of(own)  # the floats, and the array for the wire
         located = tel is not None and pos is not None and all(map(math.isfinite, pos))
         cmd = state.command
         mode = cmd.kind if cmd.kind != "run" else control.decision.action

@@ -563,3 +563,24 @@ def test_coefficients_read_off_the_wire_carry_their_array() -> None:
         assert arr.tolist() == list(expected)
     assert fast == ref == dataclasses.replace(fast, ck=expected)  # type: ignore[type-var]
     assert np.array_equal(coefficient_array(expected), coefficient_array(fast.ck))  # type: ignore[union-attr]
+
+
+def test_coefficients_made_from_an_array_are_the_tuple_and_encode_as_it() -> None:
+    """A rover's own c_k goes out as ``Coefficients`` made from its array: the message equals
+    the one with the plain tuple of the same floats and its datagram is the same bytes; a
+    non-finite value among them is refused by name as in a tuple."""
+    from rover_agent.comms.fields import Coefficients, coefficient_array
+
+    own = np.random.default_rng(4).normal(0.0, 1e-3, (16, 16))
+    ck = Coefficients.of(own)
+    plain = tuple(own.ravel().tolist())
+    assert ck == plain and coefficient_array(ck).tolist() == list(plain)
+    own[0, 0] = 5.0  # a copy was taken
+    assert ck[0] == plain[0]
+    with_array = StateMsg(sender="r7", team="blue", K=16, ck=ck)
+    with_tuple = StateMsg(sender="r7", team="blue", K=16, ck=plain)
+    assert with_array == with_tuple and encode(with_array, None) == encode(with_tuple, None)
+    bad = np.zeros((2, 2))
+    bad[1, 0] = math.nan
+    with pytest.raises(WireError, match="nan"):
+        encode(StateMsg(sender="r7", team="blue", K=2, ck=Coefficients.of(bad)), None)
