@@ -332,6 +332,8 @@ def keep_right(x: FloatArray, v_pref: FloatArray, neighbour_pos: FloatArray, rad
     P = np.asarray(neighbour_pos, dtype=np.float64)
     if P.size == 0:
         return v_pref
+    if x.shape[0] == 1 and P.shape[1] <= FLOAT_GATE:
+        return _keep_right_one(x, v_pref, P, radius)
     # Per component, as in the window's scores: a few neighbours, so numpy calls are the cost.
     dx, dy = P[..., 0] - x[:, None, 0], P[..., 1] - x[:, None, 1]  # (N, M)
     dist = np.sqrt(dx * dx + dy * dy)
@@ -352,6 +354,37 @@ def keep_right(x: FloatArray, v_pref: FloatArray, neighbour_pos: FloatArray, rad
     heading = ang_d - beta
     turned = speed[:, None] * np.stack([np.cos(heading), np.sin(heading)], axis=-1)
     return np.where(turn[:, None], turned, v_pref)
+
+
+def _keep_right_one(x: FloatArray, v_pref: FloatArray, P: FloatArray, radius: float) -> FloatArray:
+    """``keep_right`` for one agent's few neighbours (a daemon's), bit for bit the same.
+
+    Finding the nearest neighbour and the tests on distance and speed are plain floats
+    (differences, products and square roots round as numpy's do); the angles are numpy's own
+    functions on one value each, as the array form computes them on its one row. That spares
+    the array form's two dozen numpy calls on arrays of one to eight values, most of them
+    indexing."""
+    hx, hy = x[0].tolist()
+    rj = math.inf
+    dxj = dyj = 0.0
+    for px, py in P[0].tolist():
+        dx, dy = px - hx, py - hy
+        dist = math.sqrt(dx * dx + dy * dy)
+        if dist < rj:  # the first of the nearest, as argmin; a NaN row never is
+            rj, dxj, dyj = dist, dx, dy
+    if not rj <= 2.0 * radius:
+        return v_pref  # nobody near enough to pass
+    vx, vy = v_pref[0].tolist()
+    speed = math.sqrt(vx * vx + vy * vy)
+    if not speed > _EPS:
+        return v_pref
+    ang_d = np.arctan2(dyj, dxj)
+    psi = np.angle(np.exp(1j * (ang_d - np.arctan2(vy, vx))))
+    beta = np.arcsin(min(1.0, radius / max(rj, _EPS)))
+    if not abs(psi) < beta:
+        return v_pref
+    heading = ang_d - beta
+    return np.array([[speed * np.cos(heading), speed * np.sin(heading)]])
 
 
 def safe_velocity(

@@ -16,6 +16,7 @@ from rover_agent.control.planner import (
     benchmark_case,
     closest_approach,
     inside,
+    keep_right,
     nearest_neighbours,
     obstacle_map,
     plan_velocity,
@@ -174,6 +175,25 @@ def test_a_batch_of_agents_gets_the_commands_each_would_get_alone(dynamics: str)
     alone = np.concatenate([command(slice(i, i + 1)) for i in range(n)])
     assert np.array_equal(batch, alone)
     assert not np.array_equal(batch, plan[:, 0])  # the neighbours did make the planner work
+
+
+def test_keep_right_turns_one_agent_as_it_turns_it_in_a_batch() -> None:
+    """A single agent's few neighbours take a plain-float path; it turns the preferences the
+    batched form turns, to the same bits, and leaves the others as given."""
+    rng = np.random.default_rng(11)
+    n, m, radius = 400, 8, 1.4
+    x = rng.uniform(20.0, 80.0, (n, 2))
+    pos = x[:, None, :] + rng.uniform(-4.0, 4.0, (n, m, 2))
+    pos[rng.random((n, m)) < 0.15] = np.nan
+    v = rng.normal(0.0, 1.5, (n, 2))
+    v[::37] = 0.0  # standing still: nothing to turn
+    towards = pos[:, 0] - x  # aimed at a neighbour, so that many turn
+    v[1::3] = np.where(np.isfinite(towards[1::3]), towards[1::3], v[1::3])
+    batch = keep_right(x, v, pos, radius)
+    alone = np.concatenate([keep_right(x[i:i + 1], v[i:i + 1], pos[i:i + 1], radius) for i in range(n)])
+    assert np.array_equal(batch, alone)
+    turned = np.any(batch != v, axis=1)
+    assert 20 < turned.sum() < n - 20
 
 
 def test_segment_and_inside_tests_match_matplotlib() -> None:
