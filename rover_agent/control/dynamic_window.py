@@ -260,9 +260,13 @@ def _scores(
     # Already inside the planning radius every candidate "collides" at t = 0; rank
     # them by closing speed instead, so moving apart costs nothing and the two
     # rovers do not hold each other in place.
-    closing = -dw / np.maximum(dist, _EPS) / (2.0 * max_speed)
+    # (Mostly no neighbour is that close: then neither this nor the receding test below
+    # changes anything, and the candidate-by-neighbour arrays they need are not made.)
     inner = dist <= r_plan
-    urgency = np.where(inner, np.minimum(np.maximum(closing, 0.0), 1.0), urgency)
+    any_inner = bool(inner.any())
+    if any_inner:
+        closing = -dw / np.maximum(dist, _EPS) / (2.0 * max_speed)
+        urgency = np.where(inner, np.minimum(np.maximum(closing, 0.0), 1.0), urgency)
     c = cost_b + cfg.avoid_weight * max_speed**2 * np.add.reduce(urgency * urgency, axis=-1)
     r = r_safe
     # Closer than r_plan no step keeps worst >= r for sure (a unicycle cannot even
@@ -270,7 +274,9 @@ def _scores(
     # current position (step . d_j <= 0) is what a team can rely on: if both of two
     # rovers take such steps, |d + s_j - s_i|^2 = |d|^2 + 2 d . (s_j - s_i) + ... >= |d|^2
     # all through the tick, so a pair never closes below where it stands.
-    receding = np.logical_and.reduce(~inner | (sx * dx + sy * dy <= 0.0), axis=-1)  # (b, C)
+    receding: BoolArray | np.bool_ = np.True_  # every step recedes from neighbours beyond r_plan
+    if any_inner:
+        receding = np.logical_and.reduce(~inner | (sx * dx + sy * dy <= 0.0), axis=-1)  # (b, C)
     t = np.where(approach >= r, np.where(worst >= r, 0.0, np.where(receding, 1.0, 3.0)),
                  np.where(receding, 2.0, 4.0))
     # Where the neighbours' known velocities already bring them too close: the
@@ -425,9 +431,12 @@ def safe_velocity(
     def score(agents: NDArray[np.int64], cands: NDArray[np.int64]) -> FloatArray:
         u = candidates(agents, cands)
         still = cands == C - 1
-        cost = np.add.reduce((u - vp[agents, None, :]) ** 2, axis=-1)
-        return _scores(omap, xa[agents], u * dt, xa[agents, None, None, :] + u[:, :, None, :] * dt, cost, still,
-                       near, agents, dt, max_speed, cfg, 0.0)
+        # Every agent (a daemon's one, always): the arrays as they are, not gathered copies.
+        x_a, vp_a = (xa, vp) if agents.size == xa.shape[0] else (xa[agents], vp[agents])
+        cost = np.add.reduce((u - vp_a[:, None, :]) ** 2, axis=-1)
+        step = u * dt
+        return _scores(omap, x_a, step, x_a[:, None, None, :] + step[:, :, None, :], cost, still, near, agents, dt,
+                       max_speed, cfg, 0.0)
 
     best = _choose(score, xa.shape[0], C, choose_alone_first(near, xa.shape[0], C))
     return ring[0][np.arange(xa.shape[0]), best] if ring else vp.copy()
