@@ -95,6 +95,7 @@ class Peers:
         self.dropout_s = dropout_s
         self.time_scale = time_scale
         self._geo = field.projector
+        self._lengths = (float(field.lengths[0]), float(field.lengths[1]))
         self._table: dict[str, Peer] = {}
         # The teammates' rows as the control step takes them, for the entries they were made
         # from (see ``_rows``).
@@ -268,20 +269,28 @@ class Peers:
         the planner turns a preference to pass on the right), and at most the ``k``
         nearest, are kept. With none kept the planner is not called at all.
         """
-        # Plain floats, one peer at a time, and arrays only for the distances and the order:
-        # this runs every control tick over every rover heard, and numpy calls on 2-vectors
-        # per peer made it the largest part of a tick among 20 rovers; ``could_meet_one`` is
-        # ``could_meet`` on the floats already in hand, the same answer without a numpy call.
-        L1, L2 = (float(v) for v in self.field.lengths)
-        hx, hy = float(here[0][0]), float(here[0][1])
-        rows: list[tuple[float, float, float, float, float, float]] = []  # (x, y, vx, vy, dx, dy)
+        # Plain floats, one peer at a time, and numpy only for the distances: this runs every
+        # control tick over every rover heard, and numpy calls on 2-vectors per peer made it
+        # the largest part of a tick among 20 rovers; ``could_meet_one`` is ``could_meet`` on
+        # the floats already in hand, the same answer without a numpy call. The few kept are
+        # chosen and ordered in Python too, stably as argsort(kind="stable") would.
+        L1, L2 = self._lengths
+        hx, hy = here[0].tolist()
+        dropout, scale = self.dropout_s, self.time_scale
+        rows: list[tuple[float, float, float, float]] = []  # (x, y, vx, vy)
+        dxs: list[float] = []
+        dys: list[float] = []
         meets: list[bool] = []
         for p in self._table.values():
             age = now - p.stamp
-            if p.position is None or p.lost or age > self.dropout_s:
+            if p.position is None or p.lost or age > dropout:
                 continue
-            vx, vy = (float(p.velocity[0]), float(p.velocity[1])) if age <= PEER_MOTION_S else (0.0, 0.0)
-            carry = min(age, PEER_MOTION_S) * self.time_scale
+            if age <= PEER_MOTION_S:
+                vx, vy = float(p.velocity[0]), float(p.velocity[1])
+                carry = age * scale
+            else:
+                vx = vy = 0.0
+                carry = PEER_MOTION_S * scale
             # The carried-on position stays in the field (a rover does not drive through its
             # fence), but one already outside it (on a neighbouring field) is not pulled in
             # onto this field's edge, where it would be a disc that is not there.
@@ -292,13 +301,18 @@ class Peers:
             if not (0.0 <= y <= L2):
                 y = min(max(y, min(by, 0.0)), max(by, L2))
             dx, dy = x - hx, y - hy
-            rows.append((x, y, vx, vy, dx, dy))
+            rows.append((x, y, vx, vy))
+            dxs.append(dx)
+            dys.append(dy)
             meets.append(could_meet_one(dx, dy, vx, vy, reach_base, max_speed, time_horizon))
         if not rows:
             return np.zeros((1, 0, 2)), np.zeros((1, 0, 2))
-        a = np.array(rows, dtype=np.float64)  # (M, 6)
-        dist = np.hypot(a[:, 4], a[:, 5])
-        near = np.flatnonzero((dist <= 2.0 * reach_base) | np.array(meets, dtype=np.bool_))
-        near = near[np.argsort(dist[near], kind="stable")][:k]
-        kept = a[near]
-        return kept[None, :, :2], kept[None, :, 2:4]
+        dist: list[float] = np.hypot(dxs, dys).tolist()
+        band = 2.0 * reach_base
+        near = [i for i, d in enumerate(dist) if d <= band or meets[i]]
+        near.sort(key=dist.__getitem__)  # stable: equal distances keep the table's order
+        chosen = near[:k]
+        if not chosen:
+            return np.zeros((1, 0, 2)), np.zeros((1, 0, 2))
+        kept = np.array([rows[i] for i in chosen], dtype=np.float64)  # (M, 4)
+        return kept[None, :, :2], kept[None, :, 2:]

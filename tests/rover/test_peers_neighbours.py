@@ -42,3 +42,19 @@ def test_the_neighbours_are_the_array_tests_choice_nearest_first(make_rover: Mak
         kept_some |= near.size > 0
         dropped_some |= near.size < min(m, k)
     assert kept_some and dropped_some
+
+
+def test_neighbours_at_equal_distances_keep_the_tables_order_and_k_bounds_them(make_rover: MakeRover) -> None:
+    rover = make_rover()
+    peers = rover.peers
+    now = time.monotonic()
+    here = np.array([[30.0, 20.0]])
+    for pid, xy in (("c", (33.0, 20.0)), ("a", (27.0, 20.0)), ("b", (30.0, 22.0)), ("d", (30.0, 17.0))):
+        peers.update(pid, team="blue", ck=None, position=xy, stamp=now)
+    args = {"reach_base": 2.0, "max_speed": 2.0, "time_horizon": 2.0}
+    pos, vel = peers.neighbours(here, now, k=8, **args)
+    assert pos[0].tolist() == [[30.0, 22.0], [33.0, 20.0], [27.0, 20.0], [30.0, 17.0]]  # b, then c, a, d at 3 m
+    assert vel.shape == (1, 4, 2) and not vel.any()
+    assert peers.neighbours(here, now, k=2, **args)[0][0].tolist() == [[30.0, 22.0], [33.0, 20.0]]
+    empty_pos, empty_vel = peers.neighbours(here, now, k=0, **args)
+    assert empty_pos.shape == empty_vel.shape == (1, 0, 2)
