@@ -215,7 +215,9 @@ def _scores(
     ``reduce`` itself (``np.minimum.reduce`` is what ``.min`` runs, without the Python layers
     in between, which cost more than the reduction on arrays this small).
     """
-    wall_ok = np.logical_and.reduce(_in_box(sweep, omap.lengths), axis=-1)
+    in_field = _in_box(sweep, omap.lengths)  # (n, C, S)
+    # A single integrator's sweep is its end point alone: nothing to reduce over.
+    wall_ok = in_field[..., 0] if in_field.shape[-1] == 1 else np.logical_and.reduce(in_field, axis=-1)
     if not omap.empty:
         # Only agents within one step of an edge can reach one.
         close = np.flatnonzero(edge_distance(omap, x) <= max_speed * dt * (1.0 + 1e-6) + slack + 1e-9)
@@ -393,6 +395,21 @@ def _keep_right_one(x: FloatArray, v_pref: FloatArray, P: FloatArray, radius: fl
     return np.array([[speed * np.cos(heading), speed * np.sin(heading)]])
 
 
+def _limit_speed(vp: FloatArray, max_speed: float) -> FloatArray:
+    """Preferences (N, 2) scaled down to at most ``max_speed``; |v| as np.linalg.norm makes it.
+
+    A single finite preference (a daemon's) in plain floats: the same products, sum and
+    root, without five numpy calls on two numbers."""
+    if vp.shape[0] == 1:
+        vx, vy = vp[0].tolist()
+        speed = math.sqrt(vx * vx + vy * vy)
+        if math.isfinite(speed):
+            f = min(1.0, max_speed / max(speed, _EPS))
+            return np.array([[vx * f, vy * f]])
+    speed_n = np.sqrt(np.add.reduce(vp * vp, axis=-1, keepdims=True))
+    return vp * np.minimum(1.0, max_speed / np.maximum(speed_n, _EPS))
+
+
 def safe_velocity(
     omap: ObstacleMap,
     x: ArrayLike,
@@ -408,9 +425,7 @@ def safe_velocity(
     x (N, 2); v_pref (N, 2); neighbour_pos, neighbour_vel (N, M, 2), NaN rows absent.
     """
     xa = np.asarray(x, dtype=np.float64)[:, :2]
-    vp = np.asarray(v_pref, dtype=np.float64)
-    speed = np.sqrt(np.add.reduce(vp * vp, axis=-1, keepdims=True))  # |v|, as np.linalg.norm makes it
-    vp = vp * np.minimum(1.0, max_speed / np.maximum(speed, _EPS))
+    vp = _limit_speed(np.asarray(v_pref, dtype=np.float64), max_speed)
     P = np.asarray(neighbour_pos, dtype=np.float64)
     vp = keep_right(xa, vp, P, cfg.safety_radius + 2.0 * max_speed * dt)
     V = np.asarray(neighbour_vel, dtype=np.float64)
