@@ -155,16 +155,18 @@ def team_view(ctrl: ErgodicController, x: ArrayLike, ck: FloatArray, duration: F
         h = teammates.ck
         if h.shape[0] == 0:
             return fuse_team(ck)
-        placed = np.all(np.isfinite(teammates.position), axis=1)  # (M,)
+        known = np.isfinite(teammates.position)  # (M, 2)
         delta: FloatArray | None = None
-        if placed.all():
+        if known.all():  # every teammate placed, as on most ticks: no test row by row
             delta = ctrl.peer_forecast(teammates.position, teammates.velocity, h, teammates.duration,
                                        age_s=teammates.age_s)
-        elif placed.any():  # a teammate without a position changes nothing over the horizon
-            age = None if teammates.age_s is None else teammates.age_s[placed]
-            delta = np.zeros_like(h)
-            delta[placed] = ctrl.peer_forecast(teammates.position[placed], teammates.velocity[placed], h[placed],
-                                               teammates.duration[placed], age_s=age)
+        else:
+            placed = np.logical_and.reduce(known, axis=1)  # (M,)
+            if placed.any():  # a teammate without a position changes nothing over the horizon
+                age = None if teammates.age_s is None else teammates.age_s[placed]
+                delta = np.zeros_like(h)
+                delta[placed] = ctrl.peer_forecast(teammates.position[placed], teammates.velocity[placed], h[placed],
+                                                   teammates.duration[placed], age_s=age)
         return fuse_team(ck, h, heard_delta=delta)
     if n == 1:  # a team of one: its own statistics are the team's
         return fuse_team(ck)
