@@ -42,16 +42,15 @@ _versions: dict[bytes, Version] = {}  # counter (8 bytes) + length-prefixed orig
 
 
 class Coefficients(tuple[float, ...]):
-    """Coefficients as a message carries them when they were an array on one side of the
-    wire: a tuple of floats, equal to (and hashed as) the plain tuple of the same values,
-    with ``array`` beside it, the same values as a read-only float64 array.
+    """A message's coefficients with their float64 array beside them (``array``, read-only).
 
-    c_k are arrays where they are made and where they are used: a rover's own c_k becomes
-    its heartbeat, a teammate's goes into team fusion. Keeping the array spares the sender
-    and the receiver each rebuilding it from 256 Python floats at every heartbeat
-    (``coefficient_array``, ``Writer.coefficients``)."""
+    A tuple of floats, equal to (and hashed as) the plain tuple of the same values, so
+    messages compare as ever. c_k are arrays where they are made and where they are used: a
+    rover's own becomes its heartbeat, a teammate's goes into team fusion. Keeping the array
+    spares the sender and every receiver rebuilding it from 256 Python floats at each
+    heartbeat (``Coefficients.of``, ``coefficient_values``, ``coefficient_array``)."""
 
-    array: NDArray[np.float64]
+    array: NDArray[np.float64] | None = None  # None for one rebuilt from its floats alone (dataclasses.asdict)
 
     @classmethod
     def of(cls, values: NDArray[np.float64]) -> Coefficients:
@@ -82,7 +81,7 @@ def coefficient_values(scale: float, buf: bytes, pos: int, n: int) -> Coefficien
 def coefficient_array(values: Sequence[float]) -> NDArray[np.float64]:
     """``values`` as a float64 array: the one read off the wire with them (read-only) when they
     are ``Coefficients``, else converted."""
-    if isinstance(values, Coefficients):
+    if isinstance(values, Coefficients) and values.array is not None:
         return values.array
     return np.asarray(values, dtype=np.float64)
 
@@ -281,7 +280,7 @@ def _finite_floats(vs: Sequence[float]) -> list[float]:
 def _finite_array(vs: Sequence[float]) -> NDArray[np.float64]:
     """``vs`` as a float64 array, or WireError naming the first that is no finite number
     (``_finite_floats``); the array itself for ``Coefficients``."""
-    if isinstance(vs, Coefficients) and np.isfinite(vs.array).all():
+    if isinstance(vs, Coefficients) and vs.array is not None and np.isfinite(vs.array).all():
         return vs.array
     return np.array(_finite_floats(vs), dtype=np.float64)
 

@@ -580,6 +580,9 @@ def test_coefficients_made_from_an_array_are_the_tuple_and_encode_as_it() -> Non
     with_array = StateMsg(sender="r7", team="blue", K=16, ck=ck)
     with_tuple = StateMsg(sender="r7", team="blue", K=16, ck=plain)
     assert with_array == with_tuple and encode(with_array, None) == encode(with_tuple, None)
+    rebuilt = dataclasses.asdict(with_array)["ck"]  # the floats alone, without the array
+    assert coefficient_array(rebuilt).tolist() == list(plain)
+    assert encode(dataclasses.replace(with_array, ck=rebuilt), None) == encode(with_tuple, None)
     bad = np.zeros((2, 2))
     bad[1, 0] = math.nan
     with pytest.raises(WireError, match="nan"):
