@@ -16,6 +16,9 @@ import struct
 from collections.abc import Sequence
 from typing import Final
 
+import numpy as np
+from numpy.typing import NDArray
+
 from ..vocabulary import MAX_NAME, Version
 from .errors import Reason, Rejected, WireError
 
@@ -31,17 +34,56 @@ _F64: Final = struct.Struct(">d")
 # 1.5e-5 of the largest coefficient, whatever the field's size (float16 would lose the
 # smallest coefficients of a large field to its subnormals).
 COEF_STEPS: Final = 32767
+_STEP: Final = np.dtype(">i2")  # a coefficient's step count as it travels
 _F32_TINY: Final = 2.0**-126  # below float32's normal range a scale would not survive its own rounding
 _CACHE_LIMIT: Final = 4096  # names (and versions) remembered; cleared when full, never grown
 _names: dict[bytes, str] = {}  # a valid non-empty name's bytes -> the name
 _versions: dict[bytes, Version] = {}  # counter (8 bytes) + length-prefixed origin -> the valid Version
 
 
-def coefficient_values(scale: float, steps: Sequence[int]) -> tuple[float, ...]:
-    """The coefficients a scale and its step counts stand for (the one dequantization, for the
-    reference reader and the fast STATE path alike)."""
-    step = scale / COEF_STEPS
-    return tuple([s * step for s in steps])  # a list comprehension beats map over a bound method here
+class Coefficients(tuple[float, ...]):
+    """A message's coefficients with their float64 array beside them (``array``, read-only).
+
+    A tuple of floats, equal to (and hashed as) the plain tuple of the same values, so
+    messages compare as ever. c_k are arrays where they are made and where they are used: a
+    rover's own becomes its heartbeat, a teammate's goes into team fusion. Keeping the array
+    spares the sender and every receiver rebuilding it from 256 Python floats at each
+    heartbeat (``Coefficients.of``, ``coefficient_values``, ``coefficient_array``)."""
+
+    array: NDArray[np.float64] | None = None  # None for one rebuilt from its floats alone (dataclasses.asdict)
+
+    @classmethod
+    def of(cls, values: NDArray[np.float64]) -> Coefficients:
+        """The coefficients ``values`` (any shape, read row-major), from a copy of them."""
+        return cls._holding(np.array(values, dtype=np.float64).ravel())
+
+    @classmethod
+    def _holding(cls, array: NDArray[np.float64]) -> Coefficients:
+        array.flags.writeable = False  # shared by the message and whoever takes it as an array
+        out = cls(array.tolist())
+        out.array = array
+        return out
+
+
+def coefficient_values(scale: float, buf: bytes, pos: int, n: int) -> Coefficients | None:
+    """The ``n`` coefficients a scale and the step counts at ``pos`` stand for, or None when a
+    step lies beyond the scale (the one dequantization, for the reference reader and the
+    fast STATE path alike).
+
+    Computed in numpy, not a Python loop over the steps: each value is the exact float of
+    its step times scale / COEF_STEPS, the same product either way."""
+    steps = np.frombuffer(buf, _STEP, n, pos)
+    if n and int(np.minimum.reduce(steps)) < -COEF_STEPS:
+        return None
+    return Coefficients._holding(np.multiply(steps, scale / COEF_STEPS, dtype=np.float64))
+
+
+def coefficient_array(values: Sequence[float]) -> NDArray[np.float64]:
+    """``values`` as a float64 array: the one read off the wire with them (read-only) when they
+    are ``Coefficients``, else converted."""
+    if isinstance(values, Coefficients) and values.array is not None:
+        return values.array
+    return np.asarray(values, dtype=np.float64)
 
 
 def name_at(buf: bytes, pos: int, limit: int) -> tuple[str | None, int]:
@@ -119,16 +161,17 @@ class Writer:
     def coefficients(self, vs: Sequence[float], limit: float) -> None:
         """K*K coefficients: their scale, then each as a whole number of steps (``COEF_STEPS``);
         WireError for a scale above ``limit``, which every receiver would refuse."""
-        vals = _finite_floats(vs)
-        largest = max(map(abs, vals), default=0.0)
+        vals = _finite_array(vs)
+        largest = float(np.max(np.abs(vals), initial=0.0))
         if largest > limit:
             raise WireError(f"a coefficient of magnitude {largest:g} is above {limit:g}")
         scale = _F32.unpack(_F32.pack(largest))[0] if largest >= _F32_TINY else 0.0
         per_step = COEF_STEPS / scale if scale > 0.0 else 0.0
-        steps = list(map(round, map(per_step.__mul__, vals)))
-        if steps and (max(steps) > COEF_STEPS or min(steps) < -COEF_STEPS):  # the scale rounded below the largest
-            steps = [min(max(s, -COEF_STEPS), COEF_STEPS) for s in steps]
-        self.parts.append(_F32.pack(scale) + struct.pack(f">{len(steps)}h", *steps))
+        # rint rounds half to even, as round() does: the same steps as one by one in Python.
+        steps = np.rint(vals * per_step)
+        if steps.size and (steps.max() > COEF_STEPS or steps.min() < -COEF_STEPS):  # the scale rounded below the largest
+            steps = np.clip(steps, -COEF_STEPS, COEF_STEPS)
+        self.parts.append(_F32.pack(scale) + steps.astype(_STEP).tobytes())
 
     def name(self, s: str, limit: int = MAX_NAME, *, empty: bool = False) -> None:
         raw = s.encode("ascii")
@@ -193,10 +236,10 @@ class Reader:
         scale = self.f32()
         if not 0.0 <= scale <= limit:
             raise Rejected(Reason.BAD_FIELD, "coefficient magnitude")
-        steps: tuple[int, ...] = struct.unpack(f">{n}h", self.take(2 * n))
-        if steps and min(steps) < -COEF_STEPS:
+        values = coefficient_values(scale, self.take(2 * n), 0, n)
+        if values is None:
             raise Rejected(Reason.BAD_FIELD, "coefficient step beyond the scale")
-        return coefficient_values(scale, steps)
+        return values
 
     def name(self, limit: int = MAX_NAME, *, empty: bool = False) -> str:
         n = self.u8()
@@ -232,6 +275,14 @@ def _finite_floats(vs: Sequence[float]) -> list[float]:
     if not all(map(math.isfinite, vals)):
         vals = [_finite(v) for v in vals]
     return vals
+
+
+def _finite_array(vs: Sequence[float]) -> NDArray[np.float64]:
+    """``vs`` as a float64 array, or WireError naming the first that is no finite number
+    (``_finite_floats``); the array itself for ``Coefficients``."""
+    if isinstance(vs, Coefficients) and vs.array is not None and np.isfinite(vs.array).all():
+        return vs.array
+    return np.array(_finite_floats(vs), dtype=np.float64)
 
 
 def _bounded(v: float, lo: float, hi: float) -> float:

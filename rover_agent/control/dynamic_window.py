@@ -215,7 +215,9 @@ def _scores(
     ``reduce`` itself (``np.minimum.reduce`` is what ``.min`` runs, without the Python layers
     in between, which cost more than the reduction on arrays this small).
     """
-    wall_ok = np.logical_and.reduce(_in_box(sweep, omap.lengths), axis=-1)
+    in_field = _in_box(sweep, omap.lengths)  # (n, C, S)
+    # A single integrator's sweep is its end point alone: nothing to reduce over.
+    wall_ok = in_field[..., 0] if in_field.shape[-1] == 1 else np.logical_and.reduce(in_field, axis=-1)
     if not omap.empty:
         # Only agents within one step of an edge can reach one.
         close = np.flatnonzero(edge_distance(omap, x) <= max_speed * dt * (1.0 + 1e-6) + slack + 1e-9)
@@ -260,9 +262,13 @@ def _scores(
     # Already inside the planning radius every candidate "collides" at t = 0; rank
     # them by closing speed instead, so moving apart costs nothing and the two
     # rovers do not hold each other in place.
-    closing = -dw / np.maximum(dist, _EPS) / (2.0 * max_speed)
+    # (Mostly no neighbour is that close: then neither this nor the receding test below
+    # changes anything, and the candidate-by-neighbour arrays they need are not made.)
     inner = dist <= r_plan
-    urgency = np.where(inner, np.minimum(np.maximum(closing, 0.0), 1.0), urgency)
+    any_inner = bool(inner.any())
+    if any_inner:
+        closing = -dw / np.maximum(dist, _EPS) / (2.0 * max_speed)
+        urgency = np.where(inner, np.minimum(np.maximum(closing, 0.0), 1.0), urgency)
     c = cost_b + cfg.avoid_weight * max_speed**2 * np.add.reduce(urgency * urgency, axis=-1)
     r = r_safe
     # Closer than r_plan no step keeps worst >= r for sure (a unicycle cannot even
@@ -270,7 +276,9 @@ def _scores(
     # current position (step . d_j <= 0) is what a team can rely on: if both of two
     # rovers take such steps, |d + s_j - s_i|^2 = |d|^2 + 2 d . (s_j - s_i) + ... >= |d|^2
     # all through the tick, so a pair never closes below where it stands.
-    receding = np.logical_and.reduce(~inner | (sx * dx + sy * dy <= 0.0), axis=-1)  # (b, C)
+    receding: BoolArray | np.bool_ = np.True_  # every step recedes from neighbours beyond r_plan
+    if any_inner:
+        receding = np.logical_and.reduce(~inner | (sx * dx + sy * dy <= 0.0), axis=-1)  # (b, C)
     t = np.where(approach >= r, np.where(worst >= r, 0.0, np.where(receding, 1.0, 3.0)),
                  np.where(receding, 2.0, 4.0))
     # Where the neighbours' known velocities already bring them too close: the
@@ -332,6 +340,8 @@ def keep_right(x: FloatArray, v_pref: FloatArray, neighbour_pos: FloatArray, rad
     P = np.asarray(neighbour_pos, dtype=np.float64)
     if P.size == 0:
         return v_pref
+    if x.shape[0] == 1 and P.shape[1] <= FLOAT_GATE:
+        return _keep_right_one(x, v_pref, P, radius)
     # Per component, as in the window's scores: a few neighbours, so numpy calls are the cost.
     dx, dy = P[..., 0] - x[:, None, 0], P[..., 1] - x[:, None, 1]  # (N, M)
     dist = np.sqrt(dx * dx + dy * dy)
@@ -354,6 +364,52 @@ def keep_right(x: FloatArray, v_pref: FloatArray, neighbour_pos: FloatArray, rad
     return np.where(turn[:, None], turned, v_pref)
 
 
+def _keep_right_one(x: FloatArray, v_pref: FloatArray, P: FloatArray, radius: float) -> FloatArray:
+    """``keep_right`` for one agent's few neighbours (a daemon's), bit for bit the same.
+
+    Finding the nearest neighbour and the tests on distance and speed are plain floats
+    (differences, products and square roots round as numpy's do); the angles are numpy's own
+    functions on one value each, as the array form computes them on its one row. That spares
+    the array form's two dozen numpy calls on arrays of one to eight values, most of them
+    indexing."""
+    hx, hy = x[0].tolist()
+    rj = math.inf
+    dxj = dyj = 0.0
+    for px, py in P[0].tolist():
+        dx, dy = px - hx, py - hy
+        dist = math.sqrt(dx * dx + dy * dy)
+        if dist < rj:  # the first of the nearest, as argmin; a NaN row never is
+            rj, dxj, dyj = dist, dx, dy
+    if not rj <= 2.0 * radius:
+        return v_pref  # nobody near enough to pass
+    vx, vy = v_pref[0].tolist()
+    speed = math.sqrt(vx * vx + vy * vy)
+    if not speed > _EPS:
+        return v_pref
+    ang_d = np.arctan2(dyj, dxj)
+    psi = np.angle(np.exp(1j * (ang_d - np.arctan2(vy, vx))))
+    beta = np.arcsin(min(1.0, radius / max(rj, _EPS)))
+    if not abs(psi) < beta:
+        return v_pref
+    heading = ang_d - beta
+    return np.array([[speed * np.cos(heading), speed * np.sin(heading)]])
+
+
+def _limit_speed(vp: FloatArray, max_speed: float) -> FloatArray:
+    """Preferences (N, 2) scaled down to at most ``max_speed``; |v| as np.linalg.norm makes it.
+
+    A single finite preference (a daemon's) in plain floats: the same products, sum and
+    root, without five numpy calls on two numbers."""
+    if vp.shape[0] == 1:
+        vx, vy = vp[0].tolist()
+        speed = math.sqrt(vx * vx + vy * vy)
+        if math.isfinite(speed):
+            f = min(1.0, max_speed / max(speed, _EPS))
+            return np.array([[vx * f, vy * f]])
+    speed_n = np.sqrt(np.add.reduce(vp * vp, axis=-1, keepdims=True))
+    return vp * np.minimum(1.0, max_speed / np.maximum(speed_n, _EPS))
+
+
 def safe_velocity(
     omap: ObstacleMap,
     x: ArrayLike,
@@ -369,9 +425,7 @@ def safe_velocity(
     x (N, 2); v_pref (N, 2); neighbour_pos, neighbour_vel (N, M, 2), NaN rows absent.
     """
     xa = np.asarray(x, dtype=np.float64)[:, :2]
-    vp = np.asarray(v_pref, dtype=np.float64)
-    speed = np.sqrt(np.add.reduce(vp * vp, axis=-1, keepdims=True))  # |v|, as np.linalg.norm makes it
-    vp = vp * np.minimum(1.0, max_speed / np.maximum(speed, _EPS))
+    vp = _limit_speed(np.asarray(v_pref, dtype=np.float64), max_speed)
     P = np.asarray(neighbour_pos, dtype=np.float64)
     vp = keep_right(xa, vp, P, cfg.safety_radius + 2.0 * max_speed * dt)
     V = np.asarray(neighbour_vel, dtype=np.float64)
@@ -392,9 +446,12 @@ def safe_velocity(
     def score(agents: NDArray[np.int64], cands: NDArray[np.int64]) -> FloatArray:
         u = candidates(agents, cands)
         still = cands == C - 1
-        cost = np.add.reduce((u - vp[agents, None, :]) ** 2, axis=-1)
-        return _scores(omap, xa[agents], u * dt, xa[agents, None, None, :] + u[:, :, None, :] * dt, cost, still,
-                       near, agents, dt, max_speed, cfg, 0.0)
+        # Every agent (a daemon's one, always): the arrays as they are, not gathered copies.
+        x_a, vp_a = (xa, vp) if agents.size == xa.shape[0] else (xa[agents], vp[agents])
+        cost = np.add.reduce((u - vp_a[:, None, :]) ** 2, axis=-1)
+        step = u * dt
+        return _scores(omap, x_a, step, x_a[:, None, None, :] + step[:, :, None, :], cost, still, near, agents, dt,
+                       max_speed, cfg, 0.0)
 
     best = _choose(score, xa.shape[0], C, choose_alone_first(near, xa.shape[0], C))
     return ring[0][np.arange(xa.shape[0]), best] if ring else vp.copy()

@@ -16,9 +16,8 @@ from collections import Counter
 from collections.abc import Sequence
 from typing import Any
 
-import numpy as np
-
 from ..comms import Gossip, GossipConfig
+from ..comms.fields import Coefficients, coefficient_array
 from ..comms.peers import is_ipv4
 from ..comms.wire import CommandMsg, DetectionMsg, MarkerMsg, ObstaclesMsg, StateMsg, TargetMsg
 from ..config import RoverConfig
@@ -91,7 +90,7 @@ class SwarmLink:
         control, state = self._control, self._ledger.state
         tel, pos = control.telemetry, control.position
         own = control.own_ck()
-        ck: tuple[float, ...] = () if own is None else tuple(own.ravel().tolist())  # the same floats, converted in C
+        ck: tuple[float, ...] = () if own is None else Coefficients.of(own)  # the floats, and the array for the wire
         located = tel is not None and pos is not None and all(map(math.isfinite, pos))
         cmd = state.command
         mode = cmd.kind if cmd.kind != "run" else control.decision.action
@@ -128,7 +127,7 @@ class SwarmLink:
         """List every rover heard; keep what team fusion and the teammate forecast need."""
         ck = None
         if msg.K == self.config.K and len(msg.ck) == self.config.K ** 2:
-            ck = np.asarray(msg.ck, dtype=np.float64).reshape(self.config.K, self.config.K)
+            ck = coefficient_array(msg.ck).reshape(self.config.K, self.config.K)  # as read, not rebuilt
         elif msg.K and msg.team == self.config.team:
             self.refused["peer_k_mismatch"] += 1  # listed, never fused: another basis
         located = msg.mode != NO_FIX
