@@ -6,21 +6,24 @@ Each tick, for every agent j (independently: the law needs only what the team sh
    ``horizon_dt`` seconds) forward from the agent's state: x_{h+1} = x_h + f(x_h, u_h) dt_h.
    The rollout really moves, and it looks ``H * horizon_dt`` seconds ahead (15 s by default)
    while the loop replans every control period ``dt``.
-2. Predicted team statistics at the horizon's end: teammates' parts forecast along a straight
-   line when their positions and velocities are known (``peer_forecast``), else held at their
-   current c_k; the agent's own part held at its current c_k:
-       c^pred = c_team + forecast of the others
+2. Predicted team statistics at the horizon's end: the agent's own part its sums with the
+   horizon's time added and none of its rollout's visits, teammates' parts either held at
+   their current c_k or, when their positions and velocities are known, forecast along a
+   straight line (``peer_forecast``):
+       c_own^pred = S / (D + H dt_h)
+       c^pred     = c_team + (c_own^pred - c_own) / N_team + forecast of the others
    Forecasting teammates is what keeps agents that share c_k from herding: without it,
-   every agent sees the same deficit and all of them chase it together. The agent's own
-   rollout is left out of the prediction on purpose. Counted in, its visits make every
-   point of the rollout repel every other through the modes' kernel, sum_k Lambda_k F_k(x)
-   F_k(y), which has a bump at y's mirror image beyond each wall as well as at y (F_k is even
-   about the walls): a plan along a wall was pushed off it until path and image were about
-   0.4 L / (K - 1) apart, and a uniform target's 4 % wall strip got 0.120 of five rovers'
-   time for 0.154 of its mass (1,800 s, K = 16). Without it the strip gets 0.16, and TV 8x8
-   of the coverage suite fell on 11 of 14 shapes and agent counts (1 and 5 agents) and rose
-   on none by more than 0.006 (README, the coverage section). The agent still moves on from
-   what it has covered: its statistics, part of c_team, grow with every tick it drives.
+   every agent sees the same deficit and all of them chase it together. The rollout's own
+   visits, dt_h sum_h F(x_{h+1}) in the numerator, are left out on purpose. Counted in, they
+   make every point of the rollout repel every other through the modes' kernel,
+   sum_k Lambda_k F_k(x) F_k(y), which has a bump at the mirror image of y beyond each wall as
+   well as at y (F_k is even about the walls): a plan along a wall was pushed off it until
+   path and image were about 0.4 L / (K - 1) apart, and a uniform target's 4 % wall strip got
+   0.120 of five rovers' time for 0.154 of its mass (1,800 s, K = 16). Left out, the strip gets
+   0.161, and TV 8x8 of the coverage suite falls for 10 of 14 shapes and team sizes (1 and 5
+   agents) and rises by at most 0.006 (README, the coverage section). The horizon's time stays
+   in: it weighs the agent's own history (-H dt_h c_own / (D + H dt_h), a push away from where
+   it has been), and without it five agents did worse on the walls and two modes.
 3. Running cost along the rollout: the ergodic term's gradient
        l_x(x_h) ~ sum_k Lambda_k (c_k^pred - phi_k) dF_k/dx(x_h)
    its scale left to the saturation of step 5 (a positive factor on l_x scales rho and
@@ -67,12 +70,13 @@ h(x) = [[cos th, 0], [sin th, 0], [0, 1]].
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .basis import Basis
+from .ergodic import CoverageStats, coverage_coefficients
 
 FloatArray = NDArray[np.float64]
 Dynamics = Literal["single_integrator", "unicycle"]
@@ -221,39 +225,54 @@ class ErgodicController:
         self,
         state: ArrayLike,
         plan: ArrayLike,
+        own_integral: ArrayLike,
+        own_duration: ArrayLike,
         team_ck: ArrayLike,
+        team_size: ArrayLike,
         phik: ArrayLike,
+        own_ck: ArrayLike | None = None,
         peers_forecast: ArrayLike | None = None,
     ) -> FloatArray:
         """One tick for N agents -> the new plan (N, H, 2); apply ``new_plan[:, 0]``.
 
-        state (N, 2|3); plan (N, H, 2); team_ck (N, K, K) each agent's fused team statistics
-        (its own c_k among them); phik (K, K) or (N, K, K) the target each agent steers by;
-        peers_forecast (N, K, K), the change the agent's teammates will make to the team c_k
-        over the horizon (``peer_forecast``). ``ergodic.fuse_team`` makes team_ck and
-        peers_forecast from what was heard.
+        state (N, 2|3); plan (N, H, 2); own_integral (N, K, K) and own_duration (N,) are the
+        agent's running sums (``CoverageStats``); team_ck (N, K, K) each agent's fused team
+        statistics; team_size (N,) how many agents that fusion averaged; phik (K, K) or
+        (N, K, K) the target each agent steers by; own_ck (N, K, K), if the caller already
+        has the agent's own c_k, saves recomputing it; peers_forecast (N, K, K), the change
+        the agent's teammates will make to the team c_k over the horizon (``peer_forecast``).
+        ``ergodic.fuse_team`` makes team_ck, team_size and peers_forecast from what was heard.
         """
         cfg, basis = self.config, self.basis
         x0 = np.asarray(state, dtype=np.float64)
         u = np.asarray(plan, dtype=np.float64)
+        S = np.asarray(own_integral, dtype=np.float64)
+        D = np.asarray(own_duration, dtype=np.float64)
+        dt, H = cfg.horizon_dt, cfg.horizon
 
         p, theta = _positions_along(x0, u, cfg)
         if not self._reflect:
             p = np.clip(p, 0.0, self._lengths)
 
         # cos / sin of omega_i x_i at every rollout point: (K, N, axis, H). Single precision:
-        # the gradient needs no more, and it makes the trigonometry much faster.
+        # a prediction needs no more, and it makes the trigonometry much faster.
         cos, sin = basis.rollout_terms(p)
         assert sin is not None
 
-        # Predicted team statistics at the end of the horizon (step 2), in one new table.
-        c_pred = np.array(team_ck, dtype=np.float64)  # (N, K, K)
+        # Predicted statistics at the end of the horizon (step 2). In place after the first
+        # product: one pass each over the block's (N, K, K) table and no temporaries.
+        if own_ck is None:
+            own_ck = coverage_coefficients(basis, CoverageStats(S, D, p[:, 0]))
+        c_pred: NDArray[Any] = S * (1.0 / (D + H * dt))[:, None, None]  # own_pred
+        c_pred -= own_ck
+        c_pred *= 1.0 / np.asarray(team_size, dtype=np.float64)[:, None, None]
+        c_pred += team_ck
         if peers_forecast is not None:
-            c_pred += np.asarray(peers_forecast, dtype=np.float64)
+            c_pred += peers_forecast
 
         # Ergodic gradient along the rollout (constant factors dropped): d/dx_i sum_k W_k F_k
         # with W = Lambda (c_pred - phi) / h_k.
-        c_pred -= np.asarray(phik, dtype=np.float64)
+        c_pred -= phik
         c_pred *= self._lam_over_h
         w = c_pred.astype(np.float32)  # (N, K1, K2)
         g = basis.gradient_sums(cos, sin, w)  # (N, H, 2)

@@ -238,15 +238,16 @@ def avoid(ctrl: ErgodicController, x: ArrayLike, plan: FloatArray,
 PLAN_BLOCK = 1024
 
 
-def _plan_in_blocks(ctrl: ErgodicController, x: ArrayLike, plan: ArrayLike, view: TeamView,
-                    phik: ArrayLike) -> FloatArray:
+def _plan_in_blocks(ctrl: ErgodicController, x: ArrayLike, plan: ArrayLike, stats: CoverageStats, view: TeamView,
+                    phik: ArrayLike, ck: FloatArray) -> FloatArray:
     """Step 3 (``ErgodicController.plan``) for N > PLAN_BLOCK agents, PLAN_BLOCK agents at a time."""
-    n = view.ck.shape[0]
+    n = ck.shape[0]
     xa, pa, phi = np.asarray(x), np.asarray(plan), np.asarray(phik)
     blocks = []
     for i in range(0, n, PLAN_BLOCK):
         b = slice(i, i + PLAN_BLOCK)
-        blocks.append(ctrl.plan(xa[b], pa[b], view.ck[b], phi[b] if phi.ndim == 3 else phi,
+        blocks.append(ctrl.plan(xa[b], pa[b], stats.integral[b], stats.duration[b], view.ck[b], view.size[b],
+                                phi[b] if phi.ndim == 3 else phi, own_ck=ck[b],
                                 peers_forecast=None if view.forecast is None else view.forecast[b]))
     return np.concatenate(blocks)
 
@@ -266,9 +267,10 @@ def decide(
     ck = coverage_coefficients(ctrl.basis, stats)  # c_i (N, K, K)
     view = team_view(ctrl, x, ck, stats.duration, teammates)
     if ck.shape[0] <= PLAN_BLOCK:
-        new_plan = ctrl.plan(x, plan, view.ck, phik, peers_forecast=view.forecast)
+        new_plan = ctrl.plan(x, plan, stats.integral, stats.duration, view.ck, view.size, phik, own_ck=ck,
+                             peers_forecast=view.forecast)
     else:
-        new_plan = _plan_in_blocks(ctrl, x, plan, view, phik)
+        new_plan = _plan_in_blocks(ctrl, x, plan, stats, view, phik, ck)
     detour: FloatArray | None = None
     if avoidance is None:
         command = new_plan[:, 0]

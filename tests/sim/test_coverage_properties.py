@@ -58,26 +58,21 @@ def test_the_whole_field_alike_is_covered_no_worse_by_twenty_five(uniform_runs: 
     """No drawing: every cell has the same share. At a fixed K = 10, 25 rovers did much worse
     than 5 here (TV 8x8 0.111 against 0.075 at 600 s, 0.141 against 0.056 at 1,800 s): their
     visits formed a lattice the basis could not see (``basis.modes_for_team``). At the rovers'
-    K = 16 they do better than 5 (0.021 against 0.083 at 600 s)."""
+    K = 16 they do better than 5 (0.016 against 0.059 at 600 s)."""
     five, many = uniform_runs[5], uniform_runs[25]
     print(f"uniform TV 8x8: 5 agents {five['8x8']:.3f}, 25 agents {many['8x8']:.3f}")
     assert many["8x8"] <= five["8x8"]
 
 
-@pytest.mark.xfail(strict=True, reason="known: on the whole field alike the 4 % wall strip gets half (5 rovers, "
-                   "600 s) to four fifths (25) of its share; the strip is barely finer than 16 modes resolve")
 def test_the_whole_field_alike_is_covered_right_up_to_the_walls(uniform_runs: dict[int, dict[str, float]]) -> None:
-    """The wall strip of a uniform target must get its share as a drawn fence does. Today it
-    does not quite (600 s: 0.077 and 0.126 of the time for 0.154 of the mass, 5 and 25
-    rovers; 1,800 s: 0.120 and 0.135). At K = 10 (12 for 25) it got a quarter to a half (0.041 and 0.082; 1,800 s,
-    5 rovers: 0.040): a strip 6 m wide on a 150 m field is below the 17 m half-period that law
-    sees, and nothing pulls a rover into it when the drawing does not. The modes are even about
-    each wall, so a path along a wall overlaps its own mirror image at the basis's resolution
-    and the rollout's predicted coverage pushes it off: five rovers' time peaks at about
-    0.4 L / (K - 1) from the wall (6-7 m at K = 16, 9-10 m at K = 10) and is short in the
-    metres nearer (README, the coverage section). The rovers' 16 modes (a 10 m half-period)
-    more than doubled the five rovers' share. This test fails until the strip gets 80 % of
-    its mass, and then fails again as an unexpected pass, to be made a plain test."""
+    """The wall strip of a uniform target gets its share, as a drawn fence does: nothing but the
+    even spread asks rovers there. 600 s: 0.161 and 0.165 of the time for 0.154 of the mass (5
+    and 25 rovers). Until the controller left its rollout's own visits out of the predicted
+    statistics (``controller``, step 2) it got 0.077 and 0.126: the modes are even about each
+    wall, so a path along a wall overlapped its own mirror image at the basis's resolution and
+    the rollout's predicted coverage pushed it off, to about 0.4 L / (K - 1) from the wall
+    (6-7 m at K = 16). At K = 10 (12 for 25) it had got a quarter to a half (0.041, 0.082)."""
     five, many = uniform_runs[5], uniform_runs[25]
     print(f"uniform 4 % strip: {five['strip_time']:.3f} / {many['strip_time']:.3f} of the time for {five['strip_mass']:.3f}")
-    assert min(five["strip_time"], many["strip_time"]) >= 0.8 * five["strip_mass"]
+    for run in (five, many):
+        assert abs(run["strip_time"] / run["strip_mass"] - 1.0) <= 0.2
