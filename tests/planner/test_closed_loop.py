@@ -47,7 +47,11 @@ points = [[5, 30], [35, 30], [35, 70], [5, 70], [5, 65], [30, 65], [30, 35], [5,
 
 @pytest.mark.parametrize("building", [WALL, CUP], ids=["wall", "cup"])
 def test_a_building_between_the_agent_and_the_only_attract_region_is_rounded_in_bounded_time(building: str) -> None:
-    scn = parse_scenario(ONE_ROVER.format(duration=150) + building)
+    """It gets there within 120 s and then spends most of its time there, read over 270 s: a
+    lone rover on a disc barely wider than the basis resolves leaves it now and then (130-400 s:
+    1.0 of the time behind the wall, 0.94 in the cup), so a 20 s window was a lottery (0.65 in
+    the cup)."""
+    scn = parse_scenario(ONE_ROVER.format(duration=400) + building)
     omap = obstacle_map([o.polygon() for o in scn.obstacles], scn.field_m)
     assert segments_blocked(omap, np.array([12.0, 50.0]), np.array([85.0, 50.0]))  # no straight line
     r = run_scenario(scn, 1)

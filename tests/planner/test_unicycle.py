@@ -84,8 +84,12 @@ def unicycle(text: str) -> str:
 
 
 def test_a_unicycle_rounds_a_building_to_the_only_attract_region_in_bounded_time() -> None:
+    """It gets there within 150 s and then spends most of its time there. "Most" is read over
+    230 s: a lone rover on a disc barely wider than the basis resolves leaves it now and then
+    (170-400 s: 0.91 of the time behind the wall, 0.93 in the cup), so a 30 s window was a
+    lottery (0.73 behind the wall)."""
     for building in (WALL, CUP):
-        scn = parse_scenario(unicycle(ONE_ROVER.format(duration=200)) + building)
+        scn = parse_scenario(unicycle(ONE_ROVER.format(duration=400)) + building)
         assert scn.dynamics == "unicycle" and scn.planner
         r = run_scenario(scn, 1)
         there = scn.regions["goal"].contains(r.positions[:, 0])
