@@ -17,6 +17,12 @@ from numpy.typing import ArrayLike, NDArray
 
 from .obstacle_map import _EPS
 
+# Up to this many neighbours of a single agent (a daemon's), the planner's per-neighbour tests
+# run in plain floats, one by one: about a microsecond each, against some thirty numpy calls
+# for the array form whatever its size (measured on a daemon's eight: 34 us the array test,
+# 11 us the floats). ``dynamic_window._near`` and ``keep_right`` take the float path below it.
+FLOAT_GATE = 16
+
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 

@@ -101,6 +101,7 @@ corners in either winding order.
 
 Where each part lives: ``obstacle_map`` (the buildings as the planner sees them, once per
 map), ``detour`` (layer 1, the guidance), ``dynamic_window`` (layer 2, the safe command),
+``keep_right`` (the head-on convention the window's preference follows),
 ``encounter`` (the geometry of two moving discs the window scores neighbours by),
 ``reachable`` (what the team can cover among buildings). This module is the tick that puts
 them together (``plan_velocity``) and its benchmark case; it also offers the names callers
@@ -116,13 +117,13 @@ from .detour import no_detour, preferred_controls, preferred_velocity
 from .dynamic_window import (
     candidate_controls,
     candidate_velocities,
-    keep_right,
     nearest_neighbours,
     safe_controls,
     safe_velocity,
     unicycle_sweep,
 )
 from .encounter import closest_approach, could_meet, time_to_collision
+from .keep_right import keep_right
 from .obstacle_map import (
     ObstacleMap,
     PlannerConfig,
