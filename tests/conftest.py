@@ -39,7 +39,21 @@ def pytest_addoption(parser: pytest.Parser) -> None:
                      help="also run the long soaks (tests marked soak) and use long durations")
 
 
+# Folders (and files) whose tests are pure computation in the test's own process: numpy, the
+# batched simulator, files under tmp_path; no daemons, sockets, browsers or tick timings. They
+# are marked ``compute`` so that scripts/test can run them on every core while everything else
+# runs one test at a time, undisturbed (those start real processes and some print tick timings
+# that a second test on the same cores would inflate).
+COMPUTE = ("control/", "planner/", "sim/", "state/", "gridfile/", "test_code_quality.py", "test_config.py",
+           "test_safety.py", "test_missionlog.py")
+TESTS = Path(__file__).parent
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    for item in items:
+        rel = item.path.relative_to(TESTS).as_posix() if item.path.is_relative_to(TESTS) else ""
+        if rel.startswith(COMPUTE):
+            item.add_marker(pytest.mark.compute)
     if config.getoption("--soak"):
         return
     skip = pytest.mark.skip(reason="a long soak: run with --soak")
