@@ -120,6 +120,9 @@ class RoverCollector(Collector):
                        snap.get("send_errors", 0))
         yield _counter("rover_gossip_receive_errors", "failed reads of the gossip socket", ["rover"], me,
                        snap.get("receive_errors", 0))
+        if "kernel_drops" in snap:
+            yield _counter("rover_gossip_kernel_drops", "datagrams the kernel dropped, the socket's queue full", ["rover"],
+                           me, snap["kernel_drops"])
         rej = CounterMetricFamily("rover_gossip_packets_rejected", "datagrams refused, by reason",
                                   labels=["rover", "reason"])
         for reason, n in sorted((snap.get("rejected") or {}).items()):

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import logging
 import random
 import time
@@ -46,7 +47,7 @@ from .peers import PeerResolver, Resolve
 from .receive import M, Receiving
 from .replay import ReplayGuard
 from .settings import DEFAULT_GROUP, DEFAULT_PORT, GossipConfig
-from .sockets import Endpoint, multicast_socket, unicast_socket
+from .sockets import Endpoint, kernel_drops, multicast_socket, unicast_socket
 from .stats import GossipStats
 from .wire import Codec, Version, WireError, new_boot_id, set_digest
 
@@ -99,6 +100,7 @@ class Gossip(Receiving):
                              poll_interval_s=c.receive_interval_s),
             sock=sock)
         self._transport = transport
+        self.stats.read_kernel_drops = functools.partial(kernel_drops, sock)
         self._spawn(self._state_loop(), "state")
         self._spawn(self._sweep_loop(), "sweep")
         if self.resolver.dynamic:

@@ -14,6 +14,35 @@ from typing import Any, Protocol, runtime_checkable
 
 from ..vocabulary import MAX_DATAGRAM
 
+# Bytes asked of the kernel for a gossip socket's receive queue. The default (about 200 kB)
+# holds 150-300 datagrams once the kernel's bookkeeping is counted, fewer than the first
+# interval of a flood brings while the endpoint reads light traffic in batches (500 at 5,000 a
+# second); 1 MiB holds several times that. The kernel caps the request at net.core.rmem_max,
+# and the memory is taken only while datagrams wait.
+RECEIVE_BUFFER_BYTES = 1 << 20
+# getsockopt(SO_MEMINFO) (Linux): nine counters of the socket's memory, the last of them the
+# datagrams dropped because its receive queue was full.
+_SO_MEMINFO = getattr(socket, "SO_MEMINFO", 55)
+_MEMINFO = struct.Struct("9I")
+
+
+def kernel_drops(sock: socket.socket) -> int | None:
+    """Datagrams the kernel dropped on ``sock`` before the daemon could read them (its receive
+    queue was full), or None where the system does not report it: refused datagrams are
+    counted by the receive pipeline, these never reach it."""
+    try:
+        raw = sock.getsockopt(socket.SOL_SOCKET, _SO_MEMINFO, _MEMINFO.size)
+    except OSError:
+        return None
+    return _MEMINFO.unpack(raw)[-1] if len(raw) == _MEMINFO.size else None
+
+
+def _ask_receive_buffer(sock: socket.socket) -> None:
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECEIVE_BUFFER_BYTES)
+    except OSError:  # a kernel that refuses keeps its default: gossip works, a flood loses more
+        pass
+
 
 def multicast_socket(group: str, port: int, interface: str = "0.0.0.0", *, ttl: int = 1, loop: bool = True) -> socket.socket:
     """A UDP socket bound to ``port``, joined to ``group`` on ``interface``, sending there too.
@@ -26,6 +55,7 @@ def multicast_socket(group: str, port: int, interface: str = "0.0.0.0", *, ttl: 
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM, socket.IPPROTO_UDP)
     try:
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        _ask_receive_buffer(sock)
         sock.bind((group, port))
         iface = _interface_request(interface)
         sock.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, socket.inet_aton(group) + iface)
@@ -51,6 +81,7 @@ def _interface_request(interface: str) -> bytes:
 def unicast_socket(host: str, port: int) -> socket.socket:
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM, socket.IPPROTO_UDP)
     try:
+        _ask_receive_buffer(sock)
         sock.bind((host, port))
         sock.setblocking(False)
     except BaseException:

@@ -3,13 +3,15 @@
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 
 @dataclass
 class GossipStats:
-    """Counters for /metrics and tests. ``rejected`` is keyed by ``Reason`` value."""
+    """Counters for /metrics and tests. ``rejected`` is keyed by ``Reason`` value; ``kernel_drops``
+    in a snapshot is what never reached the pipeline (the socket's queue was full)."""
 
     packets_in: int = 0
     packets_out: int = 0
@@ -25,9 +27,14 @@ class GossipStats:
     rejected: Counter[str] = field(default_factory=Counter)
     discovery: dict[str, Any] | None = None  # unicast peers by name: PeerResolver.snapshot()
     fanout: dict[str, Any] | None = None  # unicast STATE fan-out: FanOut.snapshot()
+    # The socket's kernel drop counter (``sockets.kernel_drops``), read when a snapshot is
+    # taken; None before the socket is open or where the system does not report it.
+    read_kernel_drops: Callable[[], int | None] | None = field(default=None, repr=False, compare=False)
 
     def snapshot(self) -> dict[str, Any]:
-        extra = {k: v for k, v in (("discovery", self.discovery), ("fanout", self.fanout)) if v is not None}
+        drops = self.read_kernel_drops() if self.read_kernel_drops is not None else None
+        extra = {k: v for k, v in (("discovery", self.discovery), ("fanout", self.fanout), ("kernel_drops", drops))
+                 if v is not None}
         return {**extra,
             "packets_in": self.packets_in, "packets_out": self.packets_out,
             "bytes_in": self.bytes_in, "bytes_out": self.bytes_out, "own": self.own,

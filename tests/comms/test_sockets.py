@@ -9,7 +9,7 @@ from typing import Any
 
 import pytest
 
-from rover_agent.comms.sockets import MAX_BATCH, Endpoint, unicast_socket
+from rover_agent.comms.sockets import MAX_BATCH, RECEIVE_BUFFER_BYTES, Endpoint, kernel_drops, multicast_socket, unicast_socket
 
 
 class Batches:
@@ -194,3 +194,32 @@ async def test_a_failed_read_is_a_receive_error_and_reading_goes_on() -> None:
     finally:
         out.close()
         transport.close()
+
+
+def test_the_gossip_sockets_ask_for_a_queue_a_flood_s_first_interval_fits_in() -> None:
+    """The kernel grants up to its rmem_max (and reports twice what it granted)."""
+    cap = int(open("/proc/sys/net/core/rmem_max").read())
+    for sock in (unicast_socket("127.0.0.1", 0), multicast_socket("239.255.77.13", 0, "127.0.0.1")):
+        with sock:
+            assert sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) >= 2 * min(RECEIVE_BUFFER_BYTES, cap)
+
+
+def test_kernel_drops_count_what_a_full_queue_refused() -> None:
+    """Every datagram sent to an unread socket is either queued (read afterwards) or counted
+    as dropped by the kernel, exactly; a closed socket reports nothing rather than raising."""
+    sent = 5000
+    with unicast_socket("127.0.0.1", 0) as rx, socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+        assert kernel_drops(rx) == 0
+        for i in range(sent):
+            tx.sendto(i.to_bytes(4, "big") * 100, rx.getsockname())
+        queued = 0
+        while True:
+            try:
+                rx.recv(2048)
+            except BlockingIOError:
+                break
+            queued += 1
+        drops = kernel_drops(rx)
+        print(f"queued {queued}, dropped {drops} of {sent}")
+        assert drops is not None and drops > 0 and queued + drops == sent
+    assert kernel_drops(rx) is None

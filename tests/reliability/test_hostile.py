@@ -217,6 +217,8 @@ def test_fuzzed_forged_replayed_and_foreign_datagrams(victim: tuple[LiveDaemon, 
             after, drops = d.gossip(), udp_drops(swarm.group, swarm.port)
             sent = sender.sent - sent0
             dropped = drops - drops0
+            # The daemon reports the kernel's drops on its socket itself (status and /metrics).
+            assert after["kernel_drops"] - before["kernel_drops"] == dropped, (name, dropped, after["kernel_drops"])
             own = after["own"] - before["own"]
             got = counted(after) - counted(before)
             assert after["packets_in"] - before["packets_in"] == got, f"{name}: a datagram was not counted"
@@ -252,6 +254,8 @@ def test_fuzzed_forged_replayed_and_foreign_datagrams(victim: tuple[LiveDaemon, 
     exported = d.rejected_in_metrics()
     for reason, n in g["rejected"].items():
         assert exported.get(reason, 0) >= n, (reason, n, exported)
+    kernel = d.metric_families()["rover_gossip_kernel_drops"].samples[0].value
+    assert kernel >= g["kernel_drops"], (kernel, g["kernel_drops"])
     figures = check_p99(phases, "attack", min_ticks=MIN_TICKS)
     rows["tick p99 idle / attack (ms)"] = f"{figures['idle']['p99_ms']} / {figures['attack']['p99_ms']}"
     rows["tick p50 idle / attack (ms)"] = f"{figures['idle']['p50_ms']} / {figures['attack']['p50_ms']}"
