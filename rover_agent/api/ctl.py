@@ -185,7 +185,8 @@ def _print_status(s: dict[str, Any]) -> None:
     if K is not None and needed is not None and needed > K:
         if most is not None and needed > most:
             rows.append(("basis", f"K {K}: a team of {s.get('team_size')} needs K {needed}, more than a message "
-                                  f"carries ({most}): run it as teams of at most {largest}"))
+                                  f"carries ({most}): run it as "
+                                  + (f"teams of at most {largest}" if largest is not None else "smaller teams")))
         else:
             rows.append(("basis", f"K {K}: a team of {s.get('team_size')} needs K {needed} on every rover"))
     for k, v in rows:

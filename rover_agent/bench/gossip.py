@@ -4,7 +4,7 @@ Every rover is the reference gossip host (``rover_agent.comms.testing``) in a pr
 own, on loopback multicast with a group and port of this run's own:
 
 - target propagation to N local rovers (median, max over repeated targets), for 5 and 20;
-- bytes/s sent per rover at the default rates (STATE at K = 10, the paper's basis; the rovers' 16 add 2 bytes a coefficient);
+- bytes/s sent per rover at the default rates (STATE at the rovers' K, 16);
 - CPU of one rover receiving the STATE of 50 peers (simulated from one sender process).
 
 It takes about two minutes; its numbers are for people, not assertions.
@@ -22,6 +22,7 @@ from collections.abc import Callable
 from typing import Any
 
 from ..comms.testing import KEY_HEX, Child, free_port, host_argv, unique_group
+from ..control.basis import ROVER_K
 
 
 def _start(n: int, *extra: str) -> list[Child]:
@@ -101,14 +102,15 @@ codec = Codec(bytes.fromhex(sys.argv[5]))
 s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
 s.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton("127.0.0.1"))
 boots = [new_boot_id() for _ in range(n)]
-ck = tuple(random.random() for _ in range(100))
+K = int(sys.argv[6])
+ck = tuple(random.random() for _ in range(K * K))
 seq = 0
 t_end = time.monotonic() + seconds
 next_t = time.monotonic()
 while time.monotonic() < t_end:
     seq += 1
     for i in range(n):
-        m = StateMsg(sender=f"sim{i:02d}", team="a", boot_id=boots[i], seq=seq, K=10, ck=ck, x=float(i), y=1.0)
+        m = StateMsg(sender=f"sim{i:02d}", team="a", boot_id=boots[i], seq=seq, K=K, ck=ck, x=float(i), y=1.0)
         s.sendto(codec.encode(m), (group, port))
     next_t += 0.5
     time.sleep(max(0.0, next_t - time.monotonic()))
@@ -130,7 +132,8 @@ def cpu_receiving(peers: int = 50, seconds: float = 20.0) -> dict[str, Any]:
         idle0, t0 = _cpu_seconds(rx.proc.pid), time.monotonic()
         time.sleep(5)
         idle = (_cpu_seconds(rx.proc.pid) - idle0) / (time.monotonic() - t0)
-        tx = subprocess.Popen([sys.executable, "-c", _SENDERS, group, str(port), str(peers), str(seconds + 2), KEY_HEX])
+        tx = subprocess.Popen([sys.executable, "-c", _SENDERS, group, str(port), str(peers), str(seconds + 2), KEY_HEX,
+                               str(ROVER_K)])
         time.sleep(2)
         c0, t0 = _cpu_seconds(rx.proc.pid), time.monotonic()
         n0 = rx.stats()["stats"]["packets_in"]

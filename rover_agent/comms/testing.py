@@ -52,6 +52,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from ..control.basis import ROVER_K
 from ..vocabulary import next_version
 from .gossip import Gossip, GossipConfig, command_newer
 from .settings import DEFAULT_GROUP, DEFAULT_PORT
@@ -70,7 +71,7 @@ from .wire import (
 class MemoryHost:
     """Keeps target, command, markers, detections and peers in memory; adopts only newer."""
 
-    def __init__(self, rover_id: str, team: str, *, K: int = 10,
+    def __init__(self, rover_id: str, team: str, *, K: int = ROVER_K,
                  on_event: Callable[[dict[str, Any]], None] | None = None) -> None:
         self.id = rover_id
         self.team = team
@@ -255,7 +256,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     ap.add_argument("--insecure", action="store_true")
     ap.add_argument("--rate", type=float, default=2.0)
     ap.add_argument("--dropout", type=float, default=60.0)
-    ap.add_argument("--K", type=int, default=10)
+    ap.add_argument("--K", type=int, default=ROVER_K)
     asyncio.run(run(ap.parse_args(argv)))
 
 

@@ -24,3 +24,7 @@ def test_a_team_too_large_for_its_basis_is_named(capsys: pytest.CaptureFixture[s
     ctl._print_status(status(100, 16, 22))  # past what a message carries: K cannot follow
     assert "basis     K 16: a team of 100 needs K 22, more than a message carries (16): run it as teams of at most 63" \
         in capsys.readouterr().out
+    old = status(100, 16, 22)
+    del old["metric"]["largest_team"]  # type: ignore[attr-defined]  # a rover from before the status named it
+    ctl._print_status(old)
+    assert "more than a message carries (16): run it as smaller teams" in capsys.readouterr().out
