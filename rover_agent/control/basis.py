@@ -200,10 +200,17 @@ class Basis:
         if with_sin:
             table[0, 1] = 0.0
             np.sin(theta, out=table[1, 1])
+        # Each mode's slab as one flat row, and the factor 2 cos t laid out as a whole row
+        # (repeated for the sines): every call of the recurrence then has operands of one
+        # shape, numpy's plainest loop, where broadcasting the factor over the cos|sin axis
+        # took its general one, about twice the cost on a rover's tables. The same products
+        # and differences, element for element.
+        rows = list(table.reshape(K, -1))
         two = table[1, 0] + table[1, 0]
+        two_row = np.concatenate([two.ravel()] * 2) if with_sin else two.ravel()
         for k in range(2, K):
-            np.multiply(two, table[k - 1], out=table[k])
-            table[k] -= table[k - 2]
+            np.multiply(two_row, rows[k - 1], out=rows[k])
+            np.subtract(rows[k], rows[k - 2], out=rows[k])
         return table[:, 0], (table[:, 1] if with_sin else None)
 
     def visit_sums(self, cos: NDArray[Any], weights: ArrayLike | None = None) -> NDArray[Any]:

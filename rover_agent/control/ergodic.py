@@ -210,7 +210,10 @@ def fuse_team(
         return TeamView(team, size, None)
     d = np.asarray(heard_delta, dtype=np.float64)  # d_j (M, K, K)
     if own_part is None:  # the same teammates for every agent
-        return TeamView(team, size, np.broadcast_to(fresh_sum(d) / per, team.shape))  # o_i
+        o = fresh_sum(d) / per  # o_i
+        # One agent (a rover's own fusion, at every tick) takes it as a view of one row;
+        # broadcasting to (1, K, K) would cost more than the sum.
+        return TeamView(team, size, o[None] if team.shape[0] == 1 else np.broadcast_to(o, team.shape))
     forecast = np.subtract(fresh_sum(d), own_part(d))  # o_i
     forecast *= 1.0 / per
     return TeamView(team, size, forecast)
