@@ -267,7 +267,7 @@ class Basis:
         aa = np.asarray(a, dtype=np.float64)
         ba = np.asarray(b, dtype=np.float64)
         step = ba - aa
-        if step.size and np.max(np.abs(step) @ self.omega[:, -1]) <= _GAUSS_PHASE:
+        if step.size and np.maximum.reduce(np.abs(step) @ self.omega[:, -1], axis=None) <= _GAUSS_PHASE:
             # (the largest mode's phase change over each segment; NaN fails the test too)
             # Nodes (3, P, 2), node-major: the table (K, 3, 2, P) then has the P segments as its
             # innermost axis, and the sum over the three nodes per segment, a (K, 3) @ (3, K)

@@ -307,7 +307,8 @@ class ErgodicController:
     def _saturate_velocity(self, direction: FloatArray) -> FloatArray:
         """-R^-1 rho with R chosen so the largest |u| over the horizon is the top speed."""
         squares = direction * direction  # one pass over the plan, then two reads of it
-        top = np.sqrt((squares[..., 0] + squares[..., 1]).max(axis=1))  # (N,); no reduction over an axis of 2
+        # (N,); no reduction over an axis of 2, and the maximum by the ufunc's reduce (what .max runs)
+        top = np.sqrt(np.maximum.reduce(squares[..., 0] + squares[..., 1], axis=1))
         return direction * (self.config.max_speed / np.maximum(top, 1e-300))[:, None, None]
 
     def _unicycle_controls(self, u: FloatArray, theta: FloatArray, rho_p: FloatArray) -> FloatArray:

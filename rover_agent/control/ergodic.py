@@ -72,7 +72,7 @@ def advance_stats(
 def coverage_coefficients(basis: Basis, stats: CoverageStats) -> FloatArray:
     """c_k per agent (N, K, K); an agent with no history yet is where it stands."""
     d = stats.duration
-    if np.all(d > 0):
+    if np.logical_and.reduce(d > 0, axis=None):  # np.all's reduction, called directly (every tick)
         return stats.integral * (1.0 / d)[:, None, None]  # a product: a third of a division's time
     here = basis.values(stats.last)
     safe = np.where(d > 0, d, 1.0)[:, None, None]
@@ -222,7 +222,7 @@ def fuse_team(
 def ergodic_metric(ck: ArrayLike, phik: ArrayLike, lam: ArrayLike) -> FloatArray:
     """E = sum_k Lambda_k (c_k - phi_k)^2 over the last two axes."""
     diff = np.asarray(ck) - np.asarray(phik)
-    return np.sum(np.asarray(lam) * diff * diff, axis=(-2, -1))
+    return np.add.reduce(np.asarray(lam) * diff * diff, axis=(-2, -1))  # np.sum's own reduction, called directly
 
 
 def normalize_metric(value: float, running_max: float | None) -> tuple[float, float]:

@@ -134,7 +134,8 @@ def edge_distance(omap: ObstacleMap, points: ArrayLike) -> FloatArray:
 
 
 def _in_box(points: FloatArray, lengths: FloatArray) -> BoolArray:
-    return np.all((points >= 0.0) & (points <= lengths), axis=-1)
+    # the ufunc's reduce itself: what np.all runs, without its Python layers (this runs every planner tick)
+    return np.logical_and.reduce((points >= 0.0) & (points <= lengths), axis=-1)
 
 
 def obstacle_map(polygons: Sequence[ArrayLike], lengths: ArrayLike, clearance: float = 1.0) -> ObstacleMap:

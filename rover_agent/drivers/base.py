@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import abc
 from dataclasses import dataclass
-from typing import Literal
+from typing import ClassVar, Literal
 
 LinkState = Literal["up", "down"]
 
@@ -36,6 +36,12 @@ class DriverError(RuntimeError):
 
 class Driver(abc.ABC):
     """Async access to one vehicle; every method may raise DriverError."""
+
+    # True for a driver whose ``set_velocity`` and ``hold`` run to completion without awaiting
+    # anything (the embedded simulator: its vehicle is a model in this process). The control
+    # loop then sends them without arming its command timeout, which could never fire there:
+    # a timeout only interrupts at an await. A subclass whose commands await must leave it False.
+    commands_never_wait: ClassVar[bool] = False
 
     @abc.abstractmethod
     async def connect(self) -> None:

@@ -37,6 +37,8 @@ MAX_CATCHUP_S = 0.5
 class SimDriver(Driver):
     """An in-process rover that tracks velocity setpoints under its speed and turn limits."""
 
+    commands_never_wait = True  # set_velocity and hold are plain code on the model
+
     def __init__(
         self,
         field: Field,

@@ -13,6 +13,7 @@ import asyncio
 import logging
 import math
 import time
+from collections.abc import Awaitable
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -244,22 +245,31 @@ class ControlLoop:
 
     # ------------------------------------------------------------------ the loop
 
+    async def _command(self, command: Awaitable[None]) -> None:
+        """Send one vehicle command, given at most a control period (0.1 s at least).
+
+        asyncio.timeout, not wait_for: before Python 3.12, wait_for can swallow the task
+        group's cancellation when the command completes at that instant, and a control loop
+        that outlives its cancellation keeps the daemon from ever stopping. A driver whose
+        commands never wait (``Driver.commands_never_wait``) is sent them without the timer,
+        which could not fire there and cost a timer set and cancelled at every tick.
+        """
+        if self.driver.commands_never_wait:
+            await command
+            return
+        async with asyncio.timeout(max(self.period, 0.1)):
+            await command
+
     async def _actuate(self, decision: Decision, now: float) -> None:
         if self.telemetry is None:
             return  # nothing connected yet: there is no vehicle to command
-        # asyncio.timeout, not wait_for: before Python 3.12, wait_for can swallow the task
-        # group's cancellation when the command completes at that instant, and a control
-        # loop that outlives its cancellation keeps the daemon from ever stopping.
-        timeout = max(self.period, 0.1)
         if decision.action == "drive":
-            async with asyncio.timeout(timeout):
-                await self.driver.set_velocity(decision.v_east, decision.v_north)
+            await self._command(self.driver.set_velocity(decision.v_east, decision.v_north))
             self._held = False
         elif not self._held or (now - self._last_hold_t > 1.0 and self.telemetry.mode != "hold"):
             # Hold on entry, and again only if the vehicle has not settled into it: for a
             # MAVLink vehicle a hold is a mode change, not a setpoint to stream.
-            async with asyncio.timeout(timeout):
-                await self.driver.hold()
+            await self._command(self.driver.hold())
             self._held, self._last_hold_t = True, now
 
     async def run(self) -> None:

@@ -170,6 +170,31 @@ def test_rollout_terms_are_the_cosines_and_sines_of_every_mode(n: int, dtype: ty
     np.testing.assert_allclose(got, expected, rtol=0, atol=100 * tol * np.max(np.abs(expected)))
 
 
+@pytest.mark.parametrize("with_sin", [True, False])
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_the_recurrence_on_flat_rows_is_the_recurrence_bit_for_bit(with_sin: bool, dtype: type) -> None:
+    """``rollout_terms`` runs the three-term recurrence on each mode's slab as one flat row; the
+    same recurrence written on the table's own axes (the factor 2 cos t broadcast over the
+    cos|sin axis) gives the same tables to the bit."""
+    basis = Basis((100.0, 60.0), K=16)
+    points = np.random.default_rng(4).uniform(-5, 105, (15, 15, 2))  # a rover's teammates over its horizon
+    cos, sin = basis.rollout_terms(points, dtype, with_sin=with_sin)
+    theta = (points.transpose(0, 2, 1) * basis.omega[:, 1:2]).astype(dtype)  # (N, 2, M)
+    table = np.empty((16, 2 if with_sin else 1, *theta.shape), dtype)
+    table[0, 0], table[1, 0] = 1.0, np.cos(theta)
+    if with_sin:
+        table[0, 1], table[1, 1] = 0.0, np.sin(theta)
+    two = table[1, 0] + table[1, 0]
+    for k in range(2, 16):
+        table[k] = two * table[k - 1]
+        table[k] -= table[k - 2]
+    np.testing.assert_array_equal(cos, table[:, 0])
+    if with_sin:
+        np.testing.assert_array_equal(sin, table[:, 1])
+    else:
+        assert sin is None
+
+
 @pytest.mark.parametrize("M", [2, 3, 4, 5, 7])
 def test_a_lattice_of_m_by_m_points_hides_from_every_mode_below_2m(M: int) -> None:
     """Why a team's K grows with it: M x M agents at the cell centres of a 150 m x 90 m field

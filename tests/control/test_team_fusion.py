@@ -62,6 +62,20 @@ def test_a_table_of_peers_only_matches_the_loop(seed: int) -> None:
     np.testing.assert_allclose(view.forecast, forecast, rtol=1e-12, atol=1e-15)  # type: ignore[arg-type]
 
 
+def test_one_agents_forecast_is_the_row_a_larger_team_is_given() -> None:
+    """A rover's own fusion (one agent, no own row) takes its forecast as a view of one row;
+    every agent of a larger team hearing the same table gets that row, bit for bit."""
+    rng = np.random.default_rng(12)
+    heard, fresh, delta = random_table(rng, 6)
+    own = rng.random((3, K, K))
+    one = fuse_team(own[:1], heard, fresh, heard_delta=delta)
+    three = fuse_team(own, heard, fresh, heard_delta=delta)
+    assert one.forecast is not None and three.forecast is not None and one.forecast.shape == (1, K, K)
+    for i in range(3):
+        np.testing.assert_array_equal(one.forecast[0], three.forecast[i])
+    np.testing.assert_array_equal(one.ck[0], fuse_team(own[:1], heard, fresh).ck[0])
+
+
 def test_agents_without_a_row_and_a_gathered_table_match_the_loop() -> None:
     """Own rows in any order, one agent with none (-1): the gather path."""
     rng = np.random.default_rng(7)
