@@ -200,10 +200,17 @@ class Basis:
         if with_sin:
             table[0, 1] = 0.0
             np.sin(theta, out=table[1, 1])
+        # Each mode's slab as one flat row, and the factor 2 cos t laid out as a whole row
+        # (repeated for the sines): every call of the recurrence then has operands of one
+        # shape, numpy's plainest loop, where broadcasting the factor over the cos|sin axis
+        # took its general one, about twice the cost on a rover's tables. The same products
+        # and differences, element for element.
+        rows = list(table.reshape(K, -1))
         two = table[1, 0] + table[1, 0]
+        two_row = np.concatenate([two.ravel()] * 2) if with_sin else two.ravel()
         for k in range(2, K):
-            np.multiply(two, table[k - 1], out=table[k])
-            table[k] -= table[k - 2]
+            np.multiply(two_row, rows[k - 1], out=rows[k])
+            np.subtract(rows[k], rows[k - 2], out=rows[k])
         return table[:, 0], (table[:, 1] if with_sin else None)
 
     def visit_sums(self, cos: NDArray[Any], weights: ArrayLike | None = None) -> NDArray[Any]:
@@ -260,7 +267,7 @@ class Basis:
         aa = np.asarray(a, dtype=np.float64)
         ba = np.asarray(b, dtype=np.float64)
         step = ba - aa
-        if step.size and np.max(np.abs(step) @ self.omega[:, -1]) <= _GAUSS_PHASE:
+        if step.size and np.maximum.reduce(np.abs(step) @ self.omega[:, -1], axis=None) <= _GAUSS_PHASE:
             # (the largest mode's phase change over each segment; NaN fails the test too)
             # Nodes (3, P, 2), node-major: the table (K, 3, 2, P) then has the P segments as its
             # innermost axis, and the sum over the three nodes per segment, a (K, 3) @ (3, K)

@@ -72,7 +72,7 @@ def advance_stats(
 def coverage_coefficients(basis: Basis, stats: CoverageStats) -> FloatArray:
     """c_k per agent (N, K, K); an agent with no history yet is where it stands."""
     d = stats.duration
-    if np.all(d > 0):
+    if np.logical_and.reduce(d > 0, axis=None):  # np.all's reduction, called directly (every tick)
         return stats.integral * (1.0 / d)[:, None, None]  # a product: a third of a division's time
     here = basis.values(stats.last)
     safe = np.where(d > 0, d, 1.0)[:, None, None]
@@ -210,7 +210,10 @@ def fuse_team(
         return TeamView(team, size, None)
     d = np.asarray(heard_delta, dtype=np.float64)  # d_j (M, K, K)
     if own_part is None:  # the same teammates for every agent
-        return TeamView(team, size, np.broadcast_to(fresh_sum(d) / per, team.shape))  # o_i
+        o = fresh_sum(d) / per  # o_i
+        # One agent (a rover's own fusion, at every tick) takes it as a view of one row;
+        # broadcasting to (1, K, K) would cost more than the sum.
+        return TeamView(team, size, o[None] if team.shape[0] == 1 else np.broadcast_to(o, team.shape))
     forecast = np.subtract(fresh_sum(d), own_part(d))  # o_i
     forecast *= 1.0 / per
     return TeamView(team, size, forecast)
@@ -219,7 +222,7 @@ def fuse_team(
 def ergodic_metric(ck: ArrayLike, phik: ArrayLike, lam: ArrayLike) -> FloatArray:
     """E = sum_k Lambda_k (c_k - phi_k)^2 over the last two axes."""
     diff = np.asarray(ck) - np.asarray(phik)
-    return np.sum(np.asarray(lam) * diff * diff, axis=(-2, -1))
+    return np.add.reduce(np.asarray(lam) * diff * diff, axis=(-2, -1))  # np.sum's own reduction, called directly
 
 
 def normalize_metric(value: float, running_max: float | None) -> tuple[float, float]:
