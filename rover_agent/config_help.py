@@ -50,7 +50,8 @@ FIELD_HELP: dict[str, str] = {
                              "heartbeat period))"),
     "gossip_rate_hz": "rate of this rover's state heartbeat to the swarm (Hz)",
     "gossip_receive_interval_s": ("while swarm messages keep coming, read them in batches this often (s; 0: each as it "
-                                  "arrives); fewer wakeups for at most this much delay"),
+                                  "arrives); fewer wakeups for at most this much delay, read in the control tick's wakeup where "
+                                  "the tick's period divides it"),
     "swarm_key": "64 hex digits (32 bytes) authenticating swarm messages",
     "token": "bearer token of the operator API (16+ characters)",
     "insecure": "allow running gossip and API without key/token (bench use only)",

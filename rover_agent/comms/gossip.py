@@ -97,7 +97,7 @@ class Gossip(Receiving):
             sock = multicast_socket(c.group, c.port, c.interface, ttl=c.ttl, loop=c.loop)
         transport, _ = await loop.create_datagram_endpoint(
             lambda: Endpoint(sock, self.handle_datagram, self._send_error, self._receive_error,
-                             poll_interval_s=c.receive_interval_s),
+                             poll_interval_s=c.receive_interval_s, poll_phase_s=c.receive_phase_s),
             sock=sock)
         self._transport = transport
         self.stats.read_kernel_drops = functools.partial(kernel_drops, sock)

@@ -97,6 +97,14 @@ MAX_BATCH = 64
 _RECV_BYTES = MAX_DATAGRAM + 1  # one byte more than a datagram may hold, so a longer one is seen as oversize
 
 
+def next_on_grid(now: float, phase: float, interval: float) -> float:
+    """The first time phase + k * interval after ``now``: the wakeup grid a rover's control
+    tick and its gossip reads share. Computed from k, never by adding intervals, so two grids
+    of one phase meet exactly where their intervals do; a time a hair before a grid point (a
+    timer run early by the clock's resolution) counts as at it."""
+    return phase + (math.floor((now - phase) / interval + 1e-6) + 1) * interval
+
+
 @runtime_checkable
 class Pausable(Protocol):
     """A transport whose reading can be switched off and on (asyncio's selector transports)."""
@@ -132,16 +140,22 @@ class Endpoint(asyncio.DatagramProtocol):
     traffic is read as it comes, as without the interval, for as long as it stays heavy (it is
     judged by what an interval brings, not by what one wakeup finds), so the kernel's buffer
     holds at most one interval of light traffic.
+
+    The looks fall at ``poll_phase_s`` + k ``poll_interval_s`` on the event loop's clock, the
+    next such time after each wakeup: a process whose other periodic work runs on the same
+    grid (a rover's control tick) then reads its traffic in the wakeup it has anyway, instead
+    of being woken once more with cold caches.
     """
 
     def __init__(self, sock: socket.socket, on_datagram: Callable[[bytes, Any], None],
                  on_send_error: Callable[[Exception], None], on_receive_error: Callable[[OSError], None], *,
-                 poll_interval_s: float = 0.0) -> None:
+                 poll_interval_s: float = 0.0, poll_phase_s: float = 0.0) -> None:
         self.sock = sock
         self.on_datagram = on_datagram
         self.on_send_error = on_send_error
         self.on_receive_error = on_receive_error
         self.poll_interval_s = poll_interval_s
+        self.poll_phase_s = poll_phase_s
         self._reading: Pausable | None = None
         self._poll: asyncio.Handle | None = None
         # While listening: datagrams read since ``_window_t`` (the event loop's clock).
@@ -172,7 +186,10 @@ class Endpoint(asyncio.DatagramProtocol):
             self._window_t, self._window_n = now, 0
             return
         self._reading.pause_reading()
-        self._poll = loop.call_later(self.poll_interval_s, self._look)
+        self._poll = loop.call_at(self._next_look(loop.time()), self._look)
+
+    def _next_look(self, now: float) -> float:
+        return next_on_grid(now, self.poll_phase_s, self.poll_interval_s)
 
     def _look(self) -> None:
         self._poll = None
@@ -187,7 +204,7 @@ class Endpoint(asyncio.DatagramProtocol):
             # never stays deaf.
             loop = asyncio.get_running_loop()
             if 0 < read < LIGHT:
-                self._poll = loop.call_later(self.poll_interval_s, self._look)
+                self._poll = loop.call_at(self._next_look(loop.time()), self._look)
             else:
                 # Idle (read nothing: the next datagram decides afresh) or heavy (listen
                 # for at least an interval).

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ..comms.sockets import next_on_grid
 from ..config import RoverConfig
 from ..control import Basis, CoverageStats, ErgodicController, advance_stats, coverage_coefficients, start_stats
 from ..control import step as control_step
@@ -54,6 +55,11 @@ class Steering:
     raw: ObstacleMap
 
 
+def _wake(future: asyncio.Future[None]) -> None:
+    if not future.done():
+        future.set_result(None)
+
+
 class ControlLoop:
     """One rover's control tick and the loop that runs it at ``control_rate_hz``."""
 
@@ -73,6 +79,11 @@ class ControlLoop:
         self._faults = faults
         self.time_scale = time_scale
         self.period = 1.0 / config.control_rate_hz
+        # Ticks fall at phase + k * period on the monotonic clock (the event loop's). The phase
+        # is this rover's own, drawn from when it started, so the rovers of one host do not all
+        # wake at once; the gossip endpoint reads light traffic on the same grid (``phase``
+        # passed to it), so a look and a tick share one wakeup of the process.
+        self.phase = time.monotonic() % self.period
         empty = obstacle_map([], field.lengths)
         self.steering = Steering(None, empty, empty)
         self.loop_stats = LoopStats(window=max(100, int(60 * config.control_rate_hz)))
@@ -273,15 +284,25 @@ class ControlLoop:
             self._held, self._last_hold_t = True, now
 
     async def run(self) -> None:
-        """The ``control`` task: tick at the control rate until cancelled."""
-        period = self.period
-        next_t = time.monotonic()
+        """The ``control`` task: tick at the control rate until cancelled.
+
+        Each tick's time is computed from its number, not by adding periods, and the loop sleeps
+        until exactly that time (``call_at``): a timer of the gossip endpoint due at the same
+        instant then runs in the same turn of the event loop, just before the tick.
+        """
+        period, phase = self.period, self.phase
+        loop = asyncio.get_running_loop()
+        next_t = loop.time()
         last_errors_logged = -math.inf
         while True:
-            next_t += period
-            delay = next_t - time.monotonic()
-            if delay > 0:
-                await asyncio.sleep(delay)
+            next_t = next_on_grid(next_t, phase, period)
+            if next_t > loop.time():
+                woke_up = loop.create_future()
+                timer = loop.call_at(next_t, _wake, woke_up)
+                try:
+                    await woke_up
+                finally:
+                    timer.cancel()
             woke = time.monotonic()
             late = woke - next_t
             if late >= period:

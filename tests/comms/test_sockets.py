@@ -7,9 +7,18 @@ import asyncio
 import socket
 from typing import Any
 
+import numpy as np
 import pytest
 
-from rover_agent.comms.sockets import MAX_BATCH, RECEIVE_BUFFER_BYTES, Endpoint, kernel_drops, multicast_socket, unicast_socket
+from rover_agent.comms.sockets import (
+    MAX_BATCH,
+    RECEIVE_BUFFER_BYTES,
+    Endpoint,
+    kernel_drops,
+    multicast_socket,
+    next_on_grid,
+    unicast_socket,
+)
 
 
 class Batches:
@@ -35,11 +44,13 @@ class Batches:
         return [d for b in self.batches for d in b]
 
 
-async def endpoint(poll_interval_s: float) -> tuple[asyncio.DatagramTransport, Endpoint, Batches, tuple[str, int]]:
+async def endpoint(poll_interval_s: float, poll_phase_s: float = 0.0,
+                   ) -> tuple[asyncio.DatagramTransport, Endpoint, Batches, tuple[str, int]]:
     sock = unicast_socket("127.0.0.1", 0)
     seen = Batches()
     transport, protocol = await asyncio.get_running_loop().create_datagram_endpoint(
-        lambda: Endpoint(sock, seen.on_datagram, seen.errors.append, seen.errors.append, poll_interval_s=poll_interval_s), sock=sock)
+        lambda: Endpoint(sock, seen.on_datagram, seen.errors.append, seen.errors.append, poll_interval_s=poll_interval_s,
+                         poll_phase_s=poll_phase_s), sock=sock)
     return transport, protocol, seen, sock.getsockname()
 
 
@@ -87,6 +98,34 @@ async def test_light_traffic_waits_for_the_next_look_then_listening_resumes() ->
         out.sendto(b"late", addr)
         await until(lambda: seen.datagrams[-1:] == [b"late"], 2.0)
         assert not seen.errors
+    finally:
+        out.close()
+        transport.close()
+
+
+@pytest.mark.asyncio
+async def test_the_looks_fall_on_the_grid_the_endpoint_was_given() -> None:
+    """Each look is scheduled for phase + k * interval, the next such time: where a rover's
+    control tick runs on the same grid, reading gossip takes no wakeup of its own."""
+    interval, phase = 0.2, 0.0731
+    transport, protocol, seen, addr = await endpoint(interval, phase)
+    out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    loop = asyncio.get_running_loop()
+    try:
+        whens = []
+        for i in range(4):
+            out.sendto(f"hb {i}".encode(), addr)
+            await until(lambda: len(seen.datagrams) == i + 1, 3.0)
+            handle = protocol._poll
+            assert handle is not None  # light traffic: the endpoint now waits for its next look
+            now = loop.time()
+            k = (handle.when() - phase) / interval
+            assert abs(k - round(k)) < 1e-6 and now < handle.when() <= now + interval + 1e-6, (now, handle.when())
+            whens.append(handle.when())
+            await until(lambda: protocol._poll is None and transport.is_reading(), 3.0)  # type: ignore[attr-defined]
+        assert len(set(whens)) == len(whens)
+        assert protocol._next_look(phase + 3 * interval - 1e-9) == pytest.approx(phase + 4 * interval)  # run a hair early
+        assert protocol._next_look(phase + 3.5 * interval) == pytest.approx(phase + 4 * interval)
     finally:
         out.close()
         transport.close()
@@ -223,3 +262,20 @@ def test_kernel_drops_count_what_a_full_queue_refused() -> None:
         print(f"queued {queued}, dropped {drops} of {sent}")
         assert drops is not None and drops > 0 and queued + drops == sent
     assert kernel_drops(rx) is None
+
+
+def test_two_grids_of_one_phase_meet_exactly_where_their_intervals_do() -> None:
+    """A rover's 40 Hz ticks and its 0.1 s gossip reads: every fourth tick is a read's time to
+    the bit, far from the clock's origin too, so the event loop runs both in one turn."""
+    phase = 0.0173
+    for start in (0.0, 12_345.678, 9.9e5):
+        ticks, reads = [start], [start]
+        for _ in range(400):
+            ticks.append(next_on_grid(ticks[-1], phase, 0.025))
+        for _ in range(100):
+            reads.append(next_on_grid(reads[-1], phase, 0.1))
+        assert all(t2 > t1 for t1, t2 in zip(ticks, ticks[1:]))
+        tick_times = np.array(ticks[1:])
+        for r in reads[1:]:  # every read falls on a tick
+            assert np.min(np.abs(tick_times - r)) < 1e-9, r
+        assert next_on_grid(reads[5] - 1e-9, phase, 0.1) == reads[6]  # a timer run a hair early

@@ -202,3 +202,14 @@ async def test_an_operator_change_outranks_versions_teammates_already_hold(make_
     # Another team's versions are not this team's clock.
     rover.on_peer_state(StateMsg(sender="x1", team="red", target_version=Version(50, "x1")), time.monotonic())
     assert (await rover.apply_target(drawing("sw"))).version == 9
+
+
+def test_the_gossip_reads_on_the_control_tick_s_grid(make_rover: MakeRover) -> None:
+    """The endpoint's looks and the control ticks share one phase (``comms.sockets.next_on_grid``),
+    so a rover reads its teammates' heartbeats in the wakeup of a tick, just before it."""
+    rover = make_rover()
+    period = rover.control.period
+    assert 0.0 <= rover.control.phase < period
+    config = rover.link.gossip_config()
+    assert config.receive_phase_s == rover.control.phase
+    assert config.receive_interval_s == pytest.approx(period)  # the defaults: 10 Hz, a look every 0.1 s
