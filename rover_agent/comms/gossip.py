@@ -38,6 +38,7 @@ from collections.abc import Callable, Coroutine, Sequence
 from dataclasses import replace
 from typing import Any
 
+from ..pulse import sleep_on_grid
 from ..vocabulary import NO_FIX
 from .fanout import FanOut, max_periods
 from .host import GossipHost, command_newer
@@ -97,7 +98,7 @@ class Gossip(Receiving):
             sock = multicast_socket(c.group, c.port, c.interface, ttl=c.ttl, loop=c.loop)
         transport, _ = await loop.create_datagram_endpoint(
             lambda: Endpoint(sock, self.handle_datagram, self._send_error, self._receive_error,
-                             poll_interval_s=c.receive_interval_s, poll_phase_s=c.receive_phase_s),
+                             poll_interval_s=c.receive_interval_s, poll_phase_s=c.wake_phase_s),
             sock=sock)
         self._transport = transport
         self.stats.read_kernel_drops = functools.partial(kernel_drops, sock)
@@ -259,7 +260,7 @@ class Gossip(Receiving):
 
     async def _sweep_loop(self) -> None:
         while True:
-            await asyncio.sleep(min(self.config.sweep_interval_s, self.config.dropout_s / 4))
+            await sleep_on_grid(min(self.config.sweep_interval_s, self.config.dropout_s / 4), self.config.wake_phase_s)
             for pid in self.peers.sweep():
                 log.info("peer %s lost (silent > %.1f s)", pid, self.config.dropout_s)
                 self._call_host(self.host.on_peer_lost, pid)  # never raises

@@ -49,9 +49,9 @@ class GossipConfig:
     resend_interval_s: float = 1.0  # at most this often per kind (and peer, when unicast)
     sweep_interval_s: float = 0.5
     receive_interval_s: float = DEFAULT_RECEIVE_INTERVAL_S
-    # Light traffic is read at receive_phase_s + k * receive_interval_s on the event loop's
-    # clock: a rover gives its control tick's phase, so a look shares the tick's wakeup.
-    receive_phase_s: float = 0.0
+    # The phase of the wakeup grid (``pulse``) the looks at light traffic and the peer sweep
+    # fall on: a rover gives its control tick's, so they share the tick's wakeups.
+    wake_phase_s: float = 0.0
     resolve_interval_s: float = DEFAULT_INTERVAL_S
     resolve_timeout_s: float = DEFAULT_TIMEOUT_S
     fanout: int = 0

@@ -12,6 +12,7 @@ import struct
 from collections.abc import Callable
 from typing import Any, Protocol, runtime_checkable
 
+from ..pulse import next_on_grid
 from ..vocabulary import MAX_DATAGRAM
 
 # Bytes asked of the kernel for a gossip socket's receive queue. The default (about 200 kB)
@@ -95,14 +96,6 @@ def unicast_socket(host: str, port: int) -> socket.socket:
 # a turn of the loop; bounded so a flood cannot hold the loop from the control task.
 MAX_BATCH = 64
 _RECV_BYTES = MAX_DATAGRAM + 1  # one byte more than a datagram may hold, so a longer one is seen as oversize
-
-
-def next_on_grid(now: float, phase: float, interval: float) -> float:
-    """The first time phase + k * interval after ``now``: the wakeup grid a rover's control
-    tick and its gossip reads share. Computed from k, never by adding intervals, so two grids
-    of one phase meet exactly where their intervals do; a time a hair before a grid point (a
-    timer run early by the clock's resolution) counts as at it."""
-    return phase + (math.floor((now - phase) / interval + 1e-6) + 1) * interval
 
 
 @runtime_checkable

@@ -20,7 +20,6 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ..comms.sockets import next_on_grid
 from ..config import RoverConfig
 from ..control import Basis, CoverageStats, ErgodicController, advance_stats, coverage_coefficients, start_stats
 from ..control import step as control_step
@@ -30,6 +29,7 @@ from ..control.field import Field
 from ..control.obstacle_map import inside as inside_obstacle
 from ..control.planner import ObstacleMap, PlannerConfig, obstacle_map
 from ..drivers.base import Driver, DriverError, Telemetry
+from ..pulse import next_on_grid, sleep_until
 from ..safety import Decision, Inputs, Limits, decide, is_outside
 from .ledger import Ledger
 from .loop_stats import LoopStats
@@ -55,11 +55,6 @@ class Steering:
     raw: ObstacleMap
 
 
-def _wake(future: asyncio.Future[None]) -> None:
-    if not future.done():
-        future.set_result(None)
-
-
 class ControlLoop:
     """One rover's control tick and the loop that runs it at ``control_rate_hz``."""
 
@@ -79,10 +74,8 @@ class ControlLoop:
         self._faults = faults
         self.time_scale = time_scale
         self.period = 1.0 / config.control_rate_hz
-        # Ticks fall at phase + k * period on the monotonic clock (the event loop's). The phase
-        # is this rover's own, drawn from when it started, so the rovers of one host do not all
-        # wake at once; the gossip endpoint reads light traffic on the same grid (``phase``
-        # passed to it), so a look and a tick share one wakeup of the process.
+        # Ticks fall at phase + k * period on the monotonic clock (``pulse``): the rover's own
+        # phase, on which its gossip reads and background tasks wake too.
         self.phase = time.monotonic() % self.period
         empty = obstacle_map([], field.lengths)
         self.steering = Steering(None, empty, empty)
@@ -286,9 +279,9 @@ class ControlLoop:
     async def run(self) -> None:
         """The ``control`` task: tick at the control rate until cancelled.
 
-        Each tick's time is computed from its number, not by adding periods, and the loop sleeps
-        until exactly that time (``call_at``): a timer of the gossip endpoint due at the same
-        instant then runs in the same turn of the event loop, just before the tick.
+        Each tick's time is on the rover's wakeup grid (``pulse``) and the loop sleeps until
+        exactly that time: a look of the gossip endpoint or a background task due at the same
+        instant then runs in the same wakeup, the look just before the tick.
         """
         period, phase = self.period, self.phase
         loop = asyncio.get_running_loop()
@@ -297,12 +290,7 @@ class ControlLoop:
         while True:
             next_t = next_on_grid(next_t, phase, period)
             if next_t > loop.time():
-                woke_up = loop.create_future()
-                timer = loop.call_at(next_t, _wake, woke_up)
-                try:
-                    await woke_up
-                finally:
-                    timer.cancel()
+                await sleep_until(next_t)
             woke = time.monotonic()
             late = woke - next_t
             if late >= period:

@@ -9,6 +9,7 @@ from collections import Counter
 
 from ..drivers.base import Driver, DriverError
 from ..missionlog import MissionLog
+from ..pulse import sleep_on_grid
 
 logger = logging.getLogger("rover_agent.rover")
 
@@ -21,8 +22,9 @@ class DriverLink:
     """Whether the vehicle is connected and its telemetry fresh; logs every change."""
 
     def __init__(self, driver: Driver, kind: str, telemetry_timeout_s: float, log: MissionLog,
-                 faults: Counter[str]) -> None:
+                 faults: Counter[str], *, phase: float = 0.0) -> None:
         self.driver = driver
+        self.phase = phase  # of the rover's wakeup grid (``pulse``): the link is watched in a tick's wakeup
         self.kind = kind
         self.telemetry_timeout_s = telemetry_timeout_s
         self._log = log
@@ -49,4 +51,4 @@ class DriverLink:
                 msg = "vehicle link up" if up else "vehicle link down"
                 (logger.info if up else logger.warning)(msg)
                 self._log.record_event("info" if up else "warning", "link", msg)
-            await asyncio.sleep(LINK_CHECK_S)
+            await sleep_on_grid(LINK_CHECK_S, self.phase)

@@ -13,7 +13,6 @@ without being applied again. A file that makes no valid change is renamed ``*.re
 
 from __future__ import annotations
 
-import asyncio
 import contextlib
 import json
 import logging
@@ -21,6 +20,7 @@ import os
 from pathlib import Path
 
 from ..gridfile import target_of_bytes
+from ..pulse import sleep_on_grid
 from ..state import InboxStamp
 from ..vocabulary import Version
 from .commands import CommandBook
@@ -34,8 +34,10 @@ INBOX_SUFFIXES = (".json", ".csv", ".txt", ".npy", ".png")
 
 
 class Inbox:
-    def __init__(self, state_dir: Path, ledger: Ledger, targets: TargetBook, commands: CommandBook) -> None:
+    def __init__(self, state_dir: Path, ledger: Ledger, targets: TargetBook, commands: CommandBook, *,
+                 phase: float = 0.0) -> None:
         self.path = state_dir / INBOX_DIR
+        self.phase = phase  # of the rover's wakeup grid (``pulse``): the inbox is looked at in a tick's wakeup
         self._ledger = ledger
         self._targets = targets
         self._commands = commands
@@ -45,7 +47,7 @@ class Inbox:
         while True:
             for path in sorted(p for p in self.path.iterdir() if p.suffix.lower() in INBOX_SUFFIXES):
                 await self.apply_file(path)
-            await asyncio.sleep(0.2)
+            await sleep_on_grid(0.2, self.phase)
 
     async def _apply(self, body: object) -> ChangeResult:
         if isinstance(body, dict) and "command" in body:

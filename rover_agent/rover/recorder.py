@@ -7,6 +7,7 @@ import math
 import time
 
 from ..missionlog import MissionLog
+from ..pulse import sleep_on_grid
 from .control_loop import ControlLoop
 from .ledger import Ledger
 
@@ -27,7 +28,7 @@ class Recorder:
         while True:
             # Until the first trajectory row, look every control period: a restarted rover
             # drives from its first tick, and its log must not start a second later.
-            await asyncio.sleep(min(1.0, 1.0 / self.trajectory_hz) if next_traj else control.period)
+            await sleep_on_grid(min(1.0, 1.0 / self.trajectory_hz) if next_traj else control.period, control.phase)
             now = time.monotonic()
             wall = time.time()
             tel, pos = control.telemetry, control.position

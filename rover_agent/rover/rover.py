@@ -112,10 +112,10 @@ class Rover:
         self.link = SwarmLink(config, self.ledger, self.peers, self.control, self.targets, self.commands,
                               self.detections, self.obstacle_book)
         self.driver_link = DriverLink(driver, config.driver, config.telemetry_timeout_s, self.log,
-                                      self.supervisor.faults)
+                                      self.supervisor.faults, phase=self.control.phase)
         self.recorder = Recorder(self.log, self.control, self.ledger, config.trajectory_hz)
-        self.status_file = StatusFile(self.state_dir, self.status)
-        self.inbox = Inbox(self.state_dir, self.ledger, self.targets, self.commands)
+        self.status_file = StatusFile(self.state_dir, self.status, phase=self.control.phase)
+        self.inbox = Inbox(self.state_dir, self.ledger, self.targets, self.commands, phase=self.control.phase)
         self.checkpoint = Checkpoint(self.ledger, self.control)
         self._stop = asyncio.Event()
         self._started = time.monotonic()

@@ -16,15 +16,17 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from ..pulse import sleep_on_grid
 from ..state import atomic_write
 
 STATUS_FILE = "status.json"
 
 
 class StatusFile:
-    def __init__(self, state_dir: Path, document: Callable[[], dict[str, Any]]) -> None:
+    def __init__(self, state_dir: Path, document: Callable[[], dict[str, Any]], *, phase: float = 0.0) -> None:
         self.path = state_dir / STATUS_FILE
         self._document = document
+        self.phase = phase  # of the rover's wakeup grid (``pulse``): rewritten in a tick's wakeup
 
     def write(self) -> None:
         atomic_write(self.path, json.dumps(self._document()).encode(), durable=False)
@@ -33,4 +35,4 @@ class StatusFile:
         while True:
             doc = json.dumps(self._document()).encode()
             await asyncio.to_thread(atomic_write, self.path, doc, durable=False)
-            await asyncio.sleep(1.0)
+            await sleep_on_grid(1.0, self.phase)

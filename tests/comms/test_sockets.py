@@ -7,7 +7,6 @@ import asyncio
 import socket
 from typing import Any
 
-import numpy as np
 import pytest
 
 from rover_agent.comms.sockets import (
@@ -16,7 +15,6 @@ from rover_agent.comms.sockets import (
     Endpoint,
     kernel_drops,
     multicast_socket,
-    next_on_grid,
     unicast_socket,
 )
 
@@ -263,19 +261,3 @@ def test_kernel_drops_count_what_a_full_queue_refused() -> None:
         assert drops is not None and drops > 0 and queued + drops == sent
     assert kernel_drops(rx) is None
 
-
-def test_two_grids_of_one_phase_meet_exactly_where_their_intervals_do() -> None:
-    """A rover's 40 Hz ticks and its 0.1 s gossip reads: every fourth tick is a read's time to
-    the bit, far from the clock's origin too, so the event loop runs both in one turn."""
-    phase = 0.0173
-    for start in (0.0, 12_345.678, 9.9e5):
-        ticks, reads = [start], [start]
-        for _ in range(400):
-            ticks.append(next_on_grid(ticks[-1], phase, 0.025))
-        for _ in range(100):
-            reads.append(next_on_grid(reads[-1], phase, 0.1))
-        assert all(t2 > t1 for t1, t2 in zip(ticks, ticks[1:]))
-        tick_times = np.array(ticks[1:])
-        for r in reads[1:]:  # every read falls on a tick
-            assert np.min(np.abs(tick_times - r)) < 1e-9, r
-        assert next_on_grid(reads[5] - 1e-9, phase, 0.1) == reads[6]  # a timer run a hair early

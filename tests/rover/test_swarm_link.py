@@ -205,11 +205,14 @@ async def test_an_operator_change_outranks_versions_teammates_already_hold(make_
 
 
 def test_the_gossip_reads_on_the_control_tick_s_grid(make_rover: MakeRover) -> None:
-    """The endpoint's looks and the control ticks share one phase (``comms.sockets.next_on_grid``),
-    so a rover reads its teammates' heartbeats in the wakeup of a tick, just before it."""
+    """The endpoint's looks, the peer sweep, the background tasks and the control ticks share one
+    phase (``pulse``), so a rover reads its teammates' heartbeats in the wakeup of a tick, just
+    before it, and its tasks wake with the ticks."""
     rover = make_rover()
     period = rover.control.period
     assert 0.0 <= rover.control.phase < period
     config = rover.link.gossip_config()
-    assert config.receive_phase_s == rover.control.phase
+    assert config.wake_phase_s == rover.control.phase
     assert config.receive_interval_s == pytest.approx(period)  # the defaults: 10 Hz, a look every 0.1 s
+    for task in (rover.inbox, rover.status_file, rover.driver_link):
+        assert task.phase == rover.control.phase, task

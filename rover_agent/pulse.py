@@ -1,0 +1,48 @@
+"""The wakeup grid a rover's periodic work shares: times phase + k * interval on the monotonic
+clock (the event loop's).
+
+A daemon among dozens on a core pays for every wakeup: the process starts it with cold caches,
+so a wakeup that does little still costs tens of microseconds, and reading three heartbeats in
+a wakeup of their own cost about three times what reading them in the control tick's does. So
+the control tick, the gossip endpoint's looks and the rover's background tasks wake on one grid
+of the rover's own phase (``ControlLoop.phase``, drawn from when it started, so the rovers of
+one host do not all wake at once): wherever the tick's period divides a task's interval, the
+task runs in a tick's wakeup, in the same turn of the event loop.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+
+
+def next_on_grid(now: float, phase: float, interval: float) -> float:
+    """The first time phase + k * interval after ``now``. Computed from k, never by adding
+    intervals, so two grids of one phase meet exactly where their intervals do; a time a hair
+    before a grid point (a timer run early by the clock's resolution) counts as at it."""
+    return phase + (math.floor((now - phase) / interval + 1e-6) + 1) * interval
+
+
+async def sleep_until(when: float) -> None:
+    """Sleep until the event loop's clock reads ``when`` (a timer at exactly that time, which
+    ``asyncio.sleep``'s delay from now cannot give)."""
+    loop = asyncio.get_running_loop()
+    if when <= loop.time():
+        await asyncio.sleep(0)
+        return
+    woke = loop.create_future()
+    timer = loop.call_at(when, _wake, woke)
+    try:
+        await woke
+    finally:
+        timer.cancel()
+
+
+async def sleep_on_grid(interval: float, phase: float) -> None:
+    """Sleep until the grid's next time (at most ``interval``, and no later than that)."""
+    await sleep_until(next_on_grid(asyncio.get_running_loop().time(), phase, interval))
+
+
+def _wake(future: asyncio.Future[None]) -> None:
+    if not future.done():
+        future.set_result(None)

@@ -1,0 +1,48 @@
+"""The wakeup grid a rover's control tick, gossip reads and background tasks share (``pulse``)."""
+
+from __future__ import annotations
+
+import asyncio
+
+import numpy as np
+import pytest
+
+from rover_agent.pulse import next_on_grid, sleep_on_grid, sleep_until
+
+
+def test_two_grids_of_one_phase_meet_exactly_where_their_intervals_do() -> None:
+    """A rover's 40 Hz ticks and its 0.1 s gossip reads: every fourth tick is a read's time to
+    the bit, far from the clock's origin too, so the event loop runs both in one turn."""
+    phase = 0.0173
+    for start in (0.0, 12_345.678, 9.9e5):
+        ticks, reads = [start], [start]
+        for _ in range(400):
+            ticks.append(next_on_grid(ticks[-1], phase, 0.025))
+        for _ in range(100):
+            reads.append(next_on_grid(reads[-1], phase, 0.1))
+        assert all(t2 > t1 for t1, t2 in zip(ticks, ticks[1:]))
+        tick_times = np.array(ticks[1:])
+        for r in reads[1:]:  # every read falls on a tick
+            assert np.min(np.abs(tick_times - r)) < 1e-9, r
+        assert next_on_grid(reads[5] - 1e-9, phase, 0.1) == reads[6]  # a timer run a hair early
+
+
+@pytest.mark.asyncio
+async def test_a_sleep_on_the_grid_wakes_at_a_grid_time_not_a_delay_from_now() -> None:
+    """Two tasks of one phase, intervals 0.05 and 0.1 s: each sleeps until a time of its grid
+    (the next one after it woke), never before it, so where the grids meet their timers fall
+    at the same instant (what lets the event loop run them in one turn)."""
+    loop = asyncio.get_running_loop()
+    phase = 0.0311
+
+    async def task(interval: float) -> None:
+        for _ in range(round(0.4 / interval)):
+            now = loop.time()
+            when = next_on_grid(now, phase, interval)
+            k = (when - phase) / interval
+            assert abs(k - round(k)) < 1e-6 and now < when <= now + interval + 1e-9
+            await sleep_on_grid(interval, phase)
+            assert loop.time() >= when - 1e-9
+
+    await asyncio.gather(task(0.05), task(0.1))
+    await sleep_until(loop.time() - 1.0)  # a time gone by: returns at once
