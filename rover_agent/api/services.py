@@ -7,7 +7,6 @@ sampler that folds tick durations into the metrics and keeps the metric history.
 
 from __future__ import annotations
 
-import asyncio
 import contextlib
 import json
 import logging
@@ -17,6 +16,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
+from ..pulse import sleep_on_grid
 from .adapter import RoverView
 from .metrics import Metrics
 from .models import StatusOut
@@ -96,4 +96,4 @@ class Services:
                 self.metrics.sample_ticks()
                 self.view.loop_alive()
                 self.history.sample()
-            await asyncio.sleep(min(0.5, self.settings.metric_sample_s))
+            await sleep_on_grid(min(0.5, self.settings.metric_sample_s), self.view.rover.wake_phase)

@@ -30,6 +30,7 @@ from typing import Any
 from pydantic import ValidationError
 from starlette.websockets import WebSocket, WebSocketDisconnect, WebSocketState
 
+from ..pulse import sleep_on_grid
 from .adapter import RoverView
 from .models import WsMessage
 from .ops import ApiError, Operations, token_ok
@@ -127,7 +128,7 @@ class Hub:
             if not self.clients:
                 self._listened.clear()
                 await self._listened.wait()
-            await asyncio.sleep(s.snapshot_interval_s)
+            await sleep_on_grid(s.snapshot_interval_s, self.view.rover.wake_phase)  # in a tick's wakeup
             if not self.clients:
                 continue
             try:

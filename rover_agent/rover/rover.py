@@ -146,6 +146,11 @@ class Rover:
         return self.control.loop_stats
 
     @property
+    def wake_phase(self) -> float:
+        """The phase of the wakeup grid the tick and the periodic tasks share (``pulse``)."""
+        return self.control.phase
+
+    @property
     def planner_stats(self) -> LoopStats:
         return self.control.planner_stats
 

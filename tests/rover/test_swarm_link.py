@@ -214,5 +214,6 @@ def test_the_gossip_reads_on_the_control_tick_s_grid(make_rover: MakeRover) -> N
     config = rover.link.gossip_config()
     assert config.wake_phase_s == rover.control.phase
     assert config.receive_interval_s == pytest.approx(period)  # the defaults: 10 Hz, a look every 0.1 s
+    assert rover.wake_phase == rover.control.phase  # what the API's sampler and websocket pushes wake on
     for task in (rover.inbox, rover.status_file, rover.driver_link):
         assert task.phase == rover.control.phase, task
