@@ -2,8 +2,9 @@
 clock (the event loop's).
 
 A daemon among dozens on a core pays for every wakeup: the process starts it with cold caches,
-so a wakeup that does little still costs tens of microseconds, and reading three heartbeats in
-a wakeup of their own cost about three times what reading them in the control tick's does. So
+so a wakeup that does little still costs tens of microseconds: a crowded daemon's look at three
+or four heartbeats, in a wakeup of its own, took about 1 ms, where reading them warm takes 0.3-0.4
+ms. So
 the control tick, the gossip endpoint's looks and the rover's background tasks wake on one grid
 of the rover's own phase (``ControlLoop.phase``, drawn from when it started, so the rovers of
 one host do not all wake at once): wherever the tick's period divides a task's interval, the
@@ -39,7 +40,7 @@ async def sleep_until(when: float) -> None:
 
 
 async def sleep_on_grid(interval: float, phase: float) -> None:
-    """Sleep until the grid's next time (at most ``interval``, and no later than that)."""
+    """Sleep until the grid's next time after now (at most ``interval`` away)."""
     await sleep_until(next_on_grid(asyncio.get_running_loop().time(), phase, interval))
 
 
