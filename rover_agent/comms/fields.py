@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..vocabulary import MAX_NAME, Version
+from .coefficients import Coefficients
 from .errors import Reason, Rejected, WireError
 
 _NAME_RE: Final = re.compile(rb"[A-Za-z0-9][A-Za-z0-9._-]*\Z")
@@ -35,34 +36,11 @@ _F64: Final = struct.Struct(">d")
 # smallest coefficients of a large field to its subnormals).
 COEF_STEPS: Final = 32767
 _STEP: Final = np.dtype(">i2")  # a coefficient's step count as it travels
+_BEYOND: Final = b"\x80\x00"  # -32768 as it travels: the one count below -COEF_STEPS
 _F32_TINY: Final = 2.0**-126  # below float32's normal range a scale would not survive its own rounding
 _CACHE_LIMIT: Final = 4096  # names (and versions) remembered; cleared when full, never grown
 _names: dict[bytes, str] = {}  # a valid non-empty name's bytes -> the name
 _versions: dict[bytes, Version] = {}  # counter (8 bytes) + length-prefixed origin -> the valid Version
-
-
-class Coefficients(tuple[float, ...]):
-    """A message's coefficients with their float64 array beside them (``array``, read-only).
-
-    A tuple of floats, equal to (and hashed as) the plain tuple of the same values, so
-    messages compare as ever. c_k are arrays where they are made and where they are used: a
-    rover's own becomes its heartbeat, a teammate's goes into team fusion. Keeping the array
-    spares the sender and every receiver rebuilding it from 256 Python floats at each
-    heartbeat (``Coefficients.of``, ``coefficient_values``, ``coefficient_array``)."""
-
-    array: NDArray[np.float64] | None = None  # None for one rebuilt from its floats alone (dataclasses.asdict)
-
-    @classmethod
-    def of(cls, values: NDArray[np.float64]) -> Coefficients:
-        """The coefficients ``values`` (any shape, read row-major), from a copy of them."""
-        return cls._holding(np.array(values, dtype=np.float64).ravel())
-
-    @classmethod
-    def _holding(cls, array: NDArray[np.float64]) -> Coefficients:
-        array.flags.writeable = False  # shared by the message and whoever takes it as an array
-        out = cls(array.tolist())
-        out.array = array
-        return out
 
 
 def coefficient_values(scale: float, buf: bytes, pos: int, n: int) -> Coefficients | None:
@@ -70,20 +48,16 @@ def coefficient_values(scale: float, buf: bytes, pos: int, n: int) -> Coefficien
     step lies beyond the scale (the one dequantization, for the reference reader and the
     fast STATE path alike).
 
-    Computed in numpy, not a Python loop over the steps: each value is the exact float of
-    its step times scale / COEF_STEPS, the same product either way."""
-    steps = np.frombuffer(buf, _STEP, n, pos)
-    if n and int(np.minimum.reduce(steps)) < -COEF_STEPS:
-        return None
-    return Coefficients._holding(np.multiply(steps, scale / COEF_STEPS, dtype=np.float64))
-
-
-def coefficient_array(values: Sequence[float]) -> NDArray[np.float64]:
-    """``values`` as a float64 array: the one read off the wire with them (read-only) when they
-    are ``Coefficients``, else converted."""
-    if isinstance(values, Coefficients) and values.array is not None:
-        return values.array
-    return np.asarray(values, dtype=np.float64)
+    Each value is the exact float of its step times scale / COEF_STEPS, computed in numpy.
+    The only 16-bit count beyond the scale is -32768, found as its two bytes at a step's
+    place: a search of the bytes, not a reduction over the steps."""
+    end = pos + 2 * n
+    at = buf.find(_BEYOND, pos, end)
+    while at >= 0:
+        if (at - pos) % 2 == 0:
+            return None
+        at = buf.find(_BEYOND, at + 1, end)
+    return Coefficients(np.multiply(np.frombuffer(buf, _STEP, n, pos), scale / COEF_STEPS, dtype=np.float64))
 
 
 def name_at(buf: bytes, pos: int, limit: int) -> tuple[str | None, int]:
@@ -231,7 +205,7 @@ class Reader:
             raise Rejected(Reason.BAD_FIELD, "non-finite value")
         return vals
 
-    def coefficients(self, n: int, limit: float) -> tuple[float, ...]:
+    def coefficients(self, n: int, limit: float) -> Coefficients:
         """``n`` coefficients as ``Writer.coefficients`` wrote them, their scale at most ``limit``."""
         scale = self.f32()
         if not 0.0 <= scale <= limit:
@@ -280,7 +254,7 @@ def _finite_floats(vs: Sequence[float]) -> list[float]:
 def _finite_array(vs: Sequence[float]) -> NDArray[np.float64]:
     """``vs`` as a float64 array, or WireError naming the first that is no finite number
     (``_finite_floats``); the array itself for ``Coefficients``."""
-    if isinstance(vs, Coefficients) and vs.array is not None and np.isfinite(vs.array).all():
+    if isinstance(vs, Coefficients) and np.isfinite(vs.array).all():
         return vs.array
     return np.array(_finite_floats(vs), dtype=np.float64)
 

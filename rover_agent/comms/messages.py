@@ -9,9 +9,12 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass, field
-from typing import ClassVar, TypeAlias
+from typing import TYPE_CHECKING, ClassVar, TypeAlias
 
 from ..vocabulary import CommandWord, MarkerKind, Version, marker_kind_of
+
+if TYPE_CHECKING:
+    from .coefficients import Coefficients
 
 
 class Kind(enum.IntEnum):
@@ -84,7 +87,7 @@ class StateMsg(Message):
     detections_digest: int = 0
     coverage_s: float = 0.0  # how much time the c_k average spans
     K: int = 0  # 0: no coverage yet
-    ck: tuple[float, ...] = ()  # K*K, row-major in (k1, k2)
+    ck: tuple[float, ...] | Coefficients = ()  # K*K, row-major in (k1, k2)
     obstacles_version: Version = field(default_factory=Version)
 
 
@@ -110,7 +113,7 @@ class TargetMsg(Message):
     version: Version
     K: int
     lengths: tuple[float, float]  # the field's L1, L2 the coefficients were computed for
-    phik: tuple[float, ...] = ()
+    phik: tuple[float, ...] | Coefficients = ()
     markers: tuple[MarkerInfo, ...] = ()
     cleared: bool = False
 

@@ -17,7 +17,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from ..comms import Gossip, GossipConfig
-from ..comms.fields import Coefficients, coefficient_array
+from ..comms.coefficients import Coefficients, coefficient_array
 from ..comms.peers import is_ipv4
 from ..comms.wire import CommandMsg, DetectionMsg, MarkerMsg, ObstaclesMsg, StateMsg, TargetMsg
 from ..config import RoverConfig
@@ -90,7 +90,7 @@ class SwarmLink:
         control, state = self._control, self._ledger.state
         tel, pos = control.telemetry, control.position
         own = control.own_ck()
-        ck: tuple[float, ...] = () if own is None else Coefficients.of(own)  # the floats, and the array for the wire
+        ck: tuple[float, ...] | Coefficients = () if own is None else Coefficients.of(own)  # the array, as the wire takes it
         located = tel is not None and pos is not None and all(map(math.isfinite, pos))
         cmd = state.command
         mode = cmd.kind if cmd.kind != "run" else control.decision.action

@@ -540,10 +540,12 @@ def test_coefficient_edge_cases_are_refused_alike_and_never_sent() -> None:
 
 def test_coefficients_read_off_the_wire_carry_their_array() -> None:
     """Each coefficient is its step times scale / 32767, exactly; the message holds them as a
-    tuple equal to the plain one, and beside it the same floats as a read-only array (what a
-    receiver fuses), from the reference reader and the fast STATE path alike."""
+    read-only array (what a receiver fuses) that equals and hashes as the plain tuple of the same
+    floats, from the reference reader and the fast STATE path alike, and a step of -32768 (beyond
+    the scale) is refused by both wherever it lies, never where its bytes straddle two steps."""
     from rover_agent.comms import wire
-    from rover_agent.comms.fields import Coefficients, Reader, coefficient_array
+    from rover_agent.comms.coefficients import Coefficients, coefficient_array
+    from rover_agent.comms.fields import Reader
     from rover_agent.comms.messages import Kind
 
     rng = np.random.default_rng(3)
@@ -563,13 +565,24 @@ def test_coefficients_read_off_the_wire_carry_their_array() -> None:
         assert arr.tolist() == list(expected)
     assert fast == ref == dataclasses.replace(fast, ck=expected)  # type: ignore[type-var]
     assert np.array_equal(coefficient_array(expected), coefficient_array(fast.ck))  # type: ignore[union-attr]
+    for at in (0, 1, 255):  # the first, second and last step set to -32768
+        bad = bytearray(body)
+        bad[steps_at + 2 * at : steps_at + 2 * at + 2] = b"\x80\x00"
+        assert wire.state_fast(bytes(bad), "r7", "blue", 0, 0) is None
+        with pytest.raises(Rejected, match="beyond the scale"):
+            wire.decode_body(Kind.STATE, Reader(bytes(bad)), "r7", "blue", 0, 0)
+    straddle = bytearray(body)  # 0x..80 then 0x00..: the bytes of -32768 across two steps
+    straddle[steps_at + 1 : steps_at + 3] = b"\x80\x00"
+    got = wire.state_fast(bytes(straddle), "r7", "blue", 0, 0)
+    assert got is not None and coefficient_array(got.ck).tolist() == [
+        s * (scale / COEF_STEPS) for s in struct.unpack_from(">256h", bytes(straddle), steps_at)]
 
 
 def test_coefficients_made_from_an_array_are_the_tuple_and_encode_as_it() -> None:
     """A rover's own c_k goes out as ``Coefficients`` made from its array: the message equals
     the one with the plain tuple of the same floats and its datagram is the same bytes; a
     non-finite value among them is refused by name as in a tuple."""
-    from rover_agent.comms.fields import Coefficients, coefficient_array
+    from rover_agent.comms.coefficients import Coefficients, coefficient_array
 
     own = np.random.default_rng(4).normal(0.0, 1e-3, (16, 16))
     ck = Coefficients.of(own)
@@ -580,9 +593,11 @@ def test_coefficients_made_from_an_array_are_the_tuple_and_encode_as_it() -> Non
     with_array = StateMsg(sender="r7", team="blue", K=16, ck=ck)
     with_tuple = StateMsg(sender="r7", team="blue", K=16, ck=plain)
     assert with_array == with_tuple and encode(with_array, None) == encode(with_tuple, None)
-    rebuilt = dataclasses.asdict(with_array)["ck"]  # the floats alone, without the array
-    assert coefficient_array(rebuilt).tolist() == list(plain)
-    assert encode(dataclasses.replace(with_array, ck=rebuilt), None) == encode(with_tuple, None)
+    copied = dataclasses.asdict(with_array)["ck"]  # read-only, so a deep copy is the same object
+    assert copied is ck and coefficient_array(copied).tolist() == list(plain)
+    assert np.asarray(ck) is coefficient_array(ck)  # numpy takes the array, not 256 floats
+    assert ck[:3] == plain[:3] and list(ck) == list(plain) and len(ck) == 256
+    assert encode(dataclasses.replace(with_array, ck=copied), None) == encode(with_tuple, None)
     bad = np.zeros((2, 2))
     bad[1, 0] = math.nan
     with pytest.raises(WireError, match="nan"):
