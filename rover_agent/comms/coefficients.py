@@ -78,7 +78,7 @@ class Coefficients(Sequence[float]):
         return np.array(self.array, dtype=dtype, copy=True)
 
     def __reduce__(self) -> tuple[Any, ...]:
-        return (Coefficients, (np.array(self.array),))
+        return (Coefficients, (self.array,))  # read-only: shared by a copy, written out by pickle
 
     def __deepcopy__(self, memo: dict[int, Any]) -> Coefficients:
         return self  # read-only: a copy would be the same values
