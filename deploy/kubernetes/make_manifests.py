@@ -54,12 +54,17 @@ LABELS = {"app.kubernetes.io/name": "rover-agent", "app.kubernetes.io/component"
 # millicores plus 0.34 for each peer whose heartbeats it hears (2 a second), which is why
 # the request is sized for the swarm. With the vehicle beside it over MAVLink the daemon used
 # 0.047-0.053 among 6 and the vehicle simulator 0.010-0.012. The bases carry about a third
-# of headroom: a starved rover misses control ticks. Memory: 77 MB resident (88 MB with the
-# MAVLink driver), 50 MB proportional; the vehicle simulator 36 MB.
+# of headroom: a starved rover misses control ticks. Memory is sized by what each container's
+# memory cgroup is charged (`--cgroups --cold`), the figure a limit and the kubelet count: a
+# rover 49 MB among 30 (63 MB with the MAVLink driver and its mavsdk_server), the vehicle
+# simulator 23 MB; the first pod on a node also pays for the shared libraries it brings in
+# (at most 79 and 36 MB). Requests cover that first pod by about a quarter; limits leave room
+# for operators' connections and a burst of work. (Resident sets, 77-89 MB and 38 MB, count
+# the shared libraries once per process.)
 ROVER_BASE_MILLICORES = {"sidecar": 55.0, "embedded": 40.0}
 ROVER_PER_PEER_MILLICORES = 0.35
-ROVER_MEMORY = {"requests": "128Mi", "limits": "256Mi"}
-VEHICLE = {"requests": {"cpu": "15m", "memory": "64Mi"}, "limits": {"cpu": "200m", "memory": "128Mi"}}
+ROVER_MEMORY = {"requests": "96Mi", "limits": "256Mi"}
+VEHICLE = {"requests": {"cpu": "15m", "memory": "48Mi"}, "limits": {"cpu": "200m", "memory": "128Mi"}}
 
 
 def rover_resources(vehicle: str, swarm_size: int) -> dict[str, Any]:

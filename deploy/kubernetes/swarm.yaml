@@ -702,7 +702,7 @@ spec:
         resources:
           requests:
             cpu: 60m
-            memory: 128Mi
+            memory: 96Mi
           limits:
             cpu: 500m
             memory: 256Mi
@@ -741,7 +741,7 @@ spec:
         resources:
           requests:
             cpu: 15m
-            memory: 64Mi
+            memory: 48Mi
           limits:
             cpu: 200m
             memory: 128Mi

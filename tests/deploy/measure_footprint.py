@@ -17,6 +17,13 @@ rover every 30 s and prints one JSON object:
 - ``gossip``: per rover (median over rovers), bytes and datagrams received and sent per
   second over the measured time, from each rover's gossip counters (loopback multicast: a
   rover also hears its own datagrams, counted as received too);
+- with ``--cgroups``, ``charged_mb``: each process in a memory cgroup of its own, as the kubelet
+  puts each container in one, and per role (rover, vehicle) the median and max of what its
+  cgroup is charged (``usage``: what a container's memory limit counts) and of the kubelet's
+  working set (usage less inactive file pages). A library page is charged once, to the
+  container that brought it in; ``--cold`` empties the page cache first, so the first rover
+  started pays for the libraries as the first pod on a fresh node does (the max), and the
+  median is what each further pod costs (``pod_memory``);
 - with ``--ws``, one operator websocket per rover reading every push, from one separate
   niced process (its CPU is not counted: an operator's client is another machine), and
   the pushes a client received per second.
@@ -52,6 +59,7 @@ from rover_agent.bench.swarm import cpu_s, read_status, wait_formed
 from rover_agent.control.basis import ROVER_K
 from rover_agent.swarm import Child, plan_children, stop_children, swarm_args
 from rover_agent.vocabulary import MAX_K
+from tests.deploy.pod_memory import PodCgroups, drop_page_cache
 
 TOKEN = "footprint-token-0123456789"
 RATE_HZ = 10.0  # the daemons' control rate (the default)
@@ -128,7 +136,8 @@ async def ws_clients(urls: list[str]) -> None:
 
 
 def measure(n: int, minutes: float, *, ws: bool, driver: str, env: dict[str, str], seed: int = 0,
-            disc: tuple[float, float] = (3.0, 6.0), K: int | None = None) -> dict[str, Any]:
+            disc: tuple[float, float] = (3.0, 6.0), K: int | None = None, cgroups: bool = False,
+            cold: bool = False) -> dict[str, Any]:
     rng = random.Random(seed)
     root = Path(tempfile.mkdtemp(prefix="rover-footprint-"))
     args = swarm_args(
@@ -141,11 +150,19 @@ def measure(n: int, minutes: float, *, ws: bool, driver: str, env: dict[str, str
     vehicles = [c for c in children if c.name.startswith("vehicle-")]
     ids = [c.name for c in rovers]
     client: subprocess.Popen[str] | None = None
+    pods = PodCgroups(f"rover-footprint-{os.getpid()}") if cgroups else None
+    pod_of: dict[str, Path] = {}
     try:
+        if cold:
+            drop_page_cache()
         for c in children:
+            enter = None
+            if pods is not None:
+                pod_of[c.name] = pods.make(c.name)
+                enter = PodCgroups.enter(pod_of[c.name])
             with open(root / f"{c.name}.log", "wb") as log:
                 c.proc = subprocess.Popen(c.argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                          env={**os.environ, **env})
+                                          env={**os.environ, **env}, preexec_fn=enter)
         formed_s = wait_formed(root, ids, 90 + 4 * n)
         if ws:
             urls = [f"ws://127.0.0.1:{args.base_port + i}/ws?token={TOKEN}" for i in range(n)]
@@ -166,6 +183,7 @@ def measure(n: int, minutes: float, *, ws: bool, driver: str, env: dict[str, str
         wall = time.monotonic() - t0
         cpu = {c.name: cpu_s(c.proc.pid) - cpu0[c.name] for c in children if c.proc}
         mem = [memory_kb(c.proc.pid) for c in rovers if c.proc]
+        charges = {name: pods.charge(path) for name, path in pod_of.items()} if pods is not None else {}
         last = {r: read_status(root / r / "status.json") or {} for r in ids}
         end = {r: last[r].get("loop", {}) for r in ids}
         gossip1 = {r: last[r].get("gossip") or {} for r in ids}
@@ -183,8 +201,7 @@ def measure(n: int, minutes: float, *, ws: bool, driver: str, env: dict[str, str
         vehicle_cores = sum(cpu[c.name] for c in vehicles) / wall
 
         def mb(key: str) -> dict[str, float]:
-            vs = [m[key] / 1024 for m in mem]
-            return {"median": round(statistics.median(vs), 1), "max": round(max(vs), 1)}
+            return _median_max([m[key] / 1024 for m in mem])
 
         def per_s(key: str) -> float | None:
             vs = [(gossip1[r].get(key, 0) - gossip0[r].get(key, 0)) / wall for r in ids if key in gossip1[r]]
@@ -211,6 +228,12 @@ def measure(n: int, minutes: float, *, ws: bool, driver: str, env: dict[str, str
                        "packets_in_per_s": per_s("packets_in"), "packets_out_per_s": per_s("packets_out")},
             "load_average_1m": round(os.getloadavg()[0], 2),
         }
+        if charges:
+            result["charged_mb"] = {
+                role: {key: _median_max([getattr(charges[c.name], key) / 2**20 for c in group])
+                       for key in ("usage", "working_set")}
+                for role, group in (("rover", rovers), ("vehicle", vehicles)) if group}
+            result["charged_mb"]["cold_page_cache"] = cold
         if rovers[0].proc is not None:
             result["rss_by_mapping_mb_rover_1"] = smaps_by_mapping(rovers[0].proc.pid)
         if vehicles and vehicles[0].proc is not None:
@@ -220,6 +243,12 @@ def measure(n: int, minutes: float, *, ws: bool, driver: str, env: dict[str, str
         if client is not None:
             client.kill()
         stop_children(children)
+        if pods is not None:
+            pods.close()
+
+
+def _median_max(values: list[float]) -> dict[str, float]:
+    return {"median": round(statistics.median(values), 1), "max": round(max(values), 1)}
 
 
 def main() -> None:
@@ -233,6 +262,10 @@ def main() -> None:
                     help="radius range of the target discs, in cells of a 40 x 24 drawing (default 3 6: 15-30 m "
                          "on the default 200 m x 120 m field, a crowded swarm; 10 12 spreads it over a third of the field)")
     ap.add_argument("--K", type=int, default=None, choices=range(2, MAX_K + 1), metavar="K", help="basis modes per axis of every rover (default: the rovers' own, 16)")
+    ap.add_argument("--cgroups", action="store_true", help="each process in a memory cgroup of its own (as a "
+                    "container is): report what each is charged (root, with a memory cgroup hierarchy)")
+    ap.add_argument("--cold", action="store_true", help="with --cgroups: empty the page cache first, so the first "
+                    "rover pays for the libraries as the first pod on a fresh node does")
     ap.add_argument("--ws-clients", nargs="+", metavar="URL", help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.ws_clients:
@@ -240,7 +273,8 @@ def main() -> None:
         return
     env = dict(kv.split("=", 1) for kv in args.env)
     print(json.dumps(measure(args.rovers, args.minutes, ws=args.ws, driver=args.driver, env=env,
-                             disc=(args.disc_cells[0], args.disc_cells[1]), K=args.K)))
+                             disc=(args.disc_cells[0], args.disc_cells[1]), K=args.K, cgroups=args.cgroups,
+                             cold=args.cold)))
 
 
 if __name__ == "__main__":

@@ -104,7 +104,7 @@ def test_the_pieces_fit_together() -> None:
     # CPU requests grow with the swarm a rover must hear (and can be sized ahead of a scale-up).
     def cpu(*args: str) -> int:
         res = load(render(*args))["StatefulSet/rover"]["spec"]["template"]["spec"]["containers"][0]["resources"]
-        assert res["requests"]["memory"] == "128Mi"
+        assert res["requests"]["memory"] == "96Mi"
         return int(res["requests"]["cpu"].removesuffix("m"))
 
     assert cpu("-n", "5") < cpu("-n", "100") < cpu("-n", "5", "--size-for", "500") == cpu("-n", "500")

@@ -1,0 +1,74 @@
+"""The pod memory figure the footprint measurement reports: what a container's cgroup is charged.
+
+A child that touches 48 MiB of its own must be charged at least that, and a second child
+mapping the same library pages as the first is not charged them again (the reason the
+figure is not RSS). Skipped where no memory cgroup can be made (no hierarchy, not root).
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from collections.abc import Iterator
+
+import pytest
+
+from tests.deploy.pod_memory import CgroupUnavailable, PodCgroups
+
+MIB = 2**20
+HOLD = 48  # MiB a child allocates and touches
+CHILD = f"""
+import sys
+block = bytearray({HOLD} * {MIB})
+for i in range(0, len(block), 4096):
+    block[i] = 1
+print("ready", flush=True)
+sys.stdin.read()
+"""
+
+
+@pytest.fixture
+def pods() -> Iterator[PodCgroups]:
+    try:
+        cgroups = PodCgroups(f"rover-test-pods-{os.getpid()}")
+    except CgroupUnavailable as exc:
+        pytest.skip(str(exc))
+    try:
+        yield cgroups
+    finally:
+        cgroups.close()
+
+
+def _start(pods: PodCgroups, name: str) -> subprocess.Popen[str]:
+    path = pods.make(name)
+    child = subprocess.Popen([sys.executable, "-c", CHILD], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
+                             preexec_fn=PodCgroups.enter(path))
+    assert child.stdout is not None and child.stdout.readline().strip() == "ready"
+    return child
+
+
+def _rss_bytes(pid: int) -> int:
+    for line in open(f"/proc/{pid}/status"):
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) * 1024
+    raise AssertionError("no VmRSS")
+
+
+def test_a_container_is_charged_its_own_pages_and_shared_ones_once(pods: PodCgroups) -> None:
+    first = _start(pods, "first")
+    second = _start(pods, "second")
+    try:
+        charges = [pods.charge(pods.parent / name) for name in ("first", "second")]
+        rss = [_rss_bytes(p.pid) for p in (first, second)]
+        print("charged MiB", [round(c.usage / MIB, 1) for c in charges], "working set MiB",
+              [round(c.working_set / MIB, 1) for c in charges], "RSS MiB", [round(r / MIB, 1) for r in rss])
+        for charge in charges:
+            assert charge.usage >= HOLD * MIB
+            assert HOLD * MIB <= charge.working_set <= charge.usage
+        # Python's own pages, already in memory when the second child mapped them, are in the
+        # second's RSS but charged to whoever brought them in: its charge is under its RSS.
+        assert charges[1].usage < rss[1]
+    finally:
+        for child in (first, second):
+            child.communicate("")
