@@ -24,6 +24,25 @@ def next_on_grid(now: float, phase: float, interval: float) -> float:
     return phase + (math.floor((now - phase) / interval + 1e-6) + 1) * interval
 
 
+def jittered_on_grid(last: float, period: float, u: float, jitter: float, phase: float, interval: float) -> float:
+    """When a task due at ``last`` and run every ``period`` +- ``jitter`` (a fraction of it)
+    is due next, its draw ``u`` in [-1, 1]: the grid time nearest ``last + period (1 + jitter
+    u)``, kept within ``period (1 +- jitter)`` of ``last``, so the jitter still spreads the
+    rovers of a swarm apart and the longest gap stays what it was. Off the grid (the time
+    itself) where the jitter spans less than two grid intervals (or ``interval`` is 0): there
+    rounding to the grid would move the mean rate or squeeze out the spread."""
+    want = last + period * (1.0 + jitter * u)
+    if interval <= 0.0 or period * jitter < interval:
+        return want
+    k = round((want - phase) / interval)
+    slack = 1e-6 * interval  # a bound met but for rounding is met
+    if phase + k * interval < last + period * (1.0 - jitter) - slack:
+        k += 1
+    elif phase + k * interval > last + period * (1.0 + jitter) + slack:
+        k -= 1
+    return phase + k * interval
+
+
 async def sleep_until(when: float) -> None:
     """Sleep until the event loop's clock reads ``when`` (a timer at exactly that time, which
     ``asyncio.sleep``'s delay from now cannot give)."""

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import asyncio
+import random
 
 import numpy as np
 import pytest
 
-from rover_agent.pulse import next_on_grid, sleep_on_grid, sleep_until
+from rover_agent.pulse import jittered_on_grid, next_on_grid, sleep_on_grid, sleep_until
 
 
 def test_two_grids_of_one_phase_meet_exactly_where_their_intervals_do() -> None:
@@ -46,3 +47,23 @@ async def test_a_sleep_on_the_grid_wakes_at_a_grid_time_not_a_delay_from_now() -
 
     await asyncio.gather(task(0.05), task(0.1))
     await sleep_until(loop.time() - 1.0)  # a time gone by: returns at once
+
+
+def test_a_jittered_heartbeat_falls_on_the_tick_grid_and_keeps_its_rate_and_spread() -> None:
+    """A 2 Hz heartbeat (jitter 0.2) on a 10 Hz rover's grid: every time is one of the ticks'
+    to the bit (so it goes out in a tick's wakeup), every gap within 0.5 s (1 +- 0.2), the
+    mean rate 2 Hz, and the gaps still spread over every grid time the jitter reaches."""
+    phase, tick, period, jitter = 0.0437, 0.1, 0.5, 0.2
+    rng = random.Random(7)
+    last, gaps = 9_876.5, []
+    for _ in range(4000):
+        t = jittered_on_grid(last, period, rng.uniform(-1, 1), jitter, phase, tick)
+        assert next_on_grid(t - tick, phase, tick) == t  # a tick's own time
+        assert period * (1 - jitter) - 1e-9 <= t - last <= period * (1 + jitter) + 1e-9
+        gaps.append(t - last)
+        last = t
+    assert abs(sum(gaps) / len(gaps) - period) < 0.01
+    assert {round(g, 1) for g in gaps} == {0.4, 0.5, 0.6}
+    # Off the grid: no grid given, or one too coarse for the jitter to round onto.
+    assert jittered_on_grid(10.0, period, 0.5, jitter, phase, 0.0) == 10.0 + period * 1.1
+    assert jittered_on_grid(10.0, period, 0.5, jitter, phase, 0.25) == 10.0 + period * 1.1

@@ -38,7 +38,7 @@ from collections.abc import Callable, Coroutine, Sequence
 from dataclasses import replace
 from typing import Any
 
-from ..pulse import sleep_on_grid
+from ..pulse import jittered_on_grid, sleep_on_grid, sleep_until
 from ..vocabulary import NO_FIX
 from .fanout import FanOut, max_periods
 from .host import GossipHost, command_newer
@@ -248,15 +248,21 @@ class Gossip(Receiving):
         return self._send(state, self.state_destinations(state), **digests)
 
     async def _state_loop(self) -> None:
-        period = 1.0 / self.config.state_rate_hz
+        c = self.config
+        period = 1.0 / c.state_rate_hz
+        loop = asyncio.get_running_loop()
+        due = loop.time()
         while True:
             try:
                 self.send_state()
             except Exception as exc:  # noqa: BLE001 - the heartbeat must outlive any one failure
                 self.stats.send_errors += 1
                 log.error("sending STATE failed: %r", exc)
-            j = self.config.jitter
-            await asyncio.sleep(period * (1.0 + self._rng.uniform(-j, j)))
+            due = jittered_on_grid(due, period, self._rng.uniform(-1.0, 1.0), c.jitter, c.wake_phase_s,
+                                   c.wake_interval_s)
+            await sleep_until(due)
+            # Woken more than a tick late (a stalled loop): the next is reckoned from now.
+            due = max(due, loop.time() - max(c.wake_interval_s, 0.01))
 
     async def _sweep_loop(self) -> None:
         while True:

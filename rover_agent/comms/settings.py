@@ -52,6 +52,9 @@ class GossipConfig:
     # The phase of the wakeup grid (``pulse``) the looks at light traffic and the peer sweep
     # fall on: a rover gives its control tick's, so they share the tick's wakeups.
     wake_phase_s: float = 0.0
+    # The grid's interval the heartbeat falls on (a rover gives its control period), so a
+    # STATE goes out in a tick's wakeup instead of one of its own; 0: on its own times.
+    wake_interval_s: float = 0.0
     resolve_interval_s: float = DEFAULT_INTERVAL_S
     resolve_timeout_s: float = DEFAULT_TIMEOUT_S
     fanout: int = 0

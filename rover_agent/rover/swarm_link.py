@@ -62,6 +62,7 @@ class SwarmLink:
             bind_host=c.gossip_interface if peers and is_ipv4(c.gossip_interface) else "0.0.0.0",
             insecure=c.insecure, state_rate_hz=c.gossip_rate_hz, dropout_s=c.dropout_s,
             receive_interval_s=c.gossip_receive_interval_s, wake_phase_s=self._control.phase,
+            wake_interval_s=self._control.period,
             fanout=c.gossip_fanout, fanout_near_m=c.fanout_near_m, fanout_speed_mps=c.wall_speed_mps,
         )
 

@@ -13,6 +13,9 @@ rover every 30 s and prints one JSON object:
 - ``memory_mb``: per daemon at the end, median and max of RSS (every page it maps, shared
   libraries included: the figure a container's working set approaches), PSS (shared pages
   split among the processes sharing them) and USS (pages only it has);
+- ``wakeups_per_s_median_over_rovers``: how often a daemon's event loop slept and was woken
+  (its main thread's voluntary context switches), which among dozens of daemons a core costs
+  more than the little work many wakeups do (``rover_agent.pulse``);
 - ``ticks``: missed control ticks and the median over rovers of their tick p99;
 - ``gossip``: per rover (median over rovers), bytes and datagrams received and sent per
   second over the measured time, from each rover's gossip counters (loopback multicast: a
@@ -74,6 +77,15 @@ def memory_kb(pid: int) -> dict[str, int]:
         if parts and parts[-1] == "kB":
             vals[key] = int(parts[0])
     return {"rss": vals["Rss"], "pss": vals["Pss"], "uss": vals["Private_Clean"] + vals["Private_Dirty"]}
+
+
+def wakeups(pid: int) -> int:
+    """Times the process's main thread (its event loop) has slept and been woken so far: its
+    voluntary context switches, one for each wait in epoll that found nothing ready yet."""
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("voluntary_ctxt_switches:"):
+            return int(line.split()[1])
+    raise RuntimeError(f"no context switch count for process {pid}")
 
 
 def smaps_by_mapping(pid: int, top: int = 12) -> list[tuple[str, float]]:
@@ -173,6 +185,7 @@ def measure(n: int, minutes: float, *, ws: bool, driver: str, env: dict[str, str
         base = {r: first[r].get("loop", {}) for r in ids}
         gossip0 = {r: first[r].get("gossip") or {} for r in ids}
         cpu0 = {c.name: cpu_s(c.proc.pid) for c in children if c.proc}
+        woke0 = {c.name: wakeups(c.proc.pid) for c in rovers if c.proc}
         t0 = time.monotonic()
         while time.monotonic() - t0 < minutes * 60:
             inbox = root / rng.choice(ids) / "inbox"
@@ -182,6 +195,7 @@ def measure(n: int, minutes: float, *, ws: bool, driver: str, env: dict[str, str
             time.sleep(min(30.0, max(1.0, minutes * 60 - (time.monotonic() - t0))))
         wall = time.monotonic() - t0
         cpu = {c.name: cpu_s(c.proc.pid) - cpu0[c.name] for c in children if c.proc}
+        woke = [(wakeups(c.proc.pid) - woke0[c.name]) / wall for c in rovers if c.proc]
         mem = [memory_kb(c.proc.pid) for c in rovers if c.proc]
         charges = {name: pods.charge(path) for name, path in pod_of.items()} if pods is not None else {}
         last = {r: read_status(root / r / "status.json") or {} for r in ids}
@@ -220,6 +234,7 @@ def measure(n: int, minutes: float, *, ws: bool, driver: str, env: dict[str, str
             # tick run (an upper bound, since gossip and API work do not scale with ticks).
             "cores_per_daemon_at_full_rate": round(daemon_cores / n * min(5.0, n * wall * RATE_HZ / ticks), 4)
             if ticks else None,
+            "wakeups_per_s_median_over_rovers": round(statistics.median(woke), 1),
             "memory_mb": {"rss": mb("rss"), "pss": mb("pss"), "uss": mb("uss")},
             "ticks": {"count": int(ticks), "missed_pct": round(100.0 * missed / (ticks + missed), 2) if ticks + missed else None,
                       "p99_ms_median_over_rovers": round(statistics.median(p99), 1) if p99 else None},
