@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING
 import uvicorn
 from fastapi import FastAPI
 
+from ..pulse import next_on_grid
 from .settings import is_loopback
 from .tls import TlsMaterial, load, self_signed
 
@@ -31,12 +32,14 @@ class _Server(uvicorn.Server):
 
     uvicorn's own main loop sleeps 0.1 s between looks at ``should_exit``. On a node running
     dozens of rovers to a core every wakeup of every daemon costs, so this one sleeps until
-    asked to exit or for a second (the resolution of the Date header it refreshes), and
+    asked to exit or until the next second of the rover's wakeup grid (``pulse``; the
+    resolution of the Date header it refreshes), which a control tick's wakeup shares, and
     hands uvicorn's per-tick check the counter it expects once a second.
     """
 
-    def __init__(self, config: uvicorn.Config) -> None:
+    def __init__(self, config: uvicorn.Config, *, wake_phase_s: float = 0.0) -> None:
         self._exit_asked = asyncio.Event()
+        self._wake_phase_s = wake_phase_s
         super().__init__(config)
 
     @property
@@ -55,15 +58,17 @@ class _Server(uvicorn.Server):
         yield
 
     async def main_loop(self) -> None:
+        loop = asyncio.get_running_loop()
         counter = 0
         while not await self.on_tick(counter):
             counter = (counter + 10) % 864000
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._exit_asked.wait(), 1.0)
+                async with asyncio.timeout_at(next_on_grid(loop.time(), self._wake_phase_s, 1.0)):
+                    await self._exit_asked.wait()
 
 
 def make_server(app: FastAPI, host: str, port: int, *, log_level: str = "warning",
-                tls: TlsMaterial | None = None) -> uvicorn.Server:
+                tls: TlsMaterial | None = None, wake_phase_s: float = 0.0) -> uvicorn.Server:
     config = uvicorn.Config(
         app, host=host, port=port, lifespan="on", log_level=log_level, access_log=False,
         # Every client gets the same pushes: compressing each copy per connection would cost
@@ -72,7 +77,7 @@ def make_server(app: FastAPI, host: str, port: int, *, log_level: str = "warning
         timeout_graceful_shutdown=2, server_header=False,
         ssl_certfile=None if tls is None else str(tls.cert), ssl_keyfile=None if tls is None else str(tls.key),
     )
-    return _Server(config)
+    return _Server(config, wake_phase_s=wake_phase_s)
 
 
 async def _serve_once(server: uvicorn.Server, host: str, port: int) -> None:
@@ -87,7 +92,7 @@ async def _serve_once(server: uvicorn.Server, host: str, port: int) -> None:
 
 
 async def serve(app: FastAPI, host: str, port: int, *, log_level: str = "warning",
-                tls: TlsMaterial | None = None) -> None:
+                tls: TlsMaterial | None = None, wake_phase_s: float = 0.0) -> None:
     """Run the app until cancelled, in the running loop; OSError if it cannot listen.
 
     On cancellation the server is asked to exit (open websockets closed, at most 2 s of
@@ -95,7 +100,7 @@ async def serve(app: FastAPI, host: str, port: int, *, log_level: str = "warning
     server runs in its own task so that a cancel lets it shut down instead of cutting it off
     mid-request, and its listening socket is always closed.
     """
-    server = make_server(app, host, port, log_level=log_level, tls=tls)
+    server = make_server(app, host, port, log_level=log_level, tls=tls, wake_phase_s=wake_phase_s)
     task = asyncio.ensure_future(_serve_once(server, host, port))
     try:
         await asyncio.shield(task)
@@ -126,7 +131,7 @@ def attach(rover: Rover) -> FastAPI:
                     "clear text (give --tls self-signed or --tls-cert/--tls-key)", cfg.http_host, cfg.http_port)
     settings = ApiSettings(token=token, detection_rules=cfg.rules, allowed_origins=cfg.origins, tls=tls)
     app = create_app(rover, settings=settings)
-    rover.add_task("api", lambda: serve(app, cfg.http_host, cfg.http_port, tls=tls))
+    rover.add_task("api", lambda: serve(app, cfg.http_host, cfg.http_port, tls=tls, wake_phase_s=rover.wake_phase))
     return app
 
 
