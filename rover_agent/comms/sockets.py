@@ -107,6 +107,21 @@ class Pausable(Protocol):
     def resume_reading(self) -> None: ...
 
 
+def can_pause(transport: Pausable) -> bool:
+    """Whether pausing ``transport``'s reading works, tried once (paused, then resumed).
+
+    Every asyncio transport declares ``pause_reading``, but the selector loop's datagram
+    transport only implements it from a later 3.11 bug-fix release on: on 3.11.2 (Debian 12's
+    and Raspberry Pi OS's Python) it raises NotImplementedError, which would surface from
+    every wakeup that tries to batch. There the endpoint reads each datagram as it comes."""
+    try:
+        transport.pause_reading()
+    except NotImplementedError:
+        return False
+    transport.resume_reading()
+    return True
+
+
 # Datagrams an interval below which traffic counts as light, so batching pays: a swarm's
 # heartbeats, tens a second. Above it (a flood, a backlog) every wakeup has plenty to read
 # anyway, and the endpoint reads as they come so the kernel's buffer (a few hundred datagrams)
@@ -156,7 +171,7 @@ class Endpoint(asyncio.DatagramProtocol):
         self._window_n = 0
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
-        if self.poll_interval_s > 0 and isinstance(transport, Pausable):
+        if self.poll_interval_s > 0 and isinstance(transport, Pausable) and can_pause(transport):
             self._reading = transport
 
     def connection_lost(self, exc: Exception | None) -> None:

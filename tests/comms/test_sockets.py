@@ -4,6 +4,7 @@ whether read as it arrives or in batches while a stream keeps coming."""
 from __future__ import annotations
 
 import asyncio
+import asyncio.selector_events
 import socket
 from typing import Any
 
@@ -17,6 +18,12 @@ from rover_agent.comms.sockets import (
     multicast_socket,
     unicast_socket,
 )
+
+# Python 3.11.2 (Debian 12's) cannot pause a selector datagram transport: there the endpoint
+# reads every datagram as it comes, and the tests of its batches do not apply.
+batching = pytest.mark.skipif(
+    asyncio.selector_events._SelectorDatagramTransport.pause_reading is asyncio.ReadTransport.pause_reading,
+    reason="this Python's datagram transport cannot pause reading: no batches")
 
 
 class Batches:
@@ -78,6 +85,37 @@ async def test_a_heartbeat_stream_arrives_whole_and_in_order(interval: float) ->
 
 
 @pytest.mark.asyncio
+async def test_where_the_datagram_transport_cannot_pause_every_datagram_is_read_as_it_comes(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Python 3.11.2 (Debian 12's) declares but does not implement pausing a selector datagram
+    transport (its pause_reading is the base class's, which raises NotImplementedError). There
+    the endpoint must not try to batch: every datagram handed over, nothing raised into the
+    event loop (which would log a traceback at every wakeup)."""
+    cls = asyncio.selector_events._SelectorDatagramTransport
+    monkeypatch.setattr(cls, "pause_reading", asyncio.ReadTransport.pause_reading)
+    monkeypatch.setattr(cls, "resume_reading", asyncio.ReadTransport.resume_reading)
+    loop = asyncio.get_running_loop()
+    raised: list[dict[str, Any]] = []
+    loop.set_exception_handler(lambda _loop, context: raised.append(context))
+    transport, protocol, seen, addr = await endpoint(0.1)
+    out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sent = [f"hb {i}".encode() for i in range(30)]
+        for i, d in enumerate(sent):
+            out.sendto(d, addr)
+            if i % 3 == 2:
+                await asyncio.sleep(0.03)
+        await until(lambda: len(seen.datagrams) == len(sent), 5.0)
+        assert seen.datagrams == sent and not seen.errors
+        assert raised == []
+    finally:
+        loop.set_exception_handler(None)
+        out.close()
+        transport.close()
+
+
+@batching
+@pytest.mark.asyncio
 async def test_light_traffic_waits_for_the_next_look_then_listening_resumes() -> None:
     """After a wakeup for one datagram the endpoint stops listening; what queues meanwhile is
     read in one look, and once a look finds nothing it listens again."""
@@ -101,6 +139,7 @@ async def test_light_traffic_waits_for_the_next_look_then_listening_resumes() ->
         transport.close()
 
 
+@batching
 @pytest.mark.asyncio
 async def test_the_looks_fall_on_the_grid_the_endpoint_was_given() -> None:
     """Each look is scheduled for phase + k * interval, the next such time: where a rover's
@@ -129,6 +168,7 @@ async def test_the_looks_fall_on_the_grid_the_endpoint_was_given() -> None:
         transport.close()
 
 
+@batching
 @pytest.mark.asyncio
 async def test_heavy_traffic_is_read_as_it_comes() -> None:
     """A look that finds a flood or a backlog listens again at once, and goes on listening while
@@ -155,6 +195,7 @@ async def test_heavy_traffic_is_read_as_it_comes() -> None:
         transport.close()
 
 
+@batching
 @pytest.mark.asyncio
 async def test_a_handler_that_raises_in_a_look_leaves_the_endpoint_listening() -> None:
     sock = unicast_socket("127.0.0.1", 0)
@@ -184,6 +225,7 @@ async def test_a_handler_that_raises_in_a_look_leaves_the_endpoint_listening() -
         transport.close()
 
 
+@batching
 @pytest.mark.asyncio
 async def test_closing_while_paused_stops_the_looks() -> None:
     transport, protocol, seen, addr = await endpoint(0.05)
