@@ -24,23 +24,31 @@ def next_on_grid(now: float, phase: float, interval: float) -> float:
     return phase + (math.floor((now - phase) / interval + 1e-6) + 1) * interval
 
 
-def jittered_on_grid(last: float, period: float, u: float, jitter: float, phase: float, interval: float) -> float:
-    """When a task due at ``last`` and run every ``period`` +- ``jitter`` (a fraction of it)
-    is due next, its draw ``u`` in [-1, 1]: the grid time nearest ``last + period (1 + jitter
-    u)``, kept within ``period (1 +- jitter)`` of ``last``, so the jitter still spreads the
-    rovers of a swarm apart and the longest gap stays what it was. Off the grid (the time
-    itself) where the jitter spans less than two grid intervals (or ``interval`` is 0): there
-    rounding to the grid would move the mean rate or squeeze out the spread."""
-    want = last + period * (1.0 + jitter * u)
+def jittered_on_grid(aim: float, last: float, period: float, jitter: float, *, phase: float,
+                     interval: float) -> float:
+    """When a task run every ``period`` +- ``jitter`` (a fraction of it) and last due at
+    ``last`` is due next, ``aim`` being that time as drawn (the caller's running sum of its
+    jittered periods): the grid time nearest ``aim``, kept within ``period (1 +- jitter)`` of
+    ``last``. The jitter still spreads the rovers of a swarm apart, the longest gap stays what
+    it was, and since ``aim`` runs on unrounded the mean rate stays the configured one whether
+    or not the period is a whole number of grid intervals. Off the grid (``aim`` itself) where
+    the jitter spans less than two grid intervals (or ``interval`` is 0): there rounding would
+    squeeze out the spread."""
     if interval <= 0.0 or period * jitter < interval:
-        return want
-    k = round((want - phase) / interval)
-    slack = 1e-6 * interval  # a bound met but for rounding is met
-    if phase + k * interval < last + period * (1.0 - jitter) - slack:
-        k += 1
-    elif phase + k * interval > last + period * (1.0 + jitter) + slack:
-        k -= 1
-    return phase + k * interval
+        return aim
+    slack = 1e-6  # of an interval: a bound met but for rounding is met
+    first = math.ceil((last + period * (1.0 - jitter) - phase) / interval - slack)
+    final = math.floor((last + period * (1.0 + jitter) - phase) / interval + slack)
+    return phase + min(max(round((aim - phase) / interval), first), final) * interval
+
+
+def resumed(due: float, now: float, period: float, jitter: float, interval: float) -> bool:
+    """Whether a jittered task (``jittered_on_grid``) due at ``due`` and run at ``now`` goes on
+    from its own times: late by at most a grid interval and half its shortest gap. Else (a
+    stalled event loop) it starts again from ``now``: going on from the missed times would make
+    the next few due at once, and the task would run back to back."""
+    keep = min(interval, 0.5 * period * (1.0 - jitter)) if interval > 0.0 else 0.0
+    return now - due <= keep
 
 
 async def sleep_until(when: float) -> None:

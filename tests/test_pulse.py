@@ -8,7 +8,7 @@ import random
 import numpy as np
 import pytest
 
-from rover_agent.pulse import jittered_on_grid, next_on_grid, sleep_on_grid, sleep_until
+from rover_agent.pulse import jittered_on_grid, next_on_grid, resumed, sleep_on_grid, sleep_until
 
 
 def test_two_grids_of_one_phase_meet_exactly_where_their_intervals_do() -> None:
@@ -49,21 +49,43 @@ async def test_a_sleep_on_the_grid_wakes_at_a_grid_time_not_a_delay_from_now() -
     await sleep_until(loop.time() - 1.0)  # a time gone by: returns at once
 
 
-def test_a_jittered_heartbeat_falls_on_the_tick_grid_and_keeps_its_rate_and_spread() -> None:
-    """A 2 Hz heartbeat (jitter 0.2) on a 10 Hz rover's grid: every time is one of the ticks'
-    to the bit (so it goes out in a tick's wakeup), every gap within 0.5 s (1 +- 0.2), the
-    mean rate 2 Hz, and the gaps still spread over every grid time the jitter reaches."""
-    phase, tick, period, jitter = 0.0437, 0.1, 0.5, 0.2
-    rng = random.Random(7)
-    last, gaps = 9_876.5, []
-    for _ in range(4000):
-        t = jittered_on_grid(last, period, rng.uniform(-1, 1), jitter, phase, tick)
+def _heartbeats(period: float, jitter: float, phase: float, tick: float, n: int, seed: int = 7) -> list[float]:
+    """n due times of a jittered task on a grid, as the gossip's heartbeat loop reckons them."""
+    rng = random.Random(seed)
+    aim = due = 9_876.5
+    times = []
+    for _ in range(n):
+        aim += period * (1.0 + jitter * rng.uniform(-1, 1))
+        due = jittered_on_grid(aim, due, period, jitter, phase=phase, interval=tick)
+        times.append(due)
+    return times
+
+
+@pytest.mark.parametrize(("period", "tick"), [(0.5, 0.1), (1 / 7, 1 / 40), (1 / 1.5, 0.1)])
+def test_a_jittered_heartbeat_falls_on_the_tick_grid_and_keeps_its_rate_and_spread(period: float, tick: float) -> None:
+    """A heartbeat (jitter 0.2) on a rover's tick grid: every time is one of the ticks' to the
+    bit (so it goes out in a tick's wakeup), every gap within period (1 +- 0.2), the mean rate
+    the configured one, also where the period is no whole number of ticks (7 Hz on 40 Hz,
+    1.5 Hz on 10 Hz), and the gaps still spread over the grid times the jitter reaches."""
+    phase, jitter = 0.0437, 0.2
+    times = _heartbeats(period, jitter, phase, tick, 4000)
+    gaps = [b - a for a, b in zip(times, times[1:])]
+    for t in times:
         assert next_on_grid(t - tick, phase, tick) == t  # a tick's own time
-        assert period * (1 - jitter) - 1e-9 <= t - last <= period * (1 + jitter) + 1e-9
-        gaps.append(t - last)
-        last = t
-    assert abs(sum(gaps) / len(gaps) - period) < 0.01
-    assert {round(g, 1) for g in gaps} == {0.4, 0.5, 0.6}
-    # Off the grid: no grid given, or one too coarse for the jitter to round onto.
-    assert jittered_on_grid(10.0, period, 0.5, jitter, phase, 0.0) == 10.0 + period * 1.1
-    assert jittered_on_grid(10.0, period, 0.5, jitter, phase, 0.25) == 10.0 + period * 1.1
+    assert all(period * (1 - jitter) - 1e-9 <= g <= period * (1 + jitter) + 1e-9 for g in gaps)
+    assert abs(sum(gaps) / len(gaps) / period - 1.0) < 0.01  # about five standard errors of 4,000 draws
+    reach = {k for k in range(0, 100) if period * (1 - jitter) - 1e-9 <= k * tick <= period * (1 + jitter) + 1e-9}
+    assert {round(g / tick) for g in gaps} == reach
+
+
+def test_off_the_grid_a_heartbeat_keeps_its_own_times_and_a_stall_restarts_it() -> None:
+    """No grid given, or one too coarse for the jitter to round onto: the time as drawn. After
+    a stall the task starts again from when it woke instead of catching up back to back."""
+    period, jitter, phase = 0.5, 0.2, 0.0437
+    assert jittered_on_grid(10.55, 10.0, period, jitter, phase=phase, interval=0.0) == 10.55
+    assert jittered_on_grid(10.55, 10.0, period, jitter, phase=phase, interval=0.25) == 10.55
+    assert resumed(10.0, 10.004, period, jitter, 0.1)  # a little late: stays on its times
+    assert not resumed(10.0, 10.3, period, jitter, 0.1)  # a stalled loop: from now
+    assert not resumed(10.0, 10.004, 0.02, jitter, 0.0)  # off the grid: always from now when late
+    # 50 Hz on a 1 Hz grid (off it): a 0.9 s stall must not leave the next ones already due.
+    assert not resumed(10.0, 10.9, 0.02, jitter, 1.0)

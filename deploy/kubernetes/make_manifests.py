@@ -58,9 +58,9 @@ LABELS = {"app.kubernetes.io/name": "rover-agent", "app.kubernetes.io/component"
 # memory cgroup is charged (`--cgroups --cold`), the figure a limit and the kubelet count: a
 # rover 49 MB among 30 (63 MB with the MAVLink driver and its mavsdk_server), the vehicle
 # simulator 23 MB; the first pod on a node also pays for the shared libraries it brings in
-# (at most 79 and 36 MB). Requests cover that first pod by about a quarter; limits leave room
-# for operators' connections and a burst of work. (Resident sets, 77-89 MB and 38 MB, count
-# the shared libraries once per process.)
+# (79 and 36 MB measured, a lower bound). Requests cover the pods a node mostly runs with
+# room to spare; limits leave room for the first pod, operators' connections and a burst of
+# work. (Resident sets, 77-89 MB and 38 MB, count the shared libraries once per process.)
 ROVER_BASE_MILLICORES = {"sidecar": 55.0, "embedded": 40.0}
 ROVER_PER_PEER_MILLICORES = 0.35
 ROVER_MEMORY = {"requests": "96Mi", "limits": "256Mi"}

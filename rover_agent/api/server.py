@@ -33,8 +33,9 @@ class _Server(uvicorn.Server):
     uvicorn's own main loop sleeps 0.1 s between looks at ``should_exit``. On a node running
     dozens of rovers to a core every wakeup of every daemon costs, so this one sleeps until
     asked to exit or until the next second of the rover's wakeup grid (``pulse``; the
-    resolution of the Date header it refreshes), which a control tick's wakeup shares, and
-    hands uvicorn's per-tick check the counter it expects once a second.
+    resolution of the Date header it refreshes), which falls in a control tick's wakeup
+    wherever a second is a whole number of control periods (10 Hz, the default), and hands
+    uvicorn's per-tick check the counter it expects once a second.
     """
 
     def __init__(self, config: uvicorn.Config, *, wake_phase_s: float = 0.0) -> None:

@@ -38,7 +38,7 @@ from collections.abc import Callable, Coroutine, Sequence
 from dataclasses import replace
 from typing import Any
 
-from ..pulse import jittered_on_grid, sleep_on_grid, sleep_until
+from ..pulse import jittered_on_grid, resumed, sleep_on_grid, sleep_until
 from ..vocabulary import NO_FIX
 from .fanout import FanOut, max_periods
 from .host import GossipHost, command_newer
@@ -251,18 +251,19 @@ class Gossip(Receiving):
         c = self.config
         period = 1.0 / c.state_rate_hz
         loop = asyncio.get_running_loop()
-        due = loop.time()
+        aim = due = loop.time()  # the heartbeat's time as drawn, and as sent (on the grid)
         while True:
             try:
                 self.send_state()
             except Exception as exc:  # noqa: BLE001 - the heartbeat must outlive any one failure
                 self.stats.send_errors += 1
                 log.error("sending STATE failed: %r", exc)
-            due = jittered_on_grid(due, period, self._rng.uniform(-1.0, 1.0), c.jitter, c.wake_phase_s,
-                                   c.wake_interval_s)
+            aim += period * (1.0 + c.jitter * self._rng.uniform(-1.0, 1.0))
+            due = jittered_on_grid(aim, due, period, c.jitter, phase=c.wake_phase_s, interval=c.wake_interval_s)
             await sleep_until(due)
-            # Woken more than a tick late (a stalled loop): the next is reckoned from now.
-            due = max(due, loop.time() - max(c.wake_interval_s, 0.01))
+            now = loop.time()
+            if not resumed(due, now, period, c.jitter, c.wake_interval_s):
+                aim = due = now
 
     async def _sweep_loop(self) -> None:
         while True:

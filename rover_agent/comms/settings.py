@@ -4,6 +4,7 @@ and the check that refuses a configuration that must not run."""
 from __future__ import annotations
 
 import ipaddress
+import math
 from dataclasses import dataclass
 
 from . import fanout
@@ -70,6 +71,8 @@ class GossipConfig:
             raise ValueError(f"gossip port {self.port} outside 1..65535")
         if self.state_rate_hz <= 0 or self.dropout_s <= 0 or not 0 <= self.jitter < 1:
             raise ValueError("state rate and dropout must be positive, jitter in [0, 1)")
+        if not (math.isfinite(self.wake_phase_s) and 0.0 <= self.wake_interval_s <= 60.0):
+            raise ValueError(f"wakeup grid phase {self.wake_phase_s} / interval {self.wake_interval_s} s not usable")
         if not 0.0 <= self.receive_interval_s <= 1.0:
             raise ValueError(f"gossip receive interval {self.receive_interval_s} s outside [0, 1]")
         if self.resolve_interval_s <= 0 or self.resolve_timeout_s <= 0:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import socket
+import time
 
 import pytest
 
@@ -294,3 +295,31 @@ async def test_datagrams_queued_while_the_loop_was_busy_are_all_read_and_each_ju
     assert g.stats.rejected["replay"] == 1 and g.stats.rejected["bad_magic"] == 1
     assert {p.id for p in g.peers} == {f"p{i}" for i in range(5)}
     assert all(p.state.seq == 20 for p in g.peers)
+
+
+@pytest.mark.asyncio
+@pytest.mark.parametrize(("rate_hz", "grid_s"), [(50.0, 1.0), (2.0, 0.1)])
+async def test_a_stalled_loop_delays_the_heartbeat_and_never_bunches_it(net: Net, rate_hz: float, grid_s: float) -> None:
+    """The heartbeat runs on its own jittered times or a rover's wakeup grid (``pulse``); after
+    the event loop stalls for longer than several periods it goes on from when it woke, never
+    sending the missed heartbeats back to back."""
+    g, _ = await net.make("hb", state_rate_hz=rate_hz, wake_interval_s=grid_s, wake_phase_s=0.013)
+    loop = asyncio.get_running_loop()
+    sent: list[float] = []
+    send = g.send_state
+
+    def record() -> bool:
+        sent.append(loop.time())
+        return send()
+
+    g.send_state = record  # type: ignore[method-assign]
+    period = 1.0 / rate_hz
+    await asyncio.sleep(3 * period)
+    time.sleep(5 * period)  # the loop stalls: nothing runs
+    stalled = loop.time()
+    await asyncio.sleep(6 * period)
+    after = [t for t in sent if t >= stalled]
+    gaps = [b - a for a, b in zip(after, after[1:])]
+    print(f"{rate_hz} Hz: {len(after)} heartbeats after the stall, gaps {[round(x * 1e3, 1) for x in gaps]} ms")
+    assert len(after) >= 2
+    assert min(gaps) >= 0.25 * period

@@ -1,8 +1,9 @@
 """The pod memory figure the footprint measurement reports: what a container's cgroup is charged.
 
-A child that touches 48 MiB of its own must be charged at least that, and a second child
-mapping the same library pages as the first is not charged them again (the reason the
-figure is not RSS). Skipped where no memory cgroup can be made (no hierarchy, not root).
+A child that touches 48 MiB of its own must be charged at least that, and less than its RSS:
+the interpreter's pages it maps were brought in before it (by this test's own process), and
+are not charged to it again (the reason the figure is not RSS). Skipped where no memory
+cgroup can be made (no hierarchy, not root).
 """
 
 from __future__ import annotations
@@ -49,26 +50,28 @@ def _start(pods: PodCgroups, name: str) -> subprocess.Popen[str]:
 
 
 def _rss_bytes(pid: int) -> int:
-    for line in open(f"/proc/{pid}/status"):
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) * 1024
+    with open(f"/proc/{pid}/status") as status:
+        for line in status:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) * 1024
     raise AssertionError("no VmRSS")
 
 
-def test_a_container_is_charged_its_own_pages_and_shared_ones_once(pods: PodCgroups) -> None:
-    first = _start(pods, "first")
-    second = _start(pods, "second")
+def test_a_container_is_charged_its_own_pages_and_not_those_already_in_memory(pods: PodCgroups) -> None:
+    children: list[subprocess.Popen[str]] = []
     try:
+        for name in ("first", "second"):
+            children.append(_start(pods, name))
         charges = [pods.charge(pods.parent / name) for name in ("first", "second")]
-        rss = [_rss_bytes(p.pid) for p in (first, second)]
+        rss = [_rss_bytes(p.pid) for p in children]
         print("charged MiB", [round(c.usage / MIB, 1) for c in charges], "working set MiB",
               [round(c.working_set / MIB, 1) for c in charges], "RSS MiB", [round(r / MIB, 1) for r in rss])
-        for charge in charges:
+        for charge, resident in zip(charges, rss):
             assert charge.usage >= HOLD * MIB
             assert HOLD * MIB <= charge.working_set <= charge.usage
-        # Python's own pages, already in memory when the second child mapped them, are in the
-        # second's RSS but charged to whoever brought them in: its charge is under its RSS.
-        assert charges[1].usage < rss[1]
+            # The interpreter's pages, in memory before either child mapped them, are in each
+            # child's RSS but charged to whoever brought them in.
+            assert charge.usage < resident
     finally:
-        for child in (first, second):
+        for child in children:
             child.communicate("")

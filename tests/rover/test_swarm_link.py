@@ -205,7 +205,7 @@ async def test_an_operator_change_outranks_versions_teammates_already_hold(make_
 
 
 def test_the_gossip_reads_on_the_control_tick_s_grid(make_rover: MakeRover) -> None:
-    """The endpoint's looks, the peer sweep, the background tasks and the control ticks share one
+    """The endpoint's looks, the heartbeat, the peer sweep, the background tasks and the control ticks share one
     phase (``pulse``), so a rover reads its teammates' heartbeats in the wakeup of a tick, just
     before it, and its tasks wake with the ticks."""
     rover = make_rover()
@@ -214,6 +214,7 @@ def test_the_gossip_reads_on_the_control_tick_s_grid(make_rover: MakeRover) -> N
     config = rover.link.gossip_config()
     assert config.wake_phase_s == rover.control.phase
     assert config.receive_interval_s == pytest.approx(period)  # the defaults: 10 Hz, a look every 0.1 s
+    assert config.wake_interval_s == period  # the heartbeat goes out on the ticks' grid too
     assert rover.wake_phase == rover.control.phase  # what the API's sampler and websocket pushes wake on
     for task in (rover.inbox, rover.status_file, rover.driver_link):
         assert task.phase == rover.control.phase, task
