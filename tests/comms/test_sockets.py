@@ -66,19 +66,25 @@ async def until(cond: Any, timeout: float) -> None:
         await asyncio.sleep(0.01)
 
 
+async def heartbeat_stream(out: socket.socket, addr: tuple[str, int], seen: Batches) -> None:
+    """30 datagrams in threes 30 ms apart, as a few peers' heartbeats come: all handed over,
+    once each and in order."""
+    sent = [f"hb {i}".encode() for i in range(30)]
+    for i, d in enumerate(sent):
+        out.sendto(d, addr)
+        if i % 3 == 2:
+            await asyncio.sleep(0.03)
+    await until(lambda: len(seen.datagrams) == len(sent), 5.0)
+    assert seen.datagrams == sent and not seen.errors
+
+
 @pytest.mark.asyncio
 @pytest.mark.parametrize("interval", [0.0, 0.1])
 async def test_a_heartbeat_stream_arrives_whole_and_in_order(interval: float) -> None:
     transport, protocol, seen, addr = await endpoint(interval)
     out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
-        sent = [f"hb {i}".encode() for i in range(30)]
-        for i, d in enumerate(sent):
-            out.sendto(d, addr)
-            if i % 3 == 2:
-                await asyncio.sleep(0.03)
-        await until(lambda: len(seen.datagrams) == len(sent), 5.0)
-        assert seen.datagrams == sent and not seen.errors
+        await heartbeat_stream(out, addr, seen)
     finally:
         out.close()
         transport.close()
@@ -100,13 +106,7 @@ async def test_where_the_datagram_transport_cannot_pause_every_datagram_is_read_
     transport, protocol, seen, addr = await endpoint(0.1)
     out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
-        sent = [f"hb {i}".encode() for i in range(30)]
-        for i, d in enumerate(sent):
-            out.sendto(d, addr)
-            if i % 3 == 2:
-                await asyncio.sleep(0.03)
-        await until(lambda: len(seen.datagrams) == len(sent), 5.0)
-        assert seen.datagrams == sent and not seen.errors
+        await heartbeat_stream(out, addr, seen)
         assert raised == []
     finally:
         loop.set_exception_handler(None)
