@@ -35,8 +35,16 @@ def test_bimodal_coverage_matches_mode_masses(n_agents: int, tolerance: float) -
     assert run.metric[0] / run.metric[-1] >= 20.0
     if n_agents > 1:
         # Agents that forecast each other split between the modes instead of herding from one
-        # to the other, which puts the team below i.i.d. sampling (measured: 0.26-0.38 of it).
-        assert run.metric[-1] < CASE.iid_metric(2000 * n_agents)
+        # to the other, which puts the team below i.i.d. sampling. At one instant the metric
+        # moves by a factor of three or so as the team shuffles between the modes (seed 7:
+        # 0.28-1.06 of i.i.d. over its last 1,000 s, and where in that range the last second
+        # falls changes with the last bits of numpy's trigonometry), so the test takes the
+        # median of five times over the second half (measured 0.37-0.46 of i.i.d.).
+        at = np.array([1000.0, 1250.0, 1500.0, 1750.0, 2000.0])
+        rows = np.searchsorted(run.t, at - 1e-6)
+        ratios = [run.metric[i] / CASE.iid_metric(int(t) * n_agents) for i, t in zip(rows, at)]
+        print("team metric over i.i.d. at", at.tolist(), "s:", np.round(ratios, 3).tolist())
+        assert float(np.median(ratios)) < 1.0
 
 
 def test_unicycle_covers_too() -> None:
