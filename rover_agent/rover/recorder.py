@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import math
 import time
-from concurrent.futures import Future
 
 from ..missionlog import MissionLog
 from ..pulse import sleep_on_grid
 from .control_loop import ControlLoop
+from .handoff import Handoff
 from .ledger import Ledger
 
 
@@ -25,11 +25,9 @@ class Recorder:
         next_traj = 0.0
         next_metric = 0.0
         control = self._control
-        # The commit in flight: handed to the log's writer thread and not waited for, which
-        # would wake the loop once more a second to hear it was done. One not done a second
-        # later (a slow disk) is not joined by another: its rows and the new ones wait for
-        # the next; a failed one ends the task at the next turn, as an awaited one did at once.
-        committing: Future[int] | None = None
+        # Each commit is handed to the log's writer thread and not waited for (``handoff``);
+        # while one is still in flight, its rows and the new ones wait for the next.
+        committing = Handoff()
         while True:
             # Until the first trajectory row, look every control period: a restarted rover
             # drives from its first tick, and its log must not start a second later.
@@ -50,7 +48,5 @@ class Recorder:
                     control.team_size, loop["duration_ms"]["p99"], loop["jitter_ms"]["p99"],
                 ))
                 next_metric = now + 1.0
-                if committing is None or committing.done():
-                    if committing is not None:
-                        committing.result()
-                    committing = self._log.flush()
+                if committing.ready():
+                    committing.hand(self._log.flush())

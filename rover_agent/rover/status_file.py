@@ -7,23 +7,21 @@ One line of JSON (``python -m json.tool status.json`` to read it): an indented d
 through json's pure-Python encoder, three to four times the cost of the C one (measured with
 30 peers listed), and encoding it was 2 % of a daemon's CPU time among 20 rovers.
 
-The document is made in the event loop and written by a thread of its own, so a stalled disk
-cannot stall the control loop. The loop hands the write over and does not wait for it: waiting
-(``asyncio.to_thread``) woke the loop once more a second to hear that it was done. A write not
-done a second later (a slow disk) is not joined by another; its error, if it failed, ends the
-task at the next turn, as an awaited one did at once.
+The document is made in the event loop and written by a thread of its own (``handoff``: not
+waited for, one write at a time).
 """
 
 from __future__ import annotations
 
 import json
 from collections.abc import Callable
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
 from ..pulse import sleep_on_grid
 from ..state import atomic_write
+from .handoff import Handoff
 
 STATUS_FILE = "status.json"
 
@@ -39,14 +37,12 @@ class StatusFile:
 
     async def run(self) -> None:
         writer = ThreadPoolExecutor(max_workers=1, thread_name_prefix="status-file")
-        pending: Future[None] | None = None
+        handoff = Handoff()
         try:
             while True:
-                if pending is None or pending.done():
-                    if pending is not None:
-                        pending.result()  # a failed write ends the task here
+                if handoff.ready():
                     doc = json.dumps(self._document()).encode()
-                    pending = writer.submit(atomic_write, self.path, doc, durable=False)
+                    handoff.hand(writer.submit(atomic_write, self.path, doc, durable=False))
                 await sleep_on_grid(1.0, self.phase)
         finally:
             writer.shutdown(wait=False, cancel_futures=True)
