@@ -260,7 +260,14 @@ def test_nonces_differ_and_ciphertext_hides_the_body() -> None:
 
 
 def wire_body_visible(data: bytes, msg: CommandMsg) -> bool:
-    return msg.version.origin.encode() in data
+    """Whether the message's body, as an unsealed datagram carries it after the sender's name,
+    appears in ``data``. The whole body (a dozen bytes and more), not one field: a two-byte name
+    such as the origin "r9" turns up in random ciphertext about once in a thousand datagrams."""
+    plain = encode(msg, None)
+    sender = msg.sender.encode()
+    body = plain[plain.index(sender) + len(sender):]
+    assert len(body) >= 12
+    return body in data
 
 
 def test_parse_key() -> None:
