@@ -53,15 +53,16 @@ LABELS = {"app.kubernetes.io/name": "rover-agent", "app.kubernetes.io/component"
 # core among 8 rovers and 0.036-0.037 among 16 (embedded vehicle): a base of about 31
 # millicores plus 0.34 for each peer whose heartbeats it hears (2 a second), which is why
 # the request is sized for the swarm. With the vehicle beside it over MAVLink the daemon used
-# 0.047-0.053 among 6 and the vehicle simulator 0.010-0.012. The bases carry about a third
-# of headroom: a starved rover misses control ticks. Memory is sized by what each container's
+# 0.034-0.035 among 10-15 (its telemetry written on MAVSDK's thread, one setpoint a tick; it
+# was 0.044 before, 0.047-0.053 among 6 earlier still) and the vehicle simulator 0.010-0.012.
+# The bases carry about a third of headroom: a starved rover misses control ticks. Memory is sized by what each container's
 # memory cgroup is charged (`--cgroups --cold`), the figure a limit and the kubelet count: a
-# rover 49 MB among 30 (63 MB with the MAVLink driver and its mavsdk_server), the vehicle
+# rover 49 MB among 30 (63 MB with the MAVLink driver, MAVSDK's library in the process), the vehicle
 # simulator 23 MB; the first pod on a node also pays for the shared libraries it brings in
 # (79 and 36 MB measured, a lower bound). Requests cover the pods a node mostly runs with
 # room to spare; limits leave room for the first pod, operators' connections and a burst of
 # work. (Resident sets, 77-89 MB and 38 MB, count the shared libraries once per process.)
-ROVER_BASE_MILLICORES = {"sidecar": 55.0, "embedded": 40.0}
+ROVER_BASE_MILLICORES = {"sidecar": 45.0, "embedded": 40.0}
 ROVER_PER_PEER_MILLICORES = 0.35
 ROVER_MEMORY = {"requests": "96Mi", "limits": "256Mi"}
 VEHICLE = {"requests": {"cpu": "15m", "memory": "48Mi"}, "limits": {"cpu": "200m", "memory": "128Mi"}}

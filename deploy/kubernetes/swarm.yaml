@@ -701,7 +701,7 @@ spec:
           failureThreshold: 2
         resources:
           requests:
-            cpu: 60m
+            cpu: 50m
             memory: 96Mi
           limits:
             cpu: 500m

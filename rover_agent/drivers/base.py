@@ -66,3 +66,12 @@ class Driver(abc.ABC):
     @abc.abstractmethod
     async def return_home(self, lat: float, lon: float) -> None:
         """Drive to the given home/rally point and hold there."""
+
+    def wake_on_grid(self, phase: float) -> None:
+        """The phase of the rover's wakeup grid (``rover_agent.pulse``), given before ``connect``.
+
+        A driver with periodic work of its own (a setpoint stream, a link watch) runs it at
+        phase + k * its period, so that where the control period divides that period it
+        shares the control tick's wakeups instead of adding its own. The default has no such
+        work and ignores it."""
+        del phase

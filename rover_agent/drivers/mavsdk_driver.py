@@ -6,8 +6,13 @@ What it does
 first velocity setpoint, switches the vehicle to offboard and returns. From then on the driver
 keeps the link by itself in background tasks:
 
-- a streamer sends the current velocity setpoint (SET_POSITION_TARGET_LOCAL_NED, velocity only,
-  vx = north, vy = east) at ``stream_hz`` (default 10 Hz; PX4 wants more than 2 Hz);
+- every velocity the caller gives (``set_velocity``, ``hold``) goes out at once as a setpoint
+  (SET_POSITION_TARGET_LOCAL_NED, velocity only, vx = north, vy = east), and a streamer sends
+  the current one whenever the caller has given none for 1.5 periods of ``stream_hz`` (default
+  10 Hz; PX4 wants more than 2 Hz): a rover whose control loop commands at the stream rate
+  sends one setpoint per tick, the tick's own, and one held or driving home still hears
+  ``stream_hz``. The streamer and the link watch wake on the rover's wakeup grid
+  (``wake_on_grid``), in the control tick's wakeups;
 - a supervisor watches telemetry. No position for ``link_timeout_s`` (1 s) marks the link down;
   ``telemetry().link`` says so at once. Fresh telemetry again marks it up, and only then is the
   vehicle re-armed and put back into offboard ("resume only with fresh telemetry"). If the
@@ -30,10 +35,12 @@ lives on, those threads keep telling the vehicle to drive at the old velocity an
 offboard-loss failsafe never fires. A watchdog OS thread could notice the frozen loop and
 overwrite the setpoint with zero, but that is a second control path with its own failure modes
 (shared state with the loop, a misfire stopping a healthy rover, one more thing that must be
-alive for the rover to be safe). Instead every setpoint here is a MAVLink message sent by a
-coroutine on the event loop (MavlinkDirect). A frozen loop therefore sends nothing, and the
-vehicle's own offboard-loss failsafe stops it: the safety rests on the autopilot, which is the
-part that keeps running. Offboard mode itself is entered with a plain DO_SET_MODE command, so the
+alive for the rover to be safe). Instead every setpoint here is one MAVLink message (MavlinkDirect) that a
+coroutine on the event loop hands to the driver's sender thread, which sends that message and
+nothing else; it is not waited for (waiting would wake the loop again to hear it was sent), and
+one not yet sent when the next is due makes the next one wait for the next turn. A frozen loop
+therefore sends nothing, and the vehicle's own offboard-loss failsafe stops it: the safety rests
+on the autopilot, which is the part that keeps running. Offboard mode itself is entered with a plain DO_SET_MODE command, so the
 Offboard plugin is never started. The stream also stops driving when only the *caller* stalls
 and the loop is alive: a velocity not renewed within ``command_timeout_s`` (0.5 s) is replaced
 by zero. ``tests/mavlink/test_freeze.py`` freezes a driving process for 3 s and checks that
@@ -52,8 +59,9 @@ Where the parts live
 --------------------
 This module is the driver: the Driver interface, the link watch, the supervisor that opens and
 rebuilds sessions, what to stream and when to engage. ``mavsdk_session`` holds one MAVSDK
-instance and its teardown, ``mavsdk_telemetry`` the telemetry streams copied into the latest
-fields, ``mavsdk_messages`` the setpoint and mode-change messages sent by hand.
+instance, its plugins and its teardown, ``mavsdk_telemetry`` the telemetry callbacks writing the
+latest values (on MAVSDK's thread: telemetry wakes nothing on the loop), ``mavsdk_messages``
+the setpoint and mode-change messages sent by hand.
 
 Pointing it at PX4 SITL
 -----------------------
@@ -91,14 +99,15 @@ import math
 import time
 from collections import deque
 from dataclasses import dataclass, fields
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
 import pymap3d
 
 from rover_agent.drivers.base import Driver, DriverError, LinkState, Telemetry
-from rover_agent.drivers.mavsdk_messages import send_setpoint, set_mode
+from rover_agent.drivers.mavsdk_messages import SetpointSender, set_mode
 from rover_agent.drivers.mavsdk_session import Session, route_mavsdk_logs
-from rover_agent.drivers.mavsdk_telemetry import Latest, follow, request_rates
+from rover_agent.drivers.mavsdk_telemetry import Latest, request_rates, subscribe
+from rover_agent.pulse import sleep_on_grid
 
 log = logging.getLogger("rover_agent.drivers.mavsdk")
 
@@ -129,6 +138,9 @@ class MavsdkOptions:
 class MavsdkDriver(Driver):
     """base.Driver over MAVSDK; see the module docstring for the link and safety behaviour."""
 
+    # set_velocity and hold hand their setpoint to the sender thread and return.
+    commands_never_wait: ClassVar[bool] = True
+
     def __init__(self, mavlink_url: str, **options: Any) -> None:
         known = {f.name for f in fields(MavsdkOptions)}
         unknown = sorted(set(options) - known)
@@ -155,7 +167,9 @@ class MavsdkDriver(Driver):
         self._goto: tuple[float, float] | None = None
         self.link_changes: deque[tuple[float, LinkState]] = deque(maxlen=64)  # (monotonic time, new state)
         self.sessions_opened = 0
-        self.setpoints_sent = 0
+        self._phase = 0.0  # of the rover's wakeup grid (``wake_on_grid``)
+        self._sender = SetpointSender()
+        self._caller_sent_at = -math.inf  # when set_velocity or hold last sent a setpoint
 
     # -- the Driver interface --------------------------------------------------------------------
 
@@ -196,7 +210,7 @@ class MavsdkDriver(Driver):
             session = self._session
             if session is not None and self._link_fresh():
                 with contextlib.suppress(Exception):
-                    await self._send_setpoint(session, 0.0, 0.0)
+                    await asyncio.wait_for(self._sender.send(session, 0.0, 0.0), 0.2)
                     # Ending the stream alone hands the vehicle to its offboard-loss action,
                     # which on a real autopilot may be RTL or land: ask for hold explicitly.
                     await asyncio.wait_for(set_mode(session, "hold"), 0.3)
@@ -209,25 +223,28 @@ class MavsdkDriver(Driver):
             if self._session is not None:
                 await self._session.close()
                 self._session = None
+            self._sender.close()
             self._set_link("down")
 
     def telemetry(self) -> Telemetry | None:
         t = self._latest
-        if not math.isfinite(t.position_stamp):
+        fix = t.fix
+        if fix is None:
             return None
         self._refresh_link()
         battery = t.battery if math.isfinite(t.battery) else 1.0
+        v_north, v_east = t.velocity
         return Telemetry(
-            lat=t.lat,
-            lon=t.lon,
+            lat=fix.lat,
+            lon=fix.lon,
             heading_deg=t.heading_deg,
-            v_east=t.v_east,
-            v_north=t.v_north,
+            v_east=v_east,
+            v_north=v_north,
             battery=battery,
             armed=t.armed,
             mode=t.mode,
             link=self._link,
-            stamp=t.position_stamp,
+            stamp=fix.stamp,
         )
 
     async def set_velocity(self, v_east: float, v_north: float) -> None:
@@ -238,12 +255,17 @@ class MavsdkDriver(Driver):
         self._intent = "velocity"
         self._command = (float(v_east), float(v_north))
         self._command_stamp = time.monotonic()
+        self._send_for_caller()
 
     async def hold(self) -> None:
         if self._intent == "rtl":
             self._engaged = False
         self._intent = "hold"
         self._command = (0.0, 0.0)
+        self._send_for_caller()
+
+    def wake_on_grid(self, phase: float) -> None:
+        self._phase = phase
 
     async def return_home(self, lat: float, lon: float) -> None:
         if not (math.isfinite(lat) and math.isfinite(lon)):
@@ -293,9 +315,9 @@ class MavsdkDriver(Driver):
             if now - self._command_stamp > self.options.command_timeout_s:
                 return 0.0, 0.0
             return self._command
-        if self._intent == "goto" and self._goto is not None:
-            t = self._latest
-            east, north, _ = pymap3d.geodetic2enu(self._goto[0], self._goto[1], 0.0, t.lat, t.lon, 0.0)
+        fix = self._latest.fix
+        if self._intent == "goto" and self._goto is not None and fix is not None:
+            east, north, _ = pymap3d.geodetic2enu(self._goto[0], self._goto[1], 0.0, fix.lat, fix.lon, 0.0)
             dist = math.hypot(east, north)
             if dist < self.options.arrive_radius_m:
                 return 0.0, 0.0
@@ -331,65 +353,46 @@ class MavsdkDriver(Driver):
             backoff = min(backoff * 2.0, self.options.backoff_max_s)
 
     async def _open_session(self, s: Session) -> None:
-        from mavsdk.asyncio import Autopilot, ComponentType, Configuration, Mavsdk
-        from mavsdk.asyncio.plugins.action import ActionAsync
-        from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
-        from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
-
         self.sessions_opened += 1
-        s.mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
-        await s.mavsdk.add_any_connection(self.url)
-        log.info("waiting for an autopilot on %s", self.url)
-        # Keep the instance while waiting: tearing it down would close the port the vehicle
-        # is about to talk to. Only a failed connection (above) means rebuild with backoff.
-        while s.system is None:
-            s.system = await s.mavsdk.first_autopilot(timeout_s=5.0)
-        s.autopilot = "ardupilot" if await s.system.autopilot_type() == Autopilot.ARDUPILOT else "px4"
-        s.telemetry = TelemetryAsync(s.system)
-        s.action = ActionAsync(s.system)
-        s.direct = MavlinkDirectAsync(s.system)
-        s.tasks = [
-            asyncio.create_task(follow(s, name, self._latest), name=f"mavsdk-{name}")
-            for name in ("position", "velocity", "heading", "battery", "armed", "mode")
-        ]
-        s.tasks.append(asyncio.create_task(self._stream(s), name="mavsdk-stream"))
+        await s.open(self.url)
+        subscribe(s.feed, self._latest)
+        s.tasks = [asyncio.create_task(self._stream(s), name="mavsdk-stream")]
         if self.options.telemetry_hz is not None:
             # In the background: a vehicle slow to answer must not hold up the session.
             s.tasks.append(asyncio.create_task(request_rates(s, self.options.telemetry_hz), name="mavsdk-rates"))
         log.info("autopilot found on %s (%s)", self.url, s.autopilot)
 
-
     async def _stream(self, s: Session) -> None:
-        """Send the wanted setpoint at stream_hz, from the event loop only (see module docstring)."""
+        """Send the wanted setpoint at stream_hz while the caller sends none (see the module
+        docstring), at the rover's wakeup-grid times: after a stall, at the next one, with
+        no burst to catch up."""
         period = 1.0 / self.options.stream_hz
-        next_at = time.monotonic()
         while True:
+            await sleep_on_grid(period, self._phase)
             now = time.monotonic()
+            if now - self._caller_sent_at < 1.5 * period:
+                continue  # the caller's own setpoints are the stream
             v = self._desired_velocity(now)
             if v is not None:
-                try:
-                    await self._send_setpoint(s, *v)
-                except Exception as exc:  # noqa: BLE001 - a lost message is not worth a rebuild
-                    log.debug("setpoint not sent: %s", exc)
-            next_at += period
-            delay = next_at - time.monotonic()
-            if delay < 0:  # after a stall, do not fire a burst to catch up
-                next_at, delay = time.monotonic(), 0.0
-            await asyncio.sleep(delay)
+                self._sender.hand(s, *v)
 
     async def _run_session(self, s: Session) -> None:
         """Watch the link; (re-)engage the vehicle when it is fresh; return when it is gone."""
         period = 1.0 / self.options.stream_hz
+        opened = time.monotonic()
         while True:
-            await asyncio.sleep(period)
+            await sleep_on_grid(period, self._phase)
             for task in s.tasks:
                 if task.done() and not task.cancelled() and task.exception() is not None:
                     raise DriverError(f"{task.get_name()} stopped: {task.exception()!r}")
             now = time.monotonic()
-            silent = now - self._latest.position_stamp
+            heard = self._latest.position_stamp
+            silent = now - heard
             if silent >= self.options.link_timeout_s:
                 self._set_link("down")
-                if silent >= self.options.rebuild_after_s and math.isfinite(self._latest.position_stamp):
+                # Silent for this session as long as it has been open: a session just rebuilt
+                # is not judged by its predecessor's silence before its first position can come.
+                if math.isfinite(heard) and now - max(heard, opened) >= self.options.rebuild_after_s:
                     log.warning("vehicle silent for %.1f s: rebuilding the MAVLink connection", silent)
                     return
                 continue
@@ -424,7 +427,7 @@ class MavsdkDriver(Driver):
         # Offboard is refused without a setpoint stream already running; prime it.
         v = self._desired_velocity(time.monotonic()) or (0.0, 0.0)
         for _ in range(3):
-            await self._send_setpoint(s, *v)
+            await self._sender.send(s, *v)
             await asyncio.sleep(0.02)
         await asyncio.wait_for(set_mode(s, "offboard"), timeout)
         self._engaged = True
@@ -437,7 +440,17 @@ class MavsdkDriver(Driver):
 
     # -- MAVLink messages (mavsdk_messages) ---------------------------------------------------------
 
-    async def _send_setpoint(self, s: Session, v_east: float, v_north: float) -> None:
-        """Send one velocity setpoint and count it (``setpoints_sent``)."""
-        await send_setpoint(s, v_east, v_north)
-        self.setpoints_sent += 1
+    def _send_for_caller(self) -> None:
+        """The setpoint a caller's command makes, sent now: its tick's own, not the next stream's."""
+        session = self._session
+        if session is None or self._closed:
+            return
+        now = time.monotonic()
+        v = self._desired_velocity(now)
+        if v is not None and self._sender.hand(session, *v):
+            self._caller_sent_at = now
+
+    @property
+    def setpoints_sent(self) -> int:
+        """Setpoints MAVSDK took, counted by the sender thread."""
+        return self._sender.sent

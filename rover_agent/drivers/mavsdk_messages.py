@@ -1,20 +1,28 @@
 """The MAVLink messages MavsdkDriver sends by hand: velocity setpoints and mode changes.
 
-Both go through MAVSDK's MavlinkDirect plugin from a coroutine on the event loop, never through
-its Offboard plugin (the driver's docstring says why: a frozen loop must send nothing). The
-mode numbers are PX4's, or ArduPilot Rover's when the heartbeat reports ArduPilot.
+Both go through MAVSDK's MavlinkDirect plugin, never through its Offboard plugin (the driver's
+docstring says why: a frozen loop must send nothing). A setpoint is sent by the driver's sender
+thread, one for each the event loop hands it; a mode change is a command the loop awaits with
+its acknowledgement. The mode numbers are PX4's, or ArduPilot Rover's when the heartbeat reports
+ArduPilot.
 """
 
 from __future__ import annotations
 
+import asyncio
 import json
+import logging
 import time
+from concurrent.futures import ThreadPoolExecutor
 from typing import TYPE_CHECKING
 
 from rover_agent.drivers.base import DriverError
+from rover_agent.handoff import Handoff
 
 if TYPE_CHECKING:
     from rover_agent.drivers.mavsdk_session import Session
+
+log = logging.getLogger("rover_agent.drivers.mavsdk")
 
 MAV_CMD_DO_SET_MODE = 176
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
@@ -28,11 +36,14 @@ _PX4_MODES: dict[str, tuple[int, int]] = {"offboard": (6, 0), "hold": (4, 3), "r
 _ARDUPILOT_ROVER_MODES: dict[str, tuple[int, int]] = {"offboard": (15, 0), "hold": (4, 0), "return": (11, 0)}
 
 
-async def send_setpoint(s: Session, v_east: float, v_north: float) -> None:
-    """One SET_POSITION_TARGET_LOCAL_NED, velocity only (vx = north, vy = east), through MavlinkDirect."""
-    from mavsdk.asyncio.plugins.mavlink_direct import MavlinkMessage
+def send_setpoint(s: Session, v_east: float, v_north: float) -> None:
+    """Send one SET_POSITION_TARGET_LOCAL_NED, velocity only (vx = north, vy = east), now.
 
-    target = await s.system.get_system_id()
+    A blocking call into MAVSDK (its message is built from JSON there, a few hundred
+    microseconds when cold), made from the driver's sender thread, never from the loop."""
+    from mavsdk.plugins.mavlink_direct import MavlinkMessage
+
+    target = s.target_system
     fields_json = json.dumps(
         {
             "time_boot_ms": int(time.monotonic() * 1000) & 0xFFFFFFFF,
@@ -46,18 +57,61 @@ async def send_setpoint(s: Session, v_east: float, v_north: float) -> None:
             "yaw": 0.0, "yaw_rate": 0.0,
         }
     )
-    await s.direct.send_message(
-        MavlinkMessage("SET_POSITION_TARGET_LOCAL_NED", 0, 0, target, 1, fields_json)
-    )
+    s.sender.send_message(MavlinkMessage("SET_POSITION_TARGET_LOCAL_NED", 0, 0, target, 1, fields_json))
+
+
+class SetpointSender:
+    """The driver's sender thread: setpoints handed from the event loop, each sent once.
+
+    ``hand`` does not wait (waiting would wake the loop once more to hear the send was done),
+    and refuses while the last one is still going out, so a slow link never queues old
+    velocities; ``send`` waits, for the few setpoints that must be out before the next step
+    (priming offboard, the zero at close). The thread is started at the first setpoint."""
+
+    def __init__(self) -> None:
+        self._pool: ThreadPoolExecutor | None = None
+        self._in_flight = Handoff()
+        self.sent = 0  # setpoints MAVSDK took; written by the thread only
+
+    def hand(self, s: Session, v_east: float, v_north: float) -> bool:
+        """Hand one setpoint to the thread -> whether it was handed (not while one is in flight)."""
+        try:
+            free = self._in_flight.ready()
+        except Exception as exc:  # noqa: BLE001 - a lost message is not worth a rebuild
+            log.debug("setpoint not sent: %s", exc)
+            free = True
+        if not free:
+            return False
+        self._in_flight.hand(self._thread().submit(self._send, s, v_east, v_north))
+        return True
+
+    async def send(self, s: Session, v_east: float, v_north: float) -> None:
+        """Send one setpoint on the thread and wait until MAVSDK took it."""
+        await asyncio.wrap_future(self._thread().submit(self._send, s, v_east, v_north))
+
+    def close(self) -> None:
+        """Drop what has not gone out yet and let the thread end."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool = None
+
+    def _send(self, s: Session, v_east: float, v_north: float) -> None:
+        send_setpoint(s, v_east, v_north)
+        self.sent += 1
+
+    def _thread(self) -> ThreadPoolExecutor:
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mavsdk-setpoints")
+        return self._pool
 
 
 async def set_mode(s: Session, mode: str) -> None:
     """Switch the vehicle to ``mode`` with DO_SET_MODE in its autopilot's numbers; DriverError if it refuses."""
-    from mavsdk.asyncio.plugins.mavlink_direct import MavlinkMessage
+    from mavsdk.plugins.mavlink_direct import MavlinkMessage
 
     table = _ARDUPILOT_ROVER_MODES if s.autopilot == "ardupilot" else _PX4_MODES
     main_mode, sub_mode = table[mode]
-    target = await s.system.get_system_id()
+    target = s.target_system
     command = {
         "target_system": target, "target_component": 1,
         "command": MAV_CMD_DO_SET_MODE, "confirmation": 0,

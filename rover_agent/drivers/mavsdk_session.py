@@ -12,6 +12,8 @@ import contextlib
 import logging
 from typing import Any
 
+log = logging.getLogger("rover_agent.drivers.mavsdk")
+
 _mavsdk_logs_routed = False
 
 
@@ -43,16 +45,76 @@ def route_mavsdk_logs() -> None:
 
 
 class Session:
-    """One MAVSDK instance with its system and plugins; rebuilt whole after a long outage."""
+    """One MAVSDK instance with its system and plugins; rebuilt whole after a long outage.
+
+    The instance is MAVSDK's plain (blocking) ``Mavsdk``, so that the session holds its
+    ``System`` itself: the telemetry is read through the plain ``Telemetry`` plugin, whose
+    callbacks run on MAVSDK's own thread and write the latest values without waking the
+    event loop (``mavsdk_telemetry.subscribe``), and setpoints go out through the plain
+    ``MavlinkDirect`` from the driver's sender thread. The asyncio plugins wrap the same
+    system for what the loop awaits: arming, mode changes and their acknowledgements, and
+    the rate requests.
+    """
 
     def __init__(self) -> None:
         self.mavsdk: Any = None
-        self.system: Any = None
-        self.telemetry: Any = None
+        self.system: Any = None  # mavsdk.asyncio.System, for the asyncio plugins
+        self.telemetry: Any = None  # TelemetryAsync: the rate requests
+        self.feed: Any = None  # the plain Telemetry plugin: the streams, on MAVSDK's thread
         self.action: Any = None
-        self.direct: Any = None
+        self.direct: Any = None  # MavlinkDirectAsync: commands awaited with their ack
+        self.sender: Any = None  # the plain MavlinkDirect: setpoints, from a thread
+        self.target_system: int = 1
         self.autopilot: str = "px4"
         self.tasks: list[asyncio.Task[None]] = []
+
+    async def open(self, url: str) -> None:
+        """Listen on ``url`` and wait (as long as it takes) for an autopilot to appear on it.
+
+        The instance is kept while waiting: tearing it down would close the port the
+        vehicle is about to talk to. Only a failed connection raises, and the driver then
+        rebuilds with backoff."""
+        from mavsdk import Autopilot, ComponentType, Configuration, Mavsdk
+        from mavsdk.asyncio import System
+        from mavsdk.asyncio.plugins.action import ActionAsync
+        from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
+        from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+        from mavsdk.plugins.mavlink_direct import MavlinkDirect
+        from mavsdk.plugins.telemetry import Telemetry
+
+        loop = asyncio.get_running_loop()
+        self.mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+        await loop.run_in_executor(None, self.mavsdk.add_any_connection_with_handle, url)
+        log.info("waiting for an autopilot on %s", url)
+        raw = None
+        while raw is None:
+            raw = await self._first_autopilot(5.0)
+        self.system = System(raw)
+        self.autopilot = "ardupilot" if raw.autopilot_type() == Autopilot.ARDUPILOT else "px4"
+        self.target_system = raw.get_system_id()
+        self.telemetry = TelemetryAsync(self.system)
+        self.action = ActionAsync(self.system)
+        self.direct = MavlinkDirectAsync(self.system)
+        self.feed = Telemetry(raw)
+        self.sender = MavlinkDirect(raw)
+
+    async def _first_autopilot(self, timeout_s: float) -> Any:
+        """The first autopilot heard within ``timeout_s`` (a plain ``System``), or None.
+
+        MAVSDK calls back from its own thread, once; the wait is released whether it
+        ended, timed out or was cancelled."""
+        loop = asyncio.get_running_loop()
+        found: asyncio.Future[Any] = loop.create_future()
+
+        def settle(raw: Any) -> None:
+            if not found.done():
+                found.set_result(raw)
+
+        handle = self.mavsdk.first_autopilot_async(timeout_s, lambda raw: loop.call_soon_threadsafe(settle, raw))
+        try:
+            return await found
+        finally:
+            self.mavsdk.cancel_first_autopilot(handle)
 
     async def close(self) -> None:
         """Stop the session's tasks and destroy its MAVSDK instance."""

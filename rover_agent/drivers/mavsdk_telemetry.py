@@ -1,13 +1,19 @@
-"""The vehicle's telemetry as MavsdkDriver reads it: the latest fields, each copied from its own MAVSDK stream.
+"""The vehicle's telemetry as MavsdkDriver reads it: the latest values, written by MAVSDK's own thread.
 
-A session runs one ``follow`` task per stream (position, velocity, heading, battery, armed,
-mode); each writes its part of one ``Latest``, from which the driver answers ``telemetry()``
-and judges the link (a position older than its timeout means the link is down).
+``subscribe`` hands the plain ``Telemetry`` plugin one callback per stream (position, velocity,
+heading, battery, armed, mode). MAVSDK calls them on its own thread as messages arrive, and
+each writes its part of one ``Latest``, from which the driver answers ``telemetry()`` and
+judges the link (a position older than its timeout means the link is down). Nothing wakes the
+event loop: the asyncio plugin's streams hand every message over with
+``call_soon_threadsafe``, and with three streams fed by each GLOBAL_POSITION_INT at the
+control rate that was 30 wakeups a second, three times the control loop's own. Each value is
+written as one object (the position and its arrival time as one ``Fix``, the velocity as one
+pair), so the loop never reads half of one update and half of another.
 
 ``request_rates`` asks the vehicle to send what the driver reads at the rate it reads it. An
 autopilot's API link streams for every use at once: PX4's onboard profile sends ATTITUDE at
 100 Hz, GLOBAL_POSITION_INT at 50 Hz and LOCAL_POSITION_NED at 30 Hz. Every one of them is
-parsed by MAVSDK, and each position update wakes the three Python streams fed by
+parsed by MAVSDK, and each position update calls the three callbacks fed by
 GLOBAL_POSITION_INT (position, velocity, heading). A rover's control loop reads one position
 per tick, so the rest is CPU spent on both ends of the link for nothing.
 """
@@ -18,7 +24,7 @@ import logging
 import math
 import time
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 if TYPE_CHECKING:
     from rover_agent.drivers.mavsdk_session import Session
@@ -26,19 +32,67 @@ if TYPE_CHECKING:
 log = logging.getLogger("rover_agent.drivers.mavsdk")
 
 
+class Fix(NamedTuple):
+    """A position as it arrived: degrees, and this host's ``time.monotonic()`` then."""
+
+    lat: float
+    lon: float
+    stamp: float
+
+
 @dataclass
 class Latest:
-    """Telemetry fields as they arrive; each MAVSDK stream updates its own part."""
+    """Telemetry values as they arrive; each callback replaces its own part whole."""
 
-    lat: float = math.nan
-    lon: float = math.nan
-    position_stamp: float = -math.inf
+    fix: Fix | None = None
+    velocity: tuple[float, float] = (0.0, 0.0)  # (north, east) m/s
     heading_deg: float = 0.0
-    v_north: float = 0.0
-    v_east: float = 0.0
     battery: float = math.nan
     armed: bool = False
     mode: str = "unknown"
+
+    @property
+    def position_stamp(self) -> float:
+        """When the last position arrived (-inf before the first)."""
+        fix = self.fix
+        return -math.inf if fix is None else fix.stamp
+
+
+def subscribe(feed: Any, latest: Latest) -> None:
+    """Have MAVSDK write every stream the driver reads into ``latest``, from its own thread.
+
+    ``feed`` is the session's plain ``Telemetry`` plugin; destroying it (with the session's
+    instance) ends the subscriptions. A position of exactly (0, 0) or not finite is what an
+    autopilot reports before its first fix, and is not taken for one."""
+
+    def position(p: Any, _user: Any) -> None:
+        lat, lon = p.latitude_deg, p.longitude_deg
+        if math.isfinite(lat) and math.isfinite(lon) and (lat, lon) != (0.0, 0.0):
+            latest.fix = Fix(lat, lon, time.monotonic())
+
+    def velocity(v: Any, _user: Any) -> None:
+        latest.velocity = (v.north_m_s, v.east_m_s)
+
+    def heading(h: Any, _user: Any) -> None:
+        if math.isfinite(h.heading_deg):
+            latest.heading_deg = h.heading_deg % 360.0
+
+    def battery(b: Any, _user: Any) -> None:
+        if math.isfinite(b.remaining_percent):
+            latest.battery = min(1.0, max(0.0, b.remaining_percent / 100.0))
+
+    def armed(value: Any, _user: Any) -> None:
+        latest.armed = bool(value)
+
+    def mode(value: Any, _user: Any) -> None:
+        latest.mode = mode_name(value)
+
+    feed.subscribe_position(position)
+    feed.subscribe_velocity_ned(velocity)
+    feed.subscribe_heading(heading)
+    feed.subscribe_battery(battery)
+    feed.subscribe_armed(armed)
+    feed.subscribe_flight_mode(mode)
 
 
 # Streams the driver does not read, slowed rather than stopped: a ground station or a log on
@@ -68,34 +122,6 @@ async def request_rates(s: Session, position_hz: float) -> None:
             log.warning("the vehicle refused %s at %.1f Hz: %s", message, hz, exc)
     if not refused:
         log.info("telemetry rates set: position %.1f Hz, unread streams %.1f Hz", position_hz, UNREAD_HZ)
-
-
-async def follow(s: Session, name: str, latest: Latest) -> None:
-    """Copy one telemetry stream into ``latest``."""
-    t = s.telemetry
-    if name == "position":
-        async for p in t.subscribe_position():
-            fixed = (p.latitude_deg, p.longitude_deg) != (0.0, 0.0)
-            if math.isfinite(p.latitude_deg) and math.isfinite(p.longitude_deg) and fixed:
-                latest.lat, latest.lon = p.latitude_deg, p.longitude_deg
-                latest.position_stamp = time.monotonic()
-    elif name == "velocity":
-        async for v in t.subscribe_velocity_ned():
-            latest.v_north, latest.v_east = v.north_m_s, v.east_m_s
-    elif name == "heading":
-        async for h in t.subscribe_heading():
-            if math.isfinite(h.heading_deg):
-                latest.heading_deg = h.heading_deg % 360.0
-    elif name == "battery":
-        async for b in t.subscribe_battery():
-            if math.isfinite(b.remaining_percent):
-                latest.battery = min(1.0, max(0.0, b.remaining_percent / 100.0))
-    elif name == "armed":
-        async for armed in t.subscribe_armed():
-            latest.armed = bool(armed)
-    elif name == "mode":
-        async for mode in t.subscribe_flight_mode():
-            latest.mode = mode_name(mode)
 
 
 def mode_name(mode: Any) -> str:

@@ -25,6 +25,7 @@ class DriverLink:
                  faults: Counter[str], *, phase: float = 0.0) -> None:
         self.driver = driver
         self.phase = phase  # of the rover's wakeup grid (``pulse``): the link is watched in a tick's wakeup
+        driver.wake_on_grid(phase)  # and so is whatever the driver runs by itself
         self.kind = kind
         self.telemetry_timeout_s = telemetry_timeout_s
         self._log = log

@@ -5,10 +5,10 @@ from __future__ import annotations
 import math
 import time
 
+from ..handoff import Handoff
 from ..missionlog import MissionLog
 from ..pulse import sleep_on_grid
 from .control_loop import ControlLoop
-from .handoff import Handoff
 from .ledger import Ledger
 
 

@@ -19,9 +19,9 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
+from ..handoff import Handoff
 from ..pulse import sleep_on_grid
 from ..state import atomic_write
-from .handoff import Handoff
 
 STATUS_FILE = "status.json"
 

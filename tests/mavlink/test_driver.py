@@ -124,6 +124,14 @@ def test_connect_arm_offboard_and_move(vehicle_sims: Callable[..., VehicleProc])
             # Return home by driving to the point.
             await driver.return_home(DEFAULT_HOME_LAT, DEFAULT_HOME_LON)
             await until(lambda: math.hypot(*local(driver.telemetry())) < 1.5, 15)  # type: ignore[arg-type]
+
+            # Telemetry is written by MAVSDK's own thread, not by the event loop: it goes on
+            # arriving while the loop is busy (here blocked for a second, as by a stuck call;
+            # the vehicle's failsafe then holds, which is what close() asks for next anyway).
+            blocked_at = time.monotonic()
+            time.sleep(1.0)
+            t = driver.telemetry()
+            assert t is not None and t.stamp > blocked_at + 0.1, (t, blocked_at)
         finally:
             await driver.close()
         assert driver.telemetry() is not None and driver.telemetry().link == "down"  # type: ignore[union-attr]

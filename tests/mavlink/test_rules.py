@@ -6,7 +6,11 @@ from __future__ import annotations
 import argparse
 import asyncio
 import math
+import threading
 import time
+from collections.abc import Callable
+from types import SimpleNamespace
+from typing import Any
 
 import pymap3d
 import pytest
@@ -14,6 +18,7 @@ import pytest
 from rover_agent.drivers.base import DriverError
 from rover_agent.drivers.mavsdk_driver import MavsdkDriver
 from rover_agent.drivers.mavsdk_messages import VELOCITY_ONLY_TYPE_MASK
+from rover_agent.drivers.mavsdk_telemetry import Fix, Latest, subscribe
 from rover_agent.vehicle_sim import add_arguments
 from rover_agent.vehicle_sim.vehicle import VehicleSim
 
@@ -76,8 +81,7 @@ def test_sim_status_position_is_home_plus_local_offset() -> None:
 
 def fresh_driver(**options: object) -> MavsdkDriver:
     d = MavsdkDriver("udpin://0.0.0.0:1", **options)  # never connected
-    d._latest.lat, d._latest.lon = 40.0, -88.0
-    d._latest.position_stamp = time.monotonic()
+    d._latest.fix = Fix(40.0, -88.0, time.monotonic())
     return d
 
 
@@ -92,7 +96,7 @@ def test_driver_streams_a_command_only_while_it_is_renewed() -> None:
 def test_driver_holds_while_the_link_is_down() -> None:
     d = fresh_driver(link_timeout_s=1.0)
     asyncio.run(d.set_velocity(1.0, 0.0))
-    d._latest.position_stamp = time.monotonic() - 1.5
+    d._latest.fix = Fix(40.0, -88.0, time.monotonic() - 1.5)
     assert d._desired_velocity(time.monotonic()) == (0.0, 0.0)
     t = d.telemetry()
     assert t is not None and t.link == "down"
@@ -105,7 +109,7 @@ def test_driver_goto_points_at_the_home_and_stops_there() -> None:
     ve, vn = d._desired_velocity(time.monotonic())  # type: ignore[misc]
     assert math.isclose(math.hypot(ve, vn), 1.5, rel_tol=1e-6)
     assert math.isclose(math.atan2(vn, ve), math.atan2(40.0, -30.0), abs_tol=1e-3)
-    d._latest.lat, d._latest.lon = float(home_lat), float(home_lon)
+    d._latest.fix = Fix(float(home_lat), float(home_lon), time.monotonic())
     assert d._desired_velocity(time.monotonic()) == (0.0, 0.0)
 
 
@@ -119,6 +123,56 @@ def test_driver_rejects_bad_input_and_options() -> None:
         MavsdkDriver("udpin://0.0.0.0:1", stream_hz=2.0)
     with pytest.raises(DriverError):
         asyncio.run(fresh_driver(return_mode="rtl").return_home(40.0, -88.0))  # no link to ask
+
+
+class FakeFeed:
+    """The plain Telemetry plugin's subscribe_* methods, keeping each callback by stream."""
+
+    def __init__(self) -> None:
+        self.callbacks: dict[str, Callable[[Any, Any], None]] = {}
+
+    def __getattr__(self, name: str) -> Callable[[Callable[[Any, Any], None]], int]:
+        if not name.startswith("subscribe_"):
+            raise AttributeError(name)
+
+        def keep(callback: Callable[[Any, Any], None]) -> int:
+            self.callbacks[name.removeprefix("subscribe_")] = callback
+            return len(self.callbacks)
+
+        return keep
+
+
+def test_telemetry_callbacks_write_whole_values_and_no_fix_is_not_a_position() -> None:
+    from mavsdk.plugins.telemetry import FlightMode
+
+    feed, latest = FakeFeed(), Latest()
+    subscribe(feed, latest)
+    assert set(feed.callbacks) == {"position", "velocity_ned", "heading", "battery", "armed", "flight_mode"}
+    cb = feed.callbacks
+    for lat, lon in ((0.0, 0.0), (math.nan, 8.0), (47.0, math.inf)):  # before a fix, or garbage
+        cb["position"](SimpleNamespace(latitude_deg=lat, longitude_deg=lon), None)
+        assert latest.fix is None and latest.position_stamp == -math.inf
+    before = time.monotonic()
+    # As MAVSDK calls them: from a thread of its own.
+    caller = threading.Thread(target=cb["position"], args=(SimpleNamespace(latitude_deg=47.1, longitude_deg=8.2), None))
+    caller.start()
+    caller.join()
+    fix = latest.fix
+    assert fix is not None and (fix.lat, fix.lon) == (47.1, 8.2) and before <= fix.stamp <= time.monotonic()
+    assert latest.position_stamp == fix.stamp
+    cb["velocity_ned"](SimpleNamespace(north_m_s=0.5, east_m_s=-0.25), None)
+    assert latest.velocity == (0.5, -0.25)
+    cb["heading"](SimpleNamespace(heading_deg=370.0), None)
+    cb["heading"](SimpleNamespace(heading_deg=math.nan), None)
+    assert latest.heading_deg == 10.0
+    cb["battery"](SimpleNamespace(remaining_percent=150.0), None)
+    cb["battery"](SimpleNamespace(remaining_percent=math.nan), None)
+    assert latest.battery == 1.0
+    cb["armed"](True, None)
+    cb["flight_mode"](FlightMode.OFFBOARD, None)
+    assert latest.armed and latest.mode == "offboard"
+    cb["flight_mode"](FlightMode.POSCTL, None)
+    assert latest.mode == "posctl"
 
 
 def test_driver_telemetry_is_none_before_the_first_fix() -> None:

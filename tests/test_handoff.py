@@ -6,7 +6,7 @@ from concurrent.futures import Future
 
 import pytest
 
-from rover_agent.rover.handoff import Handoff
+from rover_agent.handoff import Handoff
 
 
 def test_a_write_in_flight_holds_the_next_and_a_failed_one_raises_once() -> None:

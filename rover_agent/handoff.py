@@ -5,7 +5,8 @@ event loop, so a stalled disk cannot stall the control loop, and do not await th
 thread's result wakes the loop once more to hear that it is done, which among dozens of daemons
 a core costs more than the little the wakeup does. A write not done when the next is due (a slow
 disk) is not joined by another; one that failed raises at the next turn, as an awaited one
-raised at once.
+raised at once. The MAVLink driver hands its setpoints to its sender thread the same way (a
+slow link: the next setpoint waits for the next turn).
 """
 
 from __future__ import annotations
