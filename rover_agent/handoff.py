@@ -6,7 +6,8 @@ thread's result wakes the loop once more to hear that it is done, which among do
 a core costs more than the little the wakeup does. A write not done when the next is due (a slow
 disk) is not joined by another; one that failed raises at the next turn, as an awaited one
 raised at once. The MAVLink driver hands its setpoints to its sender thread the same way (a
-slow link: the next setpoint waits for the next turn).
+slow link: a setpoint due while the last is still going out is dropped, and the next turn
+sends the velocity current then).
 """
 
 from __future__ import annotations

@@ -11,7 +11,8 @@ keeps the link by itself in background tasks:
   the current one whenever the caller has given none for 1.5 periods of ``stream_hz`` (default
   10 Hz; PX4 wants more than 2 Hz): a rover whose control loop commands at the stream rate
   sends one setpoint per tick, the tick's own, and one held or driving home still hears
-  ``stream_hz``. The streamer and the link watch wake on the rover's wakeup grid
+  ``stream_hz``. (A control rate above ``stream_hz`` sends setpoints at the control rate, as
+  the telemetry is asked for at it.) The streamer and the link watch wake on the rover's wakeup grid
   (``wake_on_grid``), in the control tick's wakeups;
 - a supervisor watches telemetry. No position for ``link_timeout_s`` (1 s) marks the link down;
   ``telemetry().link`` says so at once. Fresh telemetry again marks it up, and only then is the
@@ -37,11 +38,14 @@ overwrite the setpoint with zero, but that is a second control path with its own
 (shared state with the loop, a misfire stopping a healthy rover, one more thing that must be
 alive for the rover to be safe). Instead every setpoint here is one MAVLink message (MavlinkDirect) that a
 coroutine on the event loop hands to the driver's sender thread, which sends that message and
-nothing else; it is not waited for (waiting would wake the loop again to hear it was sent), and
-one not yet sent when the next is due makes the next one wait for the next turn. A frozen loop
-therefore sends nothing, and the vehicle's own offboard-loss failsafe stops it: the safety rests
-on the autopilot, which is the part that keeps running. Offboard mode itself is entered with a plain DO_SET_MODE command, so the
-Offboard plugin is never started. The stream also stops driving when only the *caller* stalls
+nothing else (``mavsdk_messages.SetpointSender``). It is not waited for (waiting would wake the
+loop again to hear it was sent); one due while the last is still going out is dropped (the next
+turn sends the velocity current then), and one the thread reaches more than a stream period
+after it was handed is dropped rather than sent late. A frozen loop therefore sends at most the
+one setpoint it handed just before, and then nothing, and the vehicle's own offboard-loss
+failsafe stops it: the safety rests on the autopilot, which is the part that keeps running.
+Offboard mode itself is entered with a plain DO_SET_MODE command, so the Offboard plugin is
+never started. The stream also stops driving when only the *caller* stalls
 and the loop is alive: a velocity not renewed within ``command_timeout_s`` (0.5 s) is replaced
 by zero. ``tests/mavlink/test_freeze.py`` freezes a driving process for 3 s and checks that
 ``rover-agent vehicle-sim`` (0.5 s failsafe) is told to stop within 1 s.
@@ -168,7 +172,7 @@ class MavsdkDriver(Driver):
         self.link_changes: deque[tuple[float, LinkState]] = deque(maxlen=64)  # (monotonic time, new state)
         self.sessions_opened = 0
         self._phase = 0.0  # of the rover's wakeup grid (``wake_on_grid``)
-        self._sender = SetpointSender()
+        self._sender = SetpointSender(stale_after_s=1.0 / self.options.stream_hz)
         self._caller_sent_at = -math.inf  # when set_velocity or hold last sent a setpoint
 
     # -- the Driver interface --------------------------------------------------------------------
@@ -221,8 +225,7 @@ class MavsdkDriver(Driver):
                 with contextlib.suppress(asyncio.CancelledError, Exception):
                     await supervisor
             if self._session is not None:
-                await self._session.close()
-                self._session = None
+                await self._end_session(self._session)
             self._sender.close()
             self._set_link("down")
 
@@ -338,14 +341,12 @@ class MavsdkDriver(Driver):
                 backoff = self.options.backoff_initial_s
                 await self._run_session(session)
             except asyncio.CancelledError:
-                await session.close()
-                self._session = None
+                await self._end_session(session)
                 raise
             except Exception as exc:  # noqa: BLE001 - any failure means: rebuild the link
                 log.warning("MAVLink session on %s failed: %s", self.url, exc)
             self._set_link("down")
-            await session.close()
-            self._session = None
+            await self._end_session(session)
             if self._closed:
                 return
             log.info("reconnecting to %s in %.1f s", self.url, backoff)
@@ -362,6 +363,14 @@ class MavsdkDriver(Driver):
             s.tasks.append(asyncio.create_task(request_rates(s, self.options.telemetry_hz), name="mavsdk-rates"))
         log.info("autopilot found on %s (%s)", self.url, s.autopilot)
 
+    async def _end_session(self, s: Session) -> None:
+        """Take the session out of use, let a setpoint still in MAVSDK finish, then destroy it:
+        a send must not overlap the destruction of the plugin it goes through."""
+        if self._session is s:
+            self._session = None
+        await self._sender.drain(0.5)
+        await s.close()
+
     async def _stream(self, s: Session) -> None:
         """Send the wanted setpoint at stream_hz while the caller sends none (see the module
         docstring), at the rover's wakeup-grid times: after a stall, at the next one, with
@@ -369,6 +378,9 @@ class MavsdkDriver(Driver):
         period = 1.0 / self.options.stream_hz
         while True:
             await sleep_on_grid(period, self._phase)
+            # A control tick due at the same grid time goes first (its turn is already queued
+            # with this one), so that its own setpoint is the one sent and this look skips.
+            await asyncio.sleep(0)
             now = time.monotonic()
             if now - self._caller_sent_at < 1.5 * period:
                 continue  # the caller's own setpoints are the stream
@@ -427,7 +439,7 @@ class MavsdkDriver(Driver):
         # Offboard is refused without a setpoint stream already running; prime it.
         v = self._desired_velocity(time.monotonic()) or (0.0, 0.0)
         for _ in range(3):
-            await self._sender.send(s, *v)
+            await asyncio.wait_for(self._sender.send(s, *v), timeout)
             await asyncio.sleep(0.02)
         await asyncio.wait_for(set_mode(s, "offboard"), timeout)
         self._engaged = True
@@ -441,13 +453,17 @@ class MavsdkDriver(Driver):
     # -- MAVLink messages (mavsdk_messages) ---------------------------------------------------------
 
     def _send_for_caller(self) -> None:
-        """The setpoint a caller's command makes, sent now: its tick's own, not the next stream's."""
+        """The setpoint a caller's command makes, sent now: its tick's own, not the next stream's.
+
+        Refused while the last one is still going out (a slow link): the caller's next command
+        tries again, and the streamer still stands aside while the caller commands."""
         session = self._session
         if session is None or self._closed:
             return
         now = time.monotonic()
         v = self._desired_velocity(now)
-        if v is not None and self._sender.hand(session, *v):
+        if v is not None:
+            self._sender.hand(session, *v)
             self._caller_sent_at = now
 
     @property

@@ -10,10 +10,11 @@ ArduPilot.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import logging
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from typing import TYPE_CHECKING
 
 from rover_agent.drivers.base import DriverError
@@ -57,7 +58,7 @@ def send_setpoint(s: Session, v_east: float, v_north: float) -> None:
             "yaw": 0.0, "yaw_rate": 0.0,
         }
     )
-    s.sender.send_message(MavlinkMessage("SET_POSITION_TARGET_LOCAL_NED", 0, 0, target, 1, fields_json))
+    s.direct.send_message(MavlinkMessage("SET_POSITION_TARGET_LOCAL_NED", 0, 0, target, 1, fields_json))
 
 
 class SetpointSender:
@@ -65,13 +66,18 @@ class SetpointSender:
 
     ``hand`` does not wait (waiting would wake the loop once more to hear the send was done),
     and refuses while the last one is still going out, so a slow link never queues old
-    velocities; ``send`` waits, for the few setpoints that must be out before the next step
-    (priming offboard, the zero at close). The thread is started at the first setpoint."""
+    velocities; a setpoint the thread reaches more than ``stale_after_s`` after it was
+    handed (a link that stalled the thread) is dropped rather than sent late, and counted.
+    ``send`` waits, for the few setpoints that must be out before the next step (priming
+    offboard, the zero at close). The thread is started at the first setpoint."""
 
-    def __init__(self) -> None:
+    def __init__(self, stale_after_s: float) -> None:
+        self.stale_after_s = stale_after_s
         self._pool: ThreadPoolExecutor | None = None
         self._in_flight = Handoff()
+        self._last: Future[None] | None = None
         self.sent = 0  # setpoints MAVSDK took; written by the thread only
+        self.dropped = 0  # too old by the time the thread reached them
 
     def hand(self, s: Session, v_east: float, v_north: float) -> bool:
         """Hand one setpoint to the thread -> whether it was handed (not while one is in flight)."""
@@ -82,12 +88,20 @@ class SetpointSender:
             free = True
         if not free:
             return False
-        self._in_flight.hand(self._thread().submit(self._send, s, v_east, v_north))
+        self._in_flight.hand(self._submit(s, v_east, v_north))
         return True
 
     async def send(self, s: Session, v_east: float, v_north: float) -> None:
         """Send one setpoint on the thread and wait until MAVSDK took it."""
-        await asyncio.wrap_future(self._thread().submit(self._send, s, v_east, v_north))
+        await asyncio.wrap_future(self._submit(s, v_east, v_north))
+
+    async def drain(self, timeout_s: float) -> None:
+        """Wait (at most ``timeout_s``) for the last setpoint handed to be out: before a
+        session's plugins are destroyed, which a send still in MAVSDK must not overlap."""
+        last = self._last
+        if last is not None and not last.done():
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(asyncio.shield(asyncio.wrap_future(last)), timeout_s)
 
     def close(self) -> None:
         """Drop what has not gone out yet and let the thread end."""
@@ -95,14 +109,18 @@ class SetpointSender:
             self._pool.shutdown(wait=False, cancel_futures=True)
             self._pool = None
 
-    def _send(self, s: Session, v_east: float, v_north: float) -> None:
-        send_setpoint(s, v_east, v_north)
-        self.sent += 1
-
-    def _thread(self) -> ThreadPoolExecutor:
+    def _submit(self, s: Session, v_east: float, v_north: float) -> Future[None]:
         if self._pool is None:
             self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mavsdk-setpoints")
-        return self._pool
+        self._last = self._pool.submit(self._send, s, v_east, v_north, time.monotonic())
+        return self._last
+
+    def _send(self, s: Session, v_east: float, v_north: float, handed_at: float) -> None:
+        if time.monotonic() - handed_at > self.stale_after_s:
+            self.dropped += 1
+            return
+        send_setpoint(s, v_east, v_north)
+        self.sent += 1
 
 
 async def set_mode(s: Session, mode: str) -> None:
@@ -118,7 +136,8 @@ async def set_mode(s: Session, mode: str) -> None:
         "param1": MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, "param2": main_mode, "param3": sub_mode,
         "param4": 0, "param5": 0, "param6": 0, "param7": 0,
     }
-    ack = await s.direct.send_command(MavlinkMessage("COMMAND_LONG", 0, 0, target, 1, json.dumps(command)))
+    message = MavlinkMessage("COMMAND_LONG", 0, 0, target, 1, json.dumps(command))
+    ack = await asyncio.get_running_loop().run_in_executor(None, s.direct.send_command, message)
     result = json.loads(ack.fields_json or "{}").get("result")
     if result != 0:
         raise DriverError(f"the vehicle refused mode {mode} (MAV_RESULT {result})")

@@ -48,22 +48,22 @@ class Session:
     """One MAVSDK instance with its system and plugins; rebuilt whole after a long outage.
 
     The instance is MAVSDK's plain (blocking) ``Mavsdk``, so that the session holds its
-    ``System`` itself: the telemetry is read through the plain ``Telemetry`` plugin, whose
+    ``System`` itself. The telemetry is read through the plain ``Telemetry`` plugin, whose
     callbacks run on MAVSDK's own thread and write the latest values without waking the
-    event loop (``mavsdk_telemetry.subscribe``), and setpoints go out through the plain
-    ``MavlinkDirect`` from the driver's sender thread. The asyncio plugins wrap the same
-    system for what the loop awaits: arming, mode changes and their acknowledgements, and
-    the rate requests.
+    event loop (``mavsdk_telemetry.subscribe``); its rate requests are blocking calls made
+    in an executor. Setpoints go out through the plain ``MavlinkDirect`` from the driver's
+    sender thread, and mode changes through the same plugin in an executor. One instance of
+    each plugin: each instance handles the vehicle's messages itself, so an asyncio twin
+    beside it would have MAVSDK parse the telemetry twice. Arming goes through the asyncio
+    ``Action`` plugin on the same system.
     """
 
     def __init__(self) -> None:
         self.mavsdk: Any = None
-        self.system: Any = None  # mavsdk.asyncio.System, for the asyncio plugins
-        self.telemetry: Any = None  # TelemetryAsync: the rate requests
+        self.system: Any = None  # mavsdk.asyncio.System, for the asyncio Action plugin
         self.feed: Any = None  # the plain Telemetry plugin: the streams, on MAVSDK's thread
-        self.action: Any = None
-        self.direct: Any = None  # MavlinkDirectAsync: commands awaited with their ack
-        self.sender: Any = None  # the plain MavlinkDirect: setpoints, from a thread
+        self.action: Any = None  # ActionAsync: arming
+        self.direct: Any = None  # the plain MavlinkDirect: setpoints and mode changes
         self.target_system: int = 1
         self.autopilot: str = "px4"
         self.tasks: list[asyncio.Task[None]] = []
@@ -77,8 +77,6 @@ class Session:
         from mavsdk import Autopilot, ComponentType, Configuration, Mavsdk
         from mavsdk.asyncio import System
         from mavsdk.asyncio.plugins.action import ActionAsync
-        from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
-        from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
         from mavsdk.plugins.mavlink_direct import MavlinkDirect
         from mavsdk.plugins.telemetry import Telemetry
 
@@ -92,11 +90,9 @@ class Session:
         self.system = System(raw)
         self.autopilot = "ardupilot" if raw.autopilot_type() == Autopilot.ARDUPILOT else "px4"
         self.target_system = raw.get_system_id()
-        self.telemetry = TelemetryAsync(self.system)
         self.action = ActionAsync(self.system)
-        self.direct = MavlinkDirectAsync(self.system)
         self.feed = Telemetry(raw)
-        self.sender = MavlinkDirect(raw)
+        self.direct = MavlinkDirect(raw)
 
     async def _first_autopilot(self, timeout_s: float) -> Any:
         """The first autopilot heard within ``timeout_s`` (a plain ``System``), or None.

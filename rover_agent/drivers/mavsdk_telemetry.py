@@ -20,6 +20,7 @@ per tick, so the rest is CPU spent on both ends of the link for nothing.
 
 from __future__ import annotations
 
+import asyncio
 import logging
 import math
 import time
@@ -105,8 +106,10 @@ async def request_rates(s: Session, position_hz: float) -> None:
     """Ask for GLOBAL_POSITION_INT (position, velocity and heading) at ``position_hz`` and
     the streams the driver does not read at ``UNREAD_HZ``. A refusal is logged and changes
     nothing else: the vehicle keeps its own rate for that stream, which the link watch copes
-    with."""
-    t = s.telemetry
+    with. Each request is a blocking call into MAVSDK (it waits for the vehicle's answer),
+    made in an executor."""
+    t = s.feed
+    loop = asyncio.get_running_loop()
     asked = [
         ("GLOBAL_POSITION_INT", t.set_rate_position, position_hz),
         ("ATTITUDE", t.set_rate_attitude_euler, UNREAD_HZ),
@@ -116,7 +119,7 @@ async def request_rates(s: Session, position_hz: float) -> None:
     refused = 0
     for message, set_rate, hz in asked:
         try:
-            await set_rate(hz)
+            await loop.run_in_executor(None, set_rate, hz)
         except Exception as exc:  # noqa: BLE001 - MAVSDK raises a TelemetryError per plugin result
             refused += 1
             log.warning("the vehicle refused %s at %.1f Hz: %s", message, hz, exc)
