@@ -20,6 +20,7 @@ seed the MAVLink generator derives from the base fields; both are part of the MA
 
 from __future__ import annotations
 
+import binascii
 import struct
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
@@ -129,13 +130,23 @@ BY_NAME: dict[str, MessageSpec] = {s.name: s for s in _SPECS}
 BY_ID: dict[int, MessageSpec] = {s.msg_id: s for s in _SPECS}
 
 
+# Each byte value with its bits in reverse order (bit 0 <-> bit 7).
+_REVERSED = bytes(int(f"{b:08b}"[::-1], 2) for b in range(256))
+
+
+def _reverse16(x: int) -> int:
+    return (_REVERSED[x & 0xFF] << 8) | _REVERSED[x >> 8]
+
+
 def crc16(data: bytes, crc: int = 0xFFFF) -> int:
-    """CRC-16/MCRF4XX, the checksum of every MAVLink frame."""
-    for b in data:
-        tmp = (b ^ crc) & 0xFF
-        tmp = (tmp ^ (tmp << 4)) & 0xFF
-        crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
-    return crc
+    """CRC-16/MCRF4XX, the checksum of every MAVLink frame.
+
+    That is CRC-CCITT (polynomial 0x1021) with every byte and the result bit-reversed, so it
+    is computed by the C one ``binascii.crc_hqx`` over the bit-reversed bytes, from the
+    bit-reversed start value: a simulator sending tens of frames a second spent about a
+    tenth of its time in the bitwise Python loop of the MAVLink specification, which the tests
+    hold this to."""
+    return _reverse16(binascii.crc_hqx(data.translate(_REVERSED), _reverse16(crc)))
 
 
 @dataclass

@@ -435,7 +435,7 @@ class MavsdkDriver(Driver):
         timeout = self.options.command_ack_timeout_s
         # Arm even if telemetry says armed: after an outage that may be the old vehicle's state,
         # and arming an armed vehicle is accepted as a no-op.
-        await asyncio.wait_for(s.action.arm(), timeout)
+        await asyncio.wait_for(s.call(s.action.arm), timeout)
         # Offboard is refused without a setpoint stream already running; prime it.
         v = self._desired_velocity(time.monotonic()) or (0.0, 0.0)
         for _ in range(3):

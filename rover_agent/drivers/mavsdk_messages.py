@@ -137,7 +137,7 @@ async def set_mode(s: Session, mode: str) -> None:
         "param4": 0, "param5": 0, "param6": 0, "param7": 0,
     }
     message = MavlinkMessage("COMMAND_LONG", 0, 0, target, 1, json.dumps(command))
-    ack = await asyncio.get_running_loop().run_in_executor(None, s.direct.send_command, message)
+    ack = await s.call(s.direct.send_command, message)
     result = json.loads(ack.fields_json or "{}").get("result")
     if result != 0:
         raise DriverError(f"the vehicle refused mode {mode} (MAV_RESULT {result})")

@@ -10,9 +10,17 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-from typing import Any
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
+from typing import Any, TypeVar
 
 log = logging.getLogger("rover_agent.drivers.mavsdk")
+
+T = TypeVar("T")
+# How long a session's close waits for its blocking calls to end before it destroys the
+# instance anyway: MAVSDK gives up on an unanswered command after a few retries of about a
+# second each.
+CALLS_END_S = 5.0
 
 _mavsdk_logs_routed = False
 
@@ -52,18 +60,25 @@ class Session:
     callbacks run on MAVSDK's own thread and write the latest values without waking the
     event loop (``mavsdk_telemetry.subscribe``); its rate requests are blocking calls made
     in an executor. Setpoints go out through the plain ``MavlinkDirect`` from the driver's
-    sender thread, and mode changes through the same plugin in an executor. One instance of
-    each plugin: each instance handles the vehicle's messages itself, so an asyncio twin
-    beside it would have MAVSDK parse the telemetry twice. Arming goes through the asyncio
-    ``Action`` plugin on the same system.
+    sender thread, and mode changes through the same plugin. One instance of each plugin:
+    each instance handles the vehicle's messages itself, so an asyncio twin beside it would
+    have MAVSDK parse the telemetry twice.
+
+    Every blocking call that waits for the vehicle (arming, a mode change, a rate request)
+    goes through ``call``, on the session's own threads, and ``close`` lets those still
+    running end (MAVSDK answers each within its command timeout) before it destroys the
+    instance: a call still waiting inside a plugin while the instance is destroyed under it
+    need never return, and a daemon then never exits. (A driver closed while re-engaging a
+    vehicle that had just left offboard hung that way.)
     """
 
     def __init__(self) -> None:
         self.mavsdk: Any = None
-        self.system: Any = None  # mavsdk.asyncio.System, for the asyncio Action plugin
         self.feed: Any = None  # the plain Telemetry plugin: the streams, on MAVSDK's thread
-        self.action: Any = None  # ActionAsync: arming
-        self.direct: Any = None  # the plain MavlinkDirect: setpoints and mode changes
+        self.action: Any = None  # the plain Action plugin: arming, through ``call``
+        self.direct: Any = None  # the plain MavlinkDirect: setpoints, and mode changes through ``call``
+        self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="mavsdk-calls")
+        self._calls: set[Future[Any]] = set()
         self.target_system: int = 1
         self.autopilot: str = "px4"
         self.tasks: list[asyncio.Task[None]] = []
@@ -75,22 +90,19 @@ class Session:
         vehicle is about to talk to. Only a failed connection raises, and the driver then
         rebuilds with backoff."""
         from mavsdk import Autopilot, ComponentType, Configuration, Mavsdk
-        from mavsdk.asyncio import System
-        from mavsdk.asyncio.plugins.action import ActionAsync
+        from mavsdk.plugins.action import Action
         from mavsdk.plugins.mavlink_direct import MavlinkDirect
         from mavsdk.plugins.telemetry import Telemetry
 
-        loop = asyncio.get_running_loop()
         self.mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
-        await loop.run_in_executor(None, self.mavsdk.add_any_connection_with_handle, url)
+        await self.call(self.mavsdk.add_any_connection_with_handle, url)
         log.info("waiting for an autopilot on %s", url)
         raw = None
         while raw is None:
             raw = await self._first_autopilot(5.0)
-        self.system = System(raw)
         self.autopilot = "ardupilot" if raw.autopilot_type() == Autopilot.ARDUPILOT else "px4"
         self.target_system = raw.get_system_id()
-        self.action = ActionAsync(self.system)
+        self.action = Action(raw)
         self.feed = Telemetry(raw)
         self.direct = MavlinkDirect(raw)
 
@@ -112,12 +124,28 @@ class Session:
         finally:
             self.mavsdk.cancel_first_autopilot(handle)
 
+    async def call(self, fn: Callable[..., T], *args: Any) -> T:
+        """``fn(*args)``, a blocking MAVSDK call, on the session's threads, kept track of until
+        it returns, whoever stops waiting for it (a timeout, a cancellation)."""
+        done = self._pool.submit(fn, *args)
+        self._calls.add(done)
+        done.add_done_callback(self._calls.discard)
+        return await asyncio.wrap_future(done)
+
     async def close(self) -> None:
-        """Stop the session's tasks and destroy its MAVSDK instance."""
+        """Stop the session's tasks, let its blocking calls end (at most ``CALLS_END_S``),
+        and destroy its MAVSDK instance."""
         for task in self.tasks:
             task.cancel()
         await asyncio.gather(*self.tasks, return_exceptions=True)
         self.tasks = []
+        running = [asyncio.wrap_future(c) for c in list(self._calls)]
+        if running:
+            _, late = await asyncio.wait(running, timeout=CALLS_END_S)
+            if late:
+                log.warning("%d MAVSDK call(s) still waiting after %.0f s; destroying the instance anyway",
+                            len(late), CALLS_END_S)
+        self._pool.shutdown(wait=False)
         if self.mavsdk is not None:
             mavsdk, self.mavsdk = self.mavsdk, None
             # destroy() joins MAVSDK's threads; keep that off the event loop.

@@ -20,7 +20,6 @@ per tick, so the rest is CPU spent on both ends of the link for nothing.
 
 from __future__ import annotations
 
-import asyncio
 import logging
 import math
 import time
@@ -107,9 +106,8 @@ async def request_rates(s: Session, position_hz: float) -> None:
     the streams the driver does not read at ``UNREAD_HZ``. A refusal is logged and changes
     nothing else: the vehicle keeps its own rate for that stream, which the link watch copes
     with. Each request is a blocking call into MAVSDK (it waits for the vehicle's answer),
-    made in an executor."""
+    made through ``Session.call``."""
     t = s.feed
-    loop = asyncio.get_running_loop()
     asked = [
         ("GLOBAL_POSITION_INT", t.set_rate_position, position_hz),
         ("ATTITUDE", t.set_rate_attitude_euler, UNREAD_HZ),
@@ -119,7 +117,7 @@ async def request_rates(s: Session, position_hz: float) -> None:
     refused = 0
     for message, set_rate, hz in asked:
         try:
-            await loop.run_in_executor(None, set_rate, hz)
+            await s.call(set_rate, hz)
         except Exception as exc:  # noqa: BLE001 - MAVSDK raises a TelemetryError per plugin result
             refused += 1
             log.warning("the vehicle refused %s at %.1f Hz: %s", message, hz, exc)

@@ -87,3 +87,27 @@ def test_zero_truncated_payloads_decode_to_zero_fields() -> None:
     assert frame[1] < wire.BY_NAME["SET_POSITION_TARGET_LOCAL_NED"].struct.size
     (msg,) = wire.parse(frame)
     assert msg["vx"] == 1.0 and msg["vy"] == 0.0 and msg["coordinate_frame"] == 0
+
+
+def crc16_bitwise(data: bytes, crc: int = 0xFFFF) -> int:
+    """CRC-16/MCRF4XX as the MAVLink specification writes it, bit by bit."""
+    for b in data:
+        tmp = (b ^ crc) & 0xFF
+        tmp = (tmp ^ (tmp << 4)) & 0xFF
+        crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+    return crc
+
+
+def test_the_checksum_is_the_specifications_for_every_length_and_start() -> None:
+    import random
+
+    rng = random.Random(3)
+    assert wire.crc16(b"123456789") == crc16_bitwise(b"123456789") == 0x6F91  # CRC-16/MCRF4XX check value
+    assert wire.crc16(b"") == 0xFFFF
+    for n in list(range(0, 40)) + [255, 280]:
+        data = bytes(rng.randrange(256) for _ in range(n))
+        start = rng.randrange(1 << 16)
+        assert wire.crc16(data) == crc16_bitwise(data)
+        assert wire.crc16(data, start) == crc16_bitwise(data, start)
+        # Chained as a frame's checksum is (header and payload, then the message's extra byte).
+        assert wire.crc16(bytes((n & 0xFF,)), wire.crc16(data)) == crc16_bitwise(bytes((n & 0xFF,)), crc16_bitwise(data))
