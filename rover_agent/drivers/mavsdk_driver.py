@@ -37,8 +37,8 @@ offboard-loss failsafe never fires. A watchdog OS thread could notice the frozen
 overwrite the setpoint with zero, but that is a second control path with its own failure modes
 (shared state with the loop, a misfire stopping a healthy rover, one more thing that must be
 alive for the rover to be safe). Instead every setpoint here is one MAVLink message (MavlinkDirect) that a
-coroutine on the event loop hands to the driver's sender thread, which sends that message and
-nothing else (``mavsdk_messages.SetpointSender``). It is not waited for (waiting would wake the
+coroutine on the event loop hands to the session's setpoint thread, which sends that message and
+nothing else (``mavsdk_messages.SetpointSender``, on the session's ordered thread). It is not waited for (waiting would wake the
 loop again to hear it was sent); one due while the last is still going out is dropped (the next
 turn sends the velocity current then), and one the thread reaches more than a stream period
 after it was handed is dropped rather than sent late. A frozen loop therefore sends at most the
@@ -226,7 +226,6 @@ class MavsdkDriver(Driver):
                     await supervisor
             if self._session is not None:
                 await self._end_session(self._session)
-            self._sender.close()
             self._set_link("down")
 
     def telemetry(self) -> Telemetry | None:
@@ -364,11 +363,10 @@ class MavsdkDriver(Driver):
         log.info("autopilot found on %s (%s)", self.url, s.autopilot)
 
     async def _end_session(self, s: Session) -> None:
-        """Take the session out of use, let a setpoint still in MAVSDK finish, then destroy it:
-        a send must not overlap the destruction of the plugin it goes through."""
+        """Take the session out of use, so that no setpoint is handed to it, then close it
+        (which lets what is in flight end before the destruction of its plugins)."""
         if self._session is s:
             self._session = None
-        await self._sender.drain(0.5)
         await s.close()
 
     async def _stream(self, s: Session) -> None:

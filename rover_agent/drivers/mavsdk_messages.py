@@ -1,8 +1,8 @@
 """The MAVLink messages MavsdkDriver sends by hand: velocity setpoints and mode changes.
 
 Both go through MAVSDK's MavlinkDirect plugin, never through its Offboard plugin (the driver's
-docstring says why: a frozen loop must send nothing). A setpoint is sent by the driver's sender
-thread, one for each the event loop hands it; a mode change is a command the loop awaits with
+docstring says why: a frozen loop must send nothing). A setpoint is sent by the session's
+ordered thread, one for each the event loop hands it; a mode change is a command the loop awaits with
 its acknowledgement. The mode numbers are PX4's, or ArduPilot Rover's when the heartbeat reports
 ArduPilot.
 """
@@ -10,11 +10,9 @@ ArduPilot.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import json
 import logging
 import time
-from concurrent.futures import Future, ThreadPoolExecutor
 from typing import TYPE_CHECKING
 
 from rover_agent.drivers.base import DriverError
@@ -41,7 +39,7 @@ def send_setpoint(s: Session, v_east: float, v_north: float) -> None:
     """Send one SET_POSITION_TARGET_LOCAL_NED, velocity only (vx = north, vy = east), now.
 
     A blocking call into MAVSDK (its message is built from JSON there, a few hundred
-    microseconds when cold), made from the driver's sender thread, never from the loop."""
+    microseconds when cold), made from the session's setpoint thread, never from the loop."""
     from mavsdk.plugins.mavlink_direct import MavlinkMessage
 
     target = s.target_system
@@ -62,25 +60,24 @@ def send_setpoint(s: Session, v_east: float, v_north: float) -> None:
 
 
 class SetpointSender:
-    """The driver's sender thread: setpoints handed from the event loop, each sent once.
+    """Setpoints handed from the event loop to the session's ordered thread, each sent once.
 
     ``hand`` does not wait (waiting would wake the loop once more to hear the send was done),
     and refuses while the last one is still going out, so a slow link never queues old
     velocities; a setpoint the thread reaches more than ``stale_after_s`` after it was
     handed (a link that stalled the thread) is dropped rather than sent late, and counted.
     ``send`` waits, for the few setpoints that must be out before the next step (priming
-    offboard, the zero at close). The thread is started at the first setpoint."""
+    offboard, the zero at close). The session keeps track of both, and lets them end
+    before it destroys its instance."""
 
     def __init__(self, stale_after_s: float) -> None:
         self.stale_after_s = stale_after_s
-        self._pool: ThreadPoolExecutor | None = None
         self._in_flight = Handoff()
-        self._last: Future[None] | None = None
-        self.sent = 0  # setpoints MAVSDK took; written by the thread only
+        self.sent = 0  # setpoints MAVSDK took; written by the session's thread only
         self.dropped = 0  # too old by the time the thread reached them
 
     def hand(self, s: Session, v_east: float, v_north: float) -> bool:
-        """Hand one setpoint to the thread -> whether it was handed (not while one is in flight)."""
+        """Hand one setpoint to the session -> whether it was handed (not while one is in flight)."""
         try:
             free = self._in_flight.ready()
         except Exception as exc:  # noqa: BLE001 - a lost message is not worth a rebuild
@@ -88,32 +85,12 @@ class SetpointSender:
             free = True
         if not free:
             return False
-        self._in_flight.hand(self._submit(s, v_east, v_north))
+        self._in_flight.hand(s.queue(self._send, s, v_east, v_north, time.monotonic()))
         return True
 
     async def send(self, s: Session, v_east: float, v_north: float) -> None:
-        """Send one setpoint on the thread and wait until MAVSDK took it."""
-        await asyncio.wrap_future(self._submit(s, v_east, v_north))
-
-    async def drain(self, timeout_s: float) -> None:
-        """Wait (at most ``timeout_s``) for the last setpoint handed to be out: before a
-        session's plugins are destroyed, which a send still in MAVSDK must not overlap."""
-        last = self._last
-        if last is not None and not last.done():
-            with contextlib.suppress(Exception):
-                await asyncio.wait_for(asyncio.shield(asyncio.wrap_future(last)), timeout_s)
-
-    def close(self) -> None:
-        """Drop what has not gone out yet and let the thread end."""
-        if self._pool is not None:
-            self._pool.shutdown(wait=False, cancel_futures=True)
-            self._pool = None
-
-    def _submit(self, s: Session, v_east: float, v_north: float) -> Future[None]:
-        if self._pool is None:
-            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mavsdk-setpoints")
-        self._last = self._pool.submit(self._send, s, v_east, v_north, time.monotonic())
-        return self._last
+        """Send one setpoint and wait until MAVSDK took it."""
+        await asyncio.wrap_future(s.queue(self._send, s, v_east, v_north, time.monotonic()))
 
     def _send(self, s: Session, v_east: float, v_north: float, handed_at: float) -> None:
         if time.monotonic() - handed_at > self.stale_after_s:

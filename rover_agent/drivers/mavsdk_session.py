@@ -60,15 +60,17 @@ class Session:
     callbacks run on MAVSDK's own thread and write the latest values without waking the
     event loop (``mavsdk_telemetry.subscribe``); its rate requests are blocking calls made
     in an executor. Setpoints go out through the plain ``MavlinkDirect`` from the driver's
-    sender thread, and mode changes through the same plugin. One instance of each plugin:
+    setpoint thread, and mode changes through the same plugin. One instance of each plugin:
     each instance handles the vehicle's messages itself, so an asyncio twin beside it would
     have MAVSDK parse the telemetry twice.
 
-    Every blocking call that waits for the vehicle (arming, a mode change, a rate request)
-    goes through ``call``, on the session's own threads, and ``close`` lets those still
-    running end (MAVSDK answers each within its command timeout) before it destroys the
-    instance: a call still waiting inside a plugin while the instance is destroyed under it
-    need never return, and a daemon then never exits. (A driver closed while re-engaging a
+    Every blocking call into MAVSDK goes through the session, on threads of its own: those
+    that wait for the vehicle (arming, a mode change, a rate request) through ``call``, the
+    setpoints through ``queue`` (one thread, so they go out in the order handed). ``close``
+    lets those still running end (MAVSDK answers each within its command timeout; a setpoint
+    takes well under a millisecond) before it destroys the instance: a call still waiting
+    inside a plugin while the instance is destroyed under it need never return, and a daemon
+    then never exits. (A driver closed while re-engaging a
     vehicle that had just left offboard hung that way.)
     """
 
@@ -78,6 +80,7 @@ class Session:
         self.action: Any = None  # the plain Action plugin: arming, through ``call``
         self.direct: Any = None  # the plain MavlinkDirect: setpoints, and mode changes through ``call``
         self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="mavsdk-calls")
+        self._ordered = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mavsdk-setpoints")
         self._calls: set[Future[Any]] = set()
         self.target_system: int = 1
         self.autopilot: str = "px4"
@@ -127,10 +130,17 @@ class Session:
     async def call(self, fn: Callable[..., T], *args: Any) -> T:
         """``fn(*args)``, a blocking MAVSDK call, on the session's threads, kept track of until
         it returns, whoever stops waiting for it (a timeout, a cancellation)."""
-        done = self._pool.submit(fn, *args)
+        return await asyncio.wrap_future(self._track(self._pool.submit(fn, *args)))
+
+    def queue(self, fn: Callable[..., T], *args: Any) -> Future[T]:
+        """``fn(*args)`` on the session's one ordered thread (the setpoints), not waited for
+        here, kept track of as ``call``'s are."""
+        return self._track(self._ordered.submit(fn, *args))
+
+    def _track(self, done: Future[T]) -> Future[T]:
         self._calls.add(done)
         done.add_done_callback(self._calls.discard)
-        return await asyncio.wrap_future(done)
+        return done
 
     async def close(self) -> None:
         """Stop the session's tasks, let its blocking calls end (at most ``CALLS_END_S``),
@@ -146,6 +156,7 @@ class Session:
                 log.warning("%d MAVSDK call(s) still waiting after %.0f s; destroying the instance anyway",
                             len(late), CALLS_END_S)
         self._pool.shutdown(wait=False)
+        self._ordered.shutdown(wait=False)
         if self.mavsdk is not None:
             mavsdk, self.mavsdk = self.mavsdk, None
             # destroy() joins MAVSDK's threads; keep that off the event loop.
