@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import faulthandler
 import json
 import sys
 import time
@@ -40,6 +41,7 @@ async def with_driver(args: argparse.Namespace) -> None:
                 if t is not None and t.link == "up" and t.armed and t.mode == "offboard":
                     break
                 await asyncio.sleep(0.1)
+            emit("following", cycle=cycle)
             end = time.monotonic() + args.drive_s
             while time.monotonic() < end:
                 await driver.set_velocity(args.speed, 0.0)
@@ -47,6 +49,7 @@ async def with_driver(args: argparse.Namespace) -> None:
             await freeze(args, cycle, lambda: driver.set_velocity(args.speed, 0.0))
         await driver.hold()
     finally:
+        emit("closing")
         await driver.close()
     emit("done")
 
@@ -100,10 +103,14 @@ def main() -> int:
     p.add_argument("--freeze-s", type=float, default=3.0)
     p.add_argument("--freeze", choices=("sleep", "sigstop"), default="sleep")
     p.add_argument("--via", choices=("driver", "offboard-plugin"), default="driver")
+    p.add_argument("--dump-after-s", type=float, default=0.0, help="print every thread's stack after this long (0: never)")
     args = p.parse_args()
     import logging
 
     logging.basicConfig(level=logging.INFO, stream=sys.stderr, format="%(asctime)s %(name)s: %(message)s")
+    if args.dump_after_s > 0:
+        # A run that hangs prints where every thread stands before the test gives up on it.
+        faulthandler.dump_traceback_later(args.dump_after_s, repeat=True, file=sys.stderr)
     asyncio.run(with_driver(args) if args.via == "driver" else with_offboard_plugin(args))
     return 0
 

@@ -61,9 +61,13 @@ class Child:
                 found = [e for e in self.events if e["event"] == name]
                 if len(found) > after:
                     return found[after]
-                raise AssertionError(f"child exited ({self.proc.returncode}) before {name!r}:\n" + "\n".join(self.stderr[-20:]))
+                raise AssertionError(f"child exited ({self.proc.returncode}) before {name!r}:\n" + self.tail())
             time.sleep(0.02)
-        raise AssertionError(f"no {name!r} event in time:\n" + "\n".join(self.stderr[-20:]))
+        raise AssertionError(f"no {name!r} event in time; events {[e['event'] for e in self.events]}:\n" + self.tail())
+
+    def tail(self, lines: int = 200) -> str:
+        """The child's last log lines (and, from a hung child, every thread's stack)."""
+        return "\n".join(self.stderr[-lines:])
 
 
 def first_after(status: list[dict[str, Any]], t0: float, pred: Callable[[dict[str, Any]], bool]) -> dict[str, Any]:
@@ -96,7 +100,7 @@ def test_loop_blocked_vehicle_stops(vehicle_sims: Callable[..., VehicleProc], ch
     sim = vehicle_sims(port)
     cycles = 3
     child = Child(children, "--url", f"udpin://0.0.0.0:{port}", "--cycles", str(cycles),
-                  "--speed", str(SPEED), "--freeze", "sleep", "--freeze-s", "3")
+                  "--speed", str(SPEED), "--freeze", "sleep", "--freeze-s", "3", "--dump-after-s", "75")
     child.wait_event("done", 90)
     assert child.proc.wait(timeout=10) == 0
     status = sim.snapshot()
