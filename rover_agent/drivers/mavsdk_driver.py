@@ -105,8 +105,7 @@ from collections import deque
 from dataclasses import dataclass, fields
 from typing import Any, ClassVar, Literal
 
-import pymap3d
-
+from rover_agent.control.field import GeoProjector
 from rover_agent.drivers.base import Driver, DriverError, LinkState, Telemetry
 from rover_agent.drivers.mavsdk_messages import SetpointSender, set_mode
 from rover_agent.drivers.mavsdk_session import Session, route_mavsdk_logs
@@ -319,12 +318,12 @@ class MavsdkDriver(Driver):
             return self._command
         fix = self._latest.fix
         if self._intent == "goto" and self._goto is not None and fix is not None:
-            east, north, _ = pymap3d.geodetic2enu(self._goto[0], self._goto[1], 0.0, fix.lat, fix.lon, 0.0)
+            east, north = GeoProjector(fix.lat, fix.lon).to_local(*self._goto)
             dist = math.hypot(east, north)
             if dist < self.options.arrive_radius_m:
                 return 0.0, 0.0
             speed = min(self.options.return_speed, 0.5 * dist)
-            return float(east) / dist * speed, float(north) / dist * speed
+            return east / dist * speed, north / dist * speed
         return 0.0, 0.0
 
     # -- background tasks --------------------------------------------------------------------------
