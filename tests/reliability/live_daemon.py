@@ -5,7 +5,7 @@ a multicast group and port of its own, its API on a free loopback port), started
 swarm tests' ``Swarm`` harness and always killed at teardown. This module adds what the
 hostile-input and load tests read from it over real sockets:
 
-- ``Phases`` (``rover_agent.bench.load``): control-tick durations *per phase*, from the
+- ``Phases`` (``rover_agent.bench.ticks``): control-tick durations *per phase*, from the
   cumulative Prometheus histogram in ``/metrics`` (a scrape at each block's edges; the
   difference of two scrapes is exactly the ticks between them). The daemon's own status
   summary is a 60 s sliding window, so it cannot say what the ticks were in a 3 s block.
@@ -31,7 +31,7 @@ from typing import Any
 import httpx
 from prometheus_client.parser import text_string_to_metric_families
 
-from rover_agent.bench.load import Phases, TickWindow
+from rover_agent.bench.ticks import Phases, TickWindow
 from tests.live_rover import free_port as free_tcp_port
 from tests.swarm.conftest import KEY_HEX, Daemon, Swarm, wait_for
 

@@ -1,7 +1,7 @@
 """Load on a live daemon: 200 operator websockets and 1,000 ``GET /api/status`` a second.
 
 The daemon is a real ``rover-agent run`` (``live_daemon``); the load comes from a separate
-client process (``rover_agent.bench.load``: a lean HTTP/1.1 client, open loop, so a
+client process (``rover_agent.bench.load_clients``: a lean HTTP/1.1 client, open loop, so a
 server that falls behind shows as latency rather than as a slower client, and ``websockets``
 clients reading every push). Load blocks alternate with idle blocks of the same length on
 the same daemon, and the control ticks of each block come from the daemon's tick histogram,
@@ -17,7 +17,8 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from rover_agent.bench.load import LoadProcesses, merge_blocks
+from rover_agent.bench.load import merge_blocks
+from rover_agent.bench.load_clients import LoadProcesses
 
 from .live_daemon import CONTROL_RATE_HZ, HALF_DRAWING, TOKEN, check_p99, live_daemon, print_table
 
