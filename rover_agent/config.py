@@ -17,88 +17,55 @@ field with its meaning.
 
 An invalid value stops the start with one line naming the field, where it came from and
 what is wrong; unknown keys in a config file are errors too, since a misspelt safety limit
-silently falling back to its default is worse than refusing to start. Reading the file and
-merging the sources is ``config_file.load_config``; each field's one line of help for the
-flags is ``config_help.FIELD_HELP``.
+silently falling back to its default is worse than refusing to start. Each field's own format
+is checked by its type (``config_types``); the checks here are those that need several fields.
+Reading the file and merging the sources is ``config_file.load_config``; each field's one line
+of help for the flags is ``config_help.FIELD_HELP``.
 """
 
 from __future__ import annotations
 
 import ipaddress
-import json
 import os
-import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, SecretStr, ValidationInfo, field_validator, model_validator
 from pydantic import Field as PydanticField
+from pydantic import ValidationInfo, field_validator, model_validator
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict
 
-from . import maps
 from .comms import fanout as gossip_fanout
 from .comms.settings import DEFAULT_GROUP, DEFAULT_JITTER, DEFAULT_PORT, DEFAULT_RECEIVE_INTERVAL_S
+from .config_types import (
+    DetectionRules,
+    Interface,
+    MapImagePath,
+    MapTilesPath,
+    MavlinkUrl,
+    MulticastGroup,
+    ObstacleConfig,
+    Obstacles,
+    Origins,
+    PeerList,
+    SimpleName,
+    SwarmKey,
+    Token,
+    parse_detection_rules,
+    parse_origins,
+    polygon_problem,
+)
 from .control import ROVER_K, Field, PlannerConfig, geometry
 from .vocabulary import MAX_K as MAX_GOSSIP_K
-from .vocabulary import MAX_OBSTACLE_VERTICES, MAX_OBSTACLES, OBSTACLE_ID
-from .vocabulary import NAME as _NAME
 
 ENV_PREFIX = "ROVER_AGENT_"
-_HEX64 = re.compile(r"^[0-9a-fA-F]{64}$")
-# A DNS name (RFC 1123 labels): in --gossip-peers it stands for every IPv4 address it gives.
-_HOSTNAME = re.compile(r"^(?=.{1,253}\.?$)[A-Za-z0-9](?:[A-Za-z0-9-]{0,61}[A-Za-z0-9])?"
-                       r"(?:\.[A-Za-z0-9](?:[A-Za-z0-9-]{0,61}[A-Za-z0-9])?)*\.?$")
 
 # The embedded demonstration field: 200 m east by 120 m north of farmland in central Illinois.
 DEFAULT_FIELD = {"sw_lat": 40.0800, "sw_lon": -88.2200, "ne_lat": 40.0810807, "ne_lon": -88.2176551}
 
 
-
-
-_ORIGIN = re.compile(r"^https?://[A-Za-z0-9.\-\[\]:]+$")
-
-
-def parse_origins(text: str) -> tuple[str, ...]:
-    """``"https://a, http://b:8000/"`` -> ``("https://a", "http://b:8000")``."""
-    return tuple(o.strip().rstrip("/") for o in text.split(",") if o.strip())
-
-
-def parse_detection_rules(text: str) -> dict[str, str]:
-    """``"ied=dd,hvt=ee"`` -> ``{"ied": "dd", "hvt": "ee"}``; ValueError naming a bad rule."""
-    rules: dict[str, str] = {}
-    for item in filter(None, (s.strip() for s in text.split(","))):
-        kind, sep, marker = item.partition("=")
-        if not sep or marker.strip() not in ("ee", "dd") or not kind.strip():
-            raise ValueError(f"detection rule {item!r}: expected KIND=ee or KIND=dd")
-        rules[kind.strip()] = marker.strip()
-    return rules
-
-
 class ConfigError(ValueError):
     """A configuration a rover must not start with; ``str()`` is the one line to show."""
-
-
-def polygon_problem(points: Sequence[Sequence[float]], lengths: Sequence[float]) -> str | None:
-    """What makes a building outline unusable in a field of ``lengths`` metres, or None
-    (``control.geometry.polygon_problem`` with the obstacle vertex limit)."""
-    return geometry.polygon_problem(points, lengths, MAX_OBSTACLE_VERTICES)
-
-
-class ObstacleConfig(BaseModel):
-    """A building: an id and its outline as [lat, lon] vertices in degrees, in either order."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    id: str
-    polygon: tuple[tuple[float, float], ...]
-
-    @field_validator("id")
-    @classmethod
-    def _id(cls, value: str) -> str:
-        if not OBSTACLE_ID.match(value):
-            raise ValueError("obstacle id must be 1-32 letters, digits, '.', '_' or '-'")
-        return value
 
 
 def _default_state_dir(rover_id: str) -> Path:
@@ -114,8 +81,8 @@ class RoverConfig(BaseSettings):
     )
 
     # Identity.
-    id: str = "rover-1"
-    team: str = "default"
+    id: SimpleName = "rover-1"
+    team: SimpleName = "default"
     role: Literal["explorer", "dd_blocker"] = "explorer"
 
     # The field (exploration space and geofence) and the rally point.
@@ -138,13 +105,13 @@ class RoverConfig(BaseSettings):
     home_tolerance_m: float = PydanticField(1.5, gt=0)
 
     # Obstacles: buildings the local planner keeps the rover out of, and other rovers.
-    obstacles: tuple[ObstacleConfig, ...] = ()
+    obstacles: Obstacles = ()
     safety_radius: float = PydanticField(2.0, ge=0, le=100)
     obstacle_clearance: float = PydanticField(1.0, ge=0, le=50)
 
     # The vehicle.
     driver: Literal["sim", "mavsdk"] = "sim"
-    mavlink_url: str = "udpin://0.0.0.0:14540"
+    mavlink_url: MavlinkUrl = "udpin://0.0.0.0:14540"
     mavlink_set_rates: bool = True  # ask the vehicle for positions at the control rate, the unread streams at 1 Hz
     sim_time_scale: float = PydanticField(1.0, gt=0, le=50)
 
@@ -152,42 +119,35 @@ class RoverConfig(BaseSettings):
     http_host: str = "127.0.0.1"
     http_port: int = PydanticField(8080, ge=1, le=65535)
     gossip: Literal["auto", "on", "off"] = "auto"
-    gossip_group: str = DEFAULT_GROUP
+    gossip_group: MulticastGroup = DEFAULT_GROUP
     gossip_port: int = PydanticField(DEFAULT_PORT, ge=1, le=65535)
     # 0.0.0.0: the interface the routing table picks for the group (the radio on a rover).
-    gossip_interface: str = "0.0.0.0"
+    gossip_interface: Interface = "0.0.0.0"
     gossip_ttl: int = PydanticField(1, ge=0, le=255)
-    gossip_peers: str = ""  # "HOST:PORT,HOST:PORT": unicast instead of multicast; a name = all its addresses
+    gossip_peers: PeerList = ""  # "HOST:PORT,HOST:PORT": unicast instead of multicast; a name = all its addresses
     gossip_fanout: int = PydanticField(0, ge=0, le=4096)  # unicast: STATE to near peers + this many in turn (0: all)
     gossip_fanout_near_m: float | None = PydanticField(None, ge=0, le=100_000)  # None: from the planner's reach
     gossip_rate_hz: float = PydanticField(2.0, gt=0, le=50)
     # Heartbeats read in batches this often while they keep coming (0: each as it arrives).
     gossip_receive_interval_s: float = PydanticField(DEFAULT_RECEIVE_INTERVAL_S, ge=0, le=1)
-    swarm_key: SecretStr | None = None
-    token: SecretStr | None = None
+    swarm_key: SwarmKey = None
+    token: Token = None
     insecure: bool = False
     tls: Literal["off", "self-signed"] = "off"  # self-signed: a key and certificate made in state_dir
     tls_cert: Path | None = None  # PEM certificate (chain) for HTTPS/WSS, with tls_key
     tls_key: Path | None = None
-    allowed_origins: str = ""  # "https://a.example,http://b:8000": browsers allowed on /ws (empty: same host)
-    detection_rules: str = ""  # "ied=dd,hvt=ee": a detection of that kind becomes a marker
+    allowed_origins: Origins = ""  # "https://a.example,http://b:8000": browsers allowed on /ws (empty: same host)
+    detection_rules: DetectionRules = ""  # "ied=dd,hvt=ee": a detection of that kind becomes a marker
 
     # The field's map under the operator's drawing, served by this rover (gossip does not carry it).
-    map_image: Path | None = None
-    map_tiles: Path | None = None
+    map_image: MapImagePath = None
+    map_tiles: MapTilesPath = None
 
     # Files and logs.
     state_dir: Path | None = None
     log_format: Literal["text", "json"] = "text"
     log_level: Literal["debug", "info", "warning", "error"] = "info"
     trajectory_hz: float = PydanticField(1.0, gt=0, le=50)
-
-    @field_validator("id", "team")
-    @classmethod
-    def _simple_name(cls, value: str) -> str:
-        if not _NAME.match(value):
-            raise ValueError("must be 1-64 letters, digits, '.', '_' or '-', starting with a letter or digit")
-        return value
 
     @model_validator(mode="after")
     def _tls_pair(self) -> RoverConfig:
@@ -200,58 +160,13 @@ class RoverConfig(BaseSettings):
                 raise ValueError(f"{name}: {path} is not a readable file")
         return self
 
-    @property
-    def tls_enabled(self) -> bool:
-        return self.tls == "self-signed" or self.tls_cert is not None
-
-    @field_validator("allowed_origins")
-    @classmethod
-    def _origins(cls, value: str) -> str:
-        for origin in parse_origins(value):
-            if origin != "*" and not _ORIGIN.match(origin):
-                raise ValueError(f"{origin!r} is not an origin: expected scheme://host[:port], e.g. https://tablet.local")
-        return value
-
-    @field_validator("detection_rules")
-    @classmethod
-    def _rules(cls, value: str) -> str:
-        parse_detection_rules(value)
-        return value
-
-    @property
-    def origins(self) -> tuple[str, ...] | None:
-        """The websocket Origin allow-list (None: pages served by this rover only)."""
-        return parse_origins(self.allowed_origins) or None
-
-    @property
-    def rules(self) -> dict[str, str]:
-        """Detection kind -> marker kind (``ee`` or ``dd``)."""
-        return parse_detection_rules(self.detection_rules)
-
-    @field_validator("obstacles", mode="before")
-    @classmethod
-    def _obstacles_json(cls, value: Any) -> Any:
-        # A flag or an environment variable gives a JSON string.
-        if isinstance(value, str):
-            try:
-                value = json.loads(value) if value.strip() else []
-            except json.JSONDecodeError:
-                raise ValueError('must be a JSON list like [{"id": "hangar", "polygon": [[lat, lon], ...]}]') from None
-        return value
-
     @field_validator("obstacles")
     @classmethod
     def _obstacle_geometry(cls, value: tuple[ObstacleConfig, ...], info: ValidationInfo) -> tuple[ObstacleConfig, ...]:
-        if len(value) > MAX_OBSTACLES:
-            raise ValueError(f"at most {MAX_OBSTACLES} obstacles, got {len(value)}")
-        vertices = sum(len(ob.polygon) for ob in value)
-        if vertices > 4 * MAX_OBSTACLE_VERTICES:
-            raise ValueError(f"at most {4 * MAX_OBSTACLE_VERTICES} vertices in all, got {vertices}")
-        seen: set[str] = set()
-        for ob in value:
-            if ob.id in seen:
-                raise ValueError(f"{ob.id}: the id is used twice")
-            seen.add(ob.id)
+        """Each building's vertices are [lat, lon] in degrees and its outline is usable in this
+        field. It needs the corners, read from ``info.data`` (declared, so validated, before
+        ``obstacles``); as a field validator, not in ``_geometry``, its error keeps the setting's
+        name and source."""
         corners = [info.data.get(k) for k in ("sw_lat", "sw_lon", "ne_lat", "ne_lon")]
         if any(c is None for c in corners):
             return value  # the corners' own error is the one to show
@@ -267,82 +182,6 @@ class RoverConfig(BaseSettings):
             problem = polygon_problem(xy, field.lengths)
             if problem is not None:
                 raise ValueError(f"{ob.id}: {problem}")
-        return value
-
-    @field_validator("map_image", "map_tiles", mode="before")
-    @classmethod
-    def _unset_map(cls, value: Any) -> Any:
-        return None if isinstance(value, str) and not value.strip() else value
-
-    @field_validator("map_image")
-    @classmethod
-    def _map_image(cls, value: Path | None) -> Path | None:
-        return None if value is None else maps.read_image(value).path
-
-    @field_validator("map_tiles")
-    @classmethod
-    def _map_tiles(cls, value: Path | None) -> Path | None:
-        return None if value is None else maps.check_tiles(value)
-
-    @field_validator("swarm_key")
-    @classmethod
-    def _hex_key(cls, value: SecretStr | None) -> SecretStr | None:
-        if value is not None and not _HEX64.match(value.get_secret_value()):
-            raise ValueError("must be 64 hex digits (32 bytes)")
-        return value
-
-    @field_validator("token")
-    @classmethod
-    def _token(cls, value: SecretStr | None) -> SecretStr | None:
-        if value is not None and len(value.get_secret_value()) < 16:
-            raise ValueError("must be at least 16 characters")
-        return value
-
-    @field_validator("gossip_group")
-    @classmethod
-    def _multicast(cls, value: str) -> str:
-        try:
-            address = ipaddress.IPv4Address(value)
-        except ValueError:
-            raise ValueError("must be an IPv4 address") from None
-        if not address.is_multicast:
-            raise ValueError("must be an IPv4 multicast address (224.0.0.0/4)")
-        return value
-
-    @field_validator("gossip_interface")
-    @classmethod
-    def _interface(cls, value: str) -> str:
-        try:
-            ipaddress.IPv4Address(value)
-        except ValueError:
-            if not re.match(r"^[A-Za-z0-9][A-Za-z0-9._@-]{0,14}$", value):
-                raise ValueError("must be an IPv4 address of an interface or an interface name (eth0, wlan0)") from None
-        return value
-
-    @field_validator("gossip_peers", mode="before")
-    @classmethod
-    def _peers(cls, value: Any) -> Any:
-        if isinstance(value, (list, tuple)):
-            value = ",".join(str(v) for v in value)
-        if not isinstance(value, str):
-            return value
-        items = [v.strip() for v in value.split(",") if v.strip()]
-        for item in items:
-            host, sep, port = item.rpartition(":")
-            if not sep or not port.isdigit() or not 1 <= int(port) <= 65535:
-                raise ValueError(f"{item!r}: expected HOST:PORT")
-            try:
-                ipaddress.IPv4Address(host)
-            except ValueError:
-                if not _HOSTNAME.match(host) or host.replace(".", "").isdigit():
-                    raise ValueError(f"{item!r}: HOST must be an IPv4 address or a DNS name") from None
-        return ",".join(items)
-
-    @field_validator("mavlink_url")
-    @classmethod
-    def _mavlink_url(cls, value: str) -> str:
-        if not re.match(r"^(udpin|udpout|udp|tcpin|tcpout|tcp|serial)://\S+$", value):
-            raise ValueError("must look like udpin://HOST:PORT, udpout://HOST:PORT, tcpout://HOST:PORT or serial:///dev/X:BAUD")
         return value
 
     @model_validator(mode="after")
@@ -380,6 +219,20 @@ class RoverConfig(BaseSettings):
         return self
 
     # ------------------------------------------------------------------ derived values
+
+    @property
+    def tls_enabled(self) -> bool:
+        return self.tls == "self-signed" or self.tls_cert is not None
+
+    @property
+    def origins(self) -> tuple[str, ...] | None:
+        """The websocket Origin allow-list (None: pages served by this rover only)."""
+        return parse_origins(self.allowed_origins) or None
+
+    @property
+    def rules(self) -> dict[str, str]:
+        """Detection kind -> marker kind (``ee`` or ``dd``)."""
+        return parse_detection_rules(self.detection_rules)
 
     @property
     def field(self) -> Field:

@@ -5,7 +5,7 @@
 ``attach(rover)`` does both from the rover's config.
 """
 
-from ..config import parse_detection_rules as parse_rules
+from ..config_types import parse_detection_rules as parse_rules
 from .app import create_app
 from .server import attach, serve
 from .settings import ApiSettings, check_bind

@@ -18,7 +18,8 @@ from typing import Any
 import numpy as np
 
 from ..comms.wire import ObstaclePolygon, ObstaclesMsg, WireError
-from ..config import RoverConfig, polygon_problem
+from ..config import RoverConfig
+from ..config_types import polygon_problem
 from ..control.field import Field
 from ..control.geometry import grow_polygon
 from ..control.obstacle_map import ObstacleMap, obstacle_map

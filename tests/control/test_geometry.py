@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from matplotlib.path import Path as PolygonPath
 
-from rover_agent import config, config_file
+from rover_agent import config, config_file, config_types
 from rover_agent.control import geometry
 from rover_agent.control.planner import inside, obstacle_map
 from rover_agent.sim.scenario import Region
@@ -103,15 +103,15 @@ def test_signed_area_is_positive_counter_clockwise() -> None:
 ])
 def test_polygon_problem_names_what_is_wrong(points: list, problem: str | None) -> None:
     assert geometry.polygon_problem(points, (10.0, 10.0)) == problem
-    assert config.polygon_problem(points, (10.0, 10.0)) == problem
+    assert config_types.polygon_problem(points, (10.0, 10.0)) == problem
 
 
 def test_the_vertex_limit_is_the_configurations() -> None:
-    ang = np.linspace(0.0, 2.0 * np.pi, config.MAX_OBSTACLE_VERTICES + 1, endpoint=False)
+    ang = np.linspace(0.0, 2.0 * np.pi, config_types.MAX_OBSTACLE_VERTICES + 1, endpoint=False)
     many = [(float(50 + 10 * np.cos(a)), float(50 + 10 * np.sin(a))) for a in ang]
     assert geometry.polygon_problem(many, (100.0, 100.0)) is None
-    assert config.polygon_problem(many, (100.0, 100.0)) == (
-        f"a polygon has at most {config.MAX_OBSTACLE_VERTICES} vertices, got {config.MAX_OBSTACLE_VERTICES + 1}")
+    assert config_types.polygon_problem(many, (100.0, 100.0)) == (
+        f"a polygon has at most {config_types.MAX_OBSTACLE_VERTICES} vertices, got {config_types.MAX_OBSTACLE_VERTICES + 1}")
 
 
 def test_a_scenarios_polygon_region_uses_the_same_inside_test() -> None:
