@@ -108,7 +108,8 @@ async def serve(app: FastAPI, host: str, port: int, *, log_level: str = "warning
     except asyncio.CancelledError:
         server.should_exit = True
         with contextlib.suppress(BaseException):
-            await asyncio.wait_for(task, 3.0)
+            async with asyncio.timeout(3.0):
+                await task
         raise
     log.info("operator API on %s:%d stopped", host, port)
 

@@ -198,7 +198,8 @@ class Hub:
 
     async def _first_message_auth(self, ws: WebSocket) -> bool:
         try:
-            text = await asyncio.wait_for(ws.receive_text(), self.settings.ws_auth_timeout_s)
+            async with asyncio.timeout(self.settings.ws_auth_timeout_s):
+                text = await ws.receive_text()
         except TimeoutError:
             await self._refuse(ws, "no token: give ?token= or a first message {type: auth, token}")
             return False
@@ -223,14 +224,16 @@ class Hub:
         if ws.application_state == WebSocketState.DISCONNECTED or ws.client_state == WebSocketState.DISCONNECTED:
             return
         with contextlib.suppress(Exception):
-            await asyncio.wait_for(ws.close(code=code, reason=reason), 1.0)
+            async with asyncio.timeout(1.0):
+                await ws.close(code=code, reason=reason)
 
     async def _send_loop(self, client: Client) -> None:
         timeout = self.settings.ws_send_timeout_s
         while True:
             text = await client.queue.get()
             try:
-                await asyncio.wait_for(client.ws.send_text(text), timeout)
+                async with asyncio.timeout(timeout):
+                    await client.ws.send_text(text)
             except TimeoutError:
                 self.drop(client, f"too slow: one message took over {timeout:g} s")
                 return

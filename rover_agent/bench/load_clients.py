@@ -44,8 +44,8 @@ def _pct(values: list[float], q: float) -> float | None:
 async def _http_worker(host: str, port: int, path: str, due: list[float], counts: Counter[str],
                        latencies: list[float], end: float = float("inf")) -> None:
     """Send one GET per due time (monotonic), in order, on one keep-alive connection, and
-    none after ``end``. (It stops by itself rather than by cancellation: before Python 3.12
-    ``asyncio.wait_for`` can swallow a cancel that arrives as its inner call completes.)"""
+    none after ``end``. (It stops by itself rather than by cancellation, which a stuck
+    connection would otherwise have to wait out.)"""
     request = f"GET {path} HTTP/1.1\r\nHost: {host}:{port}\r\nUser-Agent: loadbench\r\n\r\n".encode()
     reader: asyncio.StreamReader | None = None
     writer: asyncio.StreamWriter | None = None
@@ -95,7 +95,8 @@ async def _ws_client(url: str, stop: asyncio.Event, counts: Counter[str], per_cl
             counts["ws_connected"] += 1
             while not stop.is_set():
                 try:
-                    await asyncio.wait_for(ws.recv(), 0.5)
+                    async with asyncio.timeout(0.5):
+                        await ws.recv()
                     n += 1
                 except TimeoutError:
                     continue

@@ -142,7 +142,8 @@ class PeerResolver:
         try:
             # shield: a lookup outliving its timeout keeps running; the next round waits on
             # it rather than starting another (no pile-up of stuck lookups).
-            got = await asyncio.wait_for(asyncio.shield(st.pending), self.timeout_s)
+            async with asyncio.timeout(self.timeout_s):
+                got = await asyncio.shield(st.pending)
         except TimeoutError:
             self._failed(st, f"timed out after {self.timeout_s:g} s")
             return

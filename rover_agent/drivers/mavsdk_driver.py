@@ -213,10 +213,12 @@ class MavsdkDriver(Driver):
             session = self._session
             if session is not None and self._link_fresh():
                 with contextlib.suppress(Exception):
-                    await asyncio.wait_for(self._sender.send(session, 0.0, 0.0), 0.2)
+                    async with asyncio.timeout(0.2):
+                        await self._sender.send(session, 0.0, 0.0)
                     # Ending the stream alone hands the vehicle to its offboard-loss action,
                     # which on a real autopilot may be RTL or land: ask for hold explicitly.
-                    await asyncio.wait_for(set_mode(session, "hold"), 0.3)
+                    async with asyncio.timeout(0.3):
+                        await set_mode(session, "hold")
         finally:
             supervisor, self._supervisor = self._supervisor, None
             if supervisor is not None:
@@ -432,13 +434,16 @@ class MavsdkDriver(Driver):
         timeout = self.options.command_ack_timeout_s
         # Arm even if telemetry says armed: after an outage that may be the old vehicle's state,
         # and arming an armed vehicle is accepted as a no-op.
-        await asyncio.wait_for(s.call(s.action.arm), timeout)
+        async with asyncio.timeout(timeout):
+            await s.call(s.action.arm)
         # Offboard is refused without a setpoint stream already running; prime it.
         v = self._desired_velocity(time.monotonic()) or (0.0, 0.0)
         for _ in range(3):
-            await asyncio.wait_for(self._sender.send(s, *v), timeout)
+            async with asyncio.timeout(timeout):
+                await self._sender.send(s, *v)
             await asyncio.sleep(0.02)
-        await asyncio.wait_for(set_mode(s, "offboard"), timeout)
+        async with asyncio.timeout(timeout):
+            await set_mode(s, "offboard")
         self._engaged = True
         self._engaged_at = time.monotonic()
         if not self._ready.is_set():

@@ -323,9 +323,11 @@ class Rover:
     async def _shutdown(self) -> None:
         logger.info("stopping: holding the vehicle")
         with contextlib.suppress(Exception):
-            await asyncio.wait_for(self.driver.hold(), SHUTDOWN_STEP_S)
+            async with asyncio.timeout(SHUTDOWN_STEP_S):
+                await self.driver.hold()
         with contextlib.suppress(Exception):
-            await asyncio.wait_for(self.driver.close(), SHUTDOWN_STEP_S)
+            async with asyncio.timeout(SHUTDOWN_STEP_S):
+                await self.driver.close()
         self.control.stopped()
         self.ledger.replace_unsaved(self.checkpoint.with_coverage(self.ledger.state))
         self.ledger.save_now()

@@ -7,12 +7,16 @@ driver's telemetry and through the simulator's own status lines.
 from __future__ import annotations
 
 import asyncio
+import faulthandler
+import logging
 import math
+import sys
 import time
 from collections.abc import Awaitable, Callable
 from typing import Any
 
 import pymap3d
+import pytest
 
 from rover_agent.drivers.base import Telemetry
 from rover_agent.drivers.mavsdk_driver import MavsdkDriver
@@ -41,7 +45,17 @@ async def until(cond: Callable[[], bool], timeout: float, step: float = 0.01) ->
         if cond():
             return time.monotonic()
         await asyncio.sleep(step)
-    raise AssertionError("condition not met in time")
+    dump_where_everything_stands()
+    raise AssertionError("condition not met in time (every thread's and task's stack is in the captured stderr)")
+
+
+def dump_where_everything_stands() -> None:
+    """Every thread's stack and every asyncio task's, to stderr: a driver stuck in a MAVSDK
+    call, or a supervisor that never reconnects, shows where."""
+    faulthandler.dump_traceback(file=sys.stderr, all_threads=True)
+    for task in asyncio.all_tasks():
+        print(f"-- task {task.get_name()}:", file=sys.stderr)
+        task.print_stack(file=sys.stderr)
 
 
 async def vehicle_state(sim: VehicleProc, pred: Callable[[dict[str, Any]], bool], timeout: float) -> dict[str, Any]:
@@ -141,7 +155,8 @@ def test_connect_arm_offboard_and_move(vehicle_sims: Callable[..., VehicleProc])
     assert sim.stop() == 0
 
 
-def test_link_loss_and_reconnect(vehicle_sims: Callable[..., VehicleProc]) -> None:
+def test_link_loss_and_reconnect(vehicle_sims: Callable[..., VehicleProc], caplog: pytest.LogCaptureFixture) -> None:
+    caplog.set_level(logging.INFO, logger="rover_agent.drivers.mavsdk")  # a failure shows each reconnect step
     port = free_udp_port()
     sim = vehicle_sims(port)
     downs: list[float] = []

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import concurrent.futures
 import math
 import threading
 import time
@@ -140,6 +141,52 @@ class FakeFeed:
             return len(self.callbacks)
 
         return keep
+
+
+class HeldCalls:
+    """A session stand-in whose blocking calls return when the test says, and whose queued
+    setpoints are sent at once."""
+
+    autopilot = "px4"
+    target_system = 1
+
+    def __init__(self) -> None:
+        self.pending: list[asyncio.Future[Any]] = []
+        self.action = SimpleNamespace(arm=lambda: None)
+        self.direct = SimpleNamespace(send_command=lambda message: None)
+
+    async def call(self, fn: Callable[..., Any], *args: Any) -> Any:
+        answer: asyncio.Future[Any] = asyncio.get_running_loop().create_future()
+        self.pending.append(answer)
+        return await answer
+
+    def queue(self, fn: Callable[..., Any], *args: Any) -> concurrent.futures.Future[None]:
+        sent: concurrent.futures.Future[None] = concurrent.futures.Future()
+        sent.set_result(None)
+        return sent
+
+
+@pytest.mark.parametrize("turns", [0, 1, 2, 3])
+def test_engaging_ends_when_cancelled_as_the_vehicle_answers(turns: int) -> None:
+    """Closing the driver cancels its supervisor, which may be waiting on the vehicle's answer
+    to an arm command. A cancel that lands as the answer arrives must still end it (Python
+    3.11's asyncio.wait_for returned the answer instead, and the supervisor ran on, so close
+    waited for it forever)."""
+
+    async def scenario() -> None:
+        s = HeldCalls()
+        engage = asyncio.create_task(MavsdkDriver("udpin://0.0.0.0:14999")._engage(s))  # type: ignore[arg-type]
+        while not s.pending:
+            await asyncio.sleep(0)
+        s.pending[0].set_result(None)  # the vehicle answers the arm command ...
+        for _ in range(turns):
+            await asyncio.sleep(0)  # ... and the loop runs on a little ...
+        engage.cancel()  # ... as the driver is closed
+        with pytest.raises(asyncio.CancelledError):
+            async with asyncio.timeout(2.0):
+                await engage
+
+    asyncio.run(scenario())
 
 
 def test_telemetry_callbacks_write_whole_values_and_no_fix_is_not_a_position() -> None:
