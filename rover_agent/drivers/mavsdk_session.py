@@ -10,8 +10,10 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import queue
+import threading
 from collections.abc import Callable
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future
 from typing import Any, TypeVar
 
 log = logging.getLogger("rover_agent.drivers.mavsdk")
@@ -52,6 +54,41 @@ def route_mavsdk_logs() -> None:
     _mavsdk_logs_routed = True
 
 
+class Workers:
+    """``threads`` daemon threads running blocking calls in the order they were submitted.
+
+    Not ``concurrent.futures.ThreadPoolExecutor``, whose threads the interpreter joins at exit:
+    a MAVSDK call whose instance was destroyed under it (a daemon stopping while the vehicle
+    does not answer) never returns, and a joined thread stuck in it kept a stopped daemon from
+    exiting at all. A daemon thread is left behind instead."""
+
+    def __init__(self, threads: int, name: str) -> None:
+        self._jobs: queue.SimpleQueue[tuple[Future[Any], Callable[..., Any], tuple[Any, ...]] | None] = queue.SimpleQueue()
+        self._threads = [threading.Thread(target=self._work, name=f"{name}_{i}", daemon=True) for i in range(threads)]
+        for thread in self._threads:
+            thread.start()
+
+    def submit(self, fn: Callable[..., T], *args: Any) -> Future[T]:
+        done: Future[T] = Future()
+        self._jobs.put((done, fn, args))
+        return done
+
+    def shutdown(self) -> None:
+        """Let each thread end once the calls already submitted are done."""
+        for _ in self._threads:
+            self._jobs.put(None)
+
+    def _work(self) -> None:
+        while (job := self._jobs.get()) is not None:
+            done, fn, args = job
+            if not done.set_running_or_notify_cancel():
+                continue
+            try:
+                done.set_result(fn(*args))
+            except BaseException as exc:  # noqa: BLE001 - the caller gets it from the future
+                done.set_exception(exc)
+
+
 class Session:
     """One MAVSDK instance with its system and plugins; rebuilt whole after a long outage.
 
@@ -79,8 +116,8 @@ class Session:
         self.feed: Any = None  # the plain Telemetry plugin: the streams, on MAVSDK's thread
         self.action: Any = None  # the plain Action plugin: arming, through ``call``
         self.direct: Any = None  # the plain MavlinkDirect: setpoints, and mode changes through ``call``
-        self._pool = ThreadPoolExecutor(max_workers=2, thread_name_prefix="mavsdk-calls")
-        self._ordered = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mavsdk-setpoints")
+        self._pool = Workers(2, "mavsdk-calls")
+        self._ordered = Workers(1, "mavsdk-setpoints")
         self._calls: set[Future[Any]] = set()
         self.target_system: int = 1
         self.autopilot: str = "px4"
@@ -145,18 +182,21 @@ class Session:
     async def close(self) -> None:
         """Stop the session's tasks, let its blocking calls end (at most ``CALLS_END_S``),
         and destroy its MAVSDK instance."""
-        for task in self.tasks:
-            task.cancel()
-        await asyncio.gather(*self.tasks, return_exceptions=True)
-        self.tasks = []
-        running = [asyncio.wrap_future(c) for c in list(self._calls)]
-        if running:
-            _, late = await asyncio.wait(running, timeout=CALLS_END_S)
-            if late:
-                log.warning("%d MAVSDK call(s) still waiting after %.0f s; destroying the instance anyway",
-                            len(late), CALLS_END_S)
-        self._pool.shutdown(wait=False)
-        self._ordered.shutdown(wait=False)
+        try:
+            for task in self.tasks:
+                task.cancel()
+            await asyncio.gather(*self.tasks, return_exceptions=True)
+            self.tasks = []
+            running = [asyncio.wrap_future(c) for c in list(self._calls)]
+            if running:
+                _, late = await asyncio.wait(running, timeout=CALLS_END_S)
+                if late:
+                    log.warning("%d MAVSDK call(s) still waiting after %.0f s; destroying the instance anyway",
+                                len(late), CALLS_END_S)
+        finally:
+            # Even a close cut short (the daemon stopping) lets the threads end once idle.
+            self._pool.shutdown()
+            self._ordered.shutdown()
         if self.mavsdk is not None:
             mavsdk, self.mavsdk = self.mavsdk, None
             # destroy() joins MAVSDK's threads; keep that off the event loop.

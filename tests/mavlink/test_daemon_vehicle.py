@@ -55,11 +55,9 @@ def gap_m(status: dict[str, Any], vehicle: dict[str, Any]) -> float:
     return math.hypot(float(e), float(n))
 
 
-def test_daemon_drives_the_mavlink_vehicle_and_survives_its_restart(
-    vehicle_sims: Callable[..., VehicleProc], children: list[subprocess.Popen[str]], tmp_path: Path
-) -> None:
-    port = free_udp_port()
-    sim = vehicle_sims(port, status_hz=10.0)
+def start_daemon(port: int, tmp_path: Path, children: list[subprocess.Popen[str]]) -> tuple[subprocess.Popen[str], Path, Callable[[], str]]:
+    """``rover-agent run --driver mavsdk`` on ``port``, steered to the north-east: the process,
+    its state directory and a reader of its log's tail."""
     st = tmp_path / "st"
     target = tmp_path / "target.json"
     target.write_text(json.dumps(ne_drawing()))
@@ -72,13 +70,22 @@ def test_daemon_drives_the_mavlink_vehicle_and_survives_its_restart(
             stdout=log, stderr=subprocess.STDOUT, text=True, env=env, cwd=tmp_path,
         )
     children.append(proc)
+    return proc, st, lambda: log_path.read_text()[-3000:]
 
-    def daemon_log() -> str:
-        return log_path.read_text()[-3000:]
 
+def wait_driving(st: Path) -> None:
+    wait_until(lambda: (s := read_status(st)) and s["link"] == "up" and s["mode"] == "offboard"
+               and s["safety"]["action"] == "drive" and s, 30, "the daemon driving in offboard")
+
+
+def test_daemon_drives_the_mavlink_vehicle_and_survives_its_restart(
+    vehicle_sims: Callable[..., VehicleProc], children: list[subprocess.Popen[str]], tmp_path: Path
+) -> None:
+    port = free_udp_port()
+    sim = vehicle_sims(port, status_hz=10.0)
+    proc, st, daemon_log = start_daemon(port, tmp_path, children)
     try:
-        wait_until(lambda: (s := read_status(st)) and s["link"] == "up" and s["mode"] == "offboard"
-                   and s["safety"]["action"] == "drive" and s, 30, "the daemon driving in offboard")
+        wait_driving(st)
         v = sim.latest()
         assert v is not None and v["armed"] and v["mode"] == "offboard"
 
@@ -144,3 +151,25 @@ def test_daemon_drives_the_mavlink_vehicle_and_survives_its_restart(
     record("daemon: vehicle-sim restart -> driven in offboard again, s (incl. process start)", round(resumed_s, 3))
 
 
+
+
+def test_daemon_stopped_as_its_vehicle_dies_still_exits(
+    vehicle_sims: Callable[..., VehicleProc], children: list[subprocess.Popen[str]], tmp_path: Path
+) -> None:
+    """Stopping the daemon just as the vehicle goes (a pod deleted whole) leaves its last
+    command to the vehicle unanswered inside MAVSDK. That call must not keep the process from
+    exiting (it did: the interpreter waited at exit for the thread stuck in it, for ever)."""
+    port = free_udp_port()
+    sim = vehicle_sims(port, status_hz=10.0)
+    proc, st, daemon_log = start_daemon(port, tmp_path, children)
+    wait_driving(st)
+    sim.kill()
+    proc.send_signal(signal.SIGTERM)
+    stopped = time.monotonic()
+    try:
+        code = proc.wait(timeout=20)
+    except subprocess.TimeoutExpired:
+        raise AssertionError(f"the daemon did not exit within 20 s\n--- daemon log ---\n{daemon_log()}") from None
+    assert code == 0, daemon_log()
+    assert (read_status(st) or {}).get("safety", {}).get("reason") == "stopped", daemon_log()
+    record("daemon stopped as its vehicle was killed -> exited, s", round(time.monotonic() - stopped, 3))
