@@ -54,10 +54,11 @@ Telemetry rates
 ---------------
 Once the vehicle is found the driver asks it (MAV_CMD_SET_MESSAGE_INTERVAL, through MAVSDK's
 ``set_rate_*``) for GLOBAL_POSITION_INT at ``telemetry_hz`` (``rover-agent run`` passes the
-control rate) and for ATTITUDE, LOCAL_POSITION_NED and VFR_HUD, which it does not read, at
-1 Hz. Against ``rover-agent vehicle-sim`` this cut a rover's CPU, driver and vehicle together,
-by about a sixth. ``telemetry_hz=None`` (``mavlink_set_rates = false``) leaves the autopilot's
-rates alone, for a link other programs read too.
+control rate) and for ATTITUDE, LOCAL_POSITION_NED, VFR_HUD, SYS_STATUS, GPS_RAW_INT and
+EXTENDED_SYS_STATE, which it does not read, at 1 Hz. Against ``rover-agent vehicle-sim``
+the first four cut a rover's CPU, driver and vehicle together, by about a sixth.
+``telemetry_hz=None`` (``mavlink_set_rates = false``) leaves the autopilot's rates alone, for
+a link other programs read too.
 
 Where the parts live
 --------------------

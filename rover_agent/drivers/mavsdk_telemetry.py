@@ -103,7 +103,8 @@ UNREAD_HZ = 1.0
 
 async def request_rates(s: Session, position_hz: float) -> None:
     """Ask for GLOBAL_POSITION_INT (position, velocity and heading) at ``position_hz`` and
-    the streams the driver does not read at ``UNREAD_HZ``. A refusal is logged and changes
+    the streams the driver does not read at ``UNREAD_HZ`` (BATTERY_STATUS, which it reads,
+    already comes at 0.5 Hz, and HEARTBEAT at 1). A refusal is logged and changes
     nothing else: the vehicle keeps its own rate for that stream, which the link watch copes
     with. Each request is a blocking call into MAVSDK (it waits for the vehicle's answer),
     made through ``Session.call``."""
@@ -113,6 +114,10 @@ async def request_rates(s: Session, position_hz: float) -> None:
         ("ATTITUDE", t.set_rate_attitude_euler, UNREAD_HZ),
         ("LOCAL_POSITION_NED", t.set_rate_position_velocity_ned, UNREAD_HZ),
         ("VFR_HUD", t.set_rate_fixedwing_metrics, UNREAD_HZ),
+        # PX4 sends these at 5 Hz on the onboard link: 15 of the 30 messages a second left.
+        ("SYS_STATUS", t.set_rate_health, UNREAD_HZ),
+        ("GPS_RAW_INT", t.set_rate_gps_info, UNREAD_HZ),
+        ("EXTENDED_SYS_STATE", t.set_rate_landed_state, UNREAD_HZ),
     ]
     refused = 0
     for message, set_rate, hz in asked:

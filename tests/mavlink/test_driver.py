@@ -116,9 +116,10 @@ def test_connect_arm_offboard_and_move(vehicle_sims: Callable[..., VehicleProc])
             assert t.v_north > 0.5
             assert 0.0 < t.battery <= 1.0
             # The driver asked for positions at its rate and slowed what it does not read.
-            streams = (await vehicle_state(sim, lambda s: s["streams"]["ATTITUDE"] == 1.0, 3))["streams"]
+            streams = (await vehicle_state(sim, lambda s: s["streams"]["EXTENDED_SYS_STATE"] == 1.0, 3))["streams"]
             assert streams["GLOBAL_POSITION_INT"] == 10.0
-            assert streams["LOCAL_POSITION_NED"] == streams["VFR_HUD"] == 1.0
+            unread = ("ATTITUDE", "LOCAL_POSITION_NED", "VFR_HUD", "SYS_STATUS", "GPS_RAW_INT", "EXTENDED_SYS_STATE")
+            assert all(streams[name] == 1.0 for name in unread), streams
             # The simulator agrees about where the vehicle is (it is 20 Hz fresh; allow 0.3 m).
             s = sim.latest()
             assert s is not None
