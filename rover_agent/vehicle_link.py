@@ -206,16 +206,35 @@ class Link(asyncio.DatagramProtocol):
         self._next_due.pop(name, None)
 
     def due(self, now: float) -> list[str]:
-        """The streams to send at this tick (each at most once per tick, never in bursts)."""
+        """The streams to send now (each at most once, never in bursts).
+
+        A stream goes out on the multiples of its period on the monotonic clock (a new one at
+        once, then on that grid), so streams whose rates divide each other (10, 5, 1, 0.5 Hz)
+        go out together, in one wakeup, and after a stall one resumes at the next multiple
+        instead of catching up."""
         out = []
-        slack = 0.5 / self.max_rate_hz  # a stream at the tick rate goes out at every tick
+        slack = self._slack
         for name, hz in self.rates.items():
             if hz <= 0.0 or not math.isfinite(hz):
                 continue
-            at = self._next_due.get(name, now)
-            if now + slack >= at:
+            at = self._next_due.get(name)
+            if at is None or now + slack >= at:
                 out.append(name)
                 period = 1.0 / min(hz, self.max_rate_hz)
-                # Keep the cadence, but after a stall start again from now instead of catching up.
-                self._next_due[name] = at + period if at + period > now else now + period
+                # The multiple served now (a hair over, so that rounding cannot serve it twice), then the next.
+                served = math.floor((now + slack) / period + 1e-6)
+                self._next_due[name] = (served + 1.0) * period
         return out
+
+    def next_due(self) -> float:
+        """When the next stream is due (within the slack ``due`` allows); ``inf`` with none."""
+        at = math.inf
+        for name, hz in self.rates.items():
+            if hz > 0.0 and math.isfinite(hz):
+                at = min(at, self._next_due.get(name, -math.inf))
+        return at - self._slack
+
+    @property
+    def _slack(self) -> float:
+        # Half a simulation period: a stream at the simulation rate goes out at each of its due times.
+        return 0.5 / self.max_rate_hz

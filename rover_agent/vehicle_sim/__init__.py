@@ -78,7 +78,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--home-lat", type=float, default=DEFAULT_HOME_LAT, help="home latitude, degrees")
     parser.add_argument("--home-lon", type=float, default=DEFAULT_HOME_LON, help="home longitude, degrees")
     parser.add_argument("--home-alt", type=float, default=0.0, help="home altitude above MSL, metres")
-    parser.add_argument("--rate-hz", type=float, default=20.0, help="simulation rate; streams are capped at it (default 20)")
+    parser.add_argument("--rate-hz", type=float, default=20.0,
+                        help="simulation rate: the model moves in steps of 1/RATE, streams are capped at it (default 20)")
     parser.add_argument("--max-speed", type=float, default=RoverParams.max_speed,
                         help=f"top speed, m/s (default {RoverParams.max_speed})")
     parser.add_argument(

@@ -24,6 +24,8 @@ from rover_agent.vehicle_sim.px4 import MAV_FRAME_LOCAL_NED, MAV_RESULT_ACCEPTED
 
 log = logging.getLogger("rover_agent.vehicle_sim")
 
+# The most simulated in one go: after a stall, the rover takes up where it was.
+MAX_GAP_S = 0.25
 # SET_POSITION_TARGET_LOCAL_NED type_mask bits 3..5 set mean "ignore vx, vy, vz".
 _IGNORE_VELOCITY = 0b111 << 3
 
@@ -59,6 +61,7 @@ class RoverBehaviour:
         self.setpoints_received = 0
         self.failsafes = 0
         self.boot = time.monotonic()
+        self._advanced_to: float | None = None  # the time the model has been simulated up to
         self.yaw_rate = 0.0  # rad/s, clockwise positive (NED)
         self.links: list[Link] = []
         self._stop = asyncio.Event()
@@ -137,12 +140,36 @@ class RoverBehaviour:
         self.setpoint = Setpoint(vn, ve, now)
         self.setpoints_received += 1
 
-    def step(self, now: float, dt: float) -> None:
-        ve, vn = self.commanded_velocity(now)
+    def advance(self, now: float) -> None:
+        """Bring the model up to ``now``, in steps of at most one simulation period.
+
+        Called whenever something happens (a stream is due, a message arrives, the failsafe
+        time passes), not on a timer of its own: the model's motion is the same as stepping
+        at the simulation rate, the failsafe fires at the step it is due in, and a setpoint
+        or mode change takes effect from the moment it arrives, without a wakeup between
+        events. After a stall (the process stopped), at most ``MAX_GAP_S`` is simulated, so
+        the rover does not jump across the field."""
+        last = self._advanced_to
+        self._advanced_to = now
+        if last is None or now <= last:
+            return
+        span = min(now - last, MAX_GAP_S)
+        steps = max(1, math.ceil(span * self.rate_hz - 1e-9))
+        dt = span / steps
         before = self.model.heading
-        self.model.step(ve, vn, dt)
+        for i in range(1, steps + 1):
+            ve, vn = self.commanded_velocity(now - span + i * dt)
+            self.model.step(ve, vn, dt)
         turned = (self.model.heading - before + math.pi) % (2 * math.pi) - math.pi
-        self.yaw_rate = -turned / dt if dt > 0 else 0.0
+        self.yaw_rate = -turned / span
+
+    def next_event(self) -> float:
+        """When the rules change what the rover does by themselves: the offboard-loss failsafe
+        (``inf`` when it cannot fire)."""
+        sp = self.setpoint
+        if not self.armed or self.mode != "offboard" or sp is None:
+            return math.inf
+        return sp.stamp + self.failsafe_s
 
     def position(self) -> tuple[float, float]:
         return self._plane.to_geodetic(self.model.east, self.model.north)

@@ -35,6 +35,7 @@ class Px4Commands(Px4Telemetry):
 
     def on_message(self, msg: Message, link: Link) -> None:
         now = time.monotonic()
+        self.advance(now)  # what came before this message happened under the old command
         name = msg.name
         if name == "SET_POSITION_TARGET_LOCAL_NED":
             self.on_setpoint(msg.fields, now)

@@ -1,8 +1,9 @@
 """One simulated rover as a running process: its MAVLink links and the simulation loop.
 
 ``VehicleSim`` is the rover whole: the rules (``behaviour``), what it says (``telemetry``) and
-what it hears (``commands``), each a layer of its own; ``run`` opens the links and, at the
-simulation rate, steps the model, sends the telemetry that is due and prints the status lines.
+what it hears (``commands``), each a layer of its own; ``run`` opens the links and wakes
+when a stream, a status line or the failsafe is due: it brings the model up to date, sends
+the telemetry that is due and prints the status lines.
 """
 
 from __future__ import annotations
@@ -20,6 +21,8 @@ from rover_agent.vehicle_sim.commands import Px4Commands
 from rover_agent.vehicle_sim.px4 import COMPONENT_ID
 
 log = logging.getLogger("rover_agent.vehicle_sim")
+
+IDLE_S = 0.2  # the longest sleep with nothing due (how long a stop can wait)
 
 
 class VehicleSim(Px4Commands):
@@ -46,35 +49,29 @@ class VehicleSim(Px4Commands):
             self.system_id, ", ".join(u for u, _ in urls), self.home[0], self.home[1], self.rate_hz, self.failsafe_s,
         )
         try:
-            period = 1.0 / self.rate_hz
             status_period = 1.0 / self.status_hz if self.status_hz > 0 else math.inf
-            last = time.monotonic()
-            next_tick = last
-            next_status = last if self.status_hz > 0 else math.inf
+            next_status = time.monotonic() if self.status_hz > 0 else math.inf
             while not self._stop.is_set():
                 now = time.monotonic()
-                # Clamp dt: after a stall the model must not jump across the field in one step.
-                self.step(now, min(now - last, 0.2))
-                last = now
+                self.advance(now)
                 for link in self.links:
                     for name in link.due(now):
                         fields = self.message(name, now)
                         if fields is not None:
                             link.send(name, fields, now)
                 if now >= next_status:
-                    next_status = now + status_period
+                    next_status = max(next_status + status_period, now)
                     # The API link's stream rates beside the vehicle's state: what a station asked for.
                     streams = {name: round(hz, 3) for name, hz in self.links[0].rates.items()}
                     sys.stdout.write(json.dumps({**self.status(now), "streams": streams}) + "\n")
                     sys.stdout.flush()
-                next_tick += period
-                delay = next_tick - time.monotonic()
-                if delay < -period:
-                    next_tick = time.monotonic()
-                    delay = 0.0
+                # Wake when something is due, not at the simulation rate: the model is brought up
+                # to date at every wakeup and message (``advance``), so between events there is
+                # nothing to do. A stop waits at most IDLE_S.
+                wake = min([link.next_due() for link in self.links] + [next_status, self.next_event(), now + IDLE_S])
                 # A plain sleep: waiting on the stop event with a timeout would make and cancel a
-                # task every tick, several loop passes each; a stop waits at most one tick.
-                await asyncio.sleep(max(0.0, delay))
+                # task every time, several loop passes each.
+                await asyncio.sleep(max(0.0, wake - time.monotonic()))
             log.info("stopping")
             return 0
         finally:

@@ -114,7 +114,7 @@ def test_pymavlink_finds_a_px4_rover_arms_it_drives_it_in_offboard_and_sees_it_s
         assert (hb.get_srcSystem(), hb.get_srcComponent()) == (1, mav.MAV_COMP_ID_AUTOPILOT1)
         station.conn.target_system, station.conn.target_component = 1, mav.MAV_COMP_ID_AUTOPILOT1
         assert station.conn.mode_mapping() is mavutil.px4_map
-        assert station.pump(5.0, lambda: {"GLOBAL_POSITION_INT", "GPS_RAW_INT", "SYS_STATUS", "BATTERY_STATUS",
+        assert station.pump(5.0, lambda: {"HEARTBEAT", "GLOBAL_POSITION_INT", "GPS_RAW_INT", "SYS_STATUS", "BATTERY_STATUS",
                                           "ATTITUDE", "EXTENDED_SYS_STATE", "HOME_POSITION"} <= set(station.last))
         assert station.mode() == "LOITER" and not station.armed()
         assert hb.system_status == mav.MAV_STATE_STANDBY

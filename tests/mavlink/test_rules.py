@@ -20,7 +20,9 @@ from rover_agent.drivers.base import DriverError
 from rover_agent.drivers.mavsdk_driver import MavsdkDriver
 from rover_agent.drivers.mavsdk_messages import VELOCITY_ONLY_TYPE_MASK
 from rover_agent.drivers.mavsdk_telemetry import Fix, Latest, subscribe
+from rover_agent.vehicle_link import Link
 from rover_agent.vehicle_sim import add_arguments
+from rover_agent.vehicle_sim.behaviour import MAX_GAP_S
 from rover_agent.vehicle_sim.vehicle import VehicleSim
 
 
@@ -70,6 +72,55 @@ def test_sim_disarmed_never_moves_and_return_drives_home_then_holds() -> None:
     assert ve < 0 and vn < 0 and math.isclose(math.atan2(vn, ve), math.atan2(-40, -30))
     v.model.east, v.model.north = 0.2, 0.1
     assert v.commanded_velocity(3.0) == (0.0, 0.0) and v.mode == "hold"
+
+
+def test_sim_advances_in_steps_of_its_rate_whenever_it_is_brought_up_to_date() -> None:
+    one, many = sim("--rate-hz", "20"), sim("--rate-hz", "20")
+    for v in (one, many):
+        v.armed, v.mode = True, "offboard"
+        v.on_setpoint(setpoint(vx=1.5, vy=0.5), 100.0)
+        v.advance(100.0)
+    one.advance(100.2)  # four steps of 50 ms in one go ...
+    for i in range(1, 5):
+        many.advance(100.0 + 0.05 * i)  # ... are the same four steps, one at a time
+    assert math.isclose(one.model.east, many.model.east, abs_tol=1e-12)
+    assert math.isclose(one.model.north, many.model.north, abs_tol=1e-12) and one.model.north > 0
+    assert math.isclose(one.model.speed, many.model.speed, abs_tol=1e-12)
+    # The failsafe fires in the step it falls due in, and is the rules' next event until then.
+    assert one.next_event() == 100.0 + one.failsafe_s
+    one.advance(100.45)
+    assert one.mode == "offboard"
+    one.advance(100.6)
+    assert one.mode == "hold" and one.failsafes == 1 and one.next_event() == math.inf
+    # After a stall the model takes up where it was: at most MAX_GAP_S is simulated.
+    stalled = sim()
+    stalled.armed, stalled.mode = True, "return"
+    stalled.model.east = 40.0
+    stalled.advance(0.0)
+    stalled.advance(30.0)
+    assert 40.0 - stalled.model.east < MAX_GAP_S * stalled.model.params.max_speed
+
+
+def test_streams_go_out_on_a_shared_grid_and_never_in_bursts() -> None:
+    link = Link("udpout://127.0.0.1:9", "onboard", system_id=1, component_id=1, max_rate_hz=20.0,
+                on_message=lambda msg, link: None)
+    link.rates = {"GLOBAL_POSITION_INT": 10.0, "SYS_STATUS": 5.0, "HEARTBEAT": 1.0, "ATTITUDE": 100.0}
+    assert set(link.due(1000.013)) == set(link.rates)  # a new stream goes out at once
+    sent: dict[str, list[float]] = {name: [] for name in link.rates}
+    wakeups = 0
+    while link.next_due() < 1002.0:
+        now = link.next_due()
+        wakeups += 1
+        for name in link.due(now):
+            sent[name].append(now)
+    # 2 s: ATTITUDE capped at the simulation rate, 20 Hz; the others on its multiples, together.
+    assert len(sent["ATTITUDE"]) == 40 and wakeups == 40
+    assert len(sent["GLOBAL_POSITION_INT"]) == 20 and len(sent["SYS_STATUS"]) == 10
+    assert set(sent["SYS_STATUS"]) <= set(sent["GLOBAL_POSITION_INT"]) <= set(sent["ATTITUDE"])
+    assert len(sent["HEARTBEAT"]) == 2
+    # A stall of 3 s: one of each at the next wakeup, then the cadence again.
+    assert set(link.due(now + 3.0)) == set(link.rates)
+    assert link.due(now + 3.001) == []
 
 
 def test_sim_status_position_is_home_plus_local_offset() -> None:
