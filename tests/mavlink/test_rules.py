@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import concurrent.futures
+import json
 import math
 import threading
 import time
@@ -192,6 +193,16 @@ class FakeFeed:
             return len(self.callbacks)
 
         return keep
+
+
+def test_setpoint_fields_are_json_with_the_velocity_as_given() -> None:
+    from rover_agent.drivers.mavsdk_messages import _SETPOINT_FIELDS
+
+    for v in (0.0, -0.0, 1e-5, 0.1 + 0.2, 1.5, -2.0, 123456.789, 5e-324):
+        fields = json.loads(_SETPOINT_FIELDS % (4_000_000_000, 7, 1, VELOCITY_ONLY_TYPE_MASK, v, -v))
+        assert fields == {"time_boot_ms": 4_000_000_000, "target_system": 7, "target_component": 1, "coordinate_frame": 1,
+                          "type_mask": VELOCITY_ONLY_TYPE_MASK, "x": 0.0, "y": 0.0, "z": 0.0, "vx": v, "vy": -v,
+                          "vz": 0.0, "afx": 0.0, "afy": 0.0, "afz": 0.0, "yaw": 0.0, "yaw_rate": 0.0}
 
 
 class HeldCalls:
