@@ -66,7 +66,8 @@ This module is the driver: the Driver interface, the link watch, the supervisor 
 rebuilds sessions, what to stream and when to engage. ``mavsdk_session`` holds one MAVSDK
 instance, its plugins and its teardown, ``mavsdk_telemetry`` the telemetry callbacks writing the
 latest values (on MAVSDK's thread: telemetry wakes nothing on the loop), ``mavsdk_messages``
-the setpoint and mode-change messages sent by hand.
+the setpoint and mode-change messages sent by hand, ``mavsdk_intent`` what the caller wants
+and the velocity that means.
 
 Pointing it at PX4 SITL
 -----------------------
@@ -106,8 +107,8 @@ from collections import deque
 from dataclasses import dataclass, fields
 from typing import Any, ClassVar, Literal
 
-from rover_agent.control.field import GeoProjector
 from rover_agent.drivers.base import Driver, DriverError, LinkState, Telemetry
+from rover_agent.drivers.mavsdk_intent import Intent
 from rover_agent.drivers.mavsdk_messages import SetpointSender, set_mode
 from rover_agent.drivers.mavsdk_session import Session, route_mavsdk_logs
 from rover_agent.drivers.mavsdk_telemetry import Latest, request_rates, subscribe
@@ -164,11 +165,8 @@ class MavsdkDriver(Driver):
         self._engaged_at = -math.inf
         self._engage_retry_at = -math.inf
         self._engage_failures = 0
-        # What the caller wants: "velocity" (with its stamp), "hold", "goto" a point, or "rtl".
-        self._intent: str = "hold"
-        self._command = (0.0, 0.0)
-        self._command_stamp = -math.inf
-        self._goto: tuple[float, float] | None = None
+        o = self.options
+        self._intent = Intent(o.command_timeout_s, o.return_speed, o.arrive_radius_m)  # what the caller wants
         self.link_changes: deque[tuple[float, LinkState]] = deque(maxlen=64)  # (monotonic time, new state)
         self.sessions_opened = 0
         self._phase = 0.0  # of the rover's wakeup grid (``wake_on_grid``)
@@ -209,7 +207,7 @@ class MavsdkDriver(Driver):
         if self._closed:
             return
         self._closed = True
-        self._intent, self._command = "hold", (0.0, 0.0)
+        self._intent.hold()
         try:
             session = self._session
             if session is not None and self._link_fresh():
@@ -254,18 +252,15 @@ class MavsdkDriver(Driver):
     async def set_velocity(self, v_east: float, v_north: float) -> None:
         if not (math.isfinite(v_east) and math.isfinite(v_north)):
             raise DriverError(f"velocity must be finite, got ({v_east}, {v_north})")
-        if self._intent == "rtl":
+        if self._intent.returning:
             self._engaged = False  # leave the autopilot's return for offboard at once
-        self._intent = "velocity"
-        self._command = (float(v_east), float(v_north))
-        self._command_stamp = time.monotonic()
+        self._intent.velocity(v_east, v_north, time.monotonic())
         self._send_for_caller()
 
     async def hold(self) -> None:
-        if self._intent == "rtl":
+        if self._intent.returning:
             self._engaged = False
-        self._intent = "hold"
-        self._command = (0.0, 0.0)
+        self._intent.hold()
         self._send_for_caller()
 
     def wake_on_grid(self, phase: float) -> None:
@@ -279,10 +274,9 @@ class MavsdkDriver(Driver):
             if session is None or not self._link_fresh():
                 raise DriverError("link down: cannot ask the autopilot to return")
             await set_mode(session, "return")
-            self._intent = "rtl"
+            self._intent.autopilot_return()
             return
-        self._intent = "goto"
-        self._goto = (float(lat), float(lon))
+        self._intent.go_to(lat, lon)
 
     # -- link state --------------------------------------------------------------------------------
 
@@ -310,24 +304,8 @@ class MavsdkDriver(Driver):
     # -- what to send ------------------------------------------------------------------------------
 
     def _desired_velocity(self, now: float) -> tuple[float, float] | None:
-        """(east, north) to stream now, or None to send nothing (the autopilot is returning)."""
-        if self._intent == "rtl":
-            return None
-        if not self._link_fresh():
-            return 0.0, 0.0  # link down: hold, whatever was asked
-        if self._intent == "velocity":
-            if now - self._command_stamp > self.options.command_timeout_s:
-                return 0.0, 0.0
-            return self._command
-        fix = self._latest.fix
-        if self._intent == "goto" and self._goto is not None and fix is not None:
-            east, north = GeoProjector(fix.lat, fix.lon).to_local(*self._goto)
-            dist = math.hypot(east, north)
-            if dist < self.options.arrive_radius_m:
-                return 0.0, 0.0
-            speed = min(self.options.return_speed, 0.5 * dist)
-            return east / dist * speed, north / dist * speed
-        return 0.0, 0.0
+        """(east, north) to stream now, or None to send nothing (``mavsdk_intent``)."""
+        return self._intent.desired(now, self._link_fresh(), self._latest.fix)
 
     # -- background tasks --------------------------------------------------------------------------
 
@@ -411,7 +389,7 @@ class MavsdkDriver(Driver):
             self._set_link("up")
             if now < self._engage_retry_at:
                 continue
-            if self._intent == "rtl":
+            if self._intent.returning:
                 continue
             t = self._latest
             left = self._engaged and (not t.armed or t.mode != "offboard")
