@@ -9,11 +9,13 @@ into the message an operator reads.
 from __future__ import annotations
 
 import os
+import re
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 from pydantic import ValidationError
+from pydantic_settings import SettingsError
 
 from .config import ENV_PREFIX, FIELD_NAMES, ConfigError, FileSource, RoverConfig
 
@@ -66,6 +68,12 @@ def load_config(
         return RoverConfig(**flags)
     except ValidationError as exc:
         raise ConfigError(_one_line(exc, flags, os.environ, config_file)) from None
+    except SettingsError as exc:
+        # An environment variable for a list-valued setting is decoded as JSON before any check
+        # of the field's own runs; only that can fail here.
+        found = re.search(r'field "(\w+)"', str(exc))
+        name = found.group(1) if found else "config"
+        raise ConfigError(f"invalid config: {name} (from {ENV_PREFIX}{name.upper()}): not valid JSON") from None
     finally:
         FileSource.values = {}
 

@@ -87,6 +87,13 @@ def test_invalid_config_is_one_line_exit_2(
     assert not (tmp_path / "st").exists()  # nothing was started
 
 
+def test_malformed_json_in_the_environment_is_a_one_line_error() -> None:
+    env = clean_env(ROVER_AGENT_OBSTACLES='[{"id": "hangar", "polygon": [[40.08')
+    res = run_cli("run", "--print-config", env=env)
+    assert res.returncode == 2, res.stderr
+    assert res.stderr.strip().splitlines() == ["rover-agent run: invalid config: obstacles (from ROVER_AGENT_OBSTACLES): not valid JSON"]
+
+
 def test_gossip_fanout_from_the_environment_with_unicast_peers(tmp_path: Path) -> None:
     env = clean_env(ROVER_AGENT_GOSSIP_FANOUT="4", ROVER_AGENT_GOSSIP_FANOUT_NEAR_M="25")
     res = run_cli("run", "--gossip-peers", f"rovers:47474,{FORTY_PEERS}", "--swarm-key", KEY, "--print-config", env=env)
