@@ -96,7 +96,7 @@ class Session:
     ``System`` itself. The telemetry is read through the plain ``Telemetry`` plugin, whose
     callbacks run on MAVSDK's own thread and write the latest values without waking the
     event loop (``mavsdk_telemetry.subscribe``); its rate requests are blocking calls made
-    in an executor. Setpoints go out through the plain ``MavlinkDirect`` from the driver's
+    through ``call``. Setpoints go out through the plain ``MavlinkDirect`` from the driver's
     setpoint thread, and mode changes through the same plugin. One instance of each plugin:
     each instance handles the vehicle's messages itself, so an asyncio twin beside it would
     have MAVSDK parse the telemetry twice.
@@ -106,9 +106,8 @@ class Session:
     setpoints through ``queue`` (one thread, so they go out in the order handed). ``close``
     lets those still running end (MAVSDK answers each within its command timeout; a setpoint
     takes well under a millisecond) before it destroys the instance: a call still waiting
-    inside a plugin while the instance is destroyed under it need never return, and a daemon
-    then never exits. (A driver closed while re-engaging a
-    vehicle that had just left offboard hung that way.)
+    inside a plugin while the instance is destroyed under it never returns. The threads are
+    daemon threads (``Workers``), so such a call cannot keep a stopping daemon from exiting.
     """
 
     def __init__(self) -> None:

@@ -6,6 +6,7 @@ MAVLink-speaking vehicle simulator so both drive alike.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 
@@ -50,6 +51,17 @@ class RoverModel:
         self.east += dist * math.cos(self.heading)
         self.north += dist * math.sin(self.heading)
         self.battery = max(0.0, self.battery - dist / p.battery_m)
+
+    def drive(self, seconds: float, max_step_s: float, velocity_at: Callable[[float], tuple[float, float]]) -> None:
+        """Drive for ``seconds`` in equal steps of at most ``max_step_s``, each at the commanded
+        (east, north) ``velocity_at(t)``, t the seconds into the span at the step's end.
+
+        How the in-process SimDriver and the vehicle simulator both catch up with the time
+        since they last looked: the motion does not depend on how often they look."""
+        n = max(1, math.ceil(seconds / max_step_s - 1e-9))
+        dt = seconds / n
+        for i in range(1, n + 1):
+            self.step(*velocity_at(i * dt), dt)
 
     @property
     def velocity(self) -> tuple[float, float]:

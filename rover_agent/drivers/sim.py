@@ -127,10 +127,7 @@ class SimDriver(Driver):
 
     def _advance(self, sim_seconds: float) -> None:
         """Step the physics by ``sim_seconds`` in sub-steps."""
-        n = max(1, math.ceil(sim_seconds / MAX_SUBSTEP_S))
-        dt = sim_seconds / n
-        for _ in range(n):
-            self.model.step(*self._velocity_now(), dt)
+        self.model.drive(sim_seconds, MAX_SUBSTEP_S, lambda _t: self._velocity_now())
         self.sim_time += sim_seconds
 
     def _publish(self, now: float) -> None:

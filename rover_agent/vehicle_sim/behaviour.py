@@ -154,12 +154,8 @@ class RoverBehaviour:
         if last is None or now <= last:
             return
         span = min(now - last, MAX_GAP_S)
-        steps = max(1, math.ceil(span * self.rate_hz - 1e-9))
-        dt = span / steps
         before = self.model.heading
-        for i in range(1, steps + 1):
-            ve, vn = self.commanded_velocity(now - span + i * dt)
-            self.model.step(ve, vn, dt)
+        self.model.drive(span, 1.0 / self.rate_hz, lambda t: self.commanded_velocity(now - span + t))
         turned = (self.model.heading - before + math.pi) % (2 * math.pi) - math.pi
         self.yaw_rate = -turned / span
 
