@@ -133,7 +133,10 @@ class Session:
         from mavsdk.plugins.mavlink_direct import MavlinkDirect
         from mavsdk.plugins.telemetry import Telemetry
 
-        self.mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+        # Building an instance takes tens of milliseconds (it starts MAVSDK's threads and loads
+        # its message definitions), and its plugins a few more: on the session's threads, so a
+        # rebuild never stalls the control loop. The library releases the GIL meanwhile.
+        self.mavsdk = await self.call(Mavsdk, Configuration.create_with_component_type(ComponentType.GROUND_STATION))
         await self.call(self.mavsdk.add_any_connection_with_handle, url)
         log.info("waiting for an autopilot on %s", url)
         raw = None
@@ -141,9 +144,7 @@ class Session:
             raw = await self._first_autopilot(5.0)
         self.autopilot = "ardupilot" if raw.autopilot_type() == Autopilot.ARDUPILOT else "px4"
         self.target_system = raw.get_system_id()
-        self.action = Action(raw)
-        self.feed = Telemetry(raw)
-        self.direct = MavlinkDirect(raw)
+        self.action, self.feed, self.direct = await self.call(lambda: (Action(raw), Telemetry(raw), MavlinkDirect(raw)))
 
     async def _first_autopilot(self, timeout_s: float) -> Any:
         """The first autopilot heard within ``timeout_s`` (a plain ``System``), or None.

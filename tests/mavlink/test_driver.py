@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import faulthandler
+import gc
 import logging
 import math
 import sys
@@ -69,10 +70,18 @@ async def vehicle_state(sim: VehicleProc, pred: Callable[[dict[str, Any]], bool]
 
 
 class LoopLag:
-    """Largest delay of a 20 ms ticker: proves the event loop stays responsive."""
+    """Largest delay of a 20 ms ticker: proves the event loop stays responsive.
+
+    It also keeps the longest garbage collection meanwhile. In the whole suite this process
+    holds what hundreds of earlier tests left, and a full collection of that heap, run by
+    whichever thread allocates, is a pause of the loop that no driver code caused; the objects
+    already there are frozen out of the collector while the ticker runs.
+    """
 
     def __init__(self) -> None:
         self.worst = 0.0
+        self.worst_gc = 0.0
+        self._gc_started = 0.0
         self._task: asyncio.Task[None] | None = None
 
     async def _run(self) -> None:
@@ -81,13 +90,24 @@ class LoopLag:
             await asyncio.sleep(0.02)
             self.worst = max(self.worst, time.monotonic() - t - 0.02)
 
+    def _on_gc(self, phase: str, info: dict[str, int]) -> None:
+        if phase == "start":
+            self._gc_started = time.monotonic()
+        else:
+            self.worst_gc = max(self.worst_gc, time.monotonic() - self._gc_started)
+
     def __enter__(self) -> LoopLag:
+        gc.collect()
+        gc.freeze()
+        gc.callbacks.append(self._on_gc)
         self._task = asyncio.create_task(self._run())
         return self
 
     def __exit__(self, *exc: Any) -> None:
         assert self._task is not None
         self._task.cancel()
+        gc.callbacks.remove(self._on_gc)
+        gc.unfreeze()
 
 
 def run(coro: Awaitable[None]) -> None:
@@ -173,7 +193,8 @@ def test_link_loss_and_reconnect(vehicle_sims: Callable[..., VehicleProc], caplo
             with LoopLag() as lag:
                 for cycle in range(4):
                     await drive(driver, 0.5, 0.0, 0.6)
-                    killed = current.kill()
+                    # Killing and starting the vehicle wait on processes: off the loop being watched.
+                    killed = await asyncio.to_thread(current.kill)
                     async def keep_commanding() -> None:
                         while True:
                             await driver.set_velocity(0.5, 0.0)
@@ -187,7 +208,7 @@ def test_link_loss_and_reconnect(vehicle_sims: Callable[..., VehicleProc], caplo
                         long_outage = cycle == 3
                         sessions = driver.sessions_opened
                         await asyncio.sleep(3.5 if long_outage else 0.3)
-                        current = vehicle_sims(port)
+                        current = await asyncio.to_thread(vehicle_sims, port)
                         started = time.monotonic()
                         await until(lambda: driver.telemetry().link == "up", 15)  # type: ignore[union-attr]
                         await until(lambda: (current.latest() or {}).get("mode") == "offboard", 15)
@@ -201,7 +222,9 @@ def test_link_loss_and_reconnect(vehicle_sims: Callable[..., VehicleProc], caplo
                         await vehicle_state(current, lambda s: s["east"] > 0.2, 5)
                     finally:
                         cmd.cancel()
-            assert lag.worst < 0.25, f"event loop stalled {lag.worst:.3f} s"
+            record("link loss and reconnect: worst loop delay / longest collection, s",
+                   (round(lag.worst, 3), round(lag.worst_gc, 3)))
+            assert lag.worst < 0.25, f"event loop stalled {lag.worst:.3f} s (longest collection {lag.worst_gc:.3f} s)"
         finally:
             await driver.close()
 
