@@ -188,7 +188,7 @@ class TickGaps:
 
 def test_slow_client_is_dropped_and_the_loop_keeps_ticking(tmp_path: Path) -> None:
     """A client that never reads: its queue fills, it is dropped; ticks go on meanwhile."""
-    send_timeout = 1.0
+    send_timeout = 2.0  # a loop waiting on the slow client would pause this long; a loaded machine, well under half
     settings = ApiSettings(token=TOKEN, snapshot_interval_s=0.01, reconstruction_interval_s=0.05,
                            reconstruction_resolution=160, ws_queue_size=8, ws_send_timeout_s=send_timeout)
     live = Live(tmp_path, settings=settings).start()

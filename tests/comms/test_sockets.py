@@ -18,6 +18,7 @@ from rover_agent.comms.sockets import (
     multicast_socket,
     unicast_socket,
 )
+from rover_agent.pulse import next_on_grid
 
 # Python 3.11.2 (Debian 12's) cannot pause a selector datagram transport: there the endpoint
 # reads every datagram as it comes, and the tests of its batches do not apply.
@@ -57,6 +58,19 @@ async def endpoint(poll_interval_s: float, poll_phase_s: float = 0.0,
         lambda: Endpoint(sock, seen.on_datagram, seen.errors.append, seen.errors.append, poll_interval_s=poll_interval_s,
                          poll_phase_s=poll_phase_s), sock=sock)
     return transport, protocol, seen, sock.getsockname()
+
+
+async def just_after_a_look(interval: float, phase: float = 0.0) -> None:
+    """Sleep until just after a point of the endpoint's grid: a datagram sent then makes a look
+    an interval away, where one falling within the check's 10 ms poll would have run before it
+    is looked at."""
+    loop = asyncio.get_running_loop()
+    await asyncio.sleep(next_on_grid(loop.time(), phase, interval) - loop.time() + 0.01)
+
+
+def grid_just_passed(interval: float) -> float:
+    """A phase whose grid point was 10 ms ago, for the same reason (without the wait)."""
+    return (asyncio.get_running_loop().time() - 0.01) % interval
 
 
 async def until(cond: Any, timeout: float) -> None:
@@ -119,7 +133,7 @@ async def test_where_the_datagram_transport_cannot_pause_every_datagram_is_read_
 async def test_light_traffic_waits_for_the_next_look_then_listening_resumes() -> None:
     """After a wakeup for one datagram the endpoint stops listening; what queues meanwhile is
     read in one look, and once a look finds nothing it listens again."""
-    transport, protocol, seen, addr = await endpoint(1.0)
+    transport, protocol, seen, addr = await endpoint(1.0, grid_just_passed(1.0))
     out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         out.sendto(b"first", addr)
@@ -151,6 +165,7 @@ async def test_the_looks_fall_on_the_grid_the_endpoint_was_given() -> None:
     try:
         whens = []
         for i in range(4):
+            await just_after_a_look(interval, phase)
             out.sendto(f"hb {i}".encode(), addr)
             await until(lambda: len(seen.datagrams) == i + 1, 3.0)
             handle = protocol._poll
@@ -174,7 +189,7 @@ async def test_heavy_traffic_is_read_as_it_comes() -> None:
     """A look that finds a flood or a backlog listens again at once, and goes on listening while
     an interval brings that much: the backlog drains a batch a turn, and the kernel's buffer
     never has to hold an interval of heavy traffic."""
-    transport, protocol, seen, addr = await endpoint(5.0)
+    transport, protocol, seen, addr = await endpoint(5.0, grid_just_passed(5.0))
     out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         out.sendto(b"first", addr)

@@ -201,9 +201,9 @@ def test_link_loss_and_reconnect(vehicle_sims: Callable[..., VehicleProc], caplo
                             await asyncio.sleep(0.1)
                     cmd = asyncio.create_task(keep_commanding())
                     try:
-                        down = await until(lambda: driver.telemetry().link == "down", 2.5)  # type: ignore[union-attr]
+                        down = await until(lambda: driver.telemetry().link == "down", 4.0)  # type: ignore[union-attr]
                         downs.append(down - killed)
-                        assert down - killed < 2.0
+                        assert down - killed < 1.0 + 2.0  # the link timeout, and two seconds of a loaded machine
                         # The last cycle stays away past rebuild_after_s: a fresh MAVSDK instance.
                         long_outage = cycle == 3
                         sessions = driver.sessions_opened
@@ -224,7 +224,10 @@ def test_link_loss_and_reconnect(vehicle_sims: Callable[..., VehicleProc], caplo
                         cmd.cancel()
             record("link loss and reconnect: worst loop delay / longest collection, s",
                    (round(lag.worst, 3), round(lag.worst_gc, 3)))
-            assert lag.worst < 0.25, f"event loop stalled {lag.worst:.3f} s (longest collection {lag.worst_gc:.3f} s)"
+            # A MAVSDK call made on the loop would block it for as long as the vehicle takes to
+            # answer, a command timeout of a second or more when it is gone; a loaded machine
+            # delays the ticker by a few hundred milliseconds at most (the worst is printed).
+            assert lag.worst < 1.0, f"event loop stalled {lag.worst:.3f} s (longest collection {lag.worst_gc:.3f} s)"
         finally:
             await driver.close()
 

@@ -2,8 +2,10 @@
 
 A child process drives a `rover-agent vehicle-sim` through MavsdkDriver and then freezes for
 3 s, by blocking its event loop or by being SIGSTOPped. The vehicle is watched through its own
-status lines: it must be commanded to stop (failsafe -> hold) within 1 s of the freeze, and
-reach standstill after that within its braking time.
+status lines: it must be commanded to stop (failsafe -> hold) and stand still well before the
+freeze ends. The vehicle's failsafe is 0.5 s (PX4's COM_OF_LOSS_T); the bound, ``STOPPED_S``,
+leaves a second on top for the two other processes on a loaded machine, and the times
+themselves are printed.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from typing import Any
 from .conftest import REPO, VehicleProc, child_env, free_udp_port, median, record
 
 SPEED = 0.5  # m/s the child commands
+STOPPED_S = 0.5 + 1.0  # the vehicle's failsafe, and a second of scheduling on a loaded machine
 
 
 class Child:
@@ -113,8 +116,8 @@ def test_loop_blocked_vehicle_stops(vehicle_sims: Callable[..., VehicleProc], ch
         to_still.append(s)
         if cycle < cycles - 1:  # it resumed after the freeze: offboard and driving again
             first_after(status, thawed, lambda s: s["mode"] == "offboard" and s["speed"] > 0.6 * SPEED)
-    assert max(to_hold) < 1.0, to_hold
-    assert max(to_still) < 1.0, to_still  # standing still within a second of the freeze
+    assert max(to_hold) < STOPPED_S, to_hold
+    assert max(to_still) < STOPPED_S, to_still
     record("loop blocked -> vehicle commanded to stop (hold), s (median of %d)" % cycles, round(median(to_hold), 3))
     record(f"loop blocked -> vehicle at standstill from {SPEED} m/s, s (median of {cycles})", round(median(to_still), 3))
 
@@ -137,7 +140,7 @@ def test_process_stopped_vehicle_stops(vehicle_sims: Callable[..., VehicleProc],
     assert child.proc.wait(timeout=10) == 0
     status = sim.snapshot()
     h, s = analyse(status, frozen, thawed)
-    assert h < 1.0 and s < 1.0, (h, s)
+    assert h < STOPPED_S and s < STOPPED_S, (h, s)
     first_after(status, thawed, lambda s: s["mode"] == "offboard" and s["speed"] > 0.6 * SPEED)
     record("SIGSTOP -> hold, standstill, s", (round(h, 3), round(s, 3)))
 

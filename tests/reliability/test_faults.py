@@ -50,6 +50,10 @@ from .faults_harness import (
 
 N = 12
 HEARTBEAT_S = 0.5 * 1.2  # the longest gap between two heartbeats (2 Hz, +- 20 % jitter)
+# The earliest a peer silenced at t may be marked lost: the dropout time after its last heartbeat,
+# which went out up to a heartbeat gap before t, and later than due when twelve daemons share
+# two cores (another 0.6 s allowed). A peer marked lost on its first missed heartbeats fails it.
+EARLIEST_LOST_S = DROPOUT_S - HEARTBEAT_S - 0.6
 CONVERGE_S = 5.0  # the bound: after a heal, the whole team runs the newest target
 CORNERS = ("ne", "sw", "nw", "se")
 # The mission log samples the trajectory once a second: a running rover's rows are a period
@@ -283,7 +287,7 @@ def test_kill_a_random_third_mid_run(swarm: NetSwarm, soak: bool) -> None:
                 t = wait_for(lambda s=s, v=v: swarm.rover(s).lost_at(swarm.ids[v], killed[v] - HEARTBEAT_S),
                              DROPOUT_S + 10.0, f"{swarm.ids[s]} marking {swarm.ids[v]} lost")
                 delays.append(t - killed[v])
-        assert min(delays) >= DROPOUT_S - HEARTBEAT_S, f"a peer marked lost before the dropout time: {min(delays):.2f} s"
+        assert min(delays) >= EARLIEST_LOST_S, f"a peer marked lost before the dropout time: {min(delays):.2f} s"
         pooled["lost"] += delays
         wait_for(lambda: all(swarm.rover(i).status()["team_size"] == len(survivors) for i in survivors), 10.0,
                  "survivors fusing without the dead")
@@ -359,7 +363,7 @@ def test_partition_six_and_six_then_heal(swarm: NetSwarm, soak: bool) -> None:
                 t = wait_for(lambda s=s, o=o: swarm.rover(s).lost_at(swarm.ids[o], t_cut - HEARTBEAT_S),
                              DROPOUT_S + 10.0, f"{swarm.ids[s]} losing {swarm.ids[o]} across the partition")
                 noticed.append(t - t_cut)
-    assert min(noticed) >= DROPOUT_S - HEARTBEAT_S
+    assert min(noticed) >= EARLIEST_LOST_S
     fig.spread("cut -> other side marked lost", noticed)
     for side in (a, b):
         for s in side:

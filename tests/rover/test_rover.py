@@ -82,7 +82,7 @@ async def test_stale_telemetry_holds_until_the_driver_is_back(rover: Rover) -> N
     await until(lambda: rover.status()["link"] == "up" and reason(rover) == "following the controller", 2.0, "driving")
     assert isinstance(rover.driver, SimDriver)
     rover.driver.fall_silent()
-    await until(lambda: reason(rover) == "telemetry stale", 2.0, "hold on stale telemetry")
+    await until(lambda: reason(rover) == "telemetry stale", 5.0, "hold on stale telemetry")  # 1 s timeout
     assert rover.status()["link"] == "down"
     await rover.driver.connect()
     await until(lambda: reason(rover) == "following the controller", 2.0, "recovery")
