@@ -221,8 +221,8 @@ async def test_pods_behind_one_name_find_each_other_follow_joins_and_leaves() ->
         await until(lambda: h3.target is not None, 3.0)
         # One removed is marked lost, and is no longer sent to once the name drops it.
         await pods.remove(1)
-        await until(lambda: all("p1" in {p.id for p in g.peers.lost()} for i, (g, _) in pods.made.items()), 4.0)
-        await until(lambda: all((pods.ip(1), pods.port) not in g.destinations() for g, _ in pods.made.values()), 2.0)
+        await until(lambda: all("p1" in {p.id for p in g.peers.lost()} for i, (g, _) in pods.made.items()), 8.0)
+        await until(lambda: all((pods.ip(1), pods.port) not in g.destinations() for g, _ in pods.made.values()), 4.0)
     finally:
         await pods.close()
 

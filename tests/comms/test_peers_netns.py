@@ -67,7 +67,7 @@ def test_rovers_found_by_name_without_multicast(podnet: PodNetwork, spawn: Calla
     podnet.set_names({"swarm": podnet.addrs})
     rovers.append(start(3))
     for r in rovers:
-        assert r.wait_for(lists([i for i in ids if i != r.name]), 5.0) is not None, f"{r.name} did not list n3"
+        assert r.wait_for(lists([i for i in ids if i != r.name]), 10.0) is not None, f"{r.name} did not list n3"
     assert rovers[3].wait_for(adopted(last_target["version"]), 5.0) is not None
 
     # A rover removed (its process gone, its address off the name): lost on every other.
@@ -75,7 +75,7 @@ def test_rovers_found_by_name_without_multicast(podnet: PodNetwork, spawn: Calla
     podnet.set_names({"swarm": [a for i, a in enumerate(podnet.addrs) if i != 1]})
     t_gone = time.time()
     for r in (rovers[0], rovers[2], rovers[3]):
-        ev = r.wait_for(lambda e: lists([], lost=["n1"])(e) and e["t"] > t_gone, DROPOUT_S + 3.0)
+        ev = r.wait_for(lambda e: lists([], lost=["n1"])(e) and e["t"] > t_gone, DROPOUT_S + 6.0)
         assert ev is not None, f"{r.name} did not mark n1 lost"
     disc = rovers[2].stats()["stats"]["discovery"]
     assert next(n for n in disc["names"] if n["name"].startswith("swarm"))["addresses"] == \

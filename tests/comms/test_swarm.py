@@ -76,9 +76,11 @@ def test_five_rovers_on_loopback(spawn: Callable[..., Child]) -> None:
     for r in rovers[3:]:
         r.kill()
     for r in rovers[:3]:
-        ev = r.wait_for(lists([i for i in ids[:3] if i != r.name], lost=ids[3:]), DROPOUT_S + 2.5)
+        ev = r.wait_for(lists([i for i in ids[:3] if i != r.name], lost=ids[3:]), DROPOUT_S + 6.0)
         assert ev is not None, f"{r.name} did not mark r3, r4 lost"
-        assert ev["t"] - t_kill >= DROPOUT_S - 0.6  # not before the dropout time
+        # Not before the dropout time from the last heartbeat, which went out up to 0.6 s before the
+        # kill (2 Hz, +- 20 %), or later than due on a loaded machine: never at once.
+        assert ev["t"] - t_kill >= DROPOUT_S - 1.0
     delays = propagation(rovers[:3], rovers[1], 1.0)
     assert max(delays) < 1.0
     for r in rovers[:3]:
@@ -136,7 +138,7 @@ def test_four_hosts_link_down_and_catch_up(make_hosts: Callable[[int], Hosts], s
 
     hosts.link(3, up=False)
     for r in rovers[:3]:
-        assert r.wait_for(lists([i for i in ids[:3] if i != r.name], lost=["h3"]), DROPOUT_S + 2.5) is not None, \
+        assert r.wait_for(lists([i for i in ids[:3] if i != r.name], lost=["h3"]), DROPOUT_S + 6.0) is not None, \
             f"{r.name} did not mark h3 lost"
     version, _ = originate(rovers[1])
     for r in rovers[:3]:

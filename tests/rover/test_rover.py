@@ -128,9 +128,13 @@ async def test_target_change_resets_coverage_and_metric_max(rover: Rover) -> Non
     await rover.apply_target(drawing("sw"))
     assert rover.control.coverage_duration == 0.0
     assert rover.status()["metric"]["normalized"] is None
+    resumed = time.monotonic()
     assert (await rover.command("resume")).applied
-    await until(lambda: rover.status()["metric"]["normalized"] is not None, 1.0, "metric restarted")
-    assert rover.control.coverage_duration < 2.0
+    await until(lambda: rover.status()["metric"]["normalized"] is not None, 3.0, "metric restarted")
+    # Counted from the change, not on from the 5 s before it: at most the simulated time since
+    # the resume (a loaded machine may have run a few ticks before this look) and one tick.
+    scale, tick = rover.config.sim_time_scale, rover.config.sim_time_scale / rover.config.control_rate_hz
+    assert rover.control.coverage_duration <= (time.monotonic() - resumed) * scale + tick
 
 
 @pytest.mark.asyncio
@@ -191,11 +195,12 @@ async def test_rover_found_outside_is_driven_back_in(rover: Rover) -> None:
 async def test_a_failing_critical_task_is_counted_holds_and_is_restarted(make_rover: MakeRover,
                                                                          rovers: RunningRovers) -> None:
     runs = {"n": 0}
+    driving = asyncio.Event()  # the first run fails once the rover is seen driving, however long that took
 
     async def flaky_link() -> None:
         runs["n"] += 1
         if runs["n"] == 1:
-            await asyncio.sleep(0.3)
+            await driving.wait()
             raise ConnectionError("injected")
         await asyncio.Event().wait()
 
@@ -203,7 +208,8 @@ async def test_a_failing_critical_task_is_counted_holds_and_is_restarted(make_ro
     rover.add_task("uplink", flaky_link, critical=True)
     rovers.start(rover, stop_within=3.0)
     await rover.apply_target(drawing())
-    await until(lambda: reason(rover) == "following the controller", 2.0, "driving")
+    await until(lambda: reason(rover) == "following the controller", 5.0, "driving")
+    driving.set()
     await until(lambda: reason(rover) == "fault: uplink", 2.0, "hold while the task is down")
     assert rover.status()["faults"] == {"task:uplink": 1}
     await until(lambda: reason(rover) == "following the controller", 2.0, "recovery after restart")

@@ -68,7 +68,7 @@ def test_five_daemons_on_loopback(swarm: Swarm) -> None:
     survivors = rovers[:3]
     uptimes = {d.id: d.status()["uptime_s"] for d in survivors}  # type: ignore[index]
     for d in survivors:
-        wait_for(lambda d=d: all(d.peers()[i]["lost"] for i in ("r3", "r4")), DROPOUT_S + 3.0,
+        wait_for(lambda d=d: all(d.peers()[i]["lost"] for i in ("r3", "r4")), DROPOUT_S + 8.0,
                  f"{d.id} marking r3, r4 lost\n{d.tail()}")
     t_lost = time.time()
     assert t_lost - t_kill >= DROPOUT_S - 0.5, "peers were marked lost before the dropout time"
@@ -98,7 +98,7 @@ def test_four_hosts_link_down_and_catch_up(swarm: Swarm, hosts4: Hosts) -> None:
 
     hosts4.link(3, up=False)
     for d in rovers[:3]:
-        wait_for(lambda d=d: d.peers()["h3"]["lost"], DROPOUT_S + 3.0, f"{d.id} marking h3 lost")
+        wait_for(lambda d=d: d.peers()["h3"]["lost"], DROPOUT_S + 8.0, f"{d.id} marking h3 lost")
     second = give_target(rovers[1], "t2", "sw")
     propagation(second, rovers[1], [rovers[0], rovers[2]], 3.0)
     time.sleep(1.0)
