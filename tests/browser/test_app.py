@@ -162,7 +162,7 @@ def test_markers_tap_drag_long_press(browser: Browser, live: Live, shots: Shots)
         assert len(markers) == 1 and markers[0]["kind"] == "dd"
         assert abs(markers[0]["x"] - 100) < 3 and abs(markers[0]["y"] - 60) < 3
         # Drag it to the NE quarter.
-        page.wait_for_timeout(400)  # the next snapshot carries the marker
+        page.wait_for_timeout(800)  # the next snapshot (5 a second) carries the marker
         page.mouse.move(b["x"] + 0.5 * b["width"], b["y"] + 0.5 * b["height"])
         page.mouse.down()
         page.mouse.move(b["x"] + 0.75 * b["width"], b["y"] + 0.25 * b["height"], steps=10)
@@ -175,7 +175,9 @@ def test_markers_tap_drag_long_press(browser: Browser, live: Live, shots: Shots)
         page.wait_for_timeout(400)
         page.mouse.move(b["x"] + 0.75 * b["width"], b["y"] + 0.25 * b["height"])
         page.mouse.down()
-        page.wait_for_timeout(900)
+        # Held well past the app's long press (650 ms): a busy renderer may run its timer late,
+        # and would handle the release first.
+        page.wait_for_timeout(2000)
         page.mouse.up()
         wait_for(lambda: not live.http.get("/api/markers").json()["markers"], 5, "the marker to go")
 

@@ -144,8 +144,8 @@ def test_tiles_are_requested_and_drawn(browser: Browser, tiled: Live, shots: Sho
         # longer needs); every tile the server answered was served.
         assert all(status in (0, 200) for _, status in tile_requests(page)), tile_requests(page)
         assert any(z == deeper and status == 200 for z, status in tile_requests(page))
-        page.wait_for_timeout(500)
-        assert near(screen_rgb(page, 0.5, 0.45), zoom_colour(deeper), 12)
+        wait_for(lambda: near(screen_rgb(page, 0.5, 0.45), zoom_colour(deeper), 12), 10,
+                 "the deeper zoom's tile drawn (after the zoom animation and the tile's fade)")
         shots(page, "tiles-zoomed", keep=True)
 
 

@@ -81,7 +81,7 @@ def test_the_app_draws_a_configured_building_adds_one_and_long_press_removes_it(
         x, y = screen(page, 42, 90)
         page.mouse.move(x, y)
         page.mouse.down()
-        page.wait_for_timeout(1000)
+        page.wait_for_timeout(2000)  # well past the long press (650 ms), for a busy renderer's timer
         page.mouse.up()
         wait_for(lambda: [o["id"] for o in obstacles(live)] == ["hangar"], 10, "the building removed")
         wait_for(lambda: not is_building(base_pixel(page, 42, 90)), 10, "the building gone from the map")

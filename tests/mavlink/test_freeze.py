@@ -148,9 +148,12 @@ def test_process_stopped_vehicle_stops(vehicle_sims: Callable[..., VehicleProc],
 def test_offboard_plugin_would_keep_driving(vehicle_sims: Callable[..., VehicleProc], children: list[subprocess.Popen[str]]) -> None:
     """Why the driver does not use MAVSDK's Offboard plugin: through it, a blocked loop keeps the
     vehicle driving. If this starts failing, MAVSDK stopped resending on its own; the driver's
-    design stays correct either way."""
+    design stays correct either way.
+
+    The vehicle's failsafe is 1.5 s here: still inside the 2 s block, so a plugin that stopped
+    resending would show as hold, but longer than a loaded machine can pause its resender."""
     port = free_udp_port()
-    sim = vehicle_sims(port)
+    sim = vehicle_sims(port, "--failsafe-s", "1.5")
     child = Child(children, "--url", f"udpin://0.0.0.0:{port}", "--via", "offboard-plugin",
                   "--speed", str(SPEED), "--freeze", "sleep", "--freeze-s", "2", "--drive-s", "1.5")
     frozen = child.wait_event("freeze", 40)["t"]
