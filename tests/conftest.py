@@ -46,14 +46,21 @@ def pytest_addoption(parser: pytest.Parser) -> None:
 # that a second test on the same cores would inflate).
 COMPUTE = ("control/", "planner/", "sim/", "state/", "gridfile/", "test_code_quality.py", "test_config.py",
            "test_safety.py", "test_missionlog.py")
+# The longest of them (tens of seconds each), collected first: spread over the cores from the
+# start, instead of one of them starting last and leaving the other cores idle at the end.
+COMPUTE_FIRST = ("planner/test_coverage.py", "sim/test_scenarios.py", "sim/test_coverage_properties.py",
+                 "control/test_controller.py")
 TESTS = Path(__file__).parent
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    def rel(item: pytest.Item) -> str:
+        return item.path.relative_to(TESTS).as_posix() if item.path.is_relative_to(TESTS) else ""
+
     for item in items:
-        rel = item.path.relative_to(TESTS).as_posix() if item.path.is_relative_to(TESTS) else ""
-        if rel.startswith(COMPUTE):
+        if rel(item).startswith(COMPUTE):
             item.add_marker(pytest.mark.compute)
+    items.sort(key=lambda item: rel(item) not in COMPUTE_FIRST)  # stable: each file's own order is kept
     if config.getoption("--soak"):
         return
     skip = pytest.mark.skip(reason="a long soak: run with --soak")
