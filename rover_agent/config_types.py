@@ -20,7 +20,7 @@ from pydantic import AfterValidator, BaseModel, BeforeValidator, ConfigDict, Sec
 
 from . import maps
 from .control import geometry
-from .vocabulary import MAX_OBSTACLE_VERTICES, MAX_OBSTACLES, OBSTACLE_ID
+from .vocabulary import MAX_OBSTACLE_VERTICES, MAX_OBSTACLES, MIN_TOKEN, OBSTACLE_ID
 from .vocabulary import NAME as _NAME
 
 _HEX64 = re.compile(r"^[0-9a-fA-F]{64}$")
@@ -90,13 +90,13 @@ Kept as the text given, like ``Origins``; ``parse_detection_rules`` gives the ma
 
 
 def _token(value: SecretStr | None) -> SecretStr | None:
-    if value is not None and len(value.get_secret_value()) < 16:
-        raise ValueError("must be at least 16 characters")
+    if value is not None and len(value.get_secret_value()) < MIN_TOKEN:
+        raise ValueError(f"must be at least {MIN_TOKEN} characters")
     return value
 
 
 Token = Annotated[SecretStr | None, AfterValidator(_token)]
-"""The operator API's bearer token: at least 16 characters, so it cannot be guessed by trying;
+"""The operator API's bearer token: at least ``MIN_TOKEN`` characters, so it cannot be guessed by trying;
 None for none (the API then listens on loopback only, unless ``insecure``)."""
 
 

@@ -85,6 +85,7 @@ MAX_DATAGRAM: Final = 1200
 MAX_DETECTION_KIND: Final = 32  # "ied", "hvt", "ee", ...: what an onboard detector says it saw
 MAX_DETECTIONS: Final = 1000  # detections a rover keeps (the oldest go first)
 MAX_GRID_SIDE: Final = 1024  # cells per side of a target grid or drawing, wherever one is read
+MIN_TOKEN: Final = 16  # characters of the operator's bearer token, so it cannot be guessed by trying
 
 
 def name_pattern(max_len: int) -> re.Pattern[str]:

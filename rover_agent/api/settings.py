@@ -6,6 +6,7 @@ import ipaddress
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..vocabulary import MIN_TOKEN
 from .tls import TlsMaterial
 
 MiB = 1024 * 1024
@@ -41,8 +42,8 @@ class ApiSettings:
         for kind, marker in self.detection_rules.items():
             if marker not in ("ee", "dd"):
                 raise ValueError(f"detection rule {kind!r} -> {marker!r}: the marker kind must be 'ee' or 'dd'")
-        if self.token is not None and len(self.token) < 16:
-            raise ValueError("token must be at least 16 characters")
+        if self.token is not None and len(self.token) < MIN_TOKEN:
+            raise ValueError(f"token must be at least {MIN_TOKEN} characters")
 
 
 def is_loopback(host: str) -> bool:
