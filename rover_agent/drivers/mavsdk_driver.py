@@ -220,13 +220,19 @@ class MavsdkDriver(Driver):
                         await set_mode(session, "hold")
         finally:
             supervisor, self._supervisor = self._supervisor, None
-            if supervisor is not None:
-                supervisor.cancel()
-                with contextlib.suppress(asyncio.CancelledError, Exception):
-                    await supervisor
-            if self._session is not None:
-                await self._end_session(self._session)
-            self._set_link("down")
+            try:
+                if supervisor is not None:
+                    supervisor.cancel()
+                    # Waited for without taking on its end (cancelled, or an error it died of):
+                    # only a cancellation of this close itself goes on up to the caller, whose
+                    # timeout it is (the daemon's shutdown step), instead of being swallowed here.
+                    await asyncio.wait([supervisor])
+                    if not supervisor.cancelled():
+                        supervisor.exception()  # retrieved, so that it is not reported as never seen
+                if self._session is not None:
+                    await self._end_session(self._session)
+            finally:
+                self._set_link("down")
 
     def telemetry(self) -> Telemetry | None:
         t = self._latest

@@ -251,6 +251,36 @@ def test_engaging_ends_when_cancelled_as_the_vehicle_answers(turns: int) -> None
     asyncio.run(scenario())
 
 
+def test_a_cancelled_close_is_cancelled_and_leaves_the_link_down() -> None:
+    """The caller's timeout around ``close`` (the daemon's shutdown step) must end it, even
+    while the supervisor takes its time to stop: the cancel goes on up, it is not swallowed."""
+
+    async def scenario() -> None:
+        driver = MavsdkDriver("udpin://0.0.0.0:14999")
+        never = asyncio.Event()
+
+        async def slow_to_stop() -> None:
+            try:
+                await asyncio.Event().wait()
+            finally:
+                await asyncio.shield(never.wait())  # its cleanup outlasts the caller's patience
+
+        driver._set_link("up")
+        driver._supervisor = asyncio.create_task(slow_to_stop())
+        await asyncio.sleep(0)
+        closing = asyncio.create_task(driver.close())
+        await asyncio.sleep(0.05)
+        assert not closing.done()
+        closing.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            async with asyncio.timeout(2.0):
+                await closing
+        assert driver.link_changes[-1][1] == "down"
+        never.set()
+
+    asyncio.run(scenario())
+
+
 def test_telemetry_callbacks_write_whole_values_and_no_fix_is_not_a_position() -> None:
     from mavsdk.plugins.telemetry import FlightMode
 
