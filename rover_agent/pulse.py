@@ -51,6 +51,16 @@ def resumed(due: float, now: float, period: float, jitter: float, interval: floa
     return now - due <= keep
 
 
+def reached(now: float, due: float, look: float) -> bool:
+    """Whether a task that looks every ``look`` seconds on the grid, next due at ``due``, is due
+    at the look running at ``now``. A look runs a little after its grid time, by however late
+    the loop was; with ``due`` set from the last look's ``now``, a task whose period is a whole
+    number of looks would be found a hair short of due whenever this look ran earlier in its
+    slot than the last, and wait a whole look more (at one look a period: about two thirds of
+    its rate). Half a look of slack makes it due at the look nearest its time."""
+    return now + 0.5 * look >= due
+
+
 async def sleep_until(when: float) -> None:
     """Sleep until the event loop's clock reads ``when`` (a timer at exactly that time, which
     ``asyncio.sleep``'s delay from now cannot give)."""

@@ -8,7 +8,7 @@ import random
 import numpy as np
 import pytest
 
-from rover_agent.pulse import jittered_on_grid, next_on_grid, resumed, sleep_on_grid, sleep_until
+from rover_agent.pulse import jittered_on_grid, next_on_grid, reached, resumed, sleep_on_grid, sleep_until
 
 
 def test_two_grids_of_one_phase_meet_exactly_where_their_intervals_do() -> None:
@@ -89,3 +89,20 @@ def test_off_the_grid_a_heartbeat_keeps_its_own_times_and_a_stall_restarts_it() 
     assert not resumed(10.0, 10.004, 0.02, jitter, 0.0)  # off the grid: always from now when late
     # 50 Hz on a 1 Hz grid (off it): a 0.9 s stall must not leave the next ones already due.
     assert not resumed(10.0, 10.9, 0.02, jitter, 1.0)
+
+
+@pytest.mark.parametrize(("period", "look"), [(0.1, 0.1), (1.0, 0.1), (2.0, 1.0), (1.0, 1.0)])
+def test_a_task_looking_on_the_grid_runs_at_its_rate_however_late_each_look_is(period: float, look: float) -> None:
+    """Looks run 0-20 ms after their grid times, at random. The task, next due a period after
+    the look that ran it, runs every ``period / look`` looks: never a look later because this
+    look ran earlier in its slot than the last (the mission log's trajectory rows, at one look a
+    period, came at about two thirds of their rate that way)."""
+    rng = random.Random(7)
+    due, ran = 0.0, []
+    for k in range(2000):
+        now = k * look + rng.uniform(0.0, 0.02)
+        if reached(now, due, look):
+            ran.append(k)
+            due = now + period
+    assert set(np.diff(ran).tolist()) == {round(period / look)}
+    assert not [k for k in range(2000) if reached(k * look + 0.02, (k + 1) * look, look)]  # never a look early

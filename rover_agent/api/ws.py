@@ -30,7 +30,7 @@ from typing import Any
 from pydantic import ValidationError
 from starlette.websockets import WebSocket, WebSocketDisconnect, WebSocketState
 
-from ..pulse import sleep_on_grid
+from ..pulse import reached, sleep_on_grid
 from .adapter import RoverView
 from .models import WsMessage
 from .ops import ApiError, Operations, token_ok
@@ -134,7 +134,7 @@ class Hub:
             try:
                 await self.broadcast(self.snapshot_text())
                 now = time.monotonic()
-                if now >= next_recon:
+                if reached(now, next_recon, s.snapshot_interval_s):
                     next_recon = now + s.reconstruction_interval_s
                     doc = await asyncio.to_thread(self.view.reconstruction, s.reconstruction_resolution)
                     await self.broadcast(json.dumps({"type": "reconstruction", **doc}, allow_nan=False))

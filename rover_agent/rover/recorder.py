@@ -7,7 +7,7 @@ import time
 
 from ..handoff import Handoff
 from ..missionlog import MissionLog
-from ..pulse import sleep_on_grid
+from ..pulse import reached, sleep_on_grid
 from .control_loop import ControlLoop
 from .ledger import Ledger
 
@@ -31,17 +31,18 @@ class Recorder:
         while True:
             # Until the first trajectory row, look every control period: a restarted rover
             # drives from its first tick, and its log must not start a second later.
-            await sleep_on_grid(min(1.0, 1.0 / self.trajectory_hz) if next_traj else control.period, control.phase)
+            look = min(1.0, 1.0 / self.trajectory_hz) if next_traj else control.period
+            await sleep_on_grid(look, control.phase)
             now = time.monotonic()
             wall = time.time()
             tel, pos = control.telemetry, control.position
-            if now >= next_traj and tel is not None and pos is not None:
+            if reached(now, next_traj, look) and tel is not None and pos is not None:
                 self._log.add_trajectory((
                     wall, pos[0], pos[1], tel.lat, tel.lon, tel.heading_deg, math.hypot(tel.v_east, tel.v_north),
                     tel.battery, tel.mode, tel.link, control.decision.action,
                 ))
                 next_traj = now + 1.0 / self.trajectory_hz
-            if now >= next_metric:
+            if reached(now, next_metric, look):
                 loop = control.loop_stats.summary()
                 self._log.add_metric((
                     wall, self._ledger.state.target_version.counter, control.metric_value, control.metric_norm,

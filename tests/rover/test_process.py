@@ -89,7 +89,10 @@ def test_rover_covers_the_drawn_corner_and_stays_in_the_field(daemons: Daemons, 
     conn = sqlite3.connect(st / "mission.sqlite")
     xy = np.array(conn.execute("SELECT x, y FROM trajectory ORDER BY id").fetchall(), dtype=float)
     conn.close()
-    assert len(xy) > 50
+    # Rows at 10 a second for the 8 s (a loaded machine may miss a few looks); they came at
+    # about two thirds of that rate when a look a hair short of due waited for the next.
+    print(f"trajectory rows in 8 s at 10 Hz: {len(xy)}")
+    assert len(xy) > 60, len(xy)
     assert np.all(xy >= -0.5) and np.all(xy[:, 0] <= FIELD_W + 0.5) and np.all(xy[:, 1] <= FIELD_H + 0.5)
     in_corner = (xy[:, 0] > FIELD_W / 2) & (xy[:, 1] > FIELD_H / 2)
     assert in_corner.mean() > 0.6, f"only {in_corner.mean():.0%} of the time in the drawn corner"
