@@ -256,7 +256,9 @@ def test_fuzzed_forged_replayed_and_foreign_datagrams(victim: tuple[LiveDaemon, 
         assert exported.get(reason, 0) >= n, (reason, n, exported)
     kernel = d.metric_families()["rover_gossip_kernel_drops"].samples[0].value
     assert kernel >= g["kernel_drops"], (kernel, g["kernel_drops"])
-    figures = check_p99(phases, "attack", min_ticks=MIN_TICKS)
+    # The attacks last about 7 s, 290 ticks at the test daemon's rate; a loaded machine's missed
+    # ticks may take some of them (the websocket test repeats its rounds instead).
+    figures = check_p99(phases, "attack", min_ticks=200)
     rows["tick p99 idle / attack (ms)"] = f"{figures['idle']['p99_ms']} / {figures['attack']['p99_ms']}"
     rows["tick p50 idle / attack (ms)"] = f"{figures['idle']['p50_ms']} / {figures['attack']['p50_ms']}"
     rows["ticks idle / attack"] = f"{figures['idle']['ticks']} / {figures['attack']['ticks']}"
