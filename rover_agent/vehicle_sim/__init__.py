@@ -54,6 +54,7 @@ import sys
 
 from rover_agent.drivers.rover_model import RoverParams
 from rover_agent.vehicle_link import LinkUrl, LinkUrlError
+from rover_agent.vehicle_sim.px4 import OFFBOARD_LOSS_S
 from rover_agent.vehicle_sim.vehicle import VehicleSim
 
 # Centre of the daemon's default embedded field, so both defaults put the rover in the field.
@@ -85,8 +86,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--failsafe-s",
         type=float,
-        default=0.5,
-        help="offboard-loss timeout: no setpoint for this long stops the rover (default 0.5)",
+        default=OFFBOARD_LOSS_S,
+        help=f"offboard-loss timeout: no setpoint for this long stops the rover (default {OFFBOARD_LOSS_S:g})",
     )
     parser.add_argument("--system-id", type=int, default=1, help="MAVLink system id, 1..250 (default 1)")
     parser.add_argument(

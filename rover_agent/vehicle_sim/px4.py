@@ -8,6 +8,7 @@ for the three modes the simulator has.
 from __future__ import annotations
 
 COMPONENT_ID = 1  # MAV_COMP_ID_AUTOPILOT1
+OFFBOARD_LOSS_S = 0.5  # PX4's COM_OF_LOSS_T: no setpoint for this long and offboard fails safe
 
 MAV_TYPE_GROUND_ROVER = 10
 MAV_AUTOPILOT_PX4 = 12

@@ -20,7 +20,12 @@ from typing import Any
 
 import pytest
 
+from rover_agent.vehicle_sim.px4 import OFFBOARD_LOSS_S
+
 REPO = Path(__file__).resolve().parents[2]
+# How soon a vehicle whose setpoints stopped must hold: its offboard-loss failsafe, and a second
+# for the processes involved to be scheduled on a loaded machine (the times are printed).
+STOPPED_S = OFFBOARD_LOSS_S + 1.0
 
 
 def _mavsdk_usable() -> str | None:

@@ -21,7 +21,7 @@ from typing import Any
 import pymap3d
 import pytest
 
-from .conftest import VehicleProc, child_env, free_udp_port, record
+from .conftest import STOPPED_S, VehicleProc, child_env, free_udp_port, record
 
 daemon = pytest.importorskip("rover_agent.rover", reason="the rover daemon is not in this build")
 
@@ -116,7 +116,7 @@ def test_daemon_drives_the_mavlink_vehicle_and_survives_its_restart(
             time.sleep(max(0.0, 3.0 - (time.monotonic() - frozen)))
         finally:
             proc.send_signal(signal.SIGCONT)
-        assert hold_s < 0.5 + 1.0, hold_s  # the vehicle's 0.5 s failsafe, and a second of a loaded machine
+        assert hold_s < STOPPED_S, hold_s
         wait_until(lambda: (v := sim.latest()) and v["mode"] == "offboard" and v["speed"] > 0.3, 10,
                    "the daemon driving again after the freeze")
 

@@ -20,10 +20,9 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from .conftest import REPO, VehicleProc, child_env, free_udp_port, median, record
+from .conftest import REPO, STOPPED_S, VehicleProc, child_env, free_udp_port, median, record
 
 SPEED = 0.5  # m/s the child commands
-STOPPED_S = 0.5 + 1.0  # the vehicle's failsafe, and a second of scheduling on a loaded machine
 
 
 class Child:
