@@ -135,7 +135,9 @@ def test_delete_target_returns_to_uniform_exploration(live: Live, http: httpx.Cl
     assert doc["active"] is True and doc["version"] == v + 1
     data = doc["grid"]["data"]
     assert max(data) == min(data)  # flat: no place favoured
-    assert live.rover.status()["safety"]["reason"] != "no target"
+    # The safety reason is the last control tick's, and the calls above can all fall between
+    # two ticks: a tick after the delete must not find the rover without a target.
+    wait_for(lambda: live.rover.status()["safety"]["reason"] != "no target", 5, "a tick exploring the flat target")
     assert put_target(http, drawing("nw")).status_code == 200
 
 
