@@ -341,7 +341,7 @@ class MavsdkDriver(Driver):
     async def _open_session(self, s: Session) -> None:
         self.sessions_opened += 1
         await s.open(self.url)
-        subscribe(s.feed, self._latest)
+        subscribe(s.feed, self._latest, s.threads.wrap)
         s.tasks = [asyncio.create_task(self._stream(s), name="mavsdk-stream")]
         if self.options.telemetry_hz is not None:
             # In the background: a vehicle slow to answer must not hold up the session.

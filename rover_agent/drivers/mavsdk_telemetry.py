@@ -23,6 +23,7 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, NamedTuple
 
@@ -30,6 +31,8 @@ if TYPE_CHECKING:
     from rover_agent.drivers.mavsdk_session import Session
 
 log = logging.getLogger("rover_agent.drivers.mavsdk")
+
+Callback = Callable[[Any, Any], None]  # (value, user data), as the plain plugins call back
 
 
 class Fix(NamedTuple):
@@ -58,11 +61,12 @@ class Latest:
         return -math.inf if fix is None else fix.stamp
 
 
-def subscribe(feed: Any, latest: Latest) -> None:
+def subscribe(feed: Any, latest: Latest, on_mavsdk_thread: Callable[[Callback], Callback]) -> None:
     """Have MAVSDK write every stream the driver reads into ``latest``, from its own thread.
 
     ``feed`` is the session's plain ``Telemetry`` plugin; destroying it (with the session's
-    instance) ends the subscriptions. A position of exactly (0, 0) or not finite is what an
+    instance) ends the subscriptions. Each callback goes through ``on_mavsdk_thread`` (the
+    session's ``threads.wrap``). A position of exactly (0, 0) or not finite is what an
     autopilot reports before its first fix, and is not taken for one."""
 
     def position(p: Any, _user: Any) -> None:
@@ -87,12 +91,12 @@ def subscribe(feed: Any, latest: Latest) -> None:
     def mode(value: Any, _user: Any) -> None:
         latest.mode = mode_name(value)
 
-    feed.subscribe_position(position)
-    feed.subscribe_velocity_ned(velocity)
-    feed.subscribe_heading(heading)
-    feed.subscribe_battery(battery)
-    feed.subscribe_armed(armed)
-    feed.subscribe_flight_mode(mode)
+    feed.subscribe_position(on_mavsdk_thread(position))
+    feed.subscribe_velocity_ned(on_mavsdk_thread(velocity))
+    feed.subscribe_heading(on_mavsdk_thread(heading))
+    feed.subscribe_battery(on_mavsdk_thread(battery))
+    feed.subscribe_armed(on_mavsdk_thread(armed))
+    feed.subscribe_flight_mode(on_mavsdk_thread(mode))
 
 
 # Streams the driver does not read, slowed rather than stopped: a ground station or a log on

@@ -7,11 +7,14 @@ driver's telemetry and through the simulator's own status lines.
 from __future__ import annotations
 
 import asyncio
+import ctypes
 import faulthandler
 import gc
 import logging
 import math
+import os
 import sys
+import threading
 import time
 from collections.abc import Awaitable, Callable
 from typing import Any
@@ -21,6 +24,7 @@ import pytest
 
 from rover_agent.drivers.base import Telemetry
 from rover_agent.drivers.mavsdk_driver import MavsdkDriver
+from rover_agent.drivers.mavsdk_session import Session
 from rover_agent.vehicle_sim import DEFAULT_HOME_LAT, DEFAULT_HOME_LON
 
 from .conftest import VehicleProc, free_udp_port, median, record
@@ -263,5 +267,59 @@ def test_return_through_the_autopilot_then_back_to_offboard(vehicle_sims: Callab
             await moving
         finally:
             await driver.close()
+
+    run(scenario())
+
+
+def _thread_state_ids() -> set[int]:
+    """The ids of every Python thread state this interpreter has (ids are never reused)."""
+    api = ctypes.pythonapi
+    interp, head, nxt, state_id = (api[n] for n in ("PyInterpreterState_Get", "PyInterpreterState_ThreadHead",
+                                                  "PyThreadState_Next", "PyThreadState_GetID"))
+    interp.restype = head.restype = nxt.restype = ctypes.c_void_p
+    head.argtypes = nxt.argtypes = state_id.argtypes = [ctypes.c_void_p]
+    state_id.restype = ctypes.c_uint64
+    ids, state = set(), head(interp())
+    while state:
+        ids.add(state_id(state))
+        state = nxt(state)
+    return ids
+
+
+def test_mavsdk_threads_keep_one_python_state_between_callbacks_until_the_instance_is_gone(
+        vehicle_sims: Callable[..., VehicleProc]) -> None:
+    port = free_udp_port()
+    vehicle_sims(port)
+    this_state = ctypes.pythonapi["PyGILState_GetThisThreadState"]
+    this_state.restype = ctypes.c_void_p
+    state_id = ctypes.pythonapi["PyThreadState_GetID"]
+    state_id.argtypes, state_id.restype = [ctypes.c_void_p], ctypes.c_uint64
+    seen = threading.local()  # in the thread state: it survives a call only if the state does
+    calls: list[tuple[int, int]] = []  # (native thread id, thread state id)
+    fresh: list[int] = []
+
+    def probe(_position: Any, _user: Any) -> None:
+        if not getattr(seen, "here", False):
+            seen.here = True
+            fresh.append(threading.get_native_id())
+        calls.append((threading.get_native_id(), state_id(this_state())))
+
+    async def scenario() -> None:
+        s = Session()
+        try:
+            await s.open(f"udpin://0.0.0.0:{port}")
+            s.feed.subscribe_position(s.threads.wrap(probe))
+            await until(lambda: len(calls) >= 20, 10)
+        finally:
+            await s.close()
+        threads = {native for native, _ in calls}
+        # Without a kept state each call would have found the thread new to Python.
+        assert len(fresh) == len(threads) < len(calls), (fresh, calls)
+        assert len({state for _, state in calls}) == len(threads)
+        # The instance's threads ended with it, and so did the states kept for them.
+        assert s.threads.kept == 0
+        alive = {int(t) for t in os.listdir("/proc/self/task")}
+        assert not threads & alive
+        assert not {state for _, state in calls} & _thread_state_ids()
 
     run(scenario())
