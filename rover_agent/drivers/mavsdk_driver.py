@@ -63,10 +63,12 @@ a link other programs read too.
 Where the parts live
 --------------------
 This module is the driver: the Driver interface, the link watch, the supervisor that opens and
-rebuilds sessions, what to stream and when to engage. ``mavsdk_session`` holds one MAVSDK
-instance, its plugins and its teardown, ``mavsdk_telemetry`` the telemetry callbacks writing the
-latest values (on MAVSDK's thread: telemetry wakes nothing on the loop), ``mavsdk_messages``
-the setpoint and mode-change messages sent by hand, ``mavsdk_intent`` what the caller wants
+rebuilds sessions, and what to stream. ``mavsdk_session`` holds one MAVSDK instance, its
+plugins and its teardown (``mavsdk_threads``: the Python states of MAVSDK's threads kept
+between callbacks), ``mavsdk_telemetry`` the telemetry callbacks writing the latest values (on
+MAVSDK's thread: telemetry wakes nothing on the loop), ``mavsdk_messages`` the setpoint and
+mode-change messages sent by hand, ``mavsdk_engagement`` whether the vehicle is armed and in
+offboard for the driver and when to engage it again, ``mavsdk_intent`` what the caller wants
 and the velocity that means.
 
 Pointing it at PX4 SITL
@@ -108,6 +110,7 @@ from dataclasses import dataclass, fields
 from typing import Any, ClassVar, Literal
 
 from rover_agent.drivers.base import Driver, DriverError, LinkState, Telemetry
+from rover_agent.drivers.mavsdk_engagement import Engagement
 from rover_agent.drivers.mavsdk_intent import Intent
 from rover_agent.drivers.mavsdk_messages import SetpointSender, set_mode
 from rover_agent.drivers.mavsdk_session import Session, route_mavsdk_logs
@@ -158,19 +161,16 @@ class MavsdkDriver(Driver):
         self._latest = Latest()
         self._session: Session | None = None
         self._supervisor: asyncio.Task[None] | None = None
-        self._ready = asyncio.Event()
         self._closed = False
         self._link: LinkState = "down"
-        self._engaged = False
-        self._engaged_at = -math.inf
-        self._engage_retry_at = -math.inf
-        self._engage_failures = 0
         o = self.options
         self._intent = Intent(o.command_timeout_s, o.return_speed, o.arrive_radius_m)  # what the caller wants
         self.link_changes: deque[tuple[float, LinkState]] = deque(maxlen=64)  # (monotonic time, new state)
         self.sessions_opened = 0
         self._phase = 0.0  # of the rover's wakeup grid (``wake_on_grid``)
         self._sender = SetpointSender(stale_after_s=1.0 / self.options.stream_hz)
+        self._engagement = Engagement(self._sender, reengage=o.reengage, grace_s=o.reengage_grace_s,
+                                      ack_timeout_s=o.command_ack_timeout_s)
         self._caller_sent_at = -math.inf  # when set_velocity or hold last sent a setpoint
 
     # -- the Driver interface --------------------------------------------------------------------
@@ -187,13 +187,13 @@ class MavsdkDriver(Driver):
             route_mavsdk_logs()
             self._supervisor = asyncio.create_task(self._supervise(), name="mavsdk-supervisor")
         supervisor = self._supervisor
-        ready = asyncio.create_task(self._ready.wait())
+        ready = asyncio.create_task(self._engagement.ready.wait())
         try:
             await asyncio.wait({ready, supervisor}, timeout=self.options.connect_timeout_s,
                                return_when=asyncio.FIRST_COMPLETED)
         finally:
             ready.cancel()
-        if self._ready.is_set():
+        if self._engagement.ready.is_set():
             return
         if supervisor.done():
             exc = None if supervisor.cancelled() else supervisor.exception()
@@ -259,13 +259,13 @@ class MavsdkDriver(Driver):
         if not (math.isfinite(v_east) and math.isfinite(v_north)):
             raise DriverError(f"velocity must be finite, got ({v_east}, {v_north})")
         if self._intent.returning:
-            self._engaged = False  # leave the autopilot's return for offboard at once
+            self._engagement.release()  # leave the autopilot's return for offboard at once
         self._intent.velocity(v_east, v_north, time.monotonic())
         self._send_for_caller()
 
     async def hold(self) -> None:
         if self._intent.returning:
-            self._engaged = False
+            self._engagement.release()
         self._intent.hold()
         self._send_for_caller()
 
@@ -298,13 +298,13 @@ class MavsdkDriver(Driver):
             self._link = state
             self.link_changes.append((time.monotonic(), state))
             if state == "down":
-                self._engaged = False
+                self._engagement.release()
                 if self._closed:
                     log.info("MAVLink link closed")
                 else:
                     log.warning("MAVLink link down: no position for %.1f s", self.options.link_timeout_s)
             else:
-                self._engage_failures, self._engage_retry_at = 0, -math.inf  # maybe another vehicle
+                self._engagement.forget_refusals()
                 log.info("MAVLink link up")
 
     # -- what to send ------------------------------------------------------------------------------
@@ -393,49 +393,8 @@ class MavsdkDriver(Driver):
                     return
                 continue
             self._set_link("up")
-            if now < self._engage_retry_at:
-                continue
-            if self._intent.returning:
-                continue
-            t = self._latest
-            left = self._engaged and (not t.armed or t.mode != "offboard")
-            if self._engaged and not (left and self.options.reengage and now - self._engaged_at > self.options.reengage_grace_s):
-                continue
-            if left:
-                log.warning("vehicle left offboard (armed=%s, mode=%s): re-engaging", t.armed, t.mode)
-            try:
-                await self._engage(s)
-                self._engage_failures = 0
-            except Exception as exc:  # noqa: BLE001 - retried below, the link is still up
-                # A vehicle that refuses (pre-arm checks, RC override) is asked again, less and
-                # less often, so the log shows the reason without repeating it ten times a second.
-                self._engage_failures += 1
-                delay = min(1.0 * 2 ** (self._engage_failures - 1), 8.0)
-                log.warning("could not engage the vehicle (%d): %s; again in %.0f s", self._engage_failures, exc, delay)
-                self._engage_retry_at = time.monotonic() + delay
-
-    async def _engage(self, s: Session) -> None:
-        """Arm, prime the setpoint stream, switch to offboard: the vehicle follows us again."""
-        timeout = self.options.command_ack_timeout_s
-        # Arm even if telemetry says armed: after an outage that may be the old vehicle's state,
-        # and arming an armed vehicle is accepted as a no-op.
-        async with asyncio.timeout(timeout):
-            await s.call(s.action.arm)
-        # Offboard is refused without a setpoint stream already running; prime it.
-        v = self._desired_velocity(time.monotonic()) or (0.0, 0.0)
-        for _ in range(3):
-            async with asyncio.timeout(timeout):
-                await self._sender.send(s, *v)
-            await asyncio.sleep(0.02)
-        async with asyncio.timeout(timeout):
-            await set_mode(s, "offboard")
-        self._engaged = True
-        self._engaged_at = time.monotonic()
-        if not self._ready.is_set():
-            log.info("vehicle armed and in offboard")
-            self._ready.set()
-        else:
-            log.info("vehicle re-engaged: armed and in offboard")
+            if self._engagement.due(now, self._latest, self._intent.returning):
+                await self._engagement.attempt(s, lambda: self._desired_velocity(time.monotonic()) or (0.0, 0.0))
 
     # -- MAVLink messages (mavsdk_messages) ---------------------------------------------------------
 

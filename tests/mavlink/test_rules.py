@@ -19,7 +19,8 @@ import pytest
 
 from rover_agent.drivers.base import DriverError
 from rover_agent.drivers.mavsdk_driver import MavsdkDriver
-from rover_agent.drivers.mavsdk_messages import VELOCITY_ONLY_TYPE_MASK
+from rover_agent.drivers.mavsdk_engagement import Engagement
+from rover_agent.drivers.mavsdk_messages import VELOCITY_ONLY_TYPE_MASK, SetpointSender
 from rover_agent.drivers.mavsdk_telemetry import Fix, Latest, subscribe
 from rover_agent.drivers.mavsdk_threads import ThreadStates
 from rover_agent.vehicle_link import Link
@@ -238,7 +239,8 @@ def test_engaging_ends_when_cancelled_as_the_vehicle_answers(turns: int) -> None
 
     async def scenario() -> None:
         s = HeldCalls()
-        engage = asyncio.create_task(MavsdkDriver("udpin://0.0.0.0:14999")._engage(s))  # type: ignore[arg-type]
+        engagement = Engagement(SetpointSender(0.1), reengage=True, grace_s=2.0, ack_timeout_s=3.0)
+        engage = asyncio.create_task(engagement.engage(s, lambda: (0.0, 0.0)))  # type: ignore[arg-type]
         while not s.pending:
             await asyncio.sleep(0)
         s.pending[0].set_result(None)  # the vehicle answers the arm command ...
@@ -338,3 +340,43 @@ def test_sim_modes_are_px4_modes_and_offboard_needs_a_setpoint_stream() -> None:
     assert hb["base_mode"] & 128 and hb["custom_mode"] == 6 << 16
     v.request_arm(False)
     assert v.mode == "hold" and not v.message("HEARTBEAT", 1.4)["base_mode"] & 128  # type: ignore[index]
+
+
+class RefusingSession:
+    """A session whose vehicle refuses to arm."""
+
+    action = SimpleNamespace(arm=lambda: None)
+
+    async def call(self, fn: Callable[..., Any], *args: Any) -> Any:
+        raise DriverError("arming refused: pre-arm checks")
+
+
+def test_engagement_when_to_engage_and_the_retries_after_a_refusal() -> None:
+    engagement = Engagement(SetpointSender(0.1), reengage=True, grace_s=2.0, ack_timeout_s=1.0)
+    offboard, held = Latest(armed=True, mode="offboard"), Latest(armed=True, mode="hold")
+    assert engagement.due(0.0, held, returning=False)  # not engaged yet
+    assert not engagement.due(0.0, held, returning=True)  # the autopilot is taking it home
+    # Engaged (as ``engage`` leaves it) at t0.
+    engagement.engaged, engagement._engaged_at = True, 100.0
+    assert not engagement.due(101.0, offboard, returning=False)
+    assert not engagement.due(101.0, held, returning=False)  # left, but within the grace: maybe stale
+    assert engagement.due(102.5, held, returning=False)
+    assert engagement.due(102.5, Latest(armed=False, mode="offboard"), returning=False)  # disarmed
+    engagement.reengage = False
+    assert not engagement.due(102.5, held, returning=False)  # a pilot took it: left alone
+    engagement.release()  # the link went down: the next look engages, reengage or not
+    assert engagement.due(102.5, held, returning=False)
+
+    async def refused_twice() -> list[float]:
+        retry_at = []
+        for _ in range(2):
+            await engagement.attempt(RefusingSession(), lambda: (0.0, 0.0))  # type: ignore[arg-type]
+            retry_at.append(engagement._retry_at - time.monotonic())
+        return retry_at
+
+    first, second = asyncio.run(refused_twice())
+    assert not engagement.engaged and not engagement.ready.is_set()
+    assert 0.5 < first <= 1.0 and 1.5 < second <= 2.0  # asked again less and less often
+    assert not engagement.due(time.monotonic(), held, returning=False)
+    engagement.forget_refusals()  # the link came up again: maybe another vehicle, asked at once
+    assert engagement.due(time.monotonic(), held, returning=False)
