@@ -7,7 +7,10 @@ lists every other, then for the given time hands a new target to a random rover 
 - target propagation: the wall-clock time a rover adopted the target minus the time the
   first rover did (every daemon shares this machine's clock, so the difference is exact);
 - missed control ticks and tick duration, as each daemon counts them;
-- resident memory per daemon (``/proc/PID/status``) and CPU time of the whole swarm.
+- resident memory per daemon (``/proc/PID/status``) and CPU time of the whole swarm;
+- the whole machine's CPU over the measured time (``machine``: busy, idle and steal, in
+  percent of all its cores), since steal, the hypervisor running another guest, says a host
+  was contended and the swarm's figures with it.
 """
 
 from __future__ import annotations
@@ -46,6 +49,20 @@ def cpu_s(pid: int) -> float:
     """User plus system CPU seconds of process ``pid`` so far."""
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def machine_ticks() -> dict[str, int]:
+    """The machine's CPU time so far, all cores, in clock ticks: busy, idle, steal (``/proc/stat``)."""
+    fields = Path("/proc/stat").read_text().splitlines()[0].split()[1:]
+    user, nice, system, idle, iowait, irq, softirq, steal = (int(v) for v in fields[:8])
+    return {"busy": user + nice + system + irq + softirq, "idle": idle + iowait, "steal": steal}
+
+
+def machine_shares(start: dict[str, int], end: dict[str, int]) -> dict[str, float]:
+    """Each part's percentage of the machine's CPU time between two ``machine_ticks``."""
+    spent = {k: end[k] - start[k] for k in start}
+    total = sum(spent.values())
+    return {f"{k}_pct": round(100.0 * v / total, 1) if total else 0.0 for k, v in spent.items()}
 
 
 def wait_formed(root: Path, ids: list[str], timeout_s: float) -> float:
@@ -87,6 +104,7 @@ def swarm_figures(n: int, minutes: float, period_s: float = 30.0, seed: int = 0)
         formed_s = wait_formed(root, ids, 60 + 3 * n)
         base = {r: (read_status(root / r / "status.json") or {}).get("loop", {}) for r in ids}
         cpu0 = sum(cpu_s(c.proc.pid) for c in children if c.proc)
+        machine0 = machine_ticks()
         t0 = time.monotonic()
         propagation: list[float] = []
         while time.monotonic() - t0 < minutes * 60:
@@ -104,6 +122,7 @@ def swarm_figures(n: int, minutes: float, period_s: float = 30.0, seed: int = 0)
                 first = min(times)
                 propagation += [t - first for t in times if t != first]
         wall = time.monotonic() - t0
+        machine = machine_shares(machine0, machine_ticks())
         cpu = sum(cpu_s(c.proc.pid) for c in children if c.proc) - cpu0
         rss = [_rss_mb(c.proc.pid) for c in children if c.proc and c.name.startswith("rover-")]
         end = {r: (read_status(root / r / "status.json") or {}).get("loop", {}) for r in ids}
@@ -120,6 +139,7 @@ def swarm_figures(n: int, minutes: float, period_s: float = 30.0, seed: int = 0)
             "tick_duration_p99_ms_median_over_rovers": float(np.median([v for v in p99 if v is not None])) if any(p99) else None,
             "rss_mb_per_daemon": {"median": float(np.median(rss)), "max": float(np.max(rss))},
             "cpu_cores_used": cpu / wall,
+            "machine": machine,
             "target_propagation_ms": (
                 {"samples": int(prop.size), "median": float(np.median(prop)), "p95": float(np.percentile(prop, 95)),
                  "max": float(prop.max())}

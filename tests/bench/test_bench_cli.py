@@ -11,6 +11,7 @@ import json
 import math
 import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -146,3 +147,16 @@ def test_propagation_bench_times_every_adoption() -> None:
     assert out["rovers"] == 2 and out["adoptions"] == 1
     assert all(finite(out[k]) and out[k] >= 0 for k in ("listing_each_other_s", "median_ms", "max_ms"))
     assert "daemons up and listing each other" in done.stderr  # the progress lines go to stderr with --json
+
+
+def test_machine_shares_split_the_machines_cpu_time_into_busy_idle_and_steal() -> None:
+    from rover_agent.bench.swarm import machine_shares, machine_ticks
+
+    assert machine_shares({"busy": 0, "idle": 0, "steal": 0}, {"busy": 30, "idle": 60, "steal": 10}) == {
+        "busy_pct": 30.0, "idle_pct": 60.0, "steal_pct": 10.0}
+    start = machine_ticks()
+    spin_until = time.process_time() + 0.3
+    while time.process_time() < spin_until:
+        pass  # 0.3 s of this process's own CPU, so the machine was busy for at least that
+    shares = machine_shares(start, machine_ticks())
+    assert shares["busy_pct"] > 0.0 and abs(sum(shares.values()) - 100.0) < 0.5, shares

@@ -27,6 +27,11 @@ rover every 30 s and prints one JSON object:
   container that brought it in; ``--cold`` empties the page cache first, so the first rover
   started pays for the libraries as the first pod on a fresh node does (the max), and the
   median is what each further pod costs (``pod_memory``);
+- ``machine``: the whole machine's CPU over the measured time, in percent of all its cores,
+  from ``/proc/stat``: ``busy`` (every process's, these daemons' among them), ``idle`` and
+  ``steal``, the time the hypervisor ran another guest while this one had work. A run whose
+  steal is high measured a contended host: the same code then costs more CPU a daemon, since
+  the guest shares caches and cores with its neighbours even when it runs;
 - with ``--ws``, one operator websocket per rover reading every push, from one separate
   niced process (its CPU is not counted: an operator's client is another machine), and
   the pushes a client received per second.
@@ -67,7 +72,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from rover_agent.bench.swarm import cpu_s, read_status, wait_formed
+from rover_agent.bench.swarm import cpu_s, machine_shares, machine_ticks, read_status, wait_formed
 from rover_agent.control.basis import ROVER_K
 from rover_agent.swarm import Child, plan_children, stop_children, swarm_args
 from rover_agent.vocabulary import MAX_K
@@ -296,6 +301,7 @@ def measure(n: int, minutes: float, *, ws: bool, driver: str, env: dict[str, str
                                        "--ws-clients", *urls], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
             time.sleep(5.0)  # connected and past the first full snapshots
         starts = [begin(arm) for arm in arms]
+        machine0 = machine_ticks()
         t0 = time.monotonic()
         while time.monotonic() - t0 < minutes * 60:
             doc = json.dumps(drawing(rng, radius=disc))
@@ -307,6 +313,7 @@ def measure(n: int, minutes: float, *, ws: bool, driver: str, env: dict[str, str
                 tmp.rename(inbox / f"bench-{time.monotonic_ns()}.json")
             time.sleep(min(30.0, max(1.0, minutes * 60 - (time.monotonic() - t0))))
         wall = time.monotonic() - t0
+        machine = machine_shares(machine0, machine_ticks())
         charges = [{name: pods.charge(path) for name, path in of.items()} if pods is not None else {} for of in pod_of]
         summaries = [summarise(arm, start, wall, ch) for arm, start, ch in zip(arms, starts, charges)]
         pushes = None
@@ -320,7 +327,7 @@ def measure(n: int, minutes: float, *, ws: bool, driver: str, env: dict[str, str
             "rovers": n, "K": int(arms[0].args.K or env.get("ROVER_AGENT_K", ROVER_K)), "driver": driver,
             "ws_client_per_rover": ws, "env": env, "disc_cells": list(disc), "minutes": round(wall / 60, 2),
             "formed_s": round(formed_s, 1), **summaries[0], "websocket_pushes": pushes,
-            "load_average_1m": round(os.getloadavg()[0], 2),
+            "load_average_1m": round(os.getloadavg()[0], 2), "machine": machine,
         }
         if "charged_mb" in result:
             result["charged_mb"]["cold_page_cache"] = cold
