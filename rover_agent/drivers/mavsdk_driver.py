@@ -64,8 +64,8 @@ Where the parts live
 --------------------
 This module is the driver: the Driver interface, the link watch, the supervisor that opens and
 rebuilds sessions, and what to stream. ``mavsdk_session`` holds one MAVSDK instance, its
-plugins and its teardown (``mavsdk_threads``: the Python states of MAVSDK's threads kept
-between callbacks), ``mavsdk_telemetry`` the telemetry callbacks writing the latest values (on
+plugins and its teardown, ``mavsdk_threads`` the Python states of MAVSDK's threads kept
+between callbacks, ``mavsdk_telemetry`` the telemetry callbacks writing the latest values (on
 MAVSDK's thread: telemetry wakes nothing on the loop), ``mavsdk_messages`` the setpoint and
 mode-change messages sent by hand, ``mavsdk_engagement`` whether the vehicle is armed and in
 offboard for the driver and when to engage it again, ``mavsdk_intent`` what the caller wants
@@ -115,6 +115,7 @@ from rover_agent.drivers.mavsdk_intent import Intent
 from rover_agent.drivers.mavsdk_messages import SetpointSender, set_mode
 from rover_agent.drivers.mavsdk_session import Session, route_mavsdk_logs
 from rover_agent.drivers.mavsdk_telemetry import Latest, request_rates, subscribe
+from rover_agent.drivers.mavsdk_threads import on_mavsdk_thread
 from rover_agent.pulse import sleep_on_grid
 
 log = logging.getLogger("rover_agent.drivers.mavsdk")
@@ -341,7 +342,7 @@ class MavsdkDriver(Driver):
     async def _open_session(self, s: Session) -> None:
         self.sessions_opened += 1
         await s.open(self.url)
-        subscribe(s.feed, self._latest, s.threads.wrap)
+        subscribe(s.feed, self._latest, on_mavsdk_thread)
         s.tasks = [asyncio.create_task(self._stream(s), name="mavsdk-stream")]
         if self.options.telemetry_hz is not None:
             # In the background: a vehicle slow to answer must not hold up the session.

@@ -16,8 +16,6 @@ from collections.abc import Callable
 from concurrent.futures import Future
 from typing import Any, TypeVar
 
-from rover_agent.drivers.mavsdk_threads import ThreadStates
-
 log = logging.getLogger("rover_agent.drivers.mavsdk")
 
 T = TypeVar("T")
@@ -102,8 +100,8 @@ class Session:
     setpoint thread, and mode changes through the same plugin. One instance of each plugin:
     each instance handles the vehicle's messages itself, so an asyncio twin beside it would
     have MAVSDK parse the telemetry twice. Callbacks given to the instance go through
-    ``threads.wrap``, so that MAVSDK's threads keep their Python thread states between calls
-    (``mavsdk_threads``).
+    ``mavsdk_threads.on_mavsdk_thread``, so that MAVSDK's threads keep their Python thread
+    states between calls.
 
     Every blocking call into MAVSDK goes through the session, on threads of its own: those
     that wait for the vehicle (arming, a mode change, a rate request) through ``call``, the
@@ -125,7 +123,6 @@ class Session:
         self.target_system: int = 1
         self.autopilot: str = "px4"
         self.tasks: list[asyncio.Task[None]] = []
-        self.threads = ThreadStates()  # the Python states of the instance's threads calling back
 
     async def open(self, url: str) -> None:
         """Listen on ``url`` and wait (as long as it takes) for an autopilot to appear on it.
@@ -204,8 +201,6 @@ class Session:
             self._ordered.shutdown()
         if self.mavsdk is not None:
             mavsdk, self.mavsdk = self.mavsdk, None
-            # destroy() joins MAVSDK's threads; keep that off the event loop. Their Python
-            # states go only once they have ended: after a failed destroy they stay.
+            # destroy() joins MAVSDK's threads; keep that off the event loop.
             with contextlib.suppress(Exception):
                 await asyncio.get_running_loop().run_in_executor(None, mavsdk.destroy)
-                self.threads.release()

@@ -65,8 +65,8 @@ def subscribe(feed: Any, latest: Latest, on_mavsdk_thread: Callable[[Callback], 
     """Have MAVSDK write every stream the driver reads into ``latest``, from its own thread.
 
     ``feed`` is the session's plain ``Telemetry`` plugin; destroying it (with the session's
-    instance) ends the subscriptions. Each callback goes through ``on_mavsdk_thread`` (the
-    session's ``threads.wrap``). A position of exactly (0, 0) or not finite is what an
+    instance) ends the subscriptions. Each callback goes through ``on_mavsdk_thread``
+    (``mavsdk_threads.on_mavsdk_thread``). A position of exactly (0, 0) or not finite is what an
     autopilot reports before its first fix, and is not taken for one."""
 
     def position(p: Any, _user: Any) -> None:

@@ -6,11 +6,14 @@ allocates one, maps a 16 KiB frame stack for it, and unmaps and frees both as th
 The telemetry's three callbacks fed by each position (ten a second) paid that every time: of
 the thread that runs them, more than half its CPU.
 
-``ThreadStates.wrap`` makes a callback take one more hold on its thread's state the first time
-it runs there, so that the state outlives the call and every later callback on that thread
-finds it. ``release`` deletes those states once their threads are gone: a session calls it
-after destroying its MAVSDK instance, which joins the instance's threads, so that an outage's
-rebuild (every few seconds on a flapping link) leaves nothing behind.
+``on_mavsdk_thread`` makes a callback take one more hold on its thread's state the first time it
+runs there, so that the state outlives the call and every later callback on that thread finds
+it. A kept state is never deleted: deleting another thread's state is not safe on every
+CPython (from 3.12 it unbinds the deleting thread's own), and the thread that owns it is
+MAVSDK's, which ends inside the library. So a process keeps at most ``KEEP_AT_MOST`` of them,
+under 20 KiB each. An instance is rebuilt only after a long outage, so a daemon normally keeps
+one or two. A link that keeps failing (a rebuild every few seconds) stops adding states at the
+cap. Its callbacks then pay for a state of their own each time, as before.
 """
 
 from __future__ import annotations
@@ -23,62 +26,44 @@ from typing import ParamSpec, TypeVar
 P = ParamSpec("P")
 R = TypeVar("R")
 
-# Private handles (indexing makes a new one), so no other user of ``ctypes.pythonapi`` sees
-# these signatures changed. A PyDLL function holds the GIL through the call, as these need.
+KEEP_AT_MOST = 16
+
+# A private handle (indexing makes a new one), so no other user of ``ctypes.pythonapi`` sees its
+# signature changed. A PyDLL function holds the GIL through the call, as this one needs.
 _gil_ensure = ctypes.pythonapi["PyGILState_Ensure"]
 _gil_ensure.argtypes = []
 _gil_ensure.restype = ctypes.c_int
-_this_thread_state = ctypes.pythonapi["PyGILState_GetThisThreadState"]
-_this_thread_state.argtypes = []
-_this_thread_state.restype = ctypes.c_void_p
-_state_clear = ctypes.pythonapi["PyThreadState_Clear"]
-_state_clear.argtypes = [ctypes.c_void_p]
-_state_clear.restype = None
-_state_delete = ctypes.pythonapi["PyThreadState_Delete"]
-_state_delete.argtypes = [ctypes.c_void_p]
-_state_delete.restype = None
+
+_seen = threading.local()  # lives in the thread state: set on a thread once it has been looked at
+_lock = threading.Lock()  # callbacks of several instances' threads may look at once
+_kept = 0
 
 
-class ThreadStates:
-    """The thread states kept for one MAVSDK instance's threads, until they are gone."""
+def kept() -> int:
+    """How many thread states this process keeps for MAVSDK's threads."""
+    return _kept
 
-    def __init__(self) -> None:
-        self._seen = threading.local()  # lives in the thread state: set once it is kept
-        self._lock = threading.Lock()  # several of the instance's threads may call back at once
-        self._kept: list[int] = []  # the states' addresses
 
-    def wrap(self, fn: Callable[P, R]) -> Callable[P, R]:
-        """``fn``, keeping the state of the thread it is called on the first time there."""
-        seen = self._seen
+def on_mavsdk_thread(fn: Callable[P, R]) -> Callable[P, R]:
+    """``fn``, keeping the state of the thread it is called on the first time there."""
 
-        def on_mavsdk_thread(*args: P.args, **kwargs: P.kwargs) -> R:
-            if not getattr(seen, "here", False):
-                self._keep()
-            return fn(*args, **kwargs)
+    def call(*args: P.args, **kwargs: P.kwargs) -> R:
+        if not getattr(_seen, "here", False):
+            _keep_this_thread()
+        return fn(*args, **kwargs)
 
-        return on_mavsdk_thread
+    return call
 
-    @property
-    def kept(self) -> int:
-        """How many thread states are kept now."""
-        with self._lock:
-            return len(self._kept)
 
-    def _keep(self) -> None:
-        self._seen.here = True
-        # A thread Python started (a test calling back by hand) owns its state already; only a
-        # foreign thread's is made per call, and only such a state is ours to delete later.
-        if not isinstance(threading.current_thread(), threading._DummyThread):
-            return
-        _gil_ensure()  # the hold that outlives this call: it is never released on this thread
-        with self._lock:
-            self._kept.append(_this_thread_state())
-
-    def release(self) -> None:
-        """Delete the kept states. Only once their threads have ended (the instance destroyed):
-        a thread still running on a deleted state would crash the process at its next call."""
-        with self._lock:
-            kept, self._kept = self._kept, []
-        for state in kept:
-            _state_clear(state)
-            _state_delete(state)
+def _keep_this_thread() -> None:
+    global _kept
+    # A thread Python started (a test calling back by hand) keeps its own state anyway.
+    if not isinstance(threading.current_thread(), threading._DummyThread):
+        _seen.here = True
+        return
+    with _lock:
+        if _kept >= KEEP_AT_MOST:
+            return  # not marked: this state goes with the call, and the next call looks again
+        _kept += 1
+    _gil_ensure()  # the hold that outlives this call: never released on this thread
+    _seen.here = True

@@ -12,22 +12,24 @@ import faulthandler
 import gc
 import logging
 import math
-import os
 import sys
 import threading
 import time
 from collections.abc import Awaitable, Callable
-from typing import Any
+from typing import Any, TypeVar
 
 import pymap3d
 import pytest
 
+from rover_agent.drivers import mavsdk_threads
 from rover_agent.drivers.base import Telemetry
 from rover_agent.drivers.mavsdk_driver import MavsdkDriver
 from rover_agent.drivers.mavsdk_session import Session
 from rover_agent.vehicle_sim import DEFAULT_HOME_LAT, DEFAULT_HOME_LON
 
 from .conftest import VehicleProc, free_udp_port, median, record
+
+T = TypeVar("T")
 
 
 def local(t: Telemetry) -> tuple[float, float]:
@@ -116,6 +118,10 @@ class LoopLag:
 
 def run(coro: Awaitable[None]) -> None:
     asyncio.run(asyncio.wait_for(coro, 90))  # type: ignore[arg-type]
+
+
+def run_for(coro: Awaitable[T]) -> T:
+    return asyncio.run(asyncio.wait_for(coro, 90))  # type: ignore[arg-type]
 
 
 def test_connect_arm_offboard_and_move(vehicle_sims: Callable[..., VehicleProc]) -> None:
@@ -271,23 +277,8 @@ def test_return_through_the_autopilot_then_back_to_offboard(vehicle_sims: Callab
     run(scenario())
 
 
-def _thread_state_ids() -> set[int]:
-    """The ids of every Python thread state this interpreter has (ids are never reused)."""
-    api = ctypes.pythonapi
-    interp, head, nxt, state_id = (api[n] for n in ("PyInterpreterState_Get", "PyInterpreterState_ThreadHead",
-                                                  "PyThreadState_Next", "PyThreadState_GetID"))
-    interp.restype = head.restype = nxt.restype = ctypes.c_void_p
-    head.argtypes = nxt.argtypes = state_id.argtypes = [ctypes.c_void_p]
-    state_id.restype = ctypes.c_uint64
-    ids, state = set(), head(interp())
-    while state:
-        ids.add(state_id(state))
-        state = nxt(state)
-    return ids
-
-
-def test_mavsdk_threads_keep_one_python_state_between_callbacks_until_the_instance_is_gone(
-        vehicle_sims: Callable[..., VehicleProc]) -> None:
+def test_mavsdk_threads_keep_one_python_state_between_callbacks_and_a_process_keeps_few(
+        vehicle_sims: Callable[..., VehicleProc], monkeypatch: pytest.MonkeyPatch) -> None:
     port = free_udp_port()
     vehicle_sims(port)
     this_state = ctypes.pythonapi["PyGILState_GetThisThreadState"]
@@ -295,31 +286,38 @@ def test_mavsdk_threads_keep_one_python_state_between_callbacks_until_the_instan
     state_id = ctypes.pythonapi["PyThreadState_GetID"]
     state_id.argtypes, state_id.restype = [ctypes.c_void_p], ctypes.c_uint64
     seen = threading.local()  # in the thread state: it survives a call only if the state does
-    calls: list[tuple[int, int]] = []  # (native thread id, thread state id)
-    fresh: list[int] = []
 
-    def probe(_position: Any, _user: Any) -> None:
-        if not getattr(seen, "here", False):
-            seen.here = True
-            fresh.append(threading.get_native_id())
-        calls.append((threading.get_native_id(), state_id(this_state())))
+    async def callbacks(n: int) -> tuple[list[int], list[tuple[int, int]]]:
+        """``n`` position callbacks of a fresh instance: the threads new to Python at a call,
+        and each call's (native thread id, thread state id)."""
+        fresh: list[int] = []
+        calls: list[tuple[int, int]] = []
 
-    async def scenario() -> None:
+        def probe(_position: Any, _user: Any) -> None:
+            if len(calls) >= n:
+                return
+            if not getattr(seen, "here", False):
+                seen.here = True
+                fresh.append(threading.get_native_id())
+            calls.append((threading.get_native_id(), state_id(this_state())))
+
         s = Session()
         try:
             await s.open(f"udpin://0.0.0.0:{port}")
-            s.feed.subscribe_position(s.threads.wrap(probe))
-            await until(lambda: len(calls) >= 20, 10)
+            s.feed.subscribe_position(mavsdk_threads.on_mavsdk_thread(probe))
+            await until(lambda: len(calls) >= n, 10)
         finally:
             await s.close()
-        threads = {native for native, _ in calls}
-        # Without a kept state each call would have found the thread new to Python.
-        assert len(fresh) == len(threads) < len(calls), (fresh, calls)
-        assert len({state for _, state in calls}) == len(threads)
-        # The instance's threads ended with it, and so did the states kept for them.
-        assert s.threads.kept == 0
-        alive = {int(t) for t in os.listdir("/proc/self/task")}
-        assert not threads & alive
-        assert not {state for _, state in calls} & _thread_state_ids()
+        return fresh, calls
 
-    run(scenario())
+    kept_before = mavsdk_threads.kept()
+    monkeypatch.setattr(mavsdk_threads, "KEEP_AT_MOST", kept_before + 1)
+    fresh, calls = run_for(callbacks(20))
+    threads = {native for native, _ in calls}
+    # Without the kept state each call would have found its thread new to Python, in a new state.
+    assert len(fresh) == len(threads) == len({state for _, state in calls}) < len(calls), (fresh, calls)
+    assert mavsdk_threads.kept() == kept_before + 1
+    # The next instance's threads find the process at its cap: a state a call, nothing kept.
+    fresh, calls = run_for(callbacks(5))
+    assert len(fresh) == len(calls) == len({state for _, state in calls}) == 5, (fresh, calls)
+    assert mavsdk_threads.kept() == kept_before + 1

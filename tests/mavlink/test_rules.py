@@ -17,12 +17,12 @@ from typing import Any
 import pymap3d
 import pytest
 
+from rover_agent.drivers import mavsdk_threads
 from rover_agent.drivers.base import DriverError
 from rover_agent.drivers.mavsdk_driver import MavsdkDriver
 from rover_agent.drivers.mavsdk_engagement import Engagement
 from rover_agent.drivers.mavsdk_messages import VELOCITY_ONLY_TYPE_MASK, SetpointSender
 from rover_agent.drivers.mavsdk_telemetry import Fix, Latest, subscribe
-from rover_agent.drivers.mavsdk_threads import ThreadStates
 from rover_agent.vehicle_link import Link
 from rover_agent.vehicle_sim import add_arguments
 from rover_agent.vehicle_sim.behaviour import MAX_GAP_S
@@ -287,8 +287,8 @@ def test_a_cancelled_close_is_cancelled_and_leaves_the_link_down() -> None:
 def test_telemetry_callbacks_write_whole_values_and_no_fix_is_not_a_position() -> None:
     from mavsdk.plugins.telemetry import FlightMode
 
-    feed, latest, states = FakeFeed(), Latest(), ThreadStates()
-    subscribe(feed, latest, states.wrap)
+    feed, latest, kept_before = FakeFeed(), Latest(), mavsdk_threads.kept()
+    subscribe(feed, latest, mavsdk_threads.on_mavsdk_thread)
     assert set(feed.callbacks) == {"position", "velocity_ned", "heading", "battery", "armed", "flight_mode"}
     cb = feed.callbacks
     for lat, lon in ((0.0, 0.0), (math.nan, 8.0), (47.0, math.inf)):  # before a fix, or garbage
@@ -315,7 +315,7 @@ def test_telemetry_callbacks_write_whole_values_and_no_fix_is_not_a_position() -
     assert latest.armed and latest.mode == "offboard"
     cb["flight_mode"](FlightMode.POSCTL, None)
     assert latest.mode == "posctl"
-    assert states.kept == 0  # threads Python started own their states: none is kept for them
+    assert mavsdk_threads.kept() == kept_before  # threads Python started own their states
 
 
 def test_driver_telemetry_is_none_before_the_first_fix() -> None:
