@@ -2,8 +2,8 @@
 
 The driver streams a setpoint whether or not its caller commands anything; this decides which.
 A velocity the caller stops renewing turns into zero after ``command_timeout_s``, so a stalled
-caller does not leave the rover driving. ``goto`` drives to a point without the autopilot,
-slowing over the last metres so that it stops on the point. ``rtl`` hands the vehicle to the
+caller does not leave the rover driving. ``goto`` drives to a point without the autopilot
+(``approach``, the project's one law for it). ``rtl`` hands the vehicle to the
 autopilot's own return, and then nothing is streamed. Whether the link is fresh is the driver's
 judgement, so it is passed in; with a stale link every wish means zero.
 """
@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from rover_agent.control.field import GeoProjector
+from rover_agent.drivers.approach import approach
 from rover_agent.drivers.mavsdk_telemetry import Fix
 
 Wish = Literal["velocity", "hold", "goto", "rtl"]
@@ -59,9 +60,7 @@ class Intent:
             return (0.0, 0.0) if now - self.stamp > self.command_timeout_s else self.command
         if self.wish == "goto" and self.goal is not None and fix is not None:
             east, north = GeoProjector(fix.lat, fix.lon).to_local(*self.goal)
-            dist = math.hypot(east, north)
-            if dist < self.arrive_radius_m:
+            if math.hypot(east, north) < self.arrive_radius_m:
                 return 0.0, 0.0
-            speed = min(self.return_speed, 0.5 * dist)
-            return east / dist * speed, north / dist * speed
+            return approach(east, north, self.return_speed)
         return 0.0, 0.0

@@ -22,6 +22,7 @@ import time
 from collections.abc import Callable
 
 from ..control import Field
+from .approach import approach
 from .base import Driver, DriverError, Telemetry
 from .rover_model import RoverModel, RoverParams
 
@@ -117,12 +118,10 @@ class SimDriver(Driver):
     def _velocity_now(self) -> tuple[float, float]:
         if self._mode == "return" and self._home is not None:
             dx, dy = self._home[0] - self.model.east, self._home[1] - self.model.north
-            dist = math.hypot(dx, dy)
-            if dist < 0.5:
+            if math.hypot(dx, dy) < 0.5:
                 self._mode, self._command = "hold", (0.0, 0.0)
                 return 0.0, 0.0
-            speed = self.model.params.max_speed * min(1.0, dist / 5.0)
-            return dx / dist * speed, dy / dist * speed
+            return approach(dx, dy, self.model.params.max_speed)
         return self._command
 
     def _advance(self, sim_seconds: float) -> None:

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from rover_agent.control.field import GeoProjector
+from rover_agent.drivers.approach import approach
 from rover_agent.drivers.rover_model import RoverModel, RoverParams
 from rover_agent.vehicle_link import Link
 from rover_agent.vehicle_sim.px4 import MAV_FRAME_LOCAL_NED, MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED
@@ -83,14 +84,11 @@ class RoverBehaviour:
             return sp.v_east, sp.v_north
         if self.mode == "return":
             east, north = self.model.east, self.model.north
-            dist = math.hypot(east, north)
-            if dist < 0.5:
+            if math.hypot(east, north) < 0.5:
                 log.info("return: home reached, hold")
                 self._set_mode("hold")
                 return 0.0, 0.0
-            # Slow down over the last few metres so it stops on the point instead of circling it.
-            speed = min(self.model.params.max_speed, 0.5 * dist)
-            return -east / dist * speed, -north / dist * speed
+            return approach(-east, -north, self.model.params.max_speed)
         return 0.0, 0.0
 
     def _set_mode(self, mode: str) -> None:
