@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import math
 
-APPROACH_GAIN = 0.5  # 1/s: over the last metres, the speed in m/s for each metre left
+# 1/s: over the last metres, the speed in m/s for each metre left. Slowing begins
+# top_speed / APPROACH_GAIN metres out: 4 m at the simulated rover's 2 m/s.
+APPROACH_GAIN = 0.5
 
 
 def approach(east: float, north: float, top_speed: float) -> tuple[float, float]:

@@ -11,9 +11,12 @@ runs there, so that the state outlives the call and every later callback on that
 it. A kept state is never deleted: deleting another thread's state is not safe on every
 CPython (from 3.12 it unbinds the deleting thread's own), and the thread that owns it is
 MAVSDK's, which ends inside the library. So a process keeps at most ``KEEP_AT_MOST`` of them,
-under 20 KiB each. An instance is rebuilt only after a long outage, so a daemon normally keeps
-one or two. A link that keeps failing (a rebuild every few seconds) stops adding states at the
-cap. Its callbacks then pay for a state of their own each time, as before.
+about 20 KiB each with the dummy ``threading`` entry each such thread leaves listed. A state is
+kept for each instance the vehicle was heard on, and an instance is rebuilt only after an
+outage of ``rebuild_after_s``: a rover at the edge of its radio's range reaches the cap after
+16 such outages. Past the cap, callbacks pay for a state of their own each time, as before, and
+the cap is the first thing looked at, so they pay nothing more. (A thread some other C
+extension started looks the same as MAVSDK's, and would be given a kept state too.)
 """
 
 from __future__ import annotations
@@ -57,13 +60,15 @@ def on_mavsdk_thread(fn: Callable[P, R]) -> Callable[P, R]:
 
 def _keep_this_thread() -> None:
     global _kept
+    if _kept >= KEEP_AT_MOST:
+        return  # not marked: this state goes with the call, and the next call looks again
     # A thread Python started (a test calling back by hand) keeps its own state anyway.
     if not isinstance(threading.current_thread(), threading._DummyThread):
         _seen.here = True
         return
     with _lock:
         if _kept >= KEEP_AT_MOST:
-            return  # not marked: this state goes with the call, and the next call looks again
+            return
         _kept += 1
     _gil_ensure()  # the hold that outlives this call: never released on this thread
     _seen.here = True
