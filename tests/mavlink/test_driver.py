@@ -311,13 +311,15 @@ def test_mavsdk_threads_keep_one_python_state_between_callbacks_and_a_process_ke
         return fresh, calls
 
     kept_before = mavsdk_threads.kept()
-    monkeypatch.setattr(mavsdk_threads, "KEEP_AT_MOST", kept_before + 1)
+    monkeypatch.setattr(mavsdk_threads, "KEEP_AT_MOST", kept_before + 8)  # room, however many threads call
     fresh, calls = run_for(callbacks(20))
     threads = {native for native, _ in calls}
     # Without the kept state each call would have found its thread new to Python, in a new state.
     assert len(fresh) == len(threads) == len({state for _, state in calls}) < len(calls), (fresh, calls)
-    assert mavsdk_threads.kept() == kept_before + 1
+    assert mavsdk_threads.kept() == kept_before + len(threads)
     # The next instance's threads find the process at its cap: a state a call, nothing kept.
+    at_cap = mavsdk_threads.kept()
+    monkeypatch.setattr(mavsdk_threads, "KEEP_AT_MOST", at_cap)
     fresh, calls = run_for(callbacks(5))
     assert len(fresh) == len(calls) == len({state for _, state in calls}) == 5, (fresh, calls)
-    assert mavsdk_threads.kept() == kept_before + 1
+    assert mavsdk_threads.kept() == at_cap
