@@ -57,9 +57,11 @@ LABELS = {"app.kubernetes.io/name": "rover-agent", "app.kubernetes.io/component"
 # was 0.044 before, 0.047-0.053 among 6 earlier still) and the vehicle simulator 0.010-0.012.
 # The bases carry about a third of headroom: a starved rover misses control ticks. Memory is sized by what each container's
 # memory cgroup is charged (`--cgroups --cold`), the figure a limit and the kubelet count: a
-# rover 49 MB among 30 (63 MB with the MAVLink driver, MAVSDK's library in the process), the vehicle
-# simulator 23 MB; the first pod on a node also pays for the shared libraries it brings in
-# (79 and 36 MB measured, a lower bound). Requests cover the pods a node mostly runs with
+# rover 49 MB among 30 (55 MB among 30 with the MAVLink driver, MAVSDK's library in the
+# process; 63 MB in the median of a 6-pod run), the vehicle simulator 20-23 MB; the first pod
+# on a node also pays for the shared libraries it brings in (68-79 and 36-45 MB measured, a
+# lower bound). A quieter hour measured the full stack among 30 at 0.021 a daemon and 0.004 a
+# vehicle simulator; the requests keep the slower hours' figures. Requests cover the pods a node mostly runs with
 # room to spare; limits leave room for the first pod, operators' connections and a burst of
 # work. (Resident sets, 77-89 MB and 38 MB, count the shared libraries once per process.)
 ROVER_BASE_MILLICORES = {"sidecar": 45.0, "embedded": 40.0}
