@@ -26,6 +26,7 @@ import math
 from dataclasses import dataclass
 from typing import Literal
 
+from .drivers.approach import SLOWDOWN_M, approach
 from .vocabulary import COMMAND_PRIORITY, COMMAND_WORDS, CommandKind, CommandWord, kind_after
 
 Action = Literal["drive", "hold"]
@@ -82,8 +83,9 @@ class Limits:
     target_ttl_s: float | None = None
     fence_lookahead_s: float = 2.0
     home_tolerance_m: float = 1.5
-    # Inside this distance of home, the recall speed falls off linearly (no overshoot).
-    home_slowdown_m: float = 5.0
+    # Inside this distance of home (or of the field, driving back in), the speed falls off
+    # linearly (``drivers.approach``: no overshoot).
+    home_slowdown_m: float = SLOWDOWN_M
 
 
 @dataclass(frozen=True)
@@ -144,18 +146,6 @@ def clip_to_fence(
     return out[0], out[1]
 
 
-def toward(
-    p: tuple[float, float], goal: tuple[float, float], max_speed: float, slowdown_m: float
-) -> tuple[float, float]:
-    """A velocity straight at ``goal``: top speed far away, falling off linearly inside ``slowdown_m``."""
-    dx, dy = goal[0] - p[0], goal[1] - p[1]
-    dist = math.hypot(dx, dy)
-    if dist == 0.0:
-        return 0.0, 0.0
-    speed = max_speed * min(1.0, dist / slowdown_m)
-    return dx / dist * speed, dy / dist * speed
-
-
 def nearest_inside(p: tuple[float, float], lengths: tuple[float, float], margin: float) -> tuple[float, float]:
     """The closest point to ``p`` at least ``margin`` inside the box (or its centre line if narrow)."""
     q = []
@@ -181,7 +171,7 @@ def decide(limits: Limits, inputs: Inputs) -> Decision:
     if inputs.command.kind == "recall":
         if math.dist(pos, limits.home) <= limits.home_tolerance_m:
             return _hold("recalled: at home")
-        v = toward(pos, limits.home, limits.max_speed, limits.home_slowdown_m)
+        v = approach(limits.home[0] - pos[0], limits.home[1] - pos[1], limits.max_speed, limits.home_slowdown_m)
         return Decision("drive", *limit_speed(v, limits.max_speed), reason="recalled: returning home")
     if not inputs.has_target:
         return _hold("no target")
@@ -191,7 +181,7 @@ def decide(limits: Limits, inputs: Inputs) -> Decision:
         return _hold("target stale")
     if is_outside(pos, limits.lengths):
         goal = nearest_inside(pos, limits.lengths, margin=2.0 * limits.home_tolerance_m)
-        v = toward(pos, goal, limits.max_speed, limits.home_slowdown_m)
+        v = approach(goal[0] - pos[0], goal[1] - pos[1], limits.max_speed, limits.home_slowdown_m)
         return Decision("drive", *limit_speed(v, limits.max_speed), reason="outside the field: returning")
     if inputs.proposal is None or inputs.proposal_age_s is None:
         return _hold("no control proposal")

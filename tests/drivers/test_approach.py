@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from rover_agent.drivers.approach import APPROACH_GAIN, approach
+from rover_agent.drivers.approach import SLOWDOWN_M, approach
 from rover_agent.drivers.rover_model import RoverModel
 
 
@@ -15,7 +15,8 @@ def test_far_away_at_top_speed_straight_at_the_point_then_slower_in_proportion()
     assert math.hypot(ve, vn) == pytest.approx(1.5)
     assert math.atan2(vn, ve) == pytest.approx(math.atan2(-40.0, 30.0))
     ve, vn = approach(0.0, 2.0, 1.5)
-    assert (ve, vn) == pytest.approx((0.0, APPROACH_GAIN * 2.0))
+    assert (ve, vn) == pytest.approx((0.0, 1.5 * 2.0 / SLOWDOWN_M))
+    assert approach(-1.0, 0.0, 20.0, slowdown_m=4.0) == pytest.approx((-5.0, 0.0))  # metres, whatever the speed
     assert approach(0.0, 0.0, 1.5) == (0.0, 0.0)
 
 
