@@ -115,7 +115,6 @@ from rover_agent.drivers.mavsdk_intent import Intent
 from rover_agent.drivers.mavsdk_messages import SetpointSender, set_mode
 from rover_agent.drivers.mavsdk_session import Session, route_mavsdk_logs
 from rover_agent.drivers.mavsdk_telemetry import Latest, request_rates, subscribe
-from rover_agent.drivers.mavsdk_threads import on_mavsdk_thread
 from rover_agent.pulse import sleep_on_grid
 
 log = logging.getLogger("rover_agent.drivers.mavsdk")
@@ -342,7 +341,7 @@ class MavsdkDriver(Driver):
     async def _open_session(self, s: Session) -> None:
         self.sessions_opened += 1
         await s.open(self.url)
-        subscribe(s.feed, self._latest, on_mavsdk_thread)
+        subscribe(s.feed, self._latest)
         s.tasks = [asyncio.create_task(self._stream(s), name="mavsdk-stream")]
         if self.options.telemetry_hz is not None:
             # In the background: a vehicle slow to answer must not hold up the session.

@@ -99,7 +99,7 @@ class Session:
     through ``call``. Setpoints go out through the plain ``MavlinkDirect`` from the driver's
     setpoint thread, and mode changes through the same plugin. One instance of each plugin:
     each instance handles the vehicle's messages itself, so an asyncio twin beside it would
-    have MAVSDK parse the telemetry twice. Callbacks given to the instance go through
+    have MAVSDK parse the telemetry twice. The telemetry callbacks go through
     ``mavsdk_threads.on_mavsdk_thread``, so that MAVSDK's threads keep their Python thread
     states between calls.
 

@@ -23,16 +23,15 @@ from __future__ import annotations
 import logging
 import math
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, NamedTuple
+
+from rover_agent.drivers.mavsdk_threads import on_mavsdk_thread
 
 if TYPE_CHECKING:
     from rover_agent.drivers.mavsdk_session import Session
 
 log = logging.getLogger("rover_agent.drivers.mavsdk")
-
-Callback = Callable[[Any, Any], None]  # (value, user data), as the plain plugins call back
 
 
 class Fix(NamedTuple):
@@ -61,13 +60,14 @@ class Latest:
         return -math.inf if fix is None else fix.stamp
 
 
-def subscribe(feed: Any, latest: Latest, on_mavsdk_thread: Callable[[Callback], Callback]) -> None:
+def subscribe(feed: Any, latest: Latest) -> None:
     """Have MAVSDK write every stream the driver reads into ``latest``, from its own thread.
 
     ``feed`` is the session's plain ``Telemetry`` plugin; destroying it (with the session's
-    instance) ends the subscriptions. Each callback goes through ``on_mavsdk_thread``
-    (``mavsdk_threads.on_mavsdk_thread``). A position of exactly (0, 0) or not finite is what an
-    autopilot reports before its first fix, and is not taken for one."""
+    instance) ends the subscriptions. Each callback goes through
+    ``mavsdk_threads.on_mavsdk_thread``, so that MAVSDK's thread keeps its Python state. A
+    position of exactly (0, 0) or not finite is what an autopilot reports before its first fix,
+    and is not taken for one."""
 
     def position(p: Any, _user: Any) -> None:
         lat, lon = p.latitude_deg, p.longitude_deg

@@ -10,8 +10,9 @@ the thread that runs them, more than half its CPU.
 runs there, so that the state outlives the call and every later callback on that thread finds
 it. A kept state is never deleted: deleting another thread's state is not safe on every
 CPython (from 3.12 it unbinds the deleting thread's own), and the thread that owns it is
-MAVSDK's, which ends inside the library. So a process keeps at most ``KEEP_AT_MOST`` of them,
-about 20 KiB each with the dummy ``threading`` entry each such thread leaves listed. A state is
+MAVSDK's, which ends inside the library. So a process keeps at most ``KEEP_AT_MOST`` of them:
+4.4 KiB of resident memory each, with the dummy ``threading`` entry each such thread leaves
+listed (measured over 160 kept states of ended threads), 16 KiB more mapped. A state is
 kept for each instance the vehicle was heard on, and an instance is rebuilt only after an
 outage of ``rebuild_after_s``: a rover at the edge of its radio's range reaches the cap after
 16 such outages. Past the cap, callbacks pay for a state of their own each time, as before, and

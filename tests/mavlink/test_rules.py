@@ -288,7 +288,7 @@ def test_telemetry_callbacks_write_whole_values_and_no_fix_is_not_a_position() -
     from mavsdk.plugins.telemetry import FlightMode
 
     feed, latest, kept_before = FakeFeed(), Latest(), mavsdk_threads.kept()
-    subscribe(feed, latest, mavsdk_threads.on_mavsdk_thread)
+    subscribe(feed, latest)
     assert set(feed.callbacks) == {"position", "velocity_ned", "heading", "battery", "armed", "flight_mode"}
     cb = feed.callbacks
     for lat, lon in ((0.0, 0.0), (math.nan, 8.0), (47.0, math.inf)):  # before a fix, or garbage
